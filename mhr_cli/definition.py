@@ -1,0 +1,273 @@
+"""Momentum model definition (``.model``) reader.
+
+The text format (as momentum's ``parameter_transform_io.cpp`` reads it)::
+
+    Momentum Model Definition V1.0
+    [ParameterTransform]
+    joint.channel = c * param + c * param + c      # channels tx ty tz rx ry rz sc
+    [ParameterSets]
+    parameterset NAME p1 p2 ...
+    [Limits]
+    limit NAME minmax [lo, hi] weight
+    [PoseConstraints]
+    poseconstraints NAME p1=v1 p2=v2 ...
+
+Parameters are numbered in order of first appearance; repeated assignments to
+one joint channel add up; a term may reference a joint channel defined
+earlier (``0.5 * l_uparm.rx``), which copies that channel's terms scaled; a
+bare number is a constant offset of the channel.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mhr_cli.errors import InvalidAsset
+
+CHANNELS = ("tx", "ty", "tz", "rx", "ry", "rz", "sc")
+PARAMS_PER_JOINT = 7
+HEADER = "Momentum Model Definition V1.0"
+_KNOWN_SECTIONS = ("ParameterTransform", "ParameterSets", "Limits", "PoseConstraints")
+_NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+# Limit kinds momentum knows beyond minmax; kept verbatim so nothing is lost.
+_OTHER_LIMITS = ("minmax_joint", "minmax_passive", "linear", "linear_joint", "halfplane", "ellipsoid", "elliptic")
+
+
+@dataclass(frozen=True)
+class Limit:
+    """A ``minmax`` limit on one model parameter (or one joint channel)."""
+
+    name: str
+    lo: float
+    hi: float
+    weight: float
+    kind: str = "minmax"
+    line: int = 0
+
+
+@dataclass
+class ModelDefinition:
+    """Parsed ``.model``: parameter transform, sets, limits, pose constraints.
+
+    ``transform`` is dense (7·J, P) float64: joint parameters = transform @ model
+    parameters + ``offsets``. It is small (889 × 204 for MHR) so dense wins.
+    """
+
+    joint_names: list[str]
+    parameter_names: list[str]
+    transform: np.ndarray
+    offsets: np.ndarray
+    parameter_sets: dict[str, list[str]] = field(default_factory=dict)
+    limits: list[Limit] = field(default_factory=list)
+    other_limits: list[tuple[int, str]] = field(default_factory=list)
+    pose_constraints: dict[str, dict[str, float]] = field(default_factory=dict)
+    source: str = ""
+
+    @property
+    def num_parameters(self) -> int:
+        return len(self.parameter_names)
+
+    def index(self, name: str) -> int:
+        """Index of a model parameter by name (``KeyError`` when unknown)."""
+        try:
+            return self._index[name]
+        except AttributeError:
+            self._index = {n: i for i, n in enumerate(self.parameter_names)}
+            return self._index[name]
+
+    def scale_mask(self) -> np.ndarray:
+        """Boolean mask of the skeleton-scale parameters (the ``scale`` set, else ``scale_*``)."""
+        names = set(self.parameter_sets.get("scale", [])) or {n for n in self.parameter_names if n.startswith("scale_")}
+        return np.array([n in names for n in self.parameter_names], dtype=bool)
+
+    def limit_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lo, hi, weight) per model parameter; unlimited parameters get ∓inf and weight 0."""
+        lo = np.full(self.num_parameters, -np.inf)
+        hi = np.full(self.num_parameters, np.inf)
+        w = np.zeros(self.num_parameters)
+        for lim in self.limits:
+            if lim.kind != "minmax":
+                continue
+            i = self.index(lim.name)
+            lo[i], hi[i], w[i] = lim.lo, lim.hi, lim.weight
+        return lo, hi, w
+
+
+class _Err:
+    def __init__(self, path: str):
+        self.path = path
+
+    def __call__(self, line: int, msg: str, text: str = "") -> InvalidAsset:
+        tail = f": {text.strip()}" if text else ""
+        return InvalidAsset(f"{self.path}:{line}: {msg}{tail}")
+
+
+def _number(tok: str, err: _Err, line: int, text: str, what: str) -> float:
+    tok = tok.strip()
+    if not _NUMBER.match(tok):
+        raise err(line, f"expected a number for {what}, got '{tok}'", text)
+    return float(tok)
+
+
+def _sections(text: str, err: _Err) -> dict[str, list[tuple[int, str]]]:
+    lines = text.splitlines()
+    n = 0
+    for n, raw in enumerate(lines, 1):
+        s = raw.split("#", 1)[0].strip()
+        if not s:
+            continue
+        if s != HEADER:
+            raise err(n, f"expected the header '{HEADER}'", s)
+        break
+    else:
+        raise err(max(n, 1), f"empty file: expected the header '{HEADER}'")
+    out: dict[str, list[tuple[int, str]]] = {}
+    current: str | None = None
+    for i in range(n, len(lines)):
+        s = lines[i].split("#", 1)[0].strip()
+        if not s:
+            continue
+        m = re.fullmatch(r"\[(\w+)\]", s)
+        if m:
+            current = m.group(1)
+            if current not in _KNOWN_SECTIONS:
+                raise err(i + 1, f"unknown section [{current}] (expected one of {', '.join(_KNOWN_SECTIONS)})")
+            out.setdefault(current, [])
+            continue
+        if current is None:
+            raise err(i + 1, "line outside any [Section]", s)
+        out[current].append((i + 1, s))
+    return out
+
+
+def parse_model_definition(text: str, joint_names: list[str], path: str = "<model>") -> ModelDefinition:
+    """Parse ``.model`` text against a skeleton's joint names."""
+    err = _Err(path)
+    sec = _sections(text, err)
+    jindex = {n: i for i, n in enumerate(joint_names)}
+    nrows = len(joint_names) * PARAMS_PER_JOINT
+    names: list[str] = []
+    pindex: dict[str, int] = {}
+    triplets: list[tuple[int, int, float]] = []
+    offsets = np.zeros(nrows)
+
+    for line, s in sec.get("ParameterTransform", []):
+        if s.count("=") != 1:
+            raise err(line, "expected 'joint.channel = expression'", s)
+        lhs, rhs = (t.strip() for t in s.split("="))
+        if lhs.count(".") != 1:
+            raise err(line, f"left side '{lhs}' is not 'joint.channel'", s)
+        jname, ch = lhs.split(".")
+        if jname not in jindex:
+            raise err(line, f"unknown joint '{jname}'", s)
+        if ch not in CHANNELS:
+            raise err(line, f"unknown channel '{ch}' (expected one of {' '.join(CHANNELS)})", s)
+        row = jindex[jname] * PARAMS_PER_JOINT + CHANNELS.index(ch)
+        if not rhs:
+            raise err(line, "empty expression", s)
+        for term in rhs.split("+"):
+            term = term.strip()
+            parts = [p.strip() for p in term.split("*")]
+            if len(parts) == 1:
+                offsets[row] += _number(parts[0], err, line, s, "a constant offset")
+                continue
+            if len(parts) != 2:
+                raise err(line, f"term '{term}' is not 'coefficient * name'", s)
+            coef = _number(parts[0], err, line, s, f"the coefficient of '{parts[1]}'")
+            pname = parts[1]
+            if pname in pindex:
+                triplets.append((row, pindex[pname], coef))
+                continue
+            if "." in pname:
+                rj, _, rch = pname.partition(".")
+                if rj not in jindex or rch not in CHANNELS:
+                    raise err(line, f"'{pname}' is neither a parameter nor a known joint channel", s)
+                ref = jindex[rj] * PARAMS_PER_JOINT + CHANNELS.index(rch)
+                copied = [(row, c, v * coef) for r, c, v in triplets if r == ref]
+                triplets.extend(copied)
+                offsets[row] += coef * offsets[ref]
+                continue
+            if not _IDENT.match(pname):
+                raise err(line, f"invalid parameter name '{pname}'", s)
+            pindex[pname] = len(names)
+            names.append(pname)
+            triplets.append((row, pindex[pname], coef))
+
+    transform = np.zeros((nrows, len(names)))
+    for r, c, v in triplets:
+        transform[r, c] += v
+
+    psets: dict[str, list[str]] = {}
+    for line, s in sec.get("ParameterSets", []):
+        toks = s.split()
+        if toks[0] != "parameterset" or len(toks) < 2:
+            raise err(line, "expected 'parameterset NAME param ...'", s)
+        for t in toks[2:]:
+            if t not in pindex:
+                raise err(line, f"parameter set '{toks[1]}' names unknown parameter '{t}'", s)
+        psets[toks[1]] = toks[2:]
+
+    limits: list[Limit] = []
+    other: list[tuple[int, str]] = []
+    for line, s in sec.get("Limits", []):
+        m = re.fullmatch(r"limit\s+(\S+)\s+(\w+)\s*(.*)", s)
+        if not m:
+            raise err(line, "expected 'limit NAME TYPE ...'", s)
+        lname, kind, rest = m.groups()
+        if kind in _OTHER_LIMITS:
+            other.append((line, s))
+            continue
+        if kind != "minmax":
+            raise err(line, f"unknown limit type '{kind}'", s)
+        mm = re.fullmatch(r"\[\s*([^,\]]+)\s*,\s*([^\]]+)\s*\]\s*(\S+)?", rest)
+        if not mm:
+            raise err(line, "expected 'minmax [lo, hi] weight'", s)
+        lo = _number(mm.group(1), err, line, s, "the lower limit")
+        hi = _number(mm.group(2), err, line, s, "the upper limit")
+        w = _number(mm.group(3), err, line, s, "the weight") if mm.group(3) else 1.0
+        if lo > hi:
+            raise err(line, f"lower limit {lo} is above upper limit {hi}", s)
+        if "." in lname:
+            jn, _, chn = lname.partition(".")
+            if jn not in jindex or chn not in CHANNELS:
+                raise err(line, f"unknown joint channel '{lname}'", s)
+            limits.append(Limit(lname, lo, hi, w, "minmax_joint", line))
+            continue
+        if lname not in pindex:
+            raise err(line, f"limit on unknown parameter '{lname}'", s)
+        limits.append(Limit(lname, lo, hi, w, "minmax", line))
+
+    constraints: dict[str, dict[str, float]] = {}
+    for line, s in sec.get("PoseConstraints", []):
+        toks = s.split()
+        if toks[0] != "poseconstraints" or len(toks) < 2:
+            raise err(line, "expected 'poseconstraints NAME param=value ...'", s)
+        values: dict[str, float] = {}
+        for t in toks[2:]:
+            if t.count("=") != 1:
+                raise err(line, f"'{t}' is not 'param=value'", s)
+            k, v = t.split("=")
+            if k not in pindex:
+                raise err(line, f"pose constraint names unknown parameter '{k}'", s)
+            values[k] = _number(v, err, line, s, f"the value of '{k}'")
+        constraints[toks[1]] = values
+
+    return ModelDefinition(joint_names=list(joint_names), parameter_names=names, transform=transform,
+                           offsets=offsets, parameter_sets=psets, limits=limits, other_limits=other,
+                           pose_constraints=constraints, source=path)
+
+
+def load_model_definition(path: str | Path, joint_names: list[str]) -> ModelDefinition:
+    """Read a ``.model`` file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise InvalidAsset(f"{p}: not a text model definition (not UTF-8)") from None
+    except OSError as e:
+        raise InvalidAsset(f"{p}: cannot read model definition ({e.strerror})") from None
+    return parse_model_definition(text, joint_names, str(p))

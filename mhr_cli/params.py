@@ -1,0 +1,227 @@
+"""Parameter files in and out, and validation of parameter arrays.
+
+Inputs accepted by ``--params``:
+
+* a SAM 3D Body output ``.npz`` as-is: ``mhr_model_params`` (204,)|(F,204),
+  ``shape_params`` (45,), ``expr_params`` (72,);
+* the project's own ``.npz``/``.json``: ``identity`` (45,)|(F,45),
+  ``pose`` (204,)|(F,204), ``expression`` (72,)|(F,72), optional ``fps``;
+  in JSON a block may also be given by name (``{"pose": {"l_elbow_bend": 1.2}}``)
+  or as a list of such dicts, one per frame.
+
+Missing blocks are zero. Every error names the file, the field and the index.
+"""
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import warnings
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mhr_cli.errors import InvalidParameters
+
+if TYPE_CHECKING:
+    from mhr_cli.model import Model
+
+SAM3D_KEYS = {"mhr_model_params": "pose", "shape_params": "identity", "expr_params": "expression"}
+OWN_KEYS = ("identity", "pose", "expression")
+
+
+@dataclass
+class Params:
+    """Validated parameters: arrays with a frame axis (identity/expression may have one row)."""
+
+    identity: np.ndarray    # (1|F, 45) float64
+    pose: np.ndarray        # (F, P) float64
+    expression: np.ndarray  # (1|F, E) float64
+    fps: float | None = None
+    source: str = ""
+
+    @property
+    def num_frames(self) -> int:
+        return max(self.identity.shape[0], self.pose.shape[0], self.expression.shape[0])
+
+    def frame(self, f: int) -> "Params":
+        """One frame of a sequence as its own ``Params``."""
+        pick = lambda a: a[min(f, a.shape[0] - 1)][None]  # noqa: E731
+        return Params(pick(self.identity), pick(self.pose), pick(self.expression), self.fps, self.source)
+
+
+def _names(model: "Model", block: str) -> list[str]:
+    if block == "pose":
+        return model.parameter_names
+    if block == "identity":
+        return model.mesh.identity_names or [f"identity_{i}" for i in range(model.mesh.identity_shapes.shape[0])]
+    return model.mesh.expression_names or [f"expression_{i}" for i in range(model.mesh.expression_shapes.shape[0])]
+
+
+def _sizes(model: "Model") -> dict[str, int]:
+    return {"identity": model.mesh.identity_shapes.shape[0], "pose": model.num_parameters,
+            "expression": model.mesh.expression_shapes.shape[0]}
+
+
+def _as_matrix(value: Any, block: str, n: int, src: str, names: list[str]) -> np.ndarray:
+    """A block's value → (F, n) float64, with errors naming ``src``, field and index."""
+    where = f"{src}: {block}" if src else block
+    if isinstance(value, dict):
+        value = [value]
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        out = np.zeros((len(value), n))
+        index = {nm: i for i, nm in enumerate(names)}
+        for f, frame in enumerate(value):
+            for key, v in frame.items():
+                if key not in index:
+                    close = difflib.get_close_matches(str(key), names, n=1)
+                    hint = f" (did you mean '{close[0]}'?)" if close else ""
+                    raise InvalidParameters(f"{where}[{f}]: unknown name '{key}'{hint}")
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    raise InvalidParameters(f"{where}[{f}]['{key}']: expected a number, got {type(v).__name__}")
+                out[f, index[key]] = float(v)
+        arr = out
+    else:
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InvalidParameters(f"{where}: expected numbers, got {type(value).__name__}") from None
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != n or arr.shape[0] == 0:
+        raise InvalidParameters(f"{where}: shape {tuple(np.shape(value)) if not isinstance(value, np.ndarray) else value.shape}"
+                                f" is not ({n},) or (F, {n})")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        f, i = (int(x) for x in np.argwhere(bad)[0])
+        what = "NaN" if math.isnan(arr[f, i]) else "infinite"
+        label = f" ({names[i]})" if i < len(names) else ""
+        raise InvalidParameters(f"{where}[{f}, {i}]{label} is {what} ({int(bad.sum())} non-finite value(s) in all)")
+    return arr
+
+
+def broadcast_inputs(model: "Model", identity: Any = None, pose: Any = None, expression: Any = None,
+                     source: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate and broadcast the three blocks to a common frame count F."""
+    sizes = _sizes(model)
+    blocks = {}
+    for name, value in (("identity", identity), ("pose", pose), ("expression", expression)):
+        blocks[name] = (np.zeros((1, sizes[name])) if value is None
+                        else _as_matrix(value, name, sizes[name], source, _names(model, name)))
+    F = max(b.shape[0] for b in blocks.values())
+    for name, b in blocks.items():
+        if b.shape[0] not in (1, F):
+            where = f"{source}: " if source else ""
+            raise InvalidParameters(f"{where}{name} has {b.shape[0]} frames but another block has {F}")
+    ident = np.broadcast_to(blocks["identity"], (F, sizes["identity"]))
+    expr = np.broadcast_to(blocks["expression"], (F, sizes["expression"]))
+    pose_ = np.broadcast_to(blocks["pose"], (F, sizes["pose"]))
+    return ident, pose_, expr
+
+
+def read_params_file(path: str | Path) -> dict[str, Any]:
+    """Raw blocks of a parameter file (``identity``/``pose``/``expression``/``fps``), unvalidated."""
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidParameters(f"{p}: parameter file not found")
+    suffix = p.suffix.lower()
+    if suffix == ".json":
+        try:
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise InvalidParameters(f"{p}: not UTF-8 JSON") from None
+        except json.JSONDecodeError as e:
+            raise InvalidParameters(f"{p}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+        if not isinstance(data, dict):
+            raise InvalidParameters(f"{p}: expected a JSON object with identity/pose/expression")
+        unknown = sorted(set(data) - set(OWN_KEYS) - {"fps", "format", "model", "frames", "parameter_names"})
+        if unknown:
+            raise InvalidParameters(f"{p}: unknown field(s) {unknown} (expected identity, pose, expression, fps)")
+        out = {k: data[k] for k in OWN_KEYS if k in data}
+        if "fps" in data:
+            out["fps"] = data["fps"]
+        return out
+    if suffix == ".npz":
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                files = set(z.files)
+                if files & set(SAM3D_KEYS):
+                    out = {SAM3D_KEYS[k]: z[k] for k in SAM3D_KEYS if k in files}
+                elif files & set(OWN_KEYS):
+                    out = {k: z[k] for k in OWN_KEYS if k in files}
+                else:
+                    raise InvalidParameters(f"{p}: no parameter arrays (expected identity/pose/expression "
+                                            f"or SAM 3D Body's mhr_model_params/shape_params/expr_params; has {sorted(files)})")
+                if "fps" in files:
+                    out["fps"] = z["fps"]
+                elif "mocap_framerate" in files:
+                    out["fps"] = z["mocap_framerate"]
+                return out
+        except (zipfile.BadZipFile, OSError, EOFError) as e:
+            raise InvalidParameters(f"{p}: not a readable .npz ({e})") from None
+        except ValueError as e:
+            raise InvalidParameters(f"{p}: cannot read arrays ({e})") from None
+    raise InvalidParameters(f"{p}: unsupported parameter file type '{p.suffix}' (use .json or .npz)")
+
+
+def _fps(value: Any, src: str) -> float | None:
+    if value is None:
+        return None
+    try:
+        fps = float(np.asarray(value).reshape(-1)[0])
+    except (TypeError, ValueError, IndexError):
+        raise InvalidParameters(f"{src}: fps is not a number") from None
+    if not math.isfinite(fps) or fps <= 0:
+        raise InvalidParameters(f"{src}: fps must be a positive number, got {fps}")
+    return fps
+
+
+def load_params(path: str | Path | None, model: "Model", clamp: bool = False) -> Params:
+    """Read and validate a parameter file against a model (``None``: the neutral rest pose)."""
+    if path is None:
+        ident, pose, expr = broadcast_inputs(model)
+        return Params(ident[:1].copy(), pose.copy(), expr[:1].copy())
+    raw = read_params_file(path)
+    src = str(path)
+    sizes = _sizes(model)
+    blocks = {name: (_as_matrix(raw[name], name, sizes[name], src, _names(model, name)) if name in raw
+                     else np.zeros((1, sizes[name]))) for name in OWN_KEYS}
+    F = max(b.shape[0] for b in blocks.values())
+    for name, b in blocks.items():
+        if b.shape[0] not in (1, F):
+            raise InvalidParameters(f"{src}: {name} has {b.shape[0]} frames but another block has {F}")
+    pose = np.broadcast_to(blocks["pose"], (F, sizes["pose"])).copy()
+    pose = check_limits(model, pose, src, clamp)
+    return Params(blocks["identity"], pose, blocks["expression"], _fps(raw.get("fps"), src), src)
+
+
+def check_limits(model: "Model", pose: np.ndarray, src: str = "", clamp: bool = False) -> np.ndarray:
+    """Warn (once, summarised) about values outside the model's ``[Limits]``; clamp them if asked."""
+    from mhr_cli.model import MhrWarning
+
+    lo, hi, _ = model.definition.limit_arrays()
+    out = (pose < lo - 1e-9) | (pose > hi + 1e-9)
+    if out.any():
+        f, i = (int(x) for x in np.argwhere(out)[0])
+        name = model.parameter_names[i]
+        where = f"{src}: " if src else ""
+        action = "clamped" if clamp else "kept (use --clamp to clamp them)"
+        warnings.warn(f"{where}{int(out.sum())} pose value(s) outside the model's [Limits], {action}; first: "
+                      f"pose[{f}, {i}] {name} = {pose[f, i]:.4g} not in [{lo[i]:.4g}, {hi[i]:.4g}]",
+                      MhrWarning, stacklevel=2)
+        if clamp:
+            pose = np.clip(pose, lo, hi)
+    return pose
+
+
+def params_to_json(params: Params, model: "Model") -> dict[str, Any]:
+    """A ``Params`` as the project's JSON layout (arrays as nested lists)."""
+    out: dict[str, Any] = {"format": "mhr-params/1", "identity": params.identity.tolist(),
+                           "pose": params.pose.tolist(), "expression": params.expression.tolist(),
+                           "parameter_names": model.parameter_names}
+    if params.fps:
+        out["fps"] = params.fps
+    return out

@@ -112,6 +112,34 @@ def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correct
                f"{info['joints']} joints (LOD{lod}{', correctives' if info['correctives'] else ''})")
 
 
+# Commands that live in their own modules, each exposing ``COMMANDS`` (a list of click
+# commands). They must import heavy libraries (pxr, trimesh, scipy) inside the commands
+# so that ``mhr --help`` stays fast.
+COMMAND_MODULES = (
+    "mhr_cli.export_cli",   # mhr export
+    "mhr_cli.preview_cli",  # mhr preview
+    "mhr_cli.sample_cli",   # mhr sample (regenerate the embedded default model)
+    "mhr_cli.smpl_cli",     # mhr fit, mhr convert, mhr mapping
+)
+
+
+def _register_commands() -> None:
+    import importlib
+
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name:
+                continue  # that part of the tool is not installed in this build
+            raise
+        for cmd in module.COMMANDS:
+            main.add_command(cmd)
+
+
+_register_commands()
+
+
 def run() -> None:
     """Console entry point."""
     main(prog_name="mhr")

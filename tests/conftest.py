@@ -50,3 +50,15 @@ def sam3d_outputs(reference_dir: Path) -> dict[str, dict[str, np.ndarray]]:
 def camera_to_model(points_m: np.ndarray) -> np.ndarray:
     """SAM 3D Body camera frame (x, -y, -z, metres) → model frame (cm)."""
     return np.asarray(points_m, dtype=np.float64) * np.array([1.0, -1.0, -1.0]) * 100.0
+
+
+@pytest.fixture(scope="session")
+def default_model():
+    """The embedded default model at LOD1 (built by the sample-assets generator)."""
+    from mhr_cli.model import available_lods, default_assets_dir, load_model
+
+    if not available_lods(default_assets_dir()):
+        pytest.skip("the embedded default model has not been generated yet (sample_assets/ is empty)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_model(None, lod=1)

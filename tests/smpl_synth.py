@@ -1,0 +1,131 @@
+"""Synthetic SMPL / SMPL+H / SMPL-X model files in the distributed layouts (for tests only).
+
+The licensed model files are never available; these are random but
+well-formed arrays with the real kinematic trees, written as ``.npz`` (as
+SMPL-X and AMASS's SMPL+H are distributed) or as a chumpy-era ``.pkl``
+(``v_template``/``shapedirs`` as chumpy ``Ch`` objects, ``J_regressor`` as a
+scipy sparse matrix) produced without chumpy.
+"""
+from __future__ import annotations
+
+import contextlib
+import pickle
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+NUM_JOINTS = {"smpl": 24, "smplh": 52, "smplx": 55}
+SMPL_BODY_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19]  # joints 0..21
+
+
+def parents_for(kind: str) -> np.ndarray:
+    """The real kinematic tree of each model kind."""
+    par = list(SMPL_BODY_PARENTS)
+    if kind == "smpl":
+        return np.array(par + [20, 21])
+
+    def hand(wrist: int, base: int) -> list[int]:
+        out = []
+        for k in range(5):
+            out += [wrist, base + 3 * k, base + 3 * k + 1]
+        return out
+
+    if kind == "smplh":
+        return np.array(par + hand(20, 22) + hand(21, 37))
+    return np.array(par + [15, 15, 15] + hand(20, 25) + hand(21, 40))
+
+
+def synthetic_arrays(kind: str, num_vertices: int = 300, num_betas: int = 10, num_expression: int = 10,
+                     seed: int = 0, template: np.ndarray | None = None, faces: np.ndarray | None = None,
+                     ) -> dict[str, np.ndarray]:
+    """Random, well-formed model arrays in the distributed layout."""
+    rng = np.random.default_rng(seed)
+    J = NUM_JOINTS[kind]
+    V = num_vertices if template is None else len(template)
+    v = rng.normal(0, 0.3, (V, 3)) if template is None else np.asarray(template, np.float64)
+    B = num_betas + (num_expression if kind == "smplx" else 0)
+    shapedirs = rng.normal(0, 0.01, (V, 3, B))
+    posedirs = rng.normal(0, 0.002, (V, 3, 9 * (J - 1)))
+    # sparse, non-negative skin weights (up to 4 joints per vertex), rows sum to 1
+    weights = np.zeros((V, J))
+    for i in range(V):
+        js = rng.choice(J, size=4, replace=False)
+        weights[i, js] = rng.random(4) + 0.05
+    weights /= weights.sum(1, keepdims=True)
+    # each joint regressed from a few vertices
+    jreg = np.zeros((J, V))
+    for j in range(J):
+        vs = rng.choice(V, size=6, replace=False)
+        jreg[j, vs] = rng.random(6) + 0.1
+    jreg /= jreg.sum(1, keepdims=True)
+    parents = parents_for(kind)
+    kt = np.zeros((2, J), np.int64)
+    kt[0] = parents
+    kt[0, 0] = 4294967295  # as in the distributed files (uint32 -1)
+    kt[1] = np.arange(J)
+    f = rng.integers(0, V, (2 * V, 3)) if faces is None else np.asarray(faces)
+    out = {"v_template": v, "shapedirs": shapedirs, "posedirs": posedirs, "J_regressor": jreg,
+           "weights": weights, "kintree_table": kt.astype(np.int64), "f": f.astype(np.uint32)}
+    if kind != "smpl":
+        for side in "lr":
+            out[f"hands_components{side}"] = np.linalg.qr(rng.normal(size=(45, 45)))[0]
+            out[f"hands_mean{side}"] = rng.normal(0, 0.2, 45)
+            out[f"hands_coeffs{side}"] = rng.normal(size=(10, 45))
+    if kind == "smplx":
+        out["lmk_faces_idx"] = rng.integers(0, len(f), 51).astype(np.int64)
+        bc = rng.random((51, 3))
+        out["lmk_bary_coords"] = bc / bc.sum(1, keepdims=True)
+    return out
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
+    np.savez(path, **arrays)
+    return path
+
+
+@contextlib.contextmanager
+def _fake_chumpy():
+    """A stand-in ``chumpy.ch.Ch`` class so that pickles name it exactly as the real files do."""
+    saved = {k: sys.modules.get(k) for k in ("chumpy", "chumpy.ch")}
+    pkg = types.ModuleType("chumpy")
+    mod = types.ModuleType("chumpy.ch")
+
+    class Ch:  # the pickled state of a plain chumpy array is its __dict__ with 'x'
+        pass
+
+    Ch.__module__ = "chumpy.ch"
+    Ch.__qualname__ = "Ch"
+    mod.Ch = Ch
+    pkg.ch = mod
+    sys.modules["chumpy"], sys.modules["chumpy.ch"] = pkg, mod
+    try:
+        yield Ch
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+
+
+def write_chumpy_pkl(path: Path, arrays: dict[str, np.ndarray], protocol: int = 2) -> Path:
+    """A ``.pkl`` as the chumpy-era SMPL files: Ch objects and a scipy sparse ``J_regressor``."""
+    with _fake_chumpy() as Ch:
+        data = dict(arrays)
+        for key in ("v_template", "shapedirs"):
+            ch = Ch()
+            ch.__dict__.update({"x": np.asarray(arrays[key]), "_dirty_vars": set(), "_itr": None,
+                                "_depends_on_deps": {}, "_make_dense": False, "_make_sparse": False})
+            data[key] = ch
+        data["J_regressor"] = sp.csc_matrix(arrays["J_regressor"])
+        data["bs_style"] = "lbs"
+        data["bs_type"] = "lrotmin"
+        path.write_bytes(pickle.dumps(data, protocol=protocol))
+    return path
+
+
+def random_pose(kind: str, frames: int, seed: int = 1, scale: float = 0.4) -> np.ndarray:
+    return np.random.default_rng(seed).normal(0, scale, (frames, NUM_JOINTS[kind], 3))

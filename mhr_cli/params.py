@@ -31,6 +31,8 @@ if TYPE_CHECKING:
 
 SAM3D_KEYS = {"mhr_model_params": "pose", "shape_params": "identity", "expr_params": "expression"}
 OWN_KEYS = ("identity", "pose", "expression")
+# Per-frame reports that fitting/conversion write beside the parameters; readers ignore them.
+REPORT_KEYS = ("vertex_error_mm", "vertex_error_max_mm", "fit")
 
 
 @dataclass
@@ -137,7 +139,8 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
             raise InvalidParameters(f"{p}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
         if not isinstance(data, dict):
             raise InvalidParameters(f"{p}: expected a JSON object with identity/pose/expression")
-        unknown = sorted(set(data) - set(OWN_KEYS) - {"fps", "format", "model", "frames", "parameter_names"})
+        unknown = sorted(set(data) - set(OWN_KEYS) - {"fps", "format", "model", "frames", "parameter_names"}
+                         - set(REPORT_KEYS))
         if unknown:
             raise InvalidParameters(f"{p}: unknown field(s) {unknown} (expected identity, pose, expression, fps)")
         out = {k: data[k] for k in OWN_KEYS if k in data}

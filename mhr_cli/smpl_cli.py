@@ -1,0 +1,119 @@
+"""``mhr fit``, ``mhr convert smpl2mhr|mhr2smpl``, ``mhr mapping build``: options and reports only."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import click
+
+
+
+# Same options as mhr_cli.cli's; not imported from there because cli.py imports this module.
+def assets_option(f):  # noqa: ANN001, ANN201
+    return click.option("--assets", type=click.Path(file_okay=False, path_type=Path), default=None,
+                        envvar="MHR_ASSETS", show_envvar=True,
+                        help="MHR assets folder (lod{N}.fbx, *.model, correctives). Default: the embedded model.")(f)
+
+
+def lod_option(default: str = "1"):  # noqa: ANN201
+    return click.option("--lod", type=click.Choice([str(i) for i in range(7)]), default=default,
+                        show_default=True, help="Level of detail.")
+
+
+def _progress(total: int, label: str) -> tuple[Any, Callable[[int], None]]:
+    bar = click.progressbar(length=total, label=label, file=click.get_text_stream("stderr"), show_pos=True)
+    return bar, (lambda _f: bar.update(1))
+
+
+def _summary(errors_mm, seconds: float, what: str = "vertex error") -> str:  # noqa: ANN001
+    import numpy as np
+
+    e = np.asarray(errors_mm, np.float64)
+    return (f"{len(e)} frame(s) in {seconds:.2f} s ({len(e) / max(seconds, 1e-9):.1f} frames/s); {what} "
+            f"mean {e.mean():.2f} mm, median {np.median(e):.2f} mm, worst frame {e.max():.2f} mm "
+            f"(frame {int(e.argmax())})")
+
+
+def _robust_option(f):  # noqa: ANN001, ANN201
+    return click.option("--robust", type=click.Choice(["gm", "huber", "none"]), default="gm", show_default=True,
+                        help="Robust loss on vertex distances (Geman-McClure, Huber, plain least squares).")(f)
+
+
+@click.command("fit")
+@click.option("--vertices", "vertices", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Target vertices in MHR topology at --lod: .npy (F,V,3)|(V,3) or .npz key 'vertices'; cm, model frame.")
+@assets_option
+@lod_option()
+@click.option("--single-identity", is_flag=True, help="Share identity and skeleton scale across all frames.")
+@click.option("--weights", "weights", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Per-vertex weights/mask (V,) as .npy or .npz (key --weights-key).")
+@click.option("--weights-key", default="weights", show_default=True, help="Array name inside a --weights .npz.")
+@_robust_option
+@click.option("--fps", type=float, default=None, help="Frame rate written to the output.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="OUT.npz or OUT.json: identity, pose, expression (+ vertex_error_mm per frame).")
+def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool, weights: Path | None,
+            weights_key: str, robust: str, fps: float | None, output: Path) -> None:
+    """Fit MHR parameters to target meshes (Levenberg-Marquardt, analytic Jacobians)."""
+    from mhr_cli.fit import FitOptions, Fitter
+    from mhr_cli.fit_io import check_output, load_targets, load_weights, write_mhr_params
+    from mhr_cli.model import load_model
+
+    check_output(output)
+    model = load_model(assets, int(lod))
+    targets = load_targets(vertices, model.mesh.num_vertices, model.lod)
+    w = None if weights is None else load_weights(weights, model.mesh.num_vertices, weights_key)
+    fitter = Fitter(model, FitOptions(robust=robust), w)
+    t0 = time.perf_counter()
+    bar, tick = _progress(len(targets), "fitting")
+    with bar:
+        res = fitter.fit_sequence(targets, single_identity=single_identity, progress=tick)
+    dt = time.perf_counter() - t0
+    write_mhr_params(output, model, res.identity, res.pose, res.expression,
+                     {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
+                     fps, {"lod": model.lod, "single_identity": single_identity, "robust": robust,
+                           "correctives": False})
+    click.echo(f"wrote {output}: " + _summary(res.vertex_error_mm, dt))
+
+
+@click.group("mapping")
+def mapping_group() -> None:
+    """Barycentric topology mappings between meshes."""
+
+
+@mapping_group.command("build")
+@click.argument("src", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("dst", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Mapping .npz (triangle_ids, baryc_coords): one SRC triangle per DST vertex.")
+def mapping_build(src: Path, dst: Path, output: Path) -> None:
+    """Map DST's vertices onto SRC's surface (closest point); both meshes in one rest pose and unit.
+
+    SRC and DST are .obj/.ply/.npz meshes (an .npz with vertices/faces, or an SMPL-family
+    model's v_template/f). The result transfers any per-vertex quantity from SRC to DST.
+    """
+    import numpy as np
+
+    from formats.mapping import build_mapping, save_mapping
+    from mhr_cli.fit_io import check_output, load_mesh
+
+    check_output(output, (".npz",))
+    sv, sf = load_mesh(src, need_faces=True)
+    dv, _ = load_mesh(dst, need_faces=False)
+    t0 = time.perf_counter()
+    mapping, dist = build_mapping(sv, sf, dv)
+    save_mapping(mapping, output)
+    diag = float(np.linalg.norm(sv.max(0) - sv.min(0)))
+    far = int((dist > 0.02 * diag).sum())
+    click.echo(f"wrote {output}: {len(dv)} target vertices onto {len(sf)} source triangles "
+               f"in {time.perf_counter() - t0:.2f} s")
+    click.echo(f"distance to the source surface (mesh units): mean {dist.mean():.4g}, median "
+               f"{np.median(dist):.4g}, 95% {np.percentile(dist, 95):.4g}, max {dist.max():.4g} "
+               f"(vertex {int(dist.argmax())}); {far} vertex(es) farther than 2% of the source size ({0.02 * diag:.4g})")
+    if far:
+        click.echo("warning: some target vertices are far from the source surface: are both meshes in the "
+                   "same rest pose, unit and frame?", err=True)
+
+
+COMMANDS = [fit_cmd, mapping_group]

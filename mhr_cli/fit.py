@@ -50,6 +50,7 @@ class FitOptions:
     warm_iterations: int = 12
     tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
     restage_error: float = 3.0    # cm: a warm start worse than this (median) is re-fitted in stages
+    max_fit_vertices: int | None = 4000  # denser meshes are fitted on a fixed sample of this many vertices
 
 
 @dataclass
@@ -87,24 +88,27 @@ def _ancestors(parents: np.ndarray) -> np.ndarray:
 class Rig:
     """An MHR model prepared for fast float64 evaluation and Jacobians (no correctives)."""
 
-    def __init__(self, model) -> None:  # noqa: ANN001
+    def __init__(self, model, vertices: np.ndarray | None = None) -> None:  # noqa: ANN001
+        """``vertices``: evaluate only this subset of the mesh (fitting a dense LOD on a sample)."""
         self.model = model
         d, sk, m = model.definition, model.skeleton, model.mesh
+        sel = np.arange(m.num_vertices) if vertices is None else np.asarray(vertices, np.int64)
+        self.subset = sel
         self.P = d.num_parameters
         self.J = sk.num_joints
-        self.V = m.num_vertices
+        self.V = len(sel)
         self.NI = m.identity_shapes.shape[0]
         self.NE = m.expression_shapes.shape[0]
         self.N = self.P + self.NI + self.NE
         self.transform = d.transform
         self.offsets = d.offsets
-        self.base = m.vertices.astype(np.float64)
-        self.id_shapes = m.identity_shapes.reshape(self.NI, -1).astype(np.float64)   # (NI, 3V)
-        self.ex_shapes = m.expression_shapes.reshape(self.NE, -1).astype(np.float64)  # (NE, 3V)
-        self.id_shapes3 = self.id_shapes.reshape(self.NI, self.V, 3)
-        self.ex_shapes3 = self.ex_shapes.reshape(self.NE, self.V, 3)
-        w = m.skin_weights.astype(np.float64)
-        idx = m.skin_indices.astype(np.int64)
+        self.base = m.vertices[sel].astype(np.float64)
+        self.id_shapes3 = m.identity_shapes[:, sel].astype(np.float64)
+        self.ex_shapes3 = m.expression_shapes[:, sel].astype(np.float64)
+        self.id_shapes = self.id_shapes3.reshape(self.NI, -1)   # (NI, 3V)
+        self.ex_shapes = self.ex_shapes3.reshape(self.NE, -1)   # (NE, 3V)
+        w = m.skin_weights[sel].astype(np.float64)
+        idx = m.skin_indices[sel].astype(np.int64)
         w = np.where(w > 0, w, 0.0)
         self.skin_idx, self.skin_w = idx, w
         Tj = d.transform.reshape(self.J, 7, self.P)
@@ -290,6 +294,16 @@ class Problem:
         self.sigma = opts.sigma
         self.kind = opts.robust
 
+    def forward(self, x: np.ndarray) -> dict:
+        return self.rig.forward(x)
+
+    @staticmethod
+    def retract(x: np.ndarray, free: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """``x`` moved by ``step`` on the free variables (plain addition: MHR's parameters are Euclidean)."""
+        out = x.copy()
+        out[free] += step
+        return out
+
     def errors(self, c: dict) -> np.ndarray:
         return np.linalg.norm(c["verts"] - self.target, axis=1)
 
@@ -333,8 +347,8 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
 
     Marquardt's scaled damping with Nielsen's update of λ from the gain ratio.
     """
-    rig, opts = problem.rig, problem.opts
-    c = rig.forward(x) if c is None else c
+    opts = problem.opts
+    c = problem.forward(x) if c is None else c
     cost = problem.cost(c)
     lam, nu = 1e-3, 2.0
     it = 0
@@ -352,9 +366,8 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
                 nu *= 2
                 continue
             predicted = -(2 * g @ step + step @ H @ step)
-            xn = x.copy()
-            xn[free] += step
-            cn = rig.forward(xn)
+            xn = problem.retract(x, free, step)
+            cn = problem.forward(xn)
             new = problem.cost(cn)
             gain = (cost - new) / predicted if predicted > 0 else -1.0
             if gain > 0:
@@ -370,6 +383,65 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
         if rel < opts.tolerance:
             break
     return x, c, it
+
+
+def joint_levenberg_marquardt(problems: list, xs: np.ndarray, local: np.ndarray, shared: np.ndarray,
+                              iterations: int, tolerance: float = 1e-7) -> np.ndarray:
+    """LM over frames with per-frame ``local`` and common ``shared`` variables.
+
+    The normal equations have an arrow structure; the shared block is solved on the Schur
+    complement, then each frame's local block by back-substitution.
+    """
+    xs = xs.copy()
+    xs[:, shared] = xs[0, shared]
+    cs = [p.forward(x) for p, x in zip(problems, xs)]
+    cost = sum(p.cost(c) for p, c in zip(problems, cs))
+    lam, nu = 1e-3, 2.0
+    nl, ns = len(local), len(shared)
+    free = np.concatenate([local, shared])
+    for _ in range(iterations):
+        blocks = [p.normal_equations(c, free) for p, c in zip(problems, cs)]
+        rel = None
+        for _ in range(10):
+            S = np.zeros((ns, ns))
+            b = np.zeros(ns)
+            facts = []
+            dS = np.zeros(ns)
+            predicted = 0.0
+            for H, g in blocks:
+                A = H[:nl, :nl] + np.diag(lam * np.diag(H[:nl, :nl]) + 1e-9)
+                B = H[:nl, nl:]
+                AB = np.linalg.solve(A, B)
+                Aa = np.linalg.solve(A, g[:nl])
+                S += H[nl:, nl:] - B.T @ AB
+                b += g[nl:] - B.T @ Aa
+                dS += np.diag(H[nl:, nl:])
+                facts.append((AB, Aa))
+            try:
+                ds = np.linalg.solve(S + np.diag(lam * dS + 1e-9), -b)
+            except np.linalg.LinAlgError:
+                lam *= nu
+                nu *= 2
+                continue
+            new_xs = xs.copy()
+            for f, ((AB, Aa), (H, g)) in enumerate(zip(facts, blocks)):
+                step = np.concatenate([-Aa - AB @ ds, ds])
+                predicted += -(2 * g @ step + step @ H @ step)
+                new_xs[f] = problems[f].retract(xs[f], free, step)
+            new_cs = [p.forward(x) for p, x in zip(problems, new_xs)]
+            new = sum(p.cost(c) for p, c in zip(problems, new_cs))
+            gain = (cost - new) / predicted if predicted > 0 else -1.0
+            if gain > 0:
+                rel = (cost - new) / max(cost, 1e-12)
+                xs, cs, cost = new_xs, new_cs, new
+                lam *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
+                nu = 2.0
+                break
+            lam *= nu
+            nu *= 2
+        if rel is None or rel < tolerance:
+            break
+    return xs
 
 
 # -- staged fitting -------------------------------------------------------------------
@@ -389,9 +461,8 @@ class Fitter:
 
     def __init__(self, model, options: FitOptions | None = None,  # noqa: ANN001
                  vertex_weights: np.ndarray | None = None):
-        self.rig = Rig(model)
         self.opts = options or FitOptions()
-        rig = self.rig
+        self.full = rig = Rig(model)
         if vertex_weights is not None:
             vertex_weights = np.asarray(vertex_weights, np.float64).reshape(-1)
             if vertex_weights.shape != (rig.V,) or np.any(vertex_weights < 0) or not np.all(np.isfinite(vertex_weights)):
@@ -399,7 +470,18 @@ class Fitter:
                                f"{vertex_weights.shape}")
             if vertex_weights.sum() <= 0:
                 raise FitError("vertex weights are all zero")
-        self.vw = vertex_weights
+        # A dense LOD is fitted on a fixed random sample of its vertices (same density as the mesh, so
+        # hands and face keep their share); errors are still measured on every vertex.
+        limit = self.opts.max_fit_vertices
+        if limit and rig.V > limit:
+            pool = np.arange(rig.V) if vertex_weights is None else np.flatnonzero(vertex_weights > 0)
+            sel = np.sort(np.random.default_rng(0).choice(pool, min(limit, len(pool)), replace=False))
+            rig = self.rig = Rig(model, sel)
+        else:
+            sel = np.arange(rig.V)
+            self.rig = rig
+        self.sel = sel
+        self.vw = None if vertex_weights is None else vertex_weights[sel]
         d = model.definition
         names = d.parameter_names
         self.rigid = rig.pose_indices("rigid")
@@ -488,7 +570,8 @@ class Fitter:
         return int(joints[0]) if len(joints) == 1 else -1
 
     def problem(self, target: np.ndarray) -> Problem:
-        return Problem(self.rig, target, self.vw, self.opts)
+        """The objective for a full-mesh target (restricted to the fitted vertex sample)."""
+        return Problem(self.rig, np.asarray(target)[self.sel], self.vw, self.opts)
 
     def _set_sigma(self, prob: Problem, c: dict, robust: bool = True) -> None:
         """Robust scale for the next stage; early stages (far from the target) use plain least squares."""
@@ -566,57 +649,10 @@ class Fitter:
 
     def fit_shared(self, targets: np.ndarray, xs: np.ndarray, shared: np.ndarray, iterations: int = 5) -> np.ndarray:
         """Joint LM over several frames whose ``shared`` variables are common (Schur complement)."""
-        rig = self.rig
-        F = len(targets)
         probs = [self.problem(t) for t in targets]
-        local = np.setdiff1d(self.all_free, shared)
-        xs = xs.copy()
-        xs[:, shared] = xs[0, shared]
-        cs = [rig.forward(x) for x in xs]
-        for p, c in zip(probs, cs):
-            self._set_sigma(p, c)
-        cost = sum(p.cost(c) for p, c in zip(probs, cs))
-        lam = 1e-4
-        nl = len(local)
-        free = np.concatenate([local, shared])
-        for _ in range(iterations):
-            blocks = [p.normal_equations(c, free) for p, c in zip(probs, cs)]
-            improved = False
-            for _ in range(8):
-                S = np.zeros((len(shared), len(shared)))
-                b = np.zeros(len(shared))
-                facts = []
-                for H, g in blocks:
-                    A = H[:nl, :nl] + np.diag(lam * np.diag(H[:nl, :nl]) + 1e-9)
-                    B = H[:nl, nl:]
-                    Ainv_B = np.linalg.solve(A, B)
-                    Ainv_a = np.linalg.solve(A, g[:nl])
-                    C = H[nl:, nl:]
-                    S += C - B.T @ Ainv_B
-                    b += g[nl:] - B.T @ Ainv_a
-                    facts.append((Ainv_B, Ainv_a))
-                diagS = np.diag(np.sum([np.diag(H[nl:, nl:]) for H, _ in blocks], axis=0))
-                try:
-                    ds = np.linalg.solve(S + lam * diagS + 1e-9 * np.eye(len(shared)), -b)
-                except np.linalg.LinAlgError:
-                    lam *= 10
-                    continue
-                new_xs = xs.copy()
-                for f, (Ainv_B, Ainv_a) in enumerate(facts):
-                    new_xs[f, local] += -Ainv_a - Ainv_B @ ds
-                    new_xs[f, shared] += ds
-                new_cs = [rig.forward(x) for x in new_xs]
-                new = sum(p.cost(c) for p, c in zip(probs, new_cs))
-                if new <= cost:
-                    improved = True
-                    rel = (cost - new) / max(cost, 1e-12)
-                    xs, cs, cost = new_xs, new_cs, new
-                    lam = max(lam / 3, 1e-7)
-                    break
-                lam *= 8
-            if not improved or rel < self.opts.tolerance:
-                break
-        return xs
+        for p, x in zip(probs, xs):
+            self._set_sigma(p, p.forward(x))
+        return joint_levenberg_marquardt(probs, xs, np.setdiff1d(self.all_free, shared), shared, iterations)
 
     def fit_sequence(self, targets: np.ndarray, single_identity: bool = False,
                      progress: Callable[[int], None] | None = None, keyframes: int = 4) -> FitResult:
@@ -653,7 +689,7 @@ class Fitter:
                 progress(f)
         if single_identity and F > 1:
             xs = self.fit_shared(targets, xs, fixed, iterations=2)
-        err = np.stack([np.linalg.norm(rig.forward(x)["verts"] - t, axis=1) for x, t in zip(xs, targets)])
+        err = np.stack([np.linalg.norm(self.full.forward(x)["verts"] - t, axis=1) for x, t in zip(xs, targets)])
         P, NI = rig.P, rig.NI
         return FitResult(xs[:, P:P + NI].copy(), xs[:, :P].copy(), xs[:, P + NI:].copy(),
                          err.mean(1) * 10.0, err.max(1) * 10.0, its, notes)

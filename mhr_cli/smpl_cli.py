@@ -116,4 +116,94 @@ def mapping_build(src: Path, dst: Path, output: Path) -> None:
                    "same rest pose, unit and frame?", err=True)
 
 
-COMMANDS = [fit_cmd, mapping_group]
+@click.group("convert")
+def convert_group() -> None:
+    """Convert SMPL / SMPL+H / SMPL-X parameters to MHR and back."""
+
+
+@convert_group.command("smpl2mhr")
+@click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
+@click.option("--motion", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="AMASS .npz (poses, betas, trans) or per-part .npz/.pkl/.json (global_orient, body_pose, ...).")
+@click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="SMPL(-X)→MHR mapping .npz (default: the assets folder's smpl_mappings/).")
+@assets_option
+@lod_option()
+@click.option("--single-identity/--per-frame-identity", default=None,
+              help="Share MHR identity and skeleton scale across frames (default: when the motion's betas are shared).")
+@click.option("--flat-hand-mean/--no-flat-hand-mean", default=None,
+              help="Hand poses are absolute (flat) or relative to the model's hand mean. Default: AMASS and "
+                   "45-value hand poses flat, PCA hand poses relative to the mean (smplx's defaults).")
+@_robust_option
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="OUT.npz or OUT.json MHR parameter file (+ vertex_error_mm per frame).")
+def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: Path | None, lod: str,
+                 single_identity: bool | None, flat_hand_mean: bool | None, robust: str, output: Path) -> None:
+    """SMPL-family parameters → MHR parameters (SMPL mesh → mapped MHR targets → fit)."""
+    from mhr_cli.convert import smpl_to_mhr
+    from mhr_cli.fit import FitOptions
+    from mhr_cli.fit_io import check_output, write_mhr_params
+    from mhr_cli.model import load_model
+    from mhr_cli.motion import load_motion
+    from mhr_cli.smpl import load_smpl_model
+
+    check_output(output)
+    smpl = load_smpl_model(smpl_model)
+    params = load_motion(motion, smpl, flat_hand_mean)
+    model = load_model(assets, int(lod))
+    shared = params.betas.shape[0] == 1 if single_identity is None else single_identity
+    t0 = time.perf_counter()
+    bar, tick = _progress(params.num_frames, "fitting")
+    with bar:
+        res, vmap = smpl_to_mhr(model, smpl, params, mapping, shared, FitOptions(robust=robust), tick)
+    dt = time.perf_counter() - t0
+    write_mhr_params(output, model, res.identity, res.pose, res.expression,
+                     {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
+                     params.fps, {"lod": model.lod, "single_identity": shared, "robust": robust,
+                                  "mapping": vmap.description, "source": smpl.kind, "correctives": False})
+    click.echo(f"wrote {output}: {smpl.kind.upper()} → MHR LOD{model.lod} via {vmap.description}; "
+               + _summary(res.vertex_error_mm, dt))
+
+
+@convert_group.command("mhr2smpl")
+@click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="MHR parameter file (.json/.npz, or a SAM 3D Body .npz).")
+@click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
+@click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="MHR→SMPL(-X) mapping .npz (default: the assets folder's smpl_mappings/).")
+@assets_option
+@lod_option()
+@click.option("--num-betas", type=click.IntRange(1, 400), default=None, help="Shape coefficients to fit (default: all).")
+@click.option("--per-frame-betas", is_flag=True, help="Fit betas per frame instead of one shape for the sequence.")
+@_robust_option
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="OUT.npz or OUT.json: betas, global_orient, body_pose, hands, jaw/eyes, expression, transl, "
+                   "AMASS poses/trans, vertex_error_mm.")
+def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, assets: Path | None, lod: str,
+                 num_betas: int | None, per_frame_betas: bool, robust: str, output: Path) -> None:
+    """MHR parameters → SMPL-family parameters (MHR mesh → mapped SMPL targets → fit)."""
+    from mhr_cli.convert import mhr_to_smpl, write_smpl_params
+    from mhr_cli.fit import FitOptions
+    from mhr_cli.fit_io import check_output
+    from mhr_cli.model import load_model
+    from mhr_cli.params import load_params
+    from mhr_cli.smpl import load_smpl_model
+
+    check_output(output)
+    smpl = load_smpl_model(smpl_model)
+    model = load_model(assets, int(lod))
+    p = load_params(params_path, model)
+    t0 = time.perf_counter()
+    bar, tick = _progress(p.num_frames, "fitting")
+    with bar:
+        out, err, vmap = mhr_to_smpl(model, smpl, p.identity, p.pose, p.expression, mapping, not per_frame_betas,
+                                     FitOptions(robust=robust), num_betas, tick)
+    dt = time.perf_counter() - t0
+    write_smpl_params(output, smpl, out, err, p.fps)
+    click.echo(f"wrote {output}: MHR LOD{model.lod} → {smpl.kind.upper()} via {vmap.description}; "
+               + _summary(err, dt))
+
+
+COMMANDS = [fit_cmd, mapping_group, convert_group]

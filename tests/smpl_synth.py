@@ -129,3 +129,64 @@ def write_chumpy_pkl(path: Path, arrays: dict[str, np.ndarray], protocol: int = 
 
 def random_pose(kind: str, frames: int, seed: int = 1, scale: float = 0.4) -> np.ndarray:
     return np.random.default_rng(seed).normal(0, scale, (frames, NUM_JOINTS[kind], 3))
+
+
+# -- an SMPL-X model built on an MHR model's rest surface (for round trips) -------------------
+
+SMPLX_FROM_MHR = {
+    0: "root", 1: "l_upleg", 2: "r_upleg", 3: "c_spine0", 4: "l_lowleg", 5: "r_lowleg", 6: "c_spine1",
+    7: "l_foot", 8: "r_foot", 9: "c_spine3", 10: "l_ball", 11: "r_ball", 12: "c_neck", 13: "l_clavicle",
+    14: "r_clavicle", 15: "c_head", 16: "l_uparm", 17: "r_uparm", 18: "l_lowarm", 19: "r_lowarm",
+    20: "l_wrist", 21: "r_wrist", 22: "c_jaw", 23: "l_eye", 24: "r_eye",
+}
+for _side, _base in (("l", 25), ("r", 40)):
+    for _k, _finger in enumerate(("index", "middle", "pinky", "ring", "thumb")):
+        for _i in range(3):
+            SMPLX_FROM_MHR[_base + 3 * _k + _i] = f"{_side}_{_finger}{_i + 1}"
+
+
+def smplx_arrays_from_mhr(model, vertices: np.ndarray, faces: np.ndarray, num_betas: int = 10,  # noqa: ANN001
+                          num_expression: int = 10) -> dict[str, np.ndarray]:
+    """SMPL-X arrays whose template is ``vertices``/``faces`` (cm, MHR's rest pose) on ``model``'s body.
+
+    Skin weights are MHR's, grouped onto the SMPL-X joints (each MHR joint goes to its nearest
+    ancestor that SMPL-X has) and transferred by closest point; the joint regressor reproduces
+    MHR's rest joints; shape and expression directions are MHR's first blendshapes; no pose
+    correctives. Units are metres, as in the real files.
+    """
+    from formats.mapping import build_mapping
+
+    sk, mesh = model.skeleton, model.mesh
+    index = {n: i for i, n in enumerate(sk.names)}
+    group = np.full(sk.num_joints, -1)
+    for s, name in SMPLX_FROM_MHR.items():
+        group[index[name]] = s
+    for j in range(sk.num_joints):  # parents precede children
+        if group[j] < 0:
+            group[j] = group[sk.parents[j]] if sk.parents[j] >= 0 else 0
+    Vm = mesh.num_vertices
+    wm = np.zeros((Vm, 55))
+    np.add.at(wm, (np.repeat(np.arange(Vm), mesh.skin_indices.shape[1]), group[mesh.skin_indices].ravel()),
+              mesh.skin_weights.ravel())
+    mp, _ = build_mapping(mesh.vertices, mesh.faces, vertices)
+    weights = mp.apply(mesh.faces, wm)
+    weights = np.maximum(weights, 0)
+    weights /= weights.sum(1, keepdims=True)
+    v = np.asarray(vertices, np.float64)
+    jpos = np.stack([model.bind_world[index[SMPLX_FROM_MHR[s]], :3, 3] for s in range(55)])
+    jreg = np.zeros((55, len(v)))
+    for s in range(55):
+        near = np.argsort(np.linalg.norm(v - jpos[s], axis=1))[:12]
+        A = np.vstack([v[near].T, np.ones(len(near))])            # affine weights: Σw v = p, Σw = 1
+        jreg[s, near] = np.linalg.lstsq(A, np.append(jpos[s], 1.0), rcond=None)[0]
+    ids = mp.apply(mesh.faces, np.moveaxis(mesh.identity_shapes[:num_betas], 0, -1).reshape(Vm, -1))
+    exs = mp.apply(mesh.faces, np.moveaxis(mesh.expression_shapes[:num_expression], 0, -1).reshape(Vm, -1))
+    shapedirs = np.concatenate([ids.reshape(len(v), 3, num_betas), exs.reshape(len(v), 3, num_expression)], 2)
+    kt = np.zeros((2, 55), np.int64)
+    kt[0] = parents_for("smplx")
+    kt[1] = np.arange(55)
+    eye = np.eye(45)
+    return {"v_template": v / 100, "shapedirs": shapedirs / 100, "posedirs": np.zeros((len(v), 3, 9 * 54)),
+            "J_regressor": jreg, "weights": weights, "kintree_table": kt, "f": np.asarray(faces, np.uint32),
+            "hands_componentsl": eye, "hands_componentsr": eye, "hands_meanl": np.zeros(45),
+            "hands_meanr": np.zeros(45)}

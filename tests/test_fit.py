@@ -236,3 +236,13 @@ def test_cli_mapping_build(tmp_path, lod6_model):
     np.savez(tmp_path / "nofaces.npz", vertices=sub_v)
     r = _cli("mapping", "build", tmp_path / "nofaces.npz", tmp_path / "dst.npz", "-o", tmp_path / "m3.npz")
     assert r.exit_code != 0 and "needs triangle faces" in r.output
+
+
+def test_dense_meshes_fit_on_a_vertex_sample(lod6_model, sam3d_lod6):
+    target, joints, _ = sam3d_lod6["img_subj01"]
+    fitter = Fitter(lod6_model, FitOptions(max_fit_vertices=300))
+    assert fitter.rig.V == 300 and fitter.full.V == 595
+    res = fitter.fit_sequence(target[None])
+    fitted = lod6_model.evaluate(res.identity, res.pose, res.expression)
+    assert np.linalg.norm(fitted.joints[0] - joints, axis=1).mean() <= 1.0
+    assert res.vertex_error_mm[0] < 6.5  # measured on all 595 vertices

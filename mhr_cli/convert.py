@@ -1,0 +1,192 @@
+"""SMPL-family ⇄ MHR conversion: evaluate one model, map its meshes to the other topology, fit.
+
+``smpl2mhr``: SMPL(-X) parameters → SMPL(-X) meshes (metres) → barycentric map to
+MHR's topology (cm) → :class:`mhr_cli.fit.Fitter`. ``mhr2smpl``: MHR parameters →
+MHR meshes → map to the SMPL(-X) topology → :class:`mhr_cli.smpl_fit.SmplFitter`.
+
+Mappings are MHR's files (``smpl2mhr``, ``smplx2mhr``: per MHR LOD1 vertex an
+SMPL(-X) triangle; ``mhr2smpl``, ``mhr2smplx``: per SMPL(-X) vertex an MHR LOD1
+triangle) or any built with ``mhr mapping build``. A mapping to LOD1 is
+chained with ``lod_mappings/lod1_to_lod{N}_mapping.npz`` when fitting another LOD.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from formats.mapping import Mapping, load_mapping
+from mhr_cli.errors import FitError, InvalidAsset
+from mhr_cli.smpl import SmplModel, SmplParams, forward, split_full_pose
+
+LOD1_VERTICES = 18439
+CM = 100.0
+
+
+def _topology(kind: str) -> str:
+    return "smplx" if kind == "smplx" else "smpl"  # SMPL and SMPL+H share a mesh
+
+
+def _assets_folder(model) -> Path | None:  # noqa: ANN001
+    a = model.sources.get("assets")
+    return Path(a) if a else None
+
+
+def _lod1_faces(folder: Path) -> np.ndarray:
+    """LOD1 triangles of an assets folder (``lod1.fbx``, else MHR's ``lod1_rest_face_mask.ply``)."""
+    if (folder / "lod1.fbx").is_file():
+        from mhr_cli.model import load_model
+
+        return load_model(folder, 1, correctives=False).faces
+    ply = folder / "lod1_rest_face_mask.ply"
+    if ply.is_file():
+        from mhr_cli.fit_io import load_mesh
+
+        return load_mesh(ply)[1]
+    raise InvalidAsset(f"{folder}: the mapping targets LOD1, but the folder has no lod1.fbx (or "
+                       "lod1_rest_face_mask.ply) to chain it to another LOD")
+
+
+@dataclass
+class VertexMap:
+    """Source vertices (..., Vs, 3) → target vertices (..., Vt, 3), with unit scaling."""
+
+    steps: list[tuple[Mapping, np.ndarray]]
+    scale: float
+    description: str
+
+    def __call__(self, verts: np.ndarray) -> np.ndarray:
+        out = np.asarray(verts, np.float64)
+        for m, faces in self.steps:
+            out = m.apply(faces, out)
+        return out * self.scale
+
+
+def _check(m: Mapping, path: Path, num_source_faces: int, what: str) -> Mapping:
+    if m.triangle_ids.size and m.triangle_ids.max() >= num_source_faces:
+        raise InvalidAsset(f"{path}: refers to triangle {int(m.triangle_ids.max())} but {what} has "
+                           f"{num_source_faces} triangles (a mapping for another mesh?)")
+    return m
+
+
+def smpl_to_mhr_map(model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:  # noqa: ANN001
+    """The map from ``smpl``'s vertices (m) to ``model``'s (cm, at its LOD)."""
+    folder = _assets_folder(model)
+    topo = _topology(smpl.kind)
+    if mapping is None:
+        cands = [] if folder is None else [folder / "smpl_mappings" / f"{topo}2mhr_mapping.npz",
+                                           folder / f"{topo}2mhr_mapping.npz"]
+        found = [c for c in cands if c.is_file()]
+        if not found:
+            raise FitError(f"no {topo.upper()}→MHR mapping in the assets folder: pass --mapping FILE "
+                           f"(build one with: mhr mapping build SMPL_REST_MESH MHR_REST_MESH -o FILE)")
+        mapping = found[0]
+    path = Path(mapping)
+    m = _check(load_mapping(path), path, len(smpl.faces), f"the {smpl.kind.upper()} mesh")
+    V = model.mesh.num_vertices
+    steps = [(m, smpl.faces)]
+    desc = f"{path.name}"
+    if m.num_targets != V:
+        if m.num_targets != LOD1_VERTICES or model.lod == 1 or folder is None:
+            raise FitError(f"{path}: maps onto {m.num_targets} vertices but the LOD{model.lod} model has {V}")
+        chain = folder / "lod_mappings" / f"lod1_to_lod{model.lod}_mapping.npz"
+        if not chain.is_file():
+            raise FitError(f"{path}: maps onto LOD1; fitting LOD{model.lod} needs {chain}")
+        faces1 = _lod1_faces(folder)
+        steps.append((_check(load_mapping(chain), chain, len(faces1), "LOD1"), faces1))
+        desc += f" + {chain.name}"
+        if steps[-1][0].num_targets != V:
+            raise FitError(f"{chain}: maps onto {steps[-1][0].num_targets} vertices, the LOD{model.lod} model has {V}")
+    return VertexMap(steps, CM, desc)
+
+
+def mhr_to_smpl_map(model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:  # noqa: ANN001
+    """The map from ``model``'s vertices (cm) to ``smpl``'s (m)."""
+    folder = _assets_folder(model)
+    topo = _topology(smpl.kind)
+    if mapping is None:
+        cands = [] if folder is None else [folder / "smpl_mappings" / f"mhr2{topo}_mapping.npz",
+                                           folder / f"mhr2{topo}_mapping.npz"]
+        found = [c for c in cands if c.is_file()]
+        if not found:
+            raise FitError(f"no MHR→{topo.upper()} mapping in the assets folder: pass --mapping FILE "
+                           f"(build one with: mhr mapping build MHR_REST_MESH SMPL_REST_MESH -o FILE)")
+        mapping = found[0]
+    path = Path(mapping)
+    m = _check(load_mapping(path), path, len(model.faces), f"the LOD{model.lod} MHR mesh")
+    if m.num_targets != smpl.num_vertices:
+        raise FitError(f"{path}: maps onto {m.num_targets} vertices but {smpl.source} has {smpl.num_vertices}")
+    return VertexMap([(m, model.faces)], 1.0 / CM, path.name)
+
+
+def smpl_meshes(smpl: SmplModel, params: SmplParams, chunk: int = 64) -> np.ndarray:
+    """Posed SMPL-family vertices ``(F, V, 3)`` metres, evaluated in chunks of frames."""
+    out = []
+    F = params.num_frames
+    pick = lambda a, s: None if a is None else (a if a.shape[0] == 1 else a[s])  # noqa: E731
+    for f0 in range(0, F, chunk):
+        s = slice(f0, min(F, f0 + chunk))
+        sub = SmplParams(pick(params.betas, s), params.full_pose[s], params.transl[s], pick(params.expression, s))
+        out.append(forward(smpl, sub).vertices)
+    return np.concatenate(out)
+
+
+def smpl_to_mhr(model, smpl: SmplModel, params: SmplParams, mapping: str | Path | None = None,  # noqa: ANN001
+                single_identity: bool = True, options=None,  # noqa: ANN001
+                progress: Callable[[int], None] | None = None):
+    """SMPL(-X) parameters → MHR :class:`FitResult` (and the map used)."""
+    from mhr_cli.fit import Fitter
+
+    vmap = smpl_to_mhr_map(model, smpl, mapping)
+    targets = vmap(smpl_meshes(smpl, params))
+    res = Fitter(model, options).fit_sequence(targets, single_identity=single_identity, progress=progress)
+    return res, vmap
+
+
+def mhr_to_smpl(model, smpl: SmplModel, identity: np.ndarray, pose: np.ndarray, expression: np.ndarray,  # noqa: ANN001
+                mapping: str | Path | None = None, single_shape: bool = True, options=None,  # noqa: ANN001
+                num_betas: int | None = None, progress: Callable[[int], None] | None = None):
+    """MHR parameters → SMPL-family :class:`SmplParams`, per-frame errors (mm) and the map used."""
+    from mhr_cli.smpl_fit import SmplFitter
+
+    vmap = mhr_to_smpl_map(model, smpl, mapping)
+    posed = model.evaluate(identity, pose, expression)
+    targets = vmap(posed.vertices)
+    params, err = SmplFitter(smpl, options, num_betas).fit_sequence(targets, single_shape, progress)
+    return params, err, vmap
+
+
+def write_smpl_params(path: str | Path, smpl: SmplModel, params: SmplParams, errors_mm: np.ndarray,
+                      fps: float | None = None) -> None:
+    """SMPL-family parameters as per-part fields plus AMASS's ``poses``/``trans`` (npz or json)."""
+    from mhr_cli.fit_io import check_output
+    from mhr_cli.io_utils import npz_bytes, write_bytes_atomic
+
+    p = Path(path)
+    suffix = check_output(p)
+    F = params.num_frames
+    arrays: dict[str, np.ndarray] = {}
+    betas = params.betas[0] if params.betas.shape[0] == 1 else params.betas
+    arrays["betas"] = np.asarray(betas, np.float64)
+    for k, v in split_full_pose(smpl, params.full_pose).items():
+        arrays[k] = np.asarray(v, np.float64)
+    arrays["transl"] = np.asarray(params.transl, np.float64)
+    if params.expression is not None:
+        arrays["expression"] = np.broadcast_to(params.expression, (F, params.expression.shape[1])).astype(np.float64)
+    arrays["poses"] = params.full_pose.reshape(F, -1).astype(np.float64)
+    arrays["trans"] = arrays["transl"]
+    arrays["gender"] = np.asarray(smpl.gender)
+    arrays["model_type"] = np.asarray(smpl.kind)
+    arrays["flat_hand_mean"] = np.asarray(True)
+    if fps:
+        arrays["mocap_framerate"] = np.asarray(float(fps))
+    arrays["vertex_error_mm"] = np.asarray(errors_mm, np.float64)
+    if suffix == ".npz":
+        data = npz_bytes(arrays)
+    else:
+        doc = {k: (v.item() if v.ndim == 0 else v.tolist()) for k, v in arrays.items()}
+        data = json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()
+    write_bytes_atomic(p, data)

@@ -46,11 +46,12 @@ class FitOptions:
     limit_weight: float = 10.0    # per vertex, cm² per (unit of parameter)²
     identity_prior: float = 1e-4  # per vertex, cm² per unit²
     expression_prior: float = 1e-4
-    max_iterations: tuple[int, int, int] = (8, 6, 40)   # rigid, each body level, all
+    max_iterations: tuple[int, int, int] = (6, 2, 25)   # rigid, each body level, all
     warm_iterations: int = 12
     tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
     restage_error: float = 3.0    # cm: a warm start worse than this (median) is re-fitted in stages
     max_fit_vertices: int | None = 4000  # denser meshes are fitted on a fixed sample of this many vertices
+    hands_in_levels: bool = True
 
 
 @dataclass
@@ -138,6 +139,32 @@ class Rig:
         self.lo, self.hi, self.lw = lo, hi, lw
         self._term_cache: dict[bytes, tuple] = {}
         self.expr_rows = np.flatnonzero(np.abs(self.ex_shapes3).sum((0, 2)) > 0)  # vertices expressions move
+
+    def restrict(self, rows: np.ndarray) -> "Rig":
+        """The same rig on a subset of its vertices (``rows`` index this rig's vertices), by slicing."""
+        rows = np.asarray(rows, np.int64)
+        out = object.__new__(Rig)
+        out.__dict__.update(self.__dict__)
+        out.subset = self.subset[rows]
+        out.V = len(rows)
+        out.base = self.base[rows]
+        out.id_shapes3, out.ex_shapes3 = self.id_shapes3[:, rows], self.ex_shapes3[:, rows]
+        out.id_shapes = out.id_shapes3.reshape(self.NI, -1)
+        out.ex_shapes = out.ex_shapes3.reshape(self.NE, -1)
+        out.skin_idx, out.skin_w = self.skin_idx[rows], self.skin_w[rows]
+        new_index = np.full(self.V, -1)
+        new_index[rows] = np.arange(len(rows))
+        keep = new_index[self.pv] >= 0
+        pair_index = np.cumsum(keep) - 1
+        out.pv, out.pj = new_index[self.pv[keep]], self.pj[keep]
+        out.pw, out.pW = self.pw[keep], self.pW[keep]
+        kt = keep[self.t_pair]
+        out.t_pair = pair_index[self.t_pair[kt]]
+        out.t_c, out.t_p, out.t_coef = self.t_c[kt], self.t_p[kt], self.t_coef[kt]
+        out.t_vert = out.pv[out.t_pair]
+        out._term_cache = {}
+        out.expr_rows = np.flatnonzero(np.abs(out.ex_shapes3).sum((0, 2)) > 0)
+        return out
 
     # -- forward -------------------------------------------------------------------
     def forward(self, x: np.ndarray) -> dict:
@@ -259,23 +286,19 @@ def robust_cost(e: np.ndarray, kind: str, sigma: float) -> np.ndarray:
 
 
 def gram(Jw: np.ndarray, sparse_cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """``JwᵀJw`` using that the ``sparse_cols`` (expressions) are zero outside vertex ``rows``."""
-    from scipy.linalg.blas import dsyrk
-
+    """``JwᵀJw`` using that the trailing ``sparse_cols`` (expressions) are zero outside vertex ``rows``."""
     k = int(sparse_cols.sum())
-    if k == 0 or len(rows) * 3 > 0.7 * Jw.shape[0] or not np.all(sparse_cols[len(sparse_cols) - k:]):
-        H = dsyrk(1.0, Jw, trans=1)
-    else:
-        n = Jw.shape[1] - k
-        r3 = (3 * rows[:, None] + np.arange(3)).ravel()
-        H = np.empty((Jw.shape[1],) * 2)
-        Ja = Jw[:, :n]
-        Je = Jw[r3, n:]
-        H[:n, :n] = dsyrk(1.0, Ja, trans=1)
-        H[:n, n:] = Ja[r3].T @ Je
-        H[n:, n:] = dsyrk(1.0, Je, trans=1)
-    iu = np.triu_indices_from(H, 1)
-    H[(iu[1], iu[0])] = H[iu]
+    if k == 0 or len(rows) * 3 > 0.6 * Jw.shape[0] or not np.all(sparse_cols[len(sparse_cols) - k:]):
+        return Jw.T @ Jw
+    n = Jw.shape[1] - k
+    r3 = (3 * rows[:, None] + np.arange(3)).ravel()
+    H = np.empty((Jw.shape[1],) * 2)
+    Ja = Jw[:, :n]
+    Je = Jw[r3, n:]
+    H[:n, :n] = Ja.T @ Ja
+    H[:n, n:] = Ja[r3].T @ Je
+    H[n:, :n] = H[:n, n:].T
+    H[n:, n:] = Je.T @ Je
     return H
 
 
@@ -321,9 +344,9 @@ class Problem:
         r = c["verts"] - self.target
         e = np.linalg.norm(r, axis=1)
         w = self.vw * robust_weights(e, self.kind, self.sigma)
-        Jm = rig.jacobian(c, free)
+        Jw = rig.jacobian(c, free)
         sw = np.repeat(np.sqrt(w), 3)
-        Jw = Jm * sw[:, None]
+        Jw *= sw[:, None]
         g = Jw.T @ (r.reshape(-1) * sw)
         H = gram(Jw, free >= rig.P + rig.NI, rig.expr_rows)
         x = c["x"]
@@ -489,12 +512,13 @@ class Fitter:
             self.rigid = np.array([i for i, n in enumerate(names) if n.startswith("root_")], np.int64)
         scale = np.flatnonzero(d.scale_mask())
         fingers = rig.pose_indices("fingers")
-        body = np.setdiff1d(np.arange(rig.P), np.union1d(scale, fingers))
+        body = np.setdiff1d(np.arange(rig.P), scale) if self.opts.hands_in_levels else np.setdiff1d(np.arange(rig.P), np.union1d(scale, fingers))
         self.all_free = np.concatenate([np.arange(rig.P), rig.identity_indices, rig.expression_indices])
         self.scale_idx = scale
         self.root_joint = self._root_joint()
         self.torso = self._torso_vertices()
         self.body_levels = self._body_levels(body)
+        self._rigs: dict[bytes, Rig] = {}
 
     def _body_levels(self, body: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """Coarse-to-fine body stages down the kinematic tree: (free parameters, vertex mask) per level.
@@ -531,6 +555,9 @@ class Fitter:
             levels.append((np.union1d(body, self.rigid), np.ones(rig.V, bool)))
         else:
             levels[-1] = (levels[-1][0], np.ones(rig.V, bool))
+        # the whole body level also fits the identity (shape couples with pose; solving it here
+        # saves the expensive last stage many iterations)
+        levels[-1] = (np.concatenate([levels[-1][0], rig.identity_indices]), levels[-1][1])
         return levels
 
     def _torso_vertices(self) -> np.ndarray:
@@ -568,6 +595,19 @@ class Fitter:
             return -1
         joints = np.flatnonzero(np.abs(Tj[:, 3:6][:, :, rot]).sum((1, 2)) > 0)
         return int(joints[0]) if len(joints) == 1 else -1
+
+    def _restricted(self, prob: Problem, mask: np.ndarray) -> Problem:
+        """``prob`` on the masked vertices only, least squares; small subsets get their own (cached) rig."""
+        idx = np.flatnonzero(mask & (prob.vw > 0))
+        if len(idx) > 0.8 * self.rig.V or len(idx) < 10:
+            sub = Problem(self.rig, prob.target, prob.vw * mask if len(idx) >= 10 else prob.vw, self.opts)
+        else:
+            key = idx.tobytes()
+            if key not in self._rigs:
+                self._rigs[key] = self.rig.restrict(idx)
+            sub = Problem(self._rigs[key], prob.target[idx], prob.vw[idx], self.opts)
+        sub.kind = "none"
+        return sub
 
     def problem(self, target: np.ndarray) -> Problem:
         """The objective for a full-mesh target (restricted to the fitted vertex sample)."""
@@ -629,19 +669,16 @@ class Fitter:
         x = self.initial_rotation(x, prob.target)
         n_rigid, n_body, n_all = opts.max_iterations
         # 1. rigid, on the trunk
-        trunk = np.zeros(rig.V)
-        trunk[self.torso] = 1.0
-        sub = Problem(rig, prob.target, prob.vw * trunk, opts)
-        sub.kind = "none"
-        x, c, it = levenberg_marquardt(sub, x, keep(self.rigid), n_rigid)
+        trunk = np.zeros(rig.V, bool)
+        trunk[self.torso] = True
+        x, c, it = levenberg_marquardt(self._restricted(prob, trunk), x, keep(self.rigid), n_rigid)
         total += it
         # 2. body, coarse to fine down the tree (least squares: far from the target robust
         #    weights would discard the very vertices that must move)
         for free, mask in self.body_levels:
-            sub = Problem(rig, prob.target, prob.vw * mask, opts)
-            sub.kind = "none"
-            x, c, it = levenberg_marquardt(sub, x, keep(free), n_body, c)
+            x, c, it = levenberg_marquardt(self._restricted(prob, mask), x, keep(free), n_body)
             total += it
+        c = rig.forward(x)
         # 3. everything: hands, skeleton scale, identity, expression; robust
         self._set_sigma(prob, c)
         x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), n_all, c)

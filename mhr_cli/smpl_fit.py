@@ -37,7 +37,9 @@ def _apply3(L: np.ndarray, X: np.ndarray) -> np.ndarray:
 class SmplRig:
     """An SMPL-family model prepared for evaluation and Jacobians (cm)."""
 
-    def __init__(self, model: SmplModel, num_betas: int | None = None, num_expression: int | None = None):
+    def __init__(self, model: SmplModel, num_betas: int | None = None, num_expression: int | None = None,
+                 vertices: np.ndarray | None = None):
+        """``vertices``: skin only this subset (joints still come from the whole surface)."""
         self.model = model
         nb = model.num_betas if num_betas is None else min(num_betas, model.num_betas)
         ne = model.num_expression if num_expression is None else min(num_expression, model.num_expression)
@@ -45,16 +47,21 @@ class SmplRig:
         dirs = [model.shapedirs[:, :, :nb]]
         if ne:
             dirs.append(model.exprdirs[:, :, :ne])
-        self.S = np.concatenate(dirs, axis=2) * CM                 # (V, 3, B)
-        self.B = self.S.shape[2]
-        self.vt = model.v_template * CM
-        self.posedirs = model.posedirs * CM                        # (9(J-1), 3V)
+        S_all = np.concatenate(dirs, axis=2) * CM                  # (V, 3, B)
         self.Jreg = model.J_regressor
-        self.JS = np.einsum("jv,vab->jab", self.Jreg, self.S)      # (J, 3, B)
+        self.J0 = self.Jreg @ (model.v_template * CM)              # rest joints
+        self.JS = np.einsum("jv,vab->jab", self.Jreg, S_all)       # (J, 3, B): joints are linear in the shape
+        sel = np.arange(model.num_vertices) if vertices is None else np.asarray(vertices, np.int64)
+        self.subset = sel
+        self.S = S_all[sel]
+        self.B = self.S.shape[2]
+        self.vt = model.v_template[sel] * CM
+        cols = (3 * sel[:, None] + np.arange(3)).ravel()
+        self.posedirs = model.posedirs[:, cols] * CM               # (9(J-1), 3V)
         self.parents = model.parents
-        self.J, self.V = model.num_joints, model.num_vertices
+        self.J, self.V = model.num_joints, len(sel)
         self.N = 3 * self.J + self.B + 3
-        w = model.weights
+        w = model.weights[sel]
         K = int(max(1, (w > 0).sum(1).max()))
         order = np.argsort(-w, axis=1)[:, :K]
         self.skin_idx = order
@@ -84,7 +91,7 @@ class SmplRig:
         R = rodrigues(x[:3 * self.J].reshape(self.J, 3))
         coeff = x[self.shape_slice]
         v_shaped = self.vt + self.S @ coeff
-        joints = self.Jreg @ v_shaped
+        joints = self.J0 + self.JS @ coeff
         feat = (R[1:] - np.eye(3)).reshape(-1)
         v_posed = v_shaped + (feat @ self.posedirs).reshape(self.V, 3)
         G, A = rigid_transforms(R[None], joints[None], self.parents)
@@ -176,8 +183,16 @@ class SmplFitter:
 
     def __init__(self, model: SmplModel, options: FitOptions | None = None, num_betas: int | None = None,
                  num_expression: int | None = None):
-        self.rig = SmplRig(model, num_betas, num_expression)
         self.opts = options or FitOptions()
+        self.full = SmplRig(model, num_betas, num_expression)
+        limit = self.opts.max_fit_vertices
+        if limit and model.num_vertices > limit:
+            sel = np.sort(np.random.default_rng(0).choice(model.num_vertices, limit, replace=False))
+            self.rig = SmplRig(model, num_betas, num_expression, sel)
+        else:
+            sel = np.arange(model.num_vertices)
+            self.rig = self.full
+        self.sel = sel
         rig = self.rig
         par = rig.parents
         depth = np.zeros(rig.J, np.int64)
@@ -196,7 +211,7 @@ class SmplFitter:
         self.shape_idx = np.arange(rig.shape_slice.start, rig.shape_slice.stop)
 
     def problem(self, target: np.ndarray, weights: np.ndarray | None = None) -> SmplProblem:
-        return SmplProblem(self.rig, np.asarray(target, np.float64) * CM, weights, self.opts)
+        return SmplProblem(self.rig, np.asarray(target, np.float64)[self.sel] * CM, weights, self.opts)
 
     def fit_frame(self, target_m: np.ndarray, init: np.ndarray | None = None,
                   fixed: np.ndarray | None = None) -> tuple[np.ndarray, dict, int]:
@@ -250,7 +265,7 @@ class SmplFitter:
             init = xs[f]
             if progress is not None:
                 progress(f)
-        err = np.stack([np.linalg.norm(rig.forward(x)["verts"] - t * CM, axis=1) for x, t in zip(xs, targets)])
+        err = np.stack([np.linalg.norm(self.full.forward(x)["verts"] - t * CM, axis=1) for x, t in zip(xs, targets)])
         J = rig.J
         coeff = xs[:, rig.shape_slice]
         betas = coeff[:, :rig.NB]

@@ -52,6 +52,8 @@ class FitOptions:
     restage_error: float = 3.0    # cm: a warm start worse than this (median) is re-fitted in stages
     max_fit_vertices: int | None = 4000  # denser meshes are fitted on a fixed sample of this many vertices
     hands_in_levels: bool = True
+    correctives: bool = True      # include the model's pose correctives (when it has them)
+    corrective_rounds: int = 2
 
 
 @dataclass
@@ -167,14 +169,19 @@ class Rig:
         return out
 
     # -- forward -------------------------------------------------------------------
-    def forward(self, x: np.ndarray) -> dict:
-        """Evaluate one frame (``x`` = pose ‖ identity ‖ expression); returns vertices and the cache."""
+    def forward(self, x: np.ndarray, rest_offset: np.ndarray | None = None) -> dict:
+        """Evaluate one frame (``x`` = pose ‖ identity ‖ expression); returns vertices and the cache.
+
+        ``rest_offset`` (V, 3) is added to the rest surface (the pose correctives, held fixed).
+        """
         P, NI = self.P, self.NI
         pose, ident, expr = x[:P], x[P:P + NI], x[P + NI:]
         jp = (self.transform @ pose + self.offsets).reshape(1, self.J, 7)
         state = self.model.skeleton_state(jp)
         A = self.model.skinning_transforms(state)[0, :, :3, :]          # (J, 3, 4)
         rest = self.base + (ident @ self.id_shapes + expr @ self.ex_shapes).reshape(self.V, 3)
+        if rest_offset is not None:
+            rest = rest + rest_offset
         Ak = A[self.skin_idx]                                          # (V, K, 3, 4)
         p_slot = np.einsum("vkab,vb->vka", Ak[..., :3], rest) + Ak[..., 3]
         verts = np.einsum("vk,vka->va", self.skin_w, p_slot)
@@ -316,9 +323,10 @@ class Problem:
         self.prior[rig.expression_indices] = opts.expression_prior * veff
         self.sigma = opts.sigma
         self.kind = opts.robust
+        self.rest_offset: np.ndarray | None = None  # pose correctives of the current estimate
 
     def forward(self, x: np.ndarray) -> dict:
-        return self.rig.forward(x)
+        return self.rig.forward(x, self.rest_offset)
 
     @staticmethod
     def retract(x: np.ndarray, free: np.ndarray, step: np.ndarray) -> np.ndarray:
@@ -519,6 +527,7 @@ class Fitter:
         self.torso = self._torso_vertices()
         self.body_levels = self._body_levels(body)
         self._rigs: dict[bytes, Rig] = {}
+        self.use_correctives = bool(self.opts.correctives and model.correctives is not None)
 
     def _body_levels(self, body: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """Coarse-to-fine body stages down the kinematic tree: (free parameters, vertex mask) per level.
@@ -662,8 +671,9 @@ class Fitter:
             c = rig.forward(x)
             if np.median(prob.errors(c)) <= opts.restage_error:
                 self._set_sigma(prob, c)
-                x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations, c)
-                return x, c, it
+                prob.rest_offset = self.corrective_offsets(x)
+                x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations)
+                return self._with_correctives(prob, x, c, it, keep)
         else:
             x = np.zeros(rig.N)
         x = self.initial_rotation(x, prob.target)
@@ -682,12 +692,39 @@ class Fitter:
         # 3. everything: hands, skeleton scale, identity, expression; robust
         self._set_sigma(prob, c)
         x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), n_all, c)
-        return x, c, total + it
+        return self._with_correctives(prob, x, c, total + it, keep)
+
+    def corrective_offsets(self, x: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray | None:
+        """Pose-corrective rest offsets at ``x`` on the fitted vertices (None without correctives)."""
+        if not self.use_correctives:
+            return None
+        from mhr_cli.skinning import corrective_offsets
+
+        model = self.full.model
+        off = corrective_offsets(model.correctives, model.joint_parameters(x[None, :self.full.P]))[0]
+        return off[self.sel if rows is None else rows].astype(np.float64)
+
+    def _with_correctives(self, prob: Problem, x: np.ndarray, c: dict, its: int, keep) -> tuple:  # noqa: ANN001
+        """Include the pose correctives: refit with them held at the current pose, a few times.
+
+        Their Jacobian is left out (they are small and change slowly with the pose), so this
+        is a fixed-point iteration on top of Gauss-Newton.
+        """
+        for _ in range(self.opts.corrective_rounds if self.use_correctives else 0):
+            prob.rest_offset = self.corrective_offsets(x)
+            x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), self.opts.warm_iterations)
+            its += it
+        return x, c, its
+
+    def vertices(self, x: np.ndarray) -> np.ndarray:
+        """All vertices of the model at ``x`` (with correctives when they are used), float64 cm."""
+        return self.full.forward(x, self.corrective_offsets(x, np.arange(self.full.V)))["verts"]
 
     def fit_shared(self, targets: np.ndarray, xs: np.ndarray, shared: np.ndarray, iterations: int = 5) -> np.ndarray:
         """Joint LM over several frames whose ``shared`` variables are common (Schur complement)."""
         probs = [self.problem(t) for t in targets]
         for p, x in zip(probs, xs):
+            p.rest_offset = self.corrective_offsets(x)
             self._set_sigma(p, p.forward(x))
         return joint_levenberg_marquardt(probs, xs, np.setdiff1d(self.all_free, shared), shared, iterations)
 
@@ -726,7 +763,7 @@ class Fitter:
                 progress(f)
         if single_identity and F > 1:
             xs = self.fit_shared(targets, xs, fixed, iterations=2)
-        err = np.stack([np.linalg.norm(self.full.forward(x)["verts"] - t, axis=1) for x, t in zip(xs, targets)])
+        err = np.stack([np.linalg.norm(self.vertices(x) - t, axis=1) for x, t in zip(xs, targets)])
         P, NI = rig.P, rig.NI
         return FitResult(xs[:, P:P + NI].copy(), xs[:, :P].copy(), xs[:, P + NI:].copy(),
                          err.mean(1) * 10.0, err.max(1) * 10.0, its, notes)

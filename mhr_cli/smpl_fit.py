@@ -142,6 +142,9 @@ class SmplProblem(Problem):
         self.prior[3:3 * rig.J] = 1e-6 * veff  # keeps unobserved joints (eyes) at rest
         self.sigma, self.kind = opts.sigma, opts.robust
 
+    def forward(self, x: np.ndarray) -> dict:
+        return self.rig.forward(x)
+
     def cost(self, c: dict) -> float:
         from mhr_cli.fit import robust_cost
 

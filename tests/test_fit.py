@@ -246,3 +246,31 @@ def test_dense_meshes_fit_on_a_vertex_sample(lod6_model, sam3d_lod6):
     fitted = lod6_model.evaluate(res.identity, res.pose, res.expression)
     assert np.linalg.norm(fitted.joints[0] - joints, axis=1).mean() <= 1.0
     assert res.vertex_error_mm[0] < 7.0  # measured on all 595 vertices (true parameters: 5.4)
+
+
+def test_pose_correctives_are_included(lod6_model):
+    """A model with (synthetic) pose correctives: the fit accounts for them; errors are what mhr eval gives."""
+    import copy
+
+    import scipy.sparse as sp
+
+    from mhr_cli.skinning import Correctives
+
+    rng = np.random.default_rng(8)
+    J, V, H = lod6_model.skeleton.num_joints, lod6_model.mesh.num_vertices, 48
+    first = sp.random(H, 6 * (J - 2), density=0.02, random_state=1, format="csr", dtype=np.float32) * 4
+    second = sp.random(H, 3 * V, density=0.3, random_state=2, format="csr", dtype=np.float32)
+    second.data = (second.data - 0.5) * 0.4  # offsets of a few mm, like MHR's
+    model = copy.copy(lod6_model)
+    model.__dict__.pop("_plan", None)
+    model.correctives = Correctives(first.tocsr(), second.tocsr())
+    rig = Rig(model)
+    x = _plausible(rig, 9)
+    target = model.evaluate(x[rig.P:rig.P + rig.NI], x[:rig.P], x[rig.P + rig.NI:]).vertices[0].astype(np.float64)
+    plain = model.evaluate(x[rig.P:rig.P + rig.NI], x[:rig.P], x[rig.P + rig.NI:], correctives=False).vertices[0]
+    assert np.linalg.norm(target - plain, axis=1).mean() > 0.3  # the correctives matter (> 3 mm)
+    res = fit_vertices(model, target)
+    without = fit_vertices(model, target, options=FitOptions(correctives=False))
+    assert res.vertex_error_mm[0] < 1.0 and without.vertex_error_mm[0] > 3 * res.vertex_error_mm[0]
+    got = model.evaluate(res.identity, res.pose, res.expression).vertices[0]
+    assert np.isclose(np.linalg.norm(got - target, axis=1).mean() * 10, res.vertex_error_mm[0], atol=0.01)

@@ -50,7 +50,7 @@ class FitOptions:
     warm_iterations: int = 12
     tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
     restage_error: float = 3.0    # cm: a warm start worse than this (median) is re-fitted in stages
-    max_fit_vertices: int | None = 4000  # denser meshes are fitted on a fixed sample of this many vertices
+    max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
     hands_in_levels: bool = True
     correctives: bool = True      # include the model's pose correctives (when it has them)
     corrective_rounds: int = 2
@@ -76,6 +76,7 @@ class FitResult:
     vertex_error_max_mm: np.ndarray  # (F,)
     iterations: np.ndarray        # (F,)
     notes: list[str] = field(default_factory=list)
+    correctives: bool = False     # whether the fit included the model's pose correctives
 
 
 def _ancestors(parents: np.ndarray) -> np.ndarray:
@@ -528,6 +529,7 @@ class Fitter:
         self.body_levels = self._body_levels(body)
         self._rigs: dict[bytes, Rig] = {}
         self.use_correctives = bool(self.opts.correctives and model.correctives is not None)
+        self._second_sel = None
 
     def _body_levels(self, body: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """Coarse-to-fine body stages down the kinematic tree: (free parameters, vertex mask) per level.
@@ -673,7 +675,7 @@ class Fitter:
                 self._set_sigma(prob, c)
                 prob.rest_offset = self.corrective_offsets(x)
                 x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations)
-                return self._with_correctives(prob, x, c, it, keep)
+                return self._with_correctives(prob, x, c, it, keep, rounds=1)
         else:
             x = np.zeros(rig.N)
         x = self.initial_rotation(x, prob.target)
@@ -694,23 +696,32 @@ class Fitter:
         x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), n_all, c)
         return self._with_correctives(prob, x, c, total + it, keep)
 
-    def corrective_offsets(self, x: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray | None:
-        """Pose-corrective rest offsets at ``x`` on the fitted vertices (None without correctives)."""
+    def corrective_offsets(self, x: np.ndarray, full: bool = False) -> np.ndarray | None:
+        """Pose-corrective rest offsets at ``x`` on the fitted vertices (all of them if ``full``)."""
         if not self.use_correctives:
             return None
-        from mhr_cli.skinning import corrective_offsets
+        from mhr_cli.skinning import pose_features
 
         model = self.full.model
-        off = corrective_offsets(model.correctives, model.joint_parameters(x[None, :self.full.P]))[0]
-        return off[self.sel if rows is None else rows].astype(np.float64)
+        h = model.correctives.hidden(pose_features(model.joint_parameters(x[None, :self.full.P])))
+        if full:
+            second = model.correctives.second
+        else:
+            if self._second_sel is None:  # only the sampled vertices' columns
+                cols = (3 * self.sel[:, None] + np.arange(3)).ravel()
+                self._second_sel = model.correctives.second[:, cols]
+            second = self._second_sel
+        return np.asarray(second.T @ h[0]).reshape(-1, 3).astype(np.float64)
 
-    def _with_correctives(self, prob: Problem, x: np.ndarray, c: dict, its: int, keep) -> tuple:  # noqa: ANN001
+    def _with_correctives(self, prob: Problem, x: np.ndarray, c: dict, its: int, keep,  # noqa: ANN001
+                          rounds: int | None = None) -> tuple:
         """Include the pose correctives: refit with them held at the current pose, a few times.
 
         Their Jacobian is left out (they are small and change slowly with the pose), so this
         is a fixed-point iteration on top of Gauss-Newton.
         """
-        for _ in range(self.opts.corrective_rounds if self.use_correctives else 0):
+        rounds = self.opts.corrective_rounds if rounds is None else rounds
+        for _ in range(rounds if self.use_correctives else 0):
             prob.rest_offset = self.corrective_offsets(x)
             x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), self.opts.warm_iterations)
             its += it
@@ -718,7 +729,7 @@ class Fitter:
 
     def vertices(self, x: np.ndarray) -> np.ndarray:
         """All vertices of the model at ``x`` (with correctives when they are used), float64 cm."""
-        return self.full.forward(x, self.corrective_offsets(x, np.arange(self.full.V)))["verts"]
+        return self.full.forward(x, self.corrective_offsets(x, full=True))["verts"]
 
     def fit_shared(self, targets: np.ndarray, xs: np.ndarray, shared: np.ndarray, iterations: int = 5) -> np.ndarray:
         """Joint LM over several frames whose ``shared`` variables are common (Schur complement)."""
@@ -766,7 +777,7 @@ class Fitter:
         err = np.stack([np.linalg.norm(self.vertices(x) - t, axis=1) for x, t in zip(xs, targets)])
         P, NI = rig.P, rig.NI
         return FitResult(xs[:, P:P + NI].copy(), xs[:, :P].copy(), xs[:, P + NI:].copy(),
-                         err.mean(1) * 10.0, err.max(1) * 10.0, its, notes)
+                         err.mean(1) * 10.0, err.max(1) * 10.0, its, notes, self.use_correctives)
 
 
 def fit_vertices(model, targets: np.ndarray, single_identity: bool = False,  # noqa: ANN001

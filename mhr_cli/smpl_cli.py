@@ -73,7 +73,7 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     write_mhr_params(output, model, res.identity, res.pose, res.expression,
                      {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
                      fps, {"lod": model.lod, "single_identity": single_identity, "robust": robust,
-                           "correctives": False})
+                           "correctives": res.correctives})
     click.echo(f"wrote {output}: " + _summary(res.vertex_error_mm, dt))
 
 
@@ -161,7 +161,7 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     write_mhr_params(output, model, res.identity, res.pose, res.expression,
                      {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
                      params.fps, {"lod": model.lod, "single_identity": shared, "robust": robust,
-                                  "mapping": vmap.description, "source": smpl.kind, "correctives": False})
+                                  "mapping": vmap.description, "source": smpl.kind, "correctives": res.correctives})
     click.echo(f"wrote {output}: {smpl.kind.upper()} → MHR LOD{model.lod} via {vmap.description}; "
                + _summary(res.vertex_error_mm, dt))
 

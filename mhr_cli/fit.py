@@ -227,9 +227,15 @@ class Rig:
         return self._term_cache[key]
 
     def jacobian(self, c: dict, free: np.ndarray) -> np.ndarray:
-        """``∂vertices/∂x[free]`` as a dense ``(V·3, n)`` matrix (rows vertex-major, xyz)."""
-        P, NI = self.P, self.NI
+        """``∂vertices/∂x[free]`` as a dense ``(V·3, n)`` matrix (rows vertex-major, xyz; columns in ``free``'s order)."""
         free = np.asarray(free)
+        if np.any(np.diff(free) < 0):
+            order = np.argsort(free, kind="stable")
+            Js = self.jacobian(c, free[order])
+            out = np.empty_like(Js)
+            out[:, order] = Js
+            return out
+        P, NI = self.P, self.NI
         fp = free[free < P]
         fi = free[(free >= P) & (free < P + NI)] - P
         fe = free[free >= P + NI] - P - NI
@@ -348,7 +354,11 @@ class Problem:
                      + self.limit_w @ (viol * viol) + self.prior @ (x * x))
 
     def normal_equations(self, c: dict, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gauss-Newton ``H = JᵀWJ``, gradient ``g = JᵀWr`` (both halved) for the free variables."""
+        """Gauss-Newton ``H = JᵀWJ`` and ``g = JᵀWr`` for the free variables (the cost is ≈ rᵀWr + 2gᵀδ + δᵀHδ).
+
+        W holds the vertex weights times the IRLS weights of the robust loss; limits and priors add
+        their (diagonal) terms.
+        """
         rig = self.rig
         r = c["verts"] - self.target
         e = np.linalg.norm(r, axis=1)
@@ -359,12 +369,12 @@ class Problem:
         g = Jw.T @ (r.reshape(-1) * sw)
         H = gram(Jw, free >= rig.P + rig.NI, rig.expr_rows)
         x = c["x"]
-        fpose = free[free < rig.P]
-        if len(fpose):
+        k = np.flatnonzero(free < rig.P)   # positions of the pose parameters among the free ones
+        if len(k):
+            fpose = free[k]
             pose = x[fpose]
             viol = pose - np.clip(pose, rig.lo[fpose], rig.hi[fpose])
             lw = self.limit_w[fpose] * (viol != 0)
-            k = np.arange(len(fpose))
             H[k, k] += lw
             g[k] += lw * viol
         pr = self.prior[free]
@@ -767,6 +777,14 @@ class Fitter:
             fixed = shared
             notes.append(f"identity and skeleton scale shared, estimated on frames {keys.tolist()}")
         for f in range(F):
+            if f >= 2 and init is not None:
+                # constant-velocity prediction from the two previous frames, if it predicts better
+                pred = xs[f - 1] + (xs[f - 1] - xs[f - 2])
+                if fixed is not None:
+                    pred[fixed] = xs[f - 1][fixed]
+                prob = self.problem(targets[f])
+                if np.median(prob.errors(self.rig.forward(pred))) < np.median(prob.errors(self.rig.forward(init))):
+                    init = pred
             x, c, it = self.fit_frame(targets[f], init, fixed)
             xs[f], its[f] = x, it
             init = x

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from formats.mapping import load_mapping
 from mhr_cli.errors import FitError
-from mhr_cli.fit import FitOptions, Fitter, Rig, fit_vertices, robust_cost, robust_weights
+from mhr_cli.fit import FitOptions, Fitter, Problem, Rig, fit_vertices, robust_cost, robust_weights
 from tests.conftest import SAM3D, camera_to_model
 
 
@@ -274,3 +274,16 @@ def test_pose_correctives_are_included(lod6_model):
     assert res.vertex_error_mm[0] < 1.0 and without.vertex_error_mm[0] > 3 * res.vertex_error_mm[0]
     got = model.evaluate(res.identity, res.pose, res.expression).vertices[0]
     assert np.isclose(np.linalg.norm(got - target, axis=1).mean() * 10, res.vertex_error_mm[0], atol=0.01)
+
+
+def test_normal_equations_do_not_depend_on_the_order_of_variables(lod6_model):
+    rig = Rig(lod6_model)
+    x = _random_x(rig, 12, scale=1.0)  # far outside some limits
+    prob = Problem(rig, rig.forward(_random_x(rig, 13))["verts"], None, FitOptions())
+    c = rig.forward(x)
+    free = np.arange(rig.N)
+    perm = np.random.default_rng(0).permutation(rig.N)
+    H, g = prob.normal_equations(c, free)
+    Hp, gp = prob.normal_equations(c, free[perm])
+    tol = 1e-10 * np.abs(H).max()
+    assert np.abs(Hp - H[np.ix_(perm, perm)]).max() < tol and np.abs(gp - g[perm]).max() < 1e-10 * np.abs(g).max()

@@ -342,10 +342,11 @@ def read_fbx_rig(path: str | Path, data: bytes | None = None) -> FbxRig:
                     raise InvalidAsset(f"{path}: blendshape '{sname}' Indexes/Vertices sizes disagree")
                 if si.size and (si.min() < 0 or si.max() >= V):
                     raise InvalidAsset(f"{path}: blendshape '{sname}' indexes vertex {int(si.max())} (mesh has {V})")
+                values = sv.reshape(-1, 3).astype(np.float64) * unit
+                if not np.all(np.isfinite(values)) or (values.size and np.abs(values).max() > 1e6):
+                    raise InvalidAsset(f"{path}: blendshape '{sname}' has non-finite or absurd deltas")
                 delta = np.zeros((V, 3), np.float32)
-                delta[si.astype(np.int64)] = sv.reshape(-1, 3) * unit
-                if not np.all(np.isfinite(delta)):
-                    raise InvalidAsset(f"{path}: blendshape '{sname}' has non-finite deltas")
+                delta[si.astype(np.int64)] = values
                 bs_list.append(delta)
                 bs_names.append(chname if len(shapes) == 1 else f"{chname}_{k}")
     blendshapes = np.stack(bs_list) if bs_list else None

@@ -28,6 +28,9 @@ class MhrGroup(click.Group):
     """Click group that maps ``MhrError`` to clean messages and shows library warnings once."""
 
     def invoke(self, ctx: click.Context) -> Any:
+        from mhr_cli.model import reset_notes
+
+        reset_notes()
         shown: set[str] = set()
 
         def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
@@ -37,7 +40,6 @@ class MhrGroup(click.Group):
                 click.echo(f"warning: {text}", err=True)
 
         old = warnings.showwarning
-        warnings.showwarning = show
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("always")

@@ -339,6 +339,11 @@ def _npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
 _warned: set[str] = set()
 
 
+def reset_notes() -> None:
+    """Forget which asset notes were shown, so the next load says them again (one CLI run = once)."""
+    _warned.clear()
+
+
 def _note(msg: str) -> None:
     if msg not in _warned:
         _warned.add(msg)

@@ -1,0 +1,54 @@
+"""Conformance with the real MHR release: LOD6 evaluated with real SAM 3D Body outputs."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from click.testing import CliRunner
+
+from formats.mapping import load_mapping
+from mhr_cli.cli import main
+from tests.conftest import SAM3D, camera_to_model
+
+
+@pytest.fixture(scope="module")
+def lod1_faces(reference_dir) -> np.ndarray:
+    mesh = trimesh.load(reference_dir / "lod1_rest_face_mask.ply", process=False)
+    return np.asarray(mesh.faces)
+
+
+@pytest.mark.parametrize("name", SAM3D)
+def test_joints_equal_sam3d_body(lod6_model, sam3d_outputs, name) -> None:
+    o = sam3d_outputs[name]
+    posed = lod6_model.evaluate(o["shape_params"], o["mhr_model_params"], o["expr_params"])
+    pred = posed.state.translation[0] * np.array([1, -1, -1]) / 100.0  # model cm -> camera metres
+    err = np.abs(pred - o["pred_joint_coords"]).max()
+    assert err <= 1e-5, f"max joint error {err:.3g} m"
+
+
+@pytest.mark.parametrize("name", SAM3D)
+def test_vertices_match_sam3d_body(lod6_model, sam3d_outputs, reference_dir, lod1_faces, name) -> None:
+    o = sam3d_outputs[name]
+    posed = lod6_model.evaluate(o["shape_params"], o["mhr_model_params"], o["expr_params"])
+    mapping = load_mapping(reference_dir / "lod_mappings" / "lod1_to_lod6_mapping.npz")
+    target = mapping.apply(lod1_faces, camera_to_model(o["pred_vertices"]))
+    err_mm = np.linalg.norm(posed.vertices[0] - target, axis=1) * 10
+    assert np.median(err_mm) <= 2.0, f"median vertex error {np.median(err_mm):.3f} mm"
+
+
+def test_rest_mesh_matches_lod1_rest(lod6_model, reference_dir, lod1_faces) -> None:
+    """The LOD6 rest mesh is the LOD1 rest mesh through MHR's own (lossy, ~3 mm) LOD mapping: same frame and units."""
+    lod1 = np.asarray(trimesh.load(reference_dir / "lod1_rest_face_mask.ply", process=False).vertices)
+    mapped = load_mapping(reference_dir / "lod_mappings" / "lod1_to_lod6_mapping.npz").apply(lod1_faces, lod1)
+    assert np.median(np.linalg.norm(mapped - lod6_model.mesh.vertices, axis=1)) < 0.5  # cm
+
+
+def test_cli_eval_on_a_sam3d_file(reference_dir, sam3d_outputs, tmp_path) -> None:
+    src = reference_dir / "sam3d_body_outputs" / "img_subj01.npz"
+    r = CliRunner().invoke(main, ["eval", "--assets", str(reference_dir), "--lod", "6", "--params", str(src),
+                                  "-o", str(tmp_path / "o.npz")])
+    assert r.exit_code == 0, r.output
+    assert "without pose correctives" in r.output  # said once, as a warning
+    with np.load(tmp_path / "o.npz") as z:
+        joints = z["joints"][0] * np.array([1, -1, -1]) / 100
+    assert np.abs(joints - sam3d_outputs["img_subj01"]["pred_joint_coords"]).max() <= 1e-5

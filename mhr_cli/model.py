@@ -156,6 +156,16 @@ class Model:
             x += np.tensordot(np.asarray(expression, np.float64), m.expression_shapes, axes=(0, 0))
         return x
 
+    def _shared_rest(self, identity: np.ndarray | None, expression: np.ndarray | None) -> np.ndarray:
+        """``rest_shape`` memoised for the last (identity, expression): sequences reuse one identity."""
+        key = (None if identity is None else identity.tobytes(), None if expression is None else expression.tobytes())
+        cached = getattr(self, "_rest_memo", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        x0 = self.rest_shape(identity, expression)
+        self._rest_memo = (key, x0)
+        return x0
+
     @functools.cached_property
     def _plan(self) -> SkinningPlan:
         m = self.mesh
@@ -184,7 +194,7 @@ class Model:
         coeffs: dict[str, np.ndarray] = {}
         shared_id = ident[0] if np.all(ident == ident[:1]) else None
         shared_ex = expr[0] if np.all(expr == expr[:1]) else None
-        x0 = self.rest_shape(shared_id, shared_ex)
+        x0 = self._shared_rest(shared_id, shared_ex)
         if shared_id is None:
             coeffs["identity"] = ident
         if shared_ex is None:

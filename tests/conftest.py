@@ -9,7 +9,18 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-REFERENCE = Path(os.environ.get("MHR_REFERENCE", ROOT / ".." / "shared" / "reference" / "mhr")).resolve()
+
+def _find_reference() -> Path:
+    """``$MHR_REFERENCE``, else ``../shared/reference/mhr`` beside the checkout, else this machine's shared folder."""
+    if os.environ.get("MHR_REFERENCE"):
+        return Path(os.environ["MHR_REFERENCE"]).resolve()
+    for candidate in (ROOT / ".." / "shared" / "reference" / "mhr", Path("/work/shared/reference/mhr")):
+        if (candidate / "lod6.fbx").is_file():
+            return candidate.resolve()
+    return (ROOT / ".." / "shared" / "reference" / "mhr").resolve()
+
+
+REFERENCE = _find_reference()
 SAM3D = ("img_subj00", "img_subj01")
 
 

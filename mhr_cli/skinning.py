@@ -128,6 +128,11 @@ class SkinningPlan:
                  offset_blocks: dict[str, sp.spmatrix], max_vertices: int = 4096):
         self.num_vertices = skin_indices.shape[0]
         self.chunks = build_chunks(skin_indices, skin_weights, max_vertices)
+        # Chunks are computed into contiguous ranges of a permuted vertex order (slice writes),
+        # then put back in mesh order with one gather per frame block: cheaper than scattering.
+        sizes = [len(c.vertices) for c in self.chunks]
+        self._starts = np.concatenate([[0], np.cumsum(sizes)])
+        self._inverse = np.argsort(np.concatenate([c.vertices for c in self.chunks]))
         self.block_names = list(offset_blocks)
         for name, m in offset_blocks.items():
             csc = sp.csc_matrix(m, dtype=np.float32)
@@ -146,6 +151,7 @@ class SkinningPlan:
         """
         F = transforms.shape[0]
         out = np.empty((F, self.num_vertices, 3), np.float32)
+        block = np.empty((min(F, frame_block), self.num_vertices, 3), np.float32)
         xh = np.concatenate([x0, np.ones((len(x0), 1))], axis=1).astype(np.float32).T  # (4, V)
         A_all = np.ascontiguousarray(transforms[:, :, :3, :], dtype=np.float32)
         for f0 in range(0, F, frame_block):
@@ -153,7 +159,7 @@ class SkinningPlan:
             A = A_all[f0:f1]
             Fb = f1 - f0
             blocks = {k: v[f0:f1].astype(np.float32) for k, v in coeffs.items() if v is not None}
-            for c in self.chunks:
+            for i, c in enumerate(self.chunks):
                 m, Vc = c.weights.shape
                 Ac = A[:, c.joints]  # (Fb, m, 3, 4)
                 B = (c.weights[:, None, :] * xh[None, :, c.vertices]).reshape(4 * m, Vc)
@@ -169,5 +175,6 @@ class SkinningPlan:
                     d = d.reshape(Fb, 3, Vc)
                     Rb = (Ac[..., :3].transpose(0, 2, 3, 1).reshape(Fb * 9, m) @ c.weights).reshape(Fb, 3, 3, Vc)
                     res += Rb[:, :, 0] * d[:, None, 0] + Rb[:, :, 1] * d[:, None, 1] + Rb[:, :, 2] * d[:, None, 2]
-                out[f0:f1, c.vertices] = res.transpose(0, 2, 1)
+                block[:Fb, self._starts[i]:self._starts[i + 1]] = res.transpose(0, 2, 1)
+            np.take(block[:Fb], self._inverse, axis=1, out=out[f0:f1])
         return out

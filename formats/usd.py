@@ -325,6 +325,8 @@ def build_layer(job: "ExportJob", file_format: str = "usda"):  # noqa: ANN201 (p
         lod_root = _lod_root(body.GetPrim())
         for n, m, md in zip(lods, models, meshes):
             author_mesh(stage, f"{ROOT}/Body/lod{n}", m, md, skeleton)
+        # LODRootAPI reads the LOD index from the child order; the variants' overs must not change it.
+        body.GetPrim().SetChildrenReorder([f"lod{n}" for n in lods])
         author_lod_variants(root.GetPrim(), lods, lod_root)
     return layer
 
@@ -486,6 +488,8 @@ def write_usd(path: Path, job: "ExportJob") -> list[Path]:
     ext = path.suffix.lower()
     if ext not in EXTENSIONS:
         raise InvalidOutput(f"{path}: USD output must end in {', '.join(EXTENSIONS)}")
+    if not path.parent.is_dir():  # before any work, not after it
+        raise InvalidOutput(f"{path}: output folder '{path.parent}' does not exist")
     layer = build_layer(job, "usda" if ext == ".usda" else "usdc")
     try:
         with atomic_path(path) as tmp:

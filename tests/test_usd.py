@@ -77,7 +77,10 @@ def validation_issues(path: Path, variant: str | None = None) -> list[str]:
     return [f"{e.GetType().displayName}: {e.GetName()}: {e.GetMessage()}" for e in errors]
 
 
-def reference(model: Model, params: Params, correctives: bool = False) -> np.ndarray:
+def reference(model: Model, params: Params, correctives: bool | None = None) -> np.ndarray:
+    """``Model.evaluate``; correctives by default as the writer's defaults treat them (baked for one pose)."""
+    if correctives is None:
+        correctives = params.num_frames == 1
     return model.evaluate(params.identity, params.pose, params.expression, correctives=correctives).vertices
 
 
@@ -288,7 +291,7 @@ def test_animation_correctives_dropped_without_bake(tmp_path: Path, corrective_m
     path = write(tmp_path, "off.usda", {6: corrective_model}, params.frame(2), correctives=False)
     stage = Usd.Stage.Open(str(path))
     assert stage.GetDefaultPrim().GetCustomDataByKey("mhr")["correctives"] == "none"
-    assert_close(skinned_points(stage, "/MHR/Body", 0), reference(corrective_model, params.frame(2))[0], "off")
+    assert_close(skinned_points(stage, "/MHR/Body", 0), reference(corrective_model, params.frame(2), False)[0], "off")
 
 
 # -- LODs ------------------------------------------------------------------------------------------

@@ -1,0 +1,197 @@
+"""Blender imports our exports and poses them as MHR does (within 1 mm), at several frames.
+
+Run: ``python -m pytest -m blender tests/interop`` (first run creates the bpy venv, see conftest).
+
+Each case writes a file, has Blender (``bpy`` 4.2, in a subprocess) import it and dump the
+depsgraph-evaluated meshes in world space, converts them back to MHR's frame and compares with
+``Model.evaluate``. Blender's importers turn Y-up files Z-up: a point (x, y, z) of the file lands
+at (x, -z, y); the USD importer keeps the stage's units (1 Blender unit = 1 cm here), the glTF
+importer keeps metres.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from formats import ExportJob
+from mhr_cli.model import LodMesh, Model
+from mhr_cli.params import Params
+
+pytestmark = pytest.mark.blender
+
+SCRIPT = Path(__file__).with_name("blender_eval.py")
+TOL_CM = 0.1  # 1 mm
+
+# LEAD: set True once the glTF writer (formats.gltf, registered for .glb) is merged.
+GLB_CASE_ENABLED = False
+
+
+def blender_to_mhr(points: np.ndarray, cm_per_unit: float) -> np.ndarray:
+    """Undo the importers' Y-up → Z-up turn ((x, y, z) → (x, -z, y)) and their unit."""
+    p = np.asarray(points, np.float64)
+    return np.stack([p[..., 0], p[..., 2], -p[..., 1]], axis=-1) * cm_per_unit
+
+
+def run_blender(python: Path, path: Path, frames: list[int], fps: float) -> tuple[dict[str, np.ndarray], dict]:
+    """Import ``path`` in Blender and return ``{"object@frame": world vertices}`` and the meta record."""
+    out = path.with_suffix(".blender.npz")
+    cmd = [str(python), str(SCRIPT), str(path), str(out), "--frames", ",".join(map(str, frames)), "--fps", str(fps)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, f"Blender failed on {path.name}:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+    with np.load(out) as z:
+        arrays = {k: z[k] for k in z.files if k != "_meta"}
+        meta = json.loads(str(z["_meta"]))
+    return arrays, meta
+
+
+def compare(got: np.ndarray, want: np.ndarray, what: str) -> float:
+    """Max distance (cm); by index when Blender kept the vertex order, else both-way nearest vertex
+    (glTF splits vertices at UV seams: every copy must still sit on its MHR vertex)."""
+    if got.shape == want.shape:
+        err = float(np.linalg.norm(got - want, axis=1).max())
+    else:
+        from scipy.spatial import cKDTree
+
+        err = max(float(cKDTree(want).query(got)[0].max()), float(cKDTree(got).query(want)[0].max()))
+    assert err < TOL_CM, f"{what}: Blender's evaluated mesh is {err * 10:.3g} mm from Model.evaluate"
+    return err
+
+
+# -- cases -------------------------------------------------------------------------------------
+
+def sam3d_params(out: dict[str, np.ndarray], expression_seed: int | None = 1) -> Params:
+    expr = (np.random.default_rng(expression_seed).uniform(0, 1, (1, 72)) if expression_seed is not None
+            else out["expr_params"][None])
+    return Params(out["shape_params"][None].astype(np.float64), out["mhr_model_params"][None].astype(np.float64),
+                  expr.astype(np.float64))
+
+
+def animation(model: Model, target: Params, frames: int, fps: float = 24.0, seed: int = 0) -> Params:
+    """Rest → target pose over ``frames`` (the subject's skeleton scale held), expressions changing."""
+    s = np.linspace(0.0, 1.0, frames)[:, None]
+    pose = target.pose * s
+    mask = model.definition.scale_mask()
+    pose[:, mask] = target.pose[:, mask]
+    expr = np.random.default_rng(seed).uniform(0.0, 0.8, (frames, 72))
+    return Params(target.identity, pose, expr, fps=fps)
+
+
+def stand_in_lod(model: Model, lod: int, step: int) -> Model:
+    """A coarser LOD cut from ``model`` (every ``step``-th face); real LODs come with the default model."""
+    faces = model.mesh.faces[::step]
+    used = np.unique(faces)
+    remap = np.full(model.mesh.num_vertices, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    m = model.mesh
+    mesh = LodMesh(lod, m.vertices[used], remap[faces].astype(np.int32), m.skin_indices[used], m.skin_weights[used],
+                   m.identity_shapes[:, used], m.expression_shapes[:, used], m.identity_names, m.expression_names)
+    return Model(model.definition, model.skeleton, mesh, model.bind_world, None, model.sources)
+
+
+@dataclass
+class Case:
+    name: str
+    suffix: str
+    params: Callable[[dict, Model], Params]
+    frames: list[int]
+    options: dict = field(default_factory=dict)
+    lods: Callable[[Model], dict[int, Model]] = lambda m: {m.lod: m}
+
+
+USD_CASES = [
+    Case("usda-single-pose", ".usda", lambda s, m: sam3d_params(s["img_subj00"]), [0]),
+    Case("usdc-animation", ".usdc", lambda s, m: animation(m, sam3d_params(s["img_subj01"]), 4), [0, 1, 2, 3]),
+    Case("usdz-bake-identity", ".usdz", lambda s, m: animation(m, sam3d_params(s["img_subj00"]), 3), [0, 2],
+         {"bake_identity": True}),
+    Case("usdc-lod-variants", ".usdc", lambda s, m: animation(m, sam3d_params(s["img_subj01"]), 2), [0, 1],
+         lods=lambda m: {5: stand_in_lod(m, 5, 2), m.lod: m}),
+]
+GLB_CASES = [
+    Case("glb-animation", ".glb", lambda s, m: animation(m, sam3d_params(s["img_subj01"]), 4), [0, 1, 2, 3]),
+]
+
+
+def writer_for(suffix: str) -> Callable:
+    if suffix.startswith(".usd"):
+        from formats.usd import write_usd
+
+        return write_usd
+    from formats import format_for
+
+    return format_for(f"x{suffix}").load("writer")
+
+
+def check_case(case: Case, model: Model, sam3d: dict, python: Path, tmp_path: Path) -> dict:
+    params = case.params(sam3d, model)
+    fps = params.fps or 30.0
+    models = case.lods(model)
+    path = tmp_path / f"{case.name}{case.suffix}"
+    writer_for(case.suffix)(path, ExportJob(models, params, fps=fps, **case.options))
+    start = time.perf_counter()
+    arrays, meta = run_blender(python, path, case.frames, fps)
+    seconds = time.perf_counter() - start
+    # A multi-LOD USD file shows Blender the default variant only: the first (finest) LOD given.
+    shown = models[min(models)]
+    assert list(meta["meshes"].values()) and len(meta["meshes"]) == 1, meta["meshes"]
+    (obj,) = meta["meshes"]
+    assert meta["armatures"], "no armature was imported"
+    want = shown.evaluate(params.identity, params.pose, params.expression,
+                          correctives=params.num_frames == 1).vertices
+    cm = 1.0 if case.suffix.startswith(".usd") else 100.0
+    errors = {}
+    for f in case.frames:
+        got = blender_to_mhr(arrays[f"{obj}@{f}"], cm)
+        errors[f] = compare(got, want[min(f, len(want) - 1)], f"{case.name} frame {f}")
+    if len(case.frames) > 1:  # the frames really move, so matching each one means the animation plays
+        assert np.abs(want[case.frames[-1]] - want[case.frames[0]]).max() > 1.0
+    result = {"case": case.name, "blender": meta["blender"], "seconds": round(seconds, 2),
+              "max_error_mm": round(10 * max(errors.values()), 5)}
+    print(result)  # shown with -s: the numbers docs/usd.md reports
+    return result
+
+
+@pytest.mark.parametrize("case", USD_CASES, ids=lambda c: c.name)
+def test_blender_imports_usd(case: Case, lod6_model: Model, sam3d_outputs: dict, blender_python: Path,
+                             tmp_path: Path) -> None:
+    check_case(case, lod6_model, sam3d_outputs, blender_python, tmp_path)
+
+
+@pytest.mark.parametrize("case", USD_CASES[:2], ids=lambda c: c.name)
+def test_blender_imports_usd_default_model(case: Case, default_model: Model, sam3d_outputs: dict,
+                                           blender_python: Path, tmp_path: Path) -> None:
+    check_case(case, default_model, sam3d_outputs, blender_python, tmp_path)
+
+
+@pytest.mark.skipif(not GLB_CASE_ENABLED, reason="GLB case: enable GLB_CASE_ENABLED after merging the glTF writer")
+@pytest.mark.parametrize("case", GLB_CASES, ids=lambda c: c.name)
+def test_blender_imports_glb(case: Case, lod6_model: Model, sam3d_outputs: dict, blender_python: Path,
+                             tmp_path: Path) -> None:
+    check_case(case, lod6_model, sam3d_outputs, blender_python, tmp_path)
+
+
+def test_blender_sees_scaled_and_shifted_points_as_errors(lod6_model: Model, sam3d_outputs: dict,
+                                                          blender_python: Path, tmp_path: Path) -> None:
+    """Negative control: a file whose points are off by 2 mm must fail the comparison."""
+    from pxr import Usd, UsdGeom, Vt
+
+    from formats.usd import write_usd
+
+    params = sam3d_params(sam3d_outputs["img_subj00"])
+    path = tmp_path / "shifted.usda"
+    write_usd(path, ExportJob({6: lod6_model}, params))
+    stage = Usd.Stage.Open(str(path))
+    attr = UsdGeom.Mesh(stage.GetPrimAtPath("/MHR/Body")).GetPointsAttr()
+    attr.Set(Vt.Vec3fArray.FromNumpy((np.array(attr.Get()) + np.float32(0.2)).astype(np.float32)))
+    stage.GetRootLayer().Save()
+    arrays, meta = run_blender(blender_python, path, [0], 30.0)
+    (obj,) = meta["meshes"]
+    want = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices[0]
+    with pytest.raises(AssertionError, match="mm from Model.evaluate"):
+        compare(blender_to_mhr(arrays[f"{obj}@0"], 1.0), want, "shifted")

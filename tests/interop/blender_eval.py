@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 import bpy  # type: ignore[import-not-found]
@@ -46,7 +47,10 @@ def main(argv: list[str]) -> None:
     if "FINISHED" not in result:
         raise SystemExit(f"import of {path} failed: {result}")
 
-    meshes = [o for o in scene.objects if o.type == "MESH"]
+    # The glTF importer adds display shapes for bones (an Icosphere): not part of the asset.
+    bone_shapes = {pb.custom_shape.name for a in scene.objects if a.type == "ARMATURE"
+                   for pb in a.pose.bones if pb.custom_shape is not None}
+    meshes = [o for o in scene.objects if o.type == "MESH" and o.name not in bone_shapes]
     for o in meshes:
         keys = o.data.shape_keys
         if keys is not None:
@@ -79,3 +83,8 @@ def main(argv: list[str]) -> None:
 
 if __name__ == "__main__":
     main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])
+    # bpy 4.2 as a module can crash while tearing down after a glTF import; the output is
+    # complete and closed by now, so leave without the teardown.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from mhr_cli.errors import InvalidOutput, InvalidParameters
 
@@ -94,6 +95,20 @@ def sparse_rows(shape: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if idx.size == 0:
         idx = np.zeros(1, np.int64)
     return idx.astype(np.int32), np.ascontiguousarray(shape[idx], dtype=np.float32)
+
+
+def csr_row_offsets(matrix, row: int) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """Row ``row`` of a ``(n, 3V)`` CSR offset matrix as (point indices, offsets), without densifying."""
+    lo, hi = matrix.indptr[row], matrix.indptr[row + 1]
+    cols, vals = matrix.indices[lo:hi], matrix.data[lo:hi]
+    keep = vals != 0
+    cols, vals = cols[keep], vals[keep]
+    verts, inverse = np.unique(cols // 3, return_inverse=True)
+    if verts.size == 0:
+        return np.zeros(1, np.int32), np.zeros((1, 3), np.float32)
+    offsets = np.zeros((len(verts), 3), np.float32)
+    offsets[inverse, cols % 3] = vals
+    return verts.astype(np.int32), offsets
 
 
 def unique_identifiers(names: list[str], used: set[str] | None = None) -> list[str]:
@@ -198,6 +213,11 @@ def prepare_inputs(job: "ExportJob") -> Inputs:
         mode = "blendshapes"
     else:
         mode = "dropped"
+        from mhr_cli.model import MhrWarning
+
+        warnings.warn(f"{p.source or 'parameters'}: pose correctives are not in the USD animation "
+                      f"({pose.shape[0]} frames); pass --bake-correctives to write them as blendshapes",
+                      MhrWarning, stacklevel=3)
     if not math.isfinite(job.fps) or job.fps <= 0:
         raise InvalidParameters(f"fps must be a positive number, got {job.fps}")
     return Inputs(ident, pose, expr, mode)
@@ -272,13 +292,13 @@ def mesh_data(model: "Model", inp: Inputs, bake_identity: bool, hidden: np.ndarr
             # Exact: the second layer is linear in the hidden activations, i.e. a set of
             # blendshapes; only units active in some frame are worth writing.
             active = np.flatnonzero(hidden.max(axis=0) > 0)
-            rows = second[active]
+            rows = sp.csr_matrix(second[active])
             for k, unit in enumerate(active):
                 names.append(f"corrective_{unit:04d}")
-                fields.append(np.asarray(rows[k].todense()).reshape(-1, 3))
+                fields.append(csr_row_offsets(rows, k))
             weights.append(hidden[:, active])
     prim_names = unique_identifiers(names)
-    shapes = [(n,) + sparse_rows(np.asarray(f)) for n, f in zip(prim_names, fields)]
+    shapes = [(n,) + (f if isinstance(f, tuple) else sparse_rows(np.asarray(f))) for n, f in zip(prim_names, fields)]
     W = np.concatenate(weights, axis=1) if weights else np.zeros((inp.frames, 0))
     return MeshData(points.astype(np.float32), shapes, W.astype(np.float32))
 
@@ -442,10 +462,25 @@ def author_mesh(stage, path: str, model: "Model", md: MeshData, skeleton) -> Non
     names = [n for n, _, _ in md.shapes]
     binding.CreateBlendShapesAttr(Vt.TokenArray(names))
     binding.CreateBlendShapeTargetsRel().SetTargets([f"{path}/{n}" for n in names])
-    for name, pidx, offsets in md.shapes:
-        bs = UsdSkel.BlendShape.Define(stage, f"{path}/{name}")
-        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(offsets))
-        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(pidx))
+    author_blendshapes(stage.GetEditTarget().GetLayer(), path, md.shapes)
+
+
+def author_blendshapes(layer, mesh_path: str, shapes: list[tuple[str, np.ndarray, np.ndarray]]) -> None:  # noqa: ANN001
+    """BlendShape children, authored as plain specs in one change block.
+
+    Thousands of corrective shapes make the per-prim cost of the Usd API dominate; the specs are
+    exactly what ``UsdSkel.BlendShape.Define`` + ``Create*Attr`` write.
+    """
+    from pxr import Sdf, Vt
+
+    parent = layer.GetPrimAtPath(mesh_path)
+    v3 = Sdf.ValueTypeNames.Vector3fArray
+    ints = Sdf.ValueTypeNames.IntArray
+    with Sdf.ChangeBlock():
+        for name, pidx, offsets in shapes:
+            spec = Sdf.PrimSpec(parent, name, Sdf.SpecifierDef, "BlendShape")
+            Sdf.AttributeSpec(spec, "offsets", v3, Sdf.VariabilityUniform).default = Vt.Vec3fArray.FromNumpy(offsets)
+            Sdf.AttributeSpec(spec, "pointIndices", ints, Sdf.VariabilityUniform).default = Vt.IntArray.FromNumpy(pidx)
 
 
 def _lod_root(prim):  # noqa: ANN001, ANN202

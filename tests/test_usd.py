@@ -283,7 +283,8 @@ def test_animation_correctives_as_blendshapes(tmp_path: Path, corrective_model: 
 
 def test_animation_correctives_dropped_without_bake(tmp_path: Path, corrective_model: Model, sam3d_outputs: dict) -> None:
     params = animation(corrective_model, sam3d_params(sam3d_outputs["img_subj00"]), frames=3)
-    path = write(tmp_path, "c.usda", {6: corrective_model}, params)
+    with pytest.warns(UserWarning, match="bake-correctives"):
+        path = write(tmp_path, "c.usda", {6: corrective_model}, params)
     stage = Usd.Stage.Open(str(path))
     assert stage.GetDefaultPrim().GetCustomDataByKey("mhr")["correctives"] == "dropped"
     assert len(UsdSkel.BindingAPI(stage.GetPrimAtPath("/MHR/Body")).GetBlendShapesAttr().Get()) == 117
@@ -442,6 +443,13 @@ def test_all_registered_validators_report_nothing(tmp_path: Path, any_model: Mod
         files += [(path, v) for v in [f"lod{n}" for n in sorted(models)] + ["all"]]
     for path, variant in files:
         assert validation_issues(path, variant) == [], f"{path.name} ({variant or 'default'})"
+    from pxr import UsdUtils
+
+    if hasattr(UsdUtils, "ComplianceChecker"):  # removed in OpenUSD 26 (UsdValidation replaces it)
+        for path, _ in files:
+            checker = UsdUtils.ComplianceChecker(arkit=False, skipARKitRootLayerCheck=False)
+            checker.CheckCompliance(str(path))
+            assert not checker.GetErrors() and not checker.GetFailedChecks(), path.name
 
 
 def test_validators_do_catch_broken_files(tmp_path: Path, lod6_model: Model) -> None:

@@ -193,6 +193,8 @@ def prepare_inputs(job: "ExportJob") -> Inputs:
     models = list(job.models.values())
     if not models:
         raise InvalidOutput("USD export: no model to write (job.models is empty)")
+    if not math.isfinite(job.fps) or job.fps <= 0:
+        raise InvalidParameters(f"fps must be a positive number, got {job.fps}")
     p = job.params
     ident, pose, expr = (np.array(a, dtype=np.float64) for a in
                          broadcast_inputs(models[0], p.identity, p.pose, p.expression, p.source))
@@ -218,8 +220,6 @@ def prepare_inputs(job: "ExportJob") -> Inputs:
         warnings.warn(f"{p.source or 'parameters'}: pose correctives are not in the USD animation "
                       f"({pose.shape[0]} frames); pass --bake-correctives to write them as blendshapes",
                       MhrWarning, stacklevel=3)
-    if not math.isfinite(job.fps) or job.fps <= 0:
-        raise InvalidParameters(f"fps must be a positive number, got {job.fps}")
     return Inputs(ident, pose, expr, mode)
 
 
@@ -504,8 +504,8 @@ def author_lod_variants(root_prim, lods: list[int], lod_root) -> None:  # noqa: 
         vset.AddVariant(choice)
         vset.SetVariantSelection(choice)
         with vset.GetVariantEditContext():
-            for i, n in enumerate(lods):
-                if choice != "all" and choice != f"lod{n}":
+            for n in lods:
+                if choice not in ("all", f"lod{n}"):
                     stage.OverridePrim(f"{ROOT}/Body/lod{n}").SetActive(False)
             if lod_root is not None:
                 index = lods.index(int(choice[3:])) if choice != "all" else 0

@@ -36,6 +36,8 @@ def _summary(errors_mm, seconds: float, what: str = "vertex error") -> str:  # n
 
 
 def _robust_option(f):  # noqa: ANN001, ANN201
+    f = click.option("--no-correctives", is_flag=True,
+                     help="Fit without the model's pose correctives (faster; they are included by default).")(f)
     return click.option("--robust", type=click.Choice(["gm", "huber", "none"]), default="gm", show_default=True,
                         help="Robust loss on vertex distances (Geman-McClure, Huber, plain least squares).")(f)
 
@@ -54,7 +56,7 @@ def _robust_option(f):  # noqa: ANN001, ANN201
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="OUT.npz or OUT.json: identity, pose, expression (+ vertex_error_mm per frame).")
 def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool, weights: Path | None,
-            weights_key: str, robust: str, fps: float | None, output: Path) -> None:
+            weights_key: str, robust: str, no_correctives: bool, fps: float | None, output: Path) -> None:
     """Fit MHR parameters to target meshes (Levenberg-Marquardt, analytic Jacobians)."""
     from mhr_cli.fit import FitOptions, Fitter
     from mhr_cli.fit_io import check_output, load_targets, load_weights, write_mhr_params
@@ -64,7 +66,7 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     model = load_model(assets, int(lod))
     targets = load_targets(vertices, model.mesh.num_vertices, model.lod)
     w = None if weights is None else load_weights(weights, model.mesh.num_vertices, weights_key)
-    fitter = Fitter(model, FitOptions(robust=robust), w)
+    fitter = Fitter(model, FitOptions(robust=robust, correctives=not no_correctives), w)
     t0 = time.perf_counter()
     bar, tick = _progress(len(targets), "fitting")
     with bar:
@@ -139,7 +141,8 @@ def convert_group() -> None:
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="OUT.npz or OUT.json MHR parameter file (+ vertex_error_mm per frame).")
 def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: Path | None, lod: str,
-                 single_identity: bool | None, flat_hand_mean: bool | None, robust: str, output: Path) -> None:
+                 single_identity: bool | None, flat_hand_mean: bool | None, robust: str, no_correctives: bool,
+                 output: Path) -> None:
     """SMPL-family parameters → MHR parameters (SMPL mesh → mapped MHR targets → fit)."""
     from mhr_cli.convert import smpl_to_mhr
     from mhr_cli.fit import FitOptions
@@ -156,7 +159,8 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     t0 = time.perf_counter()
     bar, tick = _progress(params.num_frames, "fitting")
     with bar:
-        res, vmap = smpl_to_mhr(model, smpl, params, mapping, shared, FitOptions(robust=robust), tick)
+        res, vmap = smpl_to_mhr(model, smpl, params, mapping, shared,
+                                FitOptions(robust=robust, correctives=not no_correctives), tick)
     dt = time.perf_counter() - t0
     write_mhr_params(output, model, res.identity, res.pose, res.expression,
                      {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
@@ -182,7 +186,8 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
               help="OUT.npz or OUT.json: betas, global_orient, body_pose, hands, jaw/eyes, expression, transl, "
                    "AMASS poses/trans, vertex_error_mm.")
 def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, assets: Path | None, lod: str,
-                 num_betas: int | None, per_frame_betas: bool, robust: str, output: Path) -> None:
+                 num_betas: int | None, per_frame_betas: bool, robust: str, no_correctives: bool,
+                 output: Path) -> None:
     """MHR parameters → SMPL-family parameters (MHR mesh → mapped SMPL targets → fit)."""
     from mhr_cli.convert import mhr_to_smpl, write_smpl_params
     from mhr_cli.fit import FitOptions
@@ -195,6 +200,8 @@ def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, asse
     smpl = load_smpl_model(smpl_model)
     model = load_model(assets, int(lod))
     p = load_params(params_path, model)
+    if no_correctives:
+        model.correctives = None  # the MHR meshes to convert are evaluated without them
     t0 = time.perf_counter()
     bar, tick = _progress(p.num_frames, "fitting")
     with bar:

@@ -299,12 +299,15 @@ def model_from_arrays(raw: dict[str, Any], path: str | Path = "<model>", gender:
 
 
 def _gender_from(raw: dict[str, Any], path: Path) -> str:
-    for key in ("gender",):
-        if key in raw:
-            try:
-                return str(np.asarray(raw[key]).reshape(-1)[0]).lower()
-            except (IndexError, TypeError):
-                pass
+    """The file's ``gender`` field, else the gender in its name (SMPLX_FEMALE.npz …), else neutral."""
+    if "gender" in raw:
+        try:
+            g = np.asarray(raw["gender"]).reshape(-1)[0]
+            g = (g.decode() if isinstance(g, bytes) else str(g)).lower()
+            if g in ("male", "female", "neutral"):
+                return g
+        except (IndexError, TypeError, UnicodeDecodeError):
+            pass
     name = path.name.lower()
     for g in ("female", "male", "neutral"):
         if g in name:

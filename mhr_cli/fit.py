@@ -49,9 +49,13 @@ class FitOptions:
     max_iterations: tuple[int, int, int] = (6, 2, 25)   # rigid, each body level, all
     warm_iterations: int = 12
     tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
-    restage_error: float = 3.0    # cm: a warm start worse than this (median) is re-fitted in stages
+    restage_error: float = 10.0   # cm: a warm start worse than this (median) is re-fitted in stages
     max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
     hands_in_levels: bool = True
+    lm_decrease: float = 1 / 3   # smallest factor λ shrinks by after a good step (Nielsen: 1/3)
+    lm_floor: float = 1e-6       # damping on every variable, relative to the largest curvature: tames
+    #                              near-singular directions (e.g. finger scale vs finger pose) that would
+    #                              otherwise make the first Gauss-Newton steps of a stage overshoot
     correctives: bool = True      # include the model's pose correctives (when it has them)
     corrective_rounds: int = 2
 
@@ -397,7 +401,7 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
     for it in range(1, iterations + 1):
         H, g = problem.normal_equations(c, free)
         diag = np.diag(H).copy()
-        floor = 1e-9 * max(diag.max(), 1.0)
+        floor = opts.lm_floor * max(diag.max(), 1.0)
         rel = 0.0
         for _ in range(10):
             A = H + np.diag(lam * diag + floor)
@@ -415,7 +419,7 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
             if gain > 0:
                 rel = (cost - new) / max(cost, 1e-12)
                 x, c, cost = xn, cn, new
-                lam *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
+                lam *= max(opts.lm_decrease, 1 - (2 * gain - 1) ** 3)
                 nu = 2.0
                 break
             lam *= nu

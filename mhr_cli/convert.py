@@ -122,6 +122,19 @@ def mhr_to_smpl_map(model, smpl: SmplModel, mapping: str | Path | None = None) -
     return VertexMap([(m, model.faces)], 1.0 / CM, path.name)
 
 
+def lod1_to_model_map(model) -> VertexMap | None:  # noqa: ANN001
+    """LOD1 values → the model's LOD through the assets folder's ``lod_mappings`` (None if unavailable)."""
+    folder = _assets_folder(model)
+    if folder is None or model.lod == 1:
+        return None
+    chain = folder / "lod_mappings" / f"lod1_to_lod{model.lod}_mapping.npz"
+    if not chain.is_file():
+        return None
+    faces1 = _lod1_faces(folder)
+    m = _check(load_mapping(chain), chain, len(faces1), "LOD1")
+    return VertexMap([(m, faces1)], 1.0, chain.name) if m.num_targets == model.mesh.num_vertices else None
+
+
 def smpl_meshes(smpl: SmplModel, params: SmplParams, chunk: int = 64) -> np.ndarray:
     """Posed SMPL-family vertices ``(F, V, 3)`` metres, evaluated in chunks of frames."""
     out = []

@@ -527,6 +527,7 @@ class Fitter:
             sel = np.arange(rig.V)
             self.rig = rig
         self.sel = sel
+        self.vw_full = vertex_weights
         self.vw = None if vertex_weights is None else vertex_weights[sel]
         d = model.definition
         names = d.parameter_names
@@ -797,9 +798,14 @@ class Fitter:
         if single_identity and F > 1:
             xs = self.fit_shared(targets, xs, fixed, iterations=2)
         err = np.stack([np.linalg.norm(self.vertices(x) - t, axis=1) for x, t in zip(xs, targets)])
+        if self.vw_full is not None:  # with weights/masks the error is over what was fitted
+            w = self.vw_full / self.vw_full.sum()
+            mean, worst = err @ w, np.where(self.vw_full > 0, err, 0).max(1)
+        else:
+            mean, worst = err.mean(1), err.max(1)
         P, NI = rig.P, rig.NI
         return FitResult(xs[:, P:P + NI].copy(), xs[:, :P].copy(), xs[:, P + NI:].copy(),
-                         err.mean(1) * 10.0, err.max(1) * 10.0, its, notes, self.use_correctives)
+                         mean * 10.0, worst * 10.0, its, notes, self.use_correctives)
 
 
 def fit_vertices(model, targets: np.ndarray, single_identity: bool = False,  # noqa: ANN001

@@ -4,11 +4,13 @@ from __future__ import annotations
 import json
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from mhr_cli.errors import FitError, InvalidAsset, InvalidOutput
+
+LOD1_VERTICES = 18439
 
 
 def _load_array_file(path: Path, key: str, what: str) -> np.ndarray:
@@ -54,11 +56,20 @@ def load_targets(path: str | Path, num_vertices: int, lod: int) -> np.ndarray:
     return a
 
 
-def load_weights(path: str | Path, num_vertices: int, key: str = "weights") -> np.ndarray:
-    """Per-vertex weights ``(V,)`` (e.g. a head/hand mask) from ``.npy``/``.npz``."""
+def load_weights(path: str | Path, num_vertices: int, key: str = "weights",
+                 from_lod1: "Callable[[np.ndarray], np.ndarray] | None" = None) -> np.ndarray:
+    """Per-vertex weights ``(V,)`` (e.g. a head/hand mask) from ``.npy``/``.npz``.
+
+    ``from_lod1`` maps LOD1 values to the model's LOD: MHR's masks (``head_hand_mask.npz``)
+    are given for LOD1 and are transferred when fitting another LOD.
+    """
     p = Path(path)
     a = _load_array_file(p, key, "vertex weights")
     a = np.asarray(a, dtype=np.float64).reshape(-1)
+    if a.shape != (num_vertices,) and from_lod1 is not None and a.size == LOD1_VERTICES:
+        a = from_lod1(a[:, None])[:, 0]
+    # float32 masks carry rounding noise around 0 (MHR's body_mask has -1.2e-7): not an error
+    a = np.where((a < 0) & (a > -1e-5), 0.0, a)
     if a.shape != (num_vertices,):
         raise FitError(f"{p}: {a.size} vertex weights, the model has {num_vertices} vertices")
     if not np.all(np.isfinite(a)) or np.any(a < 0):

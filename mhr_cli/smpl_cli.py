@@ -65,7 +65,12 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     check_output(output)
     model = load_model(assets, int(lod))
     targets = load_targets(vertices, model.mesh.num_vertices, model.lod)
-    w = None if weights is None else load_weights(weights, model.mesh.num_vertices, weights_key)
+    w = None
+    if weights is not None:
+        from mhr_cli.convert import lod1_to_model_map
+
+        w = load_weights(weights, model.mesh.num_vertices, weights_key,
+                         lambda a: lod1_to_model_map(model)(a) if lod1_to_model_map(model) else a)
     fitter = Fitter(model, FitOptions(robust=robust, correctives=not no_correctives), w)
     t0 = time.perf_counter()
     bar, tick = _progress(len(targets), "fitting")

@@ -287,3 +287,17 @@ def test_normal_equations_do_not_depend_on_the_order_of_variables(lod6_model):
     Hp, gp = prob.normal_equations(c, free[perm])
     tol = 1e-10 * np.abs(H).max()
     assert np.abs(Hp - H[np.ix_(perm, perm)]).max() < tol and np.abs(gp - g[perm]).max() < 1e-10 * np.abs(g).max()
+
+
+def test_cli_fit_with_mhr_lod1_masks(tmp_path, reference_dir, sam3d_lod6):
+    """MHR's head/hand/body masks are given for LOD1; fitting LOD6 transfers them through lod_mappings."""
+    np.save(tmp_path / "t.npy", sam3d_lod6["img_subj00"][0][None])
+    mask = reference_dir / "smpl_mappings" / "head_hand_mask.npz"
+    r = _cli("fit", "--vertices", tmp_path / "t.npy", "--assets", reference_dir, "--lod", 6, "--weights", mask,
+             "--weights-key", "body_mask", "-o", tmp_path / "o.npz")
+    assert r.exit_code == 0, r.output
+    with np.load(tmp_path / "o.npz") as z:
+        assert z["vertex_error_mm"][0] < 12  # over the body (where the LOD6 surface departs most from LOD1)
+    r = _cli("fit", "--vertices", tmp_path / "t.npy", "--assets", reference_dir, "--lod", 6, "--weights", mask,
+             "--weights-key", "nope", "-o", tmp_path / "o2.npz")
+    assert r.exit_code == FitError.exit_code and "no 'nope' array" in r.output

@@ -49,6 +49,9 @@ def real_targets(model) -> list[np.ndarray] | None:  # noqa: ANN001
     from formats.mapping import load_mapping
     from mhr_cli.fit_io import load_mesh
 
+    # only the real MHR rig shares SAM 3D Body's topology (the default model's meshes are its own)
+    if Path(model.sources.get("assets", "")).resolve() != REFERENCE:
+        return None
     lodmap = REFERENCE / "lod_mappings" / f"lod1_to_lod{model.lod}_mapping.npz"
     if model.lod == 1 or not lodmap.is_file() or model.mesh.num_vertices != len(load_mapping(lodmap).triangle_ids):
         return None

@@ -241,9 +241,21 @@ def main() -> None:
           "same objective and initialisation):")
     print("| target | Adam time (s) | Adam error (mm) | ours time (s) | ours error (mm) | speed-up | Adam reaches our error |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | --- |")
+    # the baseline's forward has no correctives: compare with our fit on that same objective
+    cmp_fitter = fitter if model.correctives is None else Fitter(model, FitOptions(correctives=False))
     for k, tgt in enumerate(targets):
-        sec, err, curve = adam_baseline(model, fitter, tgt, args.adam_iterations, args.adam_lr)
-        ours_t, ours_e = rows[k][1], rows[k][2]
+        sec, err, curve = adam_baseline(model, cmp_fitter, tgt, args.adam_iterations, args.adam_lr)
+        if cmp_fitter is fitter:
+            ours_t, ours_e = rows[k][1], rows[k][2]
+        else:
+            with single_blas_thread():
+                times, errs = [], []
+                for _ in range(args.runs):
+                    t = time.perf_counter()
+                    res = cmp_fitter.fit_sequence(tgt[None])
+                    times.append(time.perf_counter() - t)
+                    errs.append(res.vertex_error_mm[0])
+            ours_t, ours_e = statistics.median(times), float(np.median(errs))
         reach = next((f"after {it} its, {t:.2f} s" for it, t, e in curve if e <= ours_e), "never")
         print(f"| {k} | {sec:.2f} | {err:.2f} | {ours_t:.3f} | {ours_e:.2f} | {sec / ours_t:.0f}× | {reach} |")
 

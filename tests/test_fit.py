@@ -185,6 +185,9 @@ def test_cli_fit_writes_a_parameter_file(tmp_path, reference_dir, lod6_model, sa
         assert "vertex error mean" in r.output
         p = load_params(tmp_path / out, lod6_model)
         assert p.pose.shape == (1, 204) and p.identity.shape == (1, 45) and p.expression.shape == (1, 72)
+    first = (tmp_path / "fit.npz").read_bytes()
+    r = _cli("fit", "--vertices", tmp_path / "t.npz", "--assets", reference_dir, "--lod", 6, "-o", tmp_path / "fit.npz")
+    assert r.exit_code == 0 and (tmp_path / "fit.npz").read_bytes() == first  # deterministic bytes
     doc = json.loads((tmp_path / "fit.json").read_text())
     assert len(doc["vertex_error_mm"]) == 1 and doc["vertex_error_mm"][0] < 6
     with np.load(tmp_path / "fit.npz") as z:

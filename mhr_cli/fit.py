@@ -119,9 +119,23 @@ class Rig:
         idx = m.skin_indices[sel].astype(np.int64)
         w = np.where(w > 0, w, 0.0)
         self.skin_idx, self.skin_w = idx, w
-        Tj = d.transform.reshape(self.J, 7, self.P)
+        self.parents = sk.parents
+        self._pairs_built = False  # the Jacobian's (vertex, joint) structure is built on first use
+        self.parents = sk.parents
+        lo, hi, lw = d.limit_arrays()
+        self.lo, self.hi, self.lw = lo, hi, lw
+        self._term_cache: dict[bytes, tuple] = {}
+        self.expr_rows = np.flatnonzero(np.abs(self.ex_shapes3).sum((0, 2)) > 0)  # vertices expressions move
+
+    def _ensure_pairs(self) -> None:
+        """(vertex, joint) pairs and the terms of ∂v/∂θ; built once, only for rigs that need Jacobians."""
+        if self._pairs_built:
+            return
+        self._pairs_built = True
+        idx, w = self.skin_idx, self.skin_w
+        Tj = self.transform.reshape(self.J, 7, self.P)
         active = np.abs(Tj).sum((1, 2)) > 0
-        anc = _ancestors(sk.parents)
+        anc = _ancestors(self.parents)
         below = anc[idx] & (w > 0)[..., None]          # (V, K, J): slot's joint is at or below j
         pair = below.any(1) & active[None]
         self.pv, self.pj = np.nonzero(pair)
@@ -141,14 +155,10 @@ class Rig:
         self.t_pair = np.repeat(np.arange(len(self.pj)), reps)
         self.t_c, self.t_p, self.t_coef = cc[t], pp[t], coef[t]
         self.t_vert = self.pv[self.t_pair]
-        self.parents = sk.parents
-        lo, hi, lw = d.limit_arrays()
-        self.lo, self.hi, self.lw = lo, hi, lw
-        self._term_cache: dict[bytes, tuple] = {}
-        self.expr_rows = np.flatnonzero(np.abs(self.ex_shapes3).sum((0, 2)) > 0)  # vertices expressions move
 
     def restrict(self, rows: np.ndarray) -> "Rig":
         """The same rig on a subset of its vertices (``rows`` index this rig's vertices), by slicing."""
+        self._ensure_pairs()
         rows = np.asarray(rows, np.int64)
         out = object.__new__(Rig)
         out.__dict__.update(self.__dict__)
@@ -209,6 +219,7 @@ class Rig:
 
     def channel_jacobian(self, c: dict) -> np.ndarray:
         """∂v/∂(joint channel) for every (vertex, joint) pair: ``(Npairs, 7, 3)``."""
+        self._ensure_pairs()
         trans, rot = self._axes(c)
         pj = self.pj
         Ppair = np.einsum("nk,nka->na", self.pw, c["p_slot"][self.pv])
@@ -220,6 +231,7 @@ class Rig:
         return out
 
     def _terms(self, free_pose: np.ndarray, n: int) -> tuple:
+        self._ensure_pairs()
         key = free_pose.tobytes() + n.to_bytes(4, "little")
         if key not in self._term_cache:
             col = np.full(self.P, -1)

@@ -1,0 +1,1 @@
+"""Generator of the embedded default model in ``sample_assets/`` (see ``generate.py``)."""

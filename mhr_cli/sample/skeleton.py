@@ -84,10 +84,10 @@ def frame_from(x: np.ndarray, z_hint: np.ndarray) -> np.ndarray:
 # Finger layout in the wrist frame (x along the hand, y palmar, z towards the little finger):
 # knuckle (MCP) position, splay about the palm normal (deg) and phalanx lengths (cm).
 _HAND = {
-    "index": ((8.2, 0.7, -2.5), -7.0, (3.9, 2.4, 2.1)),
-    "middle": ((8.4, 0.3, -0.5), 0.0, (4.3, 2.8, 2.3)),
-    "ring": ((7.8, 0.6, 1.4), 7.0, (3.9, 2.7, 2.2)),
-    "pinky": ((6.8, 1.1, 3.2), 14.0, (3.1, 2.0, 2.0)),
+    "index": ((8.2, 0.7, -2.7), -10.0, (3.9, 2.4, 2.1)),
+    "middle": ((8.4, 0.3, -0.6), 0.0, (4.3, 2.8, 2.3)),
+    "ring": ((7.8, 0.6, 1.4), 9.0, (3.9, 2.7, 2.2)),
+    "pinky": ((6.8, 1.1, 3.3), 18.0, (3.1, 2.0, 2.0)),
 }
 _PINKY_CMC = (2.2, 1.0, 2.3)
 _FINGER_CURL = 6.0  # relaxed flexion per finger joint (deg)

@@ -116,14 +116,70 @@ def loop_subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
     return np.concatenate([even, edge_pts]), new_f
 
 
+def _angle(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    u, w = a - p, b - p
+    return float(np.arctan2(np.linalg.norm(np.cross(u, w)), np.dot(u, w)))
+
+
+def delaunay_flips(vertices: np.ndarray, faces: np.ndarray, passes: int = 6) -> np.ndarray:
+    """Flip edges whose opposite angles sum over 180 degrees (intrinsic Delaunay), removing slivers.
+
+    A flip is skipped when the new edge already exists or the two new triangles
+    would fold (their normals must stay within 60 degrees of each other and of
+    the old ones), so the surface and its topology are unchanged.
+    """
+    v = np.asarray(vertices, np.float64)
+    f = [list(map(int, t)) for t in np.asarray(faces)]
+    for _ in range(passes):
+        edge_face: dict[tuple[int, int], int] = {}
+        for fi, (a, b, c) in enumerate(f):
+            edge_face[(a, b)] = fi
+            edge_face[(b, c)] = fi
+            edge_face[(c, a)] = fi
+        undirected = {tuple(sorted(e)) for e in edge_face}
+        flipped = 0
+        touched: set[int] = set()
+        for (a, b), f1 in sorted(edge_face.items()):
+            if a > b or (b, a) not in edge_face:
+                continue
+            f2 = edge_face[(b, a)]
+            if f1 in touched or f2 in touched:
+                continue
+            c = next(x for x in f[f1] if x not in (a, b))
+            d = next(x for x in f[f2] if x not in (a, b))
+            if c == d or tuple(sorted((c, d))) in undirected:
+                continue
+            if _angle(v[c], v[a], v[b]) + _angle(v[d], v[a], v[b]) <= np.pi + 1e-9:
+                continue
+            n_old = np.cross(v[b] - v[a], v[c] - v[a]) + np.cross(v[a] - v[b], v[d] - v[b])
+            t1, t2 = (c, a, d), (d, b, c)  # keeps the winding of (a, b, c) and (b, a, d)
+            n1 = np.cross(v[t1[1]] - v[t1[0]], v[t1[2]] - v[t1[0]])
+            n2 = np.cross(v[t2[1]] - v[t2[0]], v[t2[2]] - v[t2[0]])
+            ok = all(np.dot(x, y) > 0.5 * np.linalg.norm(x) * np.linalg.norm(y) + 1e-18
+                     for x, y in ((n1, n2), (n1, n_old), (n2, n_old)))
+            if not ok:
+                continue
+            f[f1], f[f2] = list(t1), list(t2)
+            undirected.discard((min(a, b), max(a, b)))
+            undirected.add((min(c, d), max(c, d)))
+            touched.update((f1, f2))
+            flipped += 1
+        if not flipped:
+            break
+    return np.array(f, np.int64)
+
+
 def build_lods(dense_v: np.ndarray, dense_f: np.ndarray, prims: list[Primitive]
                ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """All seven LODs as (vertices, faces)."""
     v1, f1 = simplify_to(dense_v, dense_f, TARGET_VERTICES[1])
-    v1 = relax(v1, f1, prims)
+    for _ in range(2):
+        f1 = delaunay_flips(v1, f1)
+        v1 = relax(v1, f1, prims)
     lods = {1: (v1, f1)}
     v0, f0 = loop_subdivide(v1, f1)
     lods[0] = (project_to_surface(v0, prims, steps=2), f0)
     for n in range(2, 7):
-        lods[n] = simplify_to(v1, f1, TARGET_VERTICES[n])
+        v, f = simplify_to(v1, f1, TARGET_VERTICES[n])
+        lods[n] = (v, delaunay_flips(v, f))
     return lods

@@ -380,3 +380,158 @@ def _pack_influences(vi: np.ndarray, ji: np.ndarray, w: np.ndarray, V: int, path
         bad = int(np.argmax(total[:, 0] <= 0))
         raise InvalidAsset(f"{path}: vertex {bad} of mesh '{mesh}' has zero total skin weight")
     return idx, (wts / total).astype(np.float32)
+
+
+# -- writing -------------------------------------------------------------------------
+
+_ID_BASE = 1_000_000  # fixed object ids: the same rig always gives the same bytes
+
+
+def _p(name: str, ptype: str, label: str, flags: str, *values) -> FbxNode:
+    return FbxNode("P", [name, ptype, label, flags, *values])
+
+
+def _props(*ps: FbxNode) -> FbxNode:
+    return FbxNode("Properties70", [], list(ps))
+
+
+def _col_major(m: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(m, np.float64).T).reshape(16)
+
+
+def fbx_rig_nodes(rig: FbxRig, creator: str = "mhr") -> list[FbxNode]:
+    """The top-level FBX nodes of a skinned, blend-shaped rig (structured like MHR's ``lod{N}.fbx``)."""
+    from mhr_cli.kinematics import forward_kinematics, matrix_to_euler_xyz
+
+    J = len(rig.joint_names)
+    V = rig.vertices.shape[0]
+    ids = {"mesh_model": _ID_BASE + 1, "geometry": _ID_BASE + 2, "skin": _ID_BASE + 3, "blendshape": _ID_BASE + 4,
+           "pose": _ID_BASE + 5}
+    joint_id = [_ID_BASE + 100_000 + j for j in range(J)]
+    attr_id = [_ID_BASE + 200_000 + j for j in range(J)]
+    cluster_id = [_ID_BASE + 300_000 + j for j in range(J)]
+    S = 0 if rig.blendshapes is None else len(rig.blendshapes)
+    channel_id = [_ID_BASE + 400_000 + k for k in range(S)]
+    shape_id = [_ID_BASE + 500_000 + k for k in range(S)]
+    bind = rig.bind_world
+    if bind is None or np.isnan(bind).any():
+        bind = forward_kinematics(rig.parents, rig.offsets, rig.pre_rotations, np.zeros((1, J, 7)),
+                                  rig.rest_scales).matrices()[0]
+
+    header = FbxNode("FBXHeaderExtension", [], [
+        FbxNode("FBXHeaderVersion", [1003]), FbxNode("FBXVersion", [7400]), FbxNode("EncryptionType", [0]),
+        FbxNode("Creator", [creator])])
+    settings = FbxNode("GlobalSettings", [], [FbxNode("Version", [1000]), _props(
+        _p("UpAxis", "int", "Integer", "", 1), _p("UpAxisSign", "int", "Integer", "", 1),
+        _p("FrontAxis", "int", "Integer", "", 2), _p("FrontAxisSign", "int", "Integer", "", 1),
+        _p("CoordAxis", "int", "Integer", "", 0), _p("CoordAxisSign", "int", "Integer", "", 1),
+        _p("OriginalUpAxis", "int", "Integer", "", 1), _p("OriginalUpAxisSign", "int", "Integer", "", 1),
+        _p("UnitScaleFactor", "double", "Number", "", 1.0), _p("OriginalUnitScaleFactor", "double", "Number", "", 1.0),
+        _p("TimeMode", "enum", "", "", 0), _p("TimeSpanStart", "KTime", "Time", "", 0),
+        _p("TimeSpanStop", "KTime", "Time", "", 0))])
+    documents = FbxNode("Documents", [], [FbxNode("Count", [1]), FbxNode("Document", [_ID_BASE, "Scene", "Scene"], [
+        _props(_p("SourceObject", "object", "", ""), _p("ActiveAnimStackName", "KString", "", "", "")),
+        FbxNode("RootNode", [0])])])
+    n_deformers = 1 + J + (1 + S if S else 0)
+    definitions = FbxNode("Definitions", [], [
+        FbxNode("Version", [100]), FbxNode("Count", [1 + 2 * J + 1 + 1 + S + n_deformers + 1]),
+        FbxNode("ObjectType", ["GlobalSettings"], [FbxNode("Count", [1])]),
+        FbxNode("ObjectType", ["Model"], [FbxNode("Count", [J + 1])]),
+        FbxNode("ObjectType", ["NodeAttribute"], [FbxNode("Count", [J])]),
+        FbxNode("ObjectType", ["Geometry"], [FbxNode("Count", [1 + S])]),
+        FbxNode("ObjectType", ["Deformer"], [FbxNode("Count", [n_deformers])]),
+        FbxNode("ObjectType", ["Pose"], [FbxNode("Count", [1])])])
+
+    objects: list[FbxNode] = []
+    conns: list[tuple[int, int]] = []
+    for j, name in enumerate(rig.joint_names):
+        is_root = rig.parents[j] < 0
+        kind = "Root" if is_root else "LimbNode"
+        objects.append(FbxNode("NodeAttribute", [attr_id[j], f"{name}\x00\x01NodeAttribute", kind],
+                               [FbxNode("TypeFlags", ["Null", "Skeleton", "Root"] if is_root else ["Skeleton"])]))
+        pre = np.degrees(matrix_to_euler_xyz(rig.pre_rotations[j]))
+        props = [_p("RotationActive", "bool", "", "", 1), _p("InheritType", "enum", "", "", 1),
+                 _p("DefaultAttributeIndex", "int", "Integer", "", 0),
+                 _p("Lcl Translation", "Lcl Translation", "", "A", *map(float, rig.offsets[j]))]
+        if np.abs(pre).max() > 1e-12:
+            props.insert(0, _p("PreRotation", "Vector3D", "Vector", "", *map(float, pre)))
+        if abs(rig.rest_scales[j] - 1.0) > 1e-12:
+            props.append(_p("Lcl Scaling", "Lcl Scaling", "", "A", *([float(rig.rest_scales[j])] * 3)))
+        objects.append(FbxNode("Model", [joint_id[j], f"{name}\x00\x01Model", kind], [
+            FbxNode("Version", [232]), _props(*props), FbxNode("Shading", [True]), FbxNode("Culling", ["CullingOff"])]))
+        conns.append((attr_id[j], joint_id[j]))
+        conns.append((joint_id[j], 0 if is_root else joint_id[int(rig.parents[j])]))
+
+    mesh_name = rig.mesh_name or "body_mesh"
+    objects.append(FbxNode("Model", [ids["mesh_model"], f"{mesh_name}\x00\x01Model", "Mesh"], [
+        FbxNode("Version", [232]), _props(_p("DefaultAttributeIndex", "int", "Integer", "", 0)),
+        FbxNode("Shading", [True]), FbxNode("Culling", ["CullingOff"])]))
+    conns.append((ids["mesh_model"], 0))
+    faces = np.asarray(rig.faces, np.int32)
+    poly = faces.copy()
+    poly[:, 2] = -poly[:, 2] - 1
+    geo_children = [FbxNode("Vertices", [np.asarray(rig.vertices, np.float32).reshape(-1)]),
+                    FbxNode("PolygonVertexIndex", [poly.reshape(-1)]), FbxNode("GeometryVersion", [124])]
+    layer = []
+    if rig.uvs is not None and rig.uv_faces is not None:
+        geo_children.append(FbxNode("LayerElementUV", [0], [
+            FbxNode("Version", [101]), FbxNode("Name", ["map1"]), FbxNode("MappingInformationType", ["ByPolygonVertex"]),
+            FbxNode("ReferenceInformationType", ["IndexToDirect"]),
+            FbxNode("UV", [np.asarray(rig.uvs, np.float32).reshape(-1)]),
+            FbxNode("UVIndex", [np.asarray(rig.uv_faces, np.int32).reshape(-1)])]))
+        layer.append(FbxNode("LayerElement", [], [FbxNode("Type", ["LayerElementUV"]), FbxNode("TypedIndex", [0])]))
+    if layer:
+        geo_children.append(FbxNode("Layer", [0], [FbxNode("Version", [100]), *layer]))
+    objects.append(FbxNode("Geometry", [ids["geometry"], "mesh\x00\x01Geometry", "Mesh"], geo_children))
+    conns.append((ids["geometry"], ids["mesh_model"]))
+
+    objects.append(FbxNode("Deformer", [ids["skin"], "meshskinning\x00\x01Deformer", "Skin"], [
+        FbxNode("Version", [101]), FbxNode("Link_DeformAcuracy", [50.0]), FbxNode("SkinningType", ["Linear"])]))
+    conns.append((ids["skin"], ids["geometry"]))
+    si, sw = np.asarray(rig.skin_indices), np.asarray(rig.skin_weights, np.float32)
+    identity = _col_major(np.eye(4))
+    for j, name in enumerate(rig.joint_names):
+        sel = (si == j) & (sw > 0)
+        verts = np.flatnonzero(sel.any(1)).astype(np.int32)
+        weights = (sw * sel).sum(1)[verts].astype(np.float32)
+        children = [FbxNode("Version", [100]), FbxNode("UserData", ["", ""])]
+        if len(verts):
+            children += [FbxNode("Indexes", [verts]), FbxNode("Weights", [weights])]
+        children += [FbxNode("Transform", [identity]), FbxNode("TransformLink", [_col_major(bind[j])])]
+        objects.append(FbxNode("Deformer", [cluster_id[j], f"skin_{name}\x00\x01SubDeformer", "Cluster"], children))
+        conns.append((cluster_id[j], ids["skin"]))
+        conns.append((joint_id[j], cluster_id[j]))
+
+    if S:
+        objects.append(FbxNode("Deformer", [ids["blendshape"], "blendshape\x00\x01Deformer", "BlendShape"],
+                               [FbxNode("Version", [100])]))
+        conns.append((ids["blendshape"], ids["geometry"]))
+        for k, cname in enumerate(rig.blendshape_names):
+            d = np.asarray(rig.blendshapes[k], np.float32)
+            nz = np.flatnonzero(np.any(d != 0, axis=1)).astype(np.int32)
+            objects.append(FbxNode("Geometry", [shape_id[k], f"{cname}\x00\x01Geometry", "Shape"], [
+                FbxNode("Version", [100]), FbxNode("Indexes", [nz]), FbxNode("Vertices", [d[nz].reshape(-1)])]))
+            objects.append(FbxNode("Deformer", [channel_id[k], f"{cname}\x00\x01SubDeformer", "BlendShapeChannel"], [
+                FbxNode("Version", [100]), FbxNode("DeformPercent", [0.0]), FbxNode("FullWeights", [np.array([100.0])])]))
+            conns.append((channel_id[k], ids["blendshape"]))
+            conns.append((shape_id[k], channel_id[k]))
+
+    pose_nodes = [FbxNode("PoseNode", [], [FbxNode("Node", [ids["mesh_model"]]), FbxNode("Matrix", [identity])])]
+    pose_nodes += [FbxNode("PoseNode", [], [FbxNode("Node", [joint_id[j]]), FbxNode("Matrix", [_col_major(bind[j])])])
+                   for j in range(J)]
+    objects.append(FbxNode("Pose", [ids["pose"], "BindPose\x00\x01Pose", "BindPose"], [
+        FbxNode("Type", ["BindPose"]), FbxNode("Version", [100]), FbxNode("NbPoseNodes", [len(pose_nodes)]), *pose_nodes]))
+
+    return [header, FbxNode("FileId", [bytes(range(16))]), FbxNode("CreationTime", ["1970-01-01 00:00:00:000"]),
+            FbxNode("Creator", [creator]), settings, documents, FbxNode("References"), definitions,
+            FbxNode("Objects", [], objects),
+            FbxNode("Connections", [], [FbxNode("C", ["OO", c, p]) for c, p in conns]),
+            FbxNode("Takes", [], [FbxNode("Current", [""])])]
+
+
+def write_fbx_rig(rig: FbxRig, path: str | Path, creator: str = "mhr") -> None:
+    """Write a rig as binary FBX 7.4 (Y up, centimetres), atomically and deterministically."""
+    from formats.fbx_binary import write_fbx_bytes
+    from mhr_cli.io_utils import write_bytes_atomic
+
+    write_bytes_atomic(path, write_fbx_bytes(fbx_rig_nodes(rig, creator), 7400))

@@ -303,10 +303,7 @@ def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int)
             raise InvalidAsset(f"{act}: 0.sparse_indices out of range for a ({H}, {nfeat}) layer")
         if not np.all(np.isfinite(w)):
             raise InvalidAsset(f"{act}: 0.sparse_weight has non-finite values")
-        b = _npz(blend, ("corrective_blendshapes",))["corrective_blendshapes"]
-        if b.ndim != 3 or b.shape[0] != H or b.shape[1:] != (num_vertices, 3):
-            raise InvalidAsset(f"{blend}: corrective_blendshapes has shape {b.shape}, expected ({H}, {num_vertices}, 3)")
-        second = sp.csr_matrix(b.reshape(H, -1).astype(np.float32))
+        second = _second_layer(blend, H, num_vertices)
         if not np.all(np.isfinite(second.data)):
             raise InvalidAsset(f"{blend}: corrective_blendshapes has non-finite values")
         return {"rows": idx[0].astype(np.int64), "cols": idx[1].astype(np.int64), "w": w.astype(np.float32),
@@ -321,6 +318,46 @@ def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int)
     first = sp.csr_matrix((c["w"], (c["rows"], c["cols"])), shape=tuple(c["shape1"]))
     second = sp.csr_matrix((c["data"], c["indices"], c["indptr"]), shape=tuple(c["shape2"]))
     return Correctives(first, second), None
+
+
+SPARSE_CORRECTIVE_KEYS = ("sparse_shape", "sparse_indptr", "sparse_vertices", "sparse_values", "sparse_scale")
+
+
+def _second_layer(blend: Path, H: int, num_vertices: int) -> sp.csr_matrix:
+    """The corrective second layer as a sparse (H, 3V) matrix, from either layout.
+
+    Official (dense): ``corrective_blendshapes`` (H, V, 3) float. Compact (the embedded
+    default): per hidden unit ``h`` the vertices ``sparse_vertices[sparse_indptr[h]:
+    sparse_indptr[h+1]]`` with offsets ``sparse_values`` (n, 3) int × ``sparse_scale`` cm,
+    and ``sparse_shape`` = (H, V, 3).
+    """
+    import zipfile
+
+    try:
+        with np.load(blend, allow_pickle=False) as z:
+            files = set(z.files)
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+        raise InvalidAsset(f"{blend}: not a readable .npz ({e})") from None
+    if "corrective_blendshapes" in files or not files & set(SPARSE_CORRECTIVE_KEYS):
+        b = _npz(blend, ("corrective_blendshapes",))["corrective_blendshapes"]
+        if b.ndim != 3 or b.shape[0] != H or b.shape[1:] != (num_vertices, 3):
+            raise InvalidAsset(f"{blend}: corrective_blendshapes has shape {b.shape}, expected ({H}, {num_vertices}, 3)")
+        return sp.csr_matrix(b.reshape(H, -1).astype(np.float32))
+    a = _npz(blend, SPARSE_CORRECTIVE_KEYS)
+    shape, ptr, vert, val = a["sparse_shape"], a["sparse_indptr"], a["sparse_vertices"], a["sparse_values"]
+    if tuple(shape.tolist()) != (H, num_vertices, 3):
+        raise InvalidAsset(f"{blend}: sparse_shape is {tuple(shape.tolist())}, expected ({H}, {num_vertices}, 3)")
+    n = len(vert)
+    if ptr.shape != (H + 1,) or ptr[0] != 0 or ptr[-1] != n or np.any(np.diff(ptr) < 0):
+        raise InvalidAsset(f"{blend}: sparse_indptr must be ({H + 1},), non-decreasing, from 0 to {n}")
+    if val.shape != (n, 3):
+        raise InvalidAsset(f"{blend}: sparse_values has shape {val.shape}, expected ({n}, 3)")
+    if n and (vert.min() < 0 or vert.max() >= num_vertices):
+        raise InvalidAsset(f"{blend}: sparse_vertices out of range for {num_vertices} vertices")
+    rows = np.repeat(np.arange(H), np.diff(ptr))
+    cols = 3 * vert.astype(np.int64)[:, None] + np.arange(3)
+    data = val.astype(np.float32) * np.float32(a["sparse_scale"])
+    return sp.csr_matrix((data.ravel(), (np.repeat(rows, 3), cols.ravel())), shape=(H, 3 * num_vertices))
 
 
 def _npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -1,0 +1,197 @@
+"""Regenerate ``sample_assets/`` (the embedded default model) from scratch, deterministically.
+
+    python -m mhr_cli.sample [-o DIR]      or      mhr sample [-o DIR]
+
+Steps: skeleton and ``.model`` → implicit body → dense iso-surface → LOD1
+(simplified, relaxed) → LOD0 (Loop subdivision) and LOD2..6 (simplified) →
+skin weights, identity and expression shapes on LOD1 → barycentric transfer
+to every LOD → pose correctives fitted on LOD1 and transferred → files in
+MHR's release layout.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from mhr_cli.sample.lods import TARGET_VERTICES
+
+VOXEL = 0.25           # cm, iso-surface grid (resolves the gaps between fingers)
+CORRECTIVE_QUANTUM = 1e-3  # cm, storage step of the corrective offsets (int16)
+MAX_INFLUENCES = {0: 8, 1: 4, 2: 4, 3: 4, 4: 4, 5: 4, 6: 4}
+MODEL_FILE = "compact_v6_1.model"
+
+
+@dataclass
+class SampleData:
+    """Everything generated, in memory (per LOD: mesh, skin, shapes, corrective second layer)."""
+
+    skeleton: object
+    model_text: str
+    lods: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    identity_names: list[str] = field(default_factory=list)
+    expression_names: list[str] = field(default_factory=list)
+    first_layer: sp.csr_matrix | None = None
+    second_layers: dict[int, sp.csr_matrix] = field(default_factory=dict)
+    report: dict[str, float] = field(default_factory=dict)
+
+
+def _rig_model(skel, definition_text: str, lod: dict[str, np.ndarray], lod_index: int = 1):
+    """An in-memory Model of one LOD (no correctives), for fitting and checks."""
+    from mhr_cli.definition import parse_model_definition
+    from mhr_cli.kinematics import forward_kinematics
+    from mhr_cli.model import LodMesh, Model, Skeleton
+
+    d = parse_model_definition(definition_text, list(skel.names))
+    J = len(skel.names)
+    sk = Skeleton(list(skel.names), skel.parents, skel.offsets, skel.pre_rotations, np.ones(J))
+    mesh = LodMesh(lod_index, lod["vertices"], lod["faces"], lod["skin_indices"], lod["skin_weights"],
+                   lod["identity"], lod["expression"])
+    bind = forward_kinematics(skel.parents, skel.offsets, skel.pre_rotations, np.zeros((1, J, 7))).matrices()[0]
+    return Model(d, sk, mesh, bind)
+
+
+def _transfer_sparse(X: np.ndarray, M: sp.csr_matrix, eps: float) -> np.ndarray:
+    """Per-vertex shapes ``(S, V1, 3)`` through a mapping matrix ``(Vn, V1)``, small values dropped."""
+    S, V1, _ = X.shape
+    out = (M @ X.transpose(1, 0, 2).reshape(V1, -1)).reshape(-1, S, 3).transpose(1, 0, 2).astype(np.float32)
+    out[np.linalg.norm(out, axis=2) < eps] = 0.0
+    return out
+
+
+def generate(log: Callable[[str], None] = print) -> SampleData:
+    """Build the whole sample model in memory."""
+    from formats.mapping import build_mapping
+    from mhr_cli.sample.body import body_primitives
+    from mhr_cli.sample.correctives import fit_correctives
+    from mhr_cli.sample.implicit import mesh_field
+    from mhr_cli.sample.lods import build_lods, vertex_normals
+    from mhr_cli.sample.parameters import model_definition_text
+    from mhr_cli.sample.shapes import SPARSE_EPS, expression_shapes, identity_shapes
+    from mhr_cli.sample.skeleton import build_skeleton
+    from mhr_cli.sample.weights import heat_weights, sparsify
+
+    t0 = time.perf_counter()
+    stamp = lambda what: log(f"[{time.perf_counter() - t0:6.1f} s] {what}")  # noqa: E731
+    skel = build_skeleton()
+    text = model_definition_text(skel)
+    prims = body_primitives(skel)
+    dense_v, dense_f = mesh_field(prims, VOXEL)
+    stamp(f"iso-surface: {len(dense_v)} vertices")
+    meshes = build_lods(dense_v, dense_f, prims)
+    stamp("LODs: " + ", ".join(f"LOD{n} {len(v)}" for n, (v, _) in sorted(meshes.items())))
+    v1, f1 = meshes[1]
+    W1 = heat_weights(v1, f1, prims, skel)
+    n1 = vertex_normals(v1, f1)
+    id_names, ident = identity_shapes(v1, n1, W1, skel)
+    ex_names, expr = expression_shapes(v1, n1, W1, skel)
+    stamp("skin weights, 45 identity and 72 expression shapes on LOD1")
+    data = SampleData(skel, text, identity_names=id_names, expression_names=ex_names)
+    maps: dict[int, sp.csr_matrix] = {}
+    for n, (v, f) in sorted(meshes.items()):
+        if n == 1:
+            M = sp.identity(len(v1), format="csr")
+        else:
+            mapping, _ = build_mapping(v1, f1, v)
+            M = mapping.matrix(len(v1), f1)
+        maps[n] = M
+        W = np.clip(M @ W1, 0.0, None)
+        idx, w = sparsify(W / W.sum(1, keepdims=True), MAX_INFLUENCES[n])
+        data.lods[n] = {"vertices": v, "faces": f.astype(np.int32), "skin_indices": idx, "skin_weights": w,
+                        "identity": ident if n == 1 else _transfer_sparse(ident, M, SPARSE_EPS),
+                        "expression": expr if n == 1 else _transfer_sparse(expr, M, SPARSE_EPS)}
+    stamp("barycentric transfer to every LOD")
+    model1 = _rig_model(skel, text, data.lods[1])
+    W1c, W2, report = fit_correctives(model1)
+    data.first_layer = W1c
+    data.report.update(report)
+    stamp(f"correctives fitted: rms offset {report['rms_offset_lbs_vs_dqs_cm']:.3f} -> "
+          f"{report['rms_offset_after_fit_cm']:.3f} cm")
+    H = W2.shape[0]
+    for n, M in maps.items():
+        parts = [(W2[:, k::3] @ M.T).tocsr() for k in range(3)]  # (H, Vn) per axis
+        Vn = M.shape[0]
+        dense_rows = sp.hstack(parts).tocsr()  # (H, 3·Vn) blocked by axis; re-interleave below
+        coo = dense_rows.tocoo()
+        axis, vert = coo.col // Vn, coo.col % Vn
+        X = sp.csr_matrix((coo.data, (coo.row, 3 * vert + axis)), shape=(H, 3 * Vn))
+        X.sum_duplicates()
+        q = np.round(X.data / CORRECTIVE_QUANTUM)
+        X.data = (q * CORRECTIVE_QUANTUM).astype(np.float32)
+        X.eliminate_zeros()
+        data.second_layers[n] = X
+    stamp("correctives transferred to every LOD")
+    data.report["generation_seconds"] = time.perf_counter() - t0
+    return data
+
+
+def corrective_second_layer_arrays(X: sp.csr_matrix, num_vertices: int) -> dict[str, np.ndarray]:
+    """The compact sparse layout of ``corrective_blendshapes_lod{N}.npz`` (see ``mhr_cli.model``)."""
+    H = X.shape[0]
+    coo = X.tocoo()
+    vert, axis = coo.col // 3, coo.col % 3
+    key = coo.row.astype(np.int64) * num_vertices + vert
+    uniq, inv = np.unique(key, return_inverse=True)
+    vals = np.zeros((len(uniq), 3), np.int16)
+    q = np.round(coo.data / CORRECTIVE_QUANTUM)
+    if np.abs(q).max(initial=0) > 32767:
+        raise ValueError("corrective offset too large for the int16 layout")
+    vals[inv, axis] = q.astype(np.int16)
+    rows = (uniq // num_vertices).astype(np.int64)
+    indptr = np.searchsorted(rows, np.arange(H + 1)).astype(np.int32)
+    return {"sparse_shape": np.array([H, num_vertices, 3], np.int64), "sparse_indptr": indptr,
+            "sparse_vertices": (uniq % num_vertices).astype(np.int32), "sparse_values": vals,
+            "sparse_scale": np.array(CORRECTIVE_QUANTUM, np.float32)}
+
+
+def write_sample(data: SampleData, out: str | Path) -> list[Path]:
+    """Write the generated model in MHR's release layout (atomic, deterministic files)."""
+    from formats.fbx import FbxRig, write_fbx_rig
+    from mhr_cli.io_utils import npz_bytes, write_bytes_atomic
+    from mhr_cli.kinematics import forward_kinematics
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    skel = data.skeleton
+    J = len(skel.names)
+    bind = forward_kinematics(skel.parents, skel.offsets, skel.pre_rotations, np.zeros((1, J, 7))).matrices()[0]
+    written = []
+    for n, lod in sorted(data.lods.items()):
+        rig = FbxRig(joint_names=list(skel.names), parents=skel.parents, offsets=skel.offsets,
+                     pre_rotations=skel.pre_rotations, rest_scales=np.ones(J), vertices=lod["vertices"],
+                     faces=lod["faces"], uvs=None, uv_faces=None, skin_indices=lod["skin_indices"],
+                     skin_weights=lod["skin_weights"], bind_world=bind,
+                     blendshape_names=data.identity_names + data.expression_names,
+                     blendshapes=np.concatenate([lod["identity"], lod["expression"]]), mesh_name="body_mesh")
+        path = out / f"lod{n}.fbx"
+        write_fbx_rig(rig, path, creator="mhr sample generator")
+        written.append(path)
+        arrays = corrective_second_layer_arrays(data.second_layers[n], len(lod["vertices"]))
+        path = out / f"corrective_blendshapes_lod{n}.npz"
+        write_bytes_atomic(path, npz_bytes(arrays, compress=True))
+        written.append(path)
+    W1 = data.first_layer.tocoo()
+    order = np.lexsort((W1.col, W1.row))
+    mask = np.zeros(W1.shape, bool)
+    mask[W1.row, W1.col] = True
+    path = out / "corrective_activation.npz"
+    write_bytes_atomic(path, npz_bytes({"posedirs_sparse_mask": mask,
+                                        "0.sparse_indices": np.stack([W1.row[order], W1.col[order]]).astype(np.int64),
+                                        "0.sparse_weight": W1.data[order].astype(np.float32)}, compress=True))
+    written.append(path)
+    path = out / MODEL_FILE
+    write_bytes_atomic(path, data.model_text.encode())
+    written.append(path)
+    return written
+
+
+def main(out: str | Path = "sample_assets", log: Callable[[str], None] = print) -> list[Path]:
+    """Generate and write; returns the files written."""
+    data = generate(log)
+    files = write_sample(data, out)
+    log(f"wrote {len(files)} files to {out} in {data.report['generation_seconds']:.0f} s")
+    return files

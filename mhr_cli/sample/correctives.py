@@ -106,6 +106,29 @@ def _neighbourhood(names: list[str], parents: np.ndarray, joint: str, radius: in
     return sorted(near)
 
 
+MIN_CORRECTION_CM = 0.05  # vertices whose LBS-DQS gap never exceeds this get no corrective
+MAX_UNITS = 8             # fitted units per joint (chosen greedily among the 24)
+
+
+def _greedy_units(H: np.ndarray, D: np.ndarray, k: int, lam: float, ids: np.ndarray) -> np.ndarray:
+    """Forward selection of up to ``k`` columns of ``H`` that best explain ``D`` (ridge least squares)."""
+    chosen: list[int] = []
+    for _ in range(min(k, H.shape[1])):
+        best, best_err = None, np.inf
+        for c in range(H.shape[1]):
+            if c in chosen:
+                continue
+            Hs = H[:, chosen + [c]]
+            X = np.linalg.solve(Hs.T @ Hs + lam * np.eye(Hs.shape[1]), Hs.T @ D)
+            err = float(((D - Hs @ X) ** 2).sum())
+            if err < best_err - 1e-12:
+                best, best_err = c, err
+        if best is None:
+            break
+        chosen.append(best)
+    return np.array(sorted(ids[c] for c in chosen), int)
+
+
 def fit_correctives(model, rng_seed: int = 7, samples: int = 40, ridge: float = 1e-3
                     ) -> tuple[sp.csr_matrix, sp.csr_matrix, dict[str, float]]:
     """Fit the second layer on LOD1 (``model``: a Model without correctives). Returns (W1, W2, report)."""
@@ -134,7 +157,13 @@ def fit_correctives(model, rng_seed: int = 7, samples: int = 40, ridge: float = 
         region = np.flatnonzero(W_dense[:, _neighbourhood(names, parents, joint)].sum(1) > 0.02)
         Rb = _blend_rotations(m.skin_indices[region], m.skin_weights[region].astype(np.float64), A)
         resid = (dqs - lbs)[:, region]
-        D = np.linalg.solve(Rb, resid[..., None])[..., 0].reshape(samples, -1)   # rest-space offsets
+        D = np.linalg.solve(Rb, resid[..., None])[..., 0]   # rest-space offsets (samples, n, 3)
+        # Only where the two skinnings really differ (keeps each joint's outputs local and small).
+        err_before.append(float(np.sqrt((D ** 2).sum(2).mean())))
+        big = np.linalg.norm(D, axis=2).max(0) > MIN_CORRECTION_CM
+        n_region = len(region)
+        dropped = float((D[:, ~big] ** 2).sum())
+        region, D = region[big], D[:, big].reshape(samples, -1)
         H = np.asarray((W1 @ pose_features(jp).T).T)
         H = np.maximum(H, 0)
         u0 = UNITS_PER_JOINT * (names.index(joint) - CORRECTIVE_FIRST_JOINT)
@@ -142,11 +171,11 @@ def fit_correctives(model, rng_seed: int = 7, samples: int = 40, ridge: float = 
         # Units that ever fire, without duplicates (for a 1-DOF joint several units see the same q).
         _, first = np.unique(np.round(Hj, 6), axis=1, return_index=True)
         active = np.array(sorted(u for u in first if np.abs(Hj[:, u]).max() > 1e-6), int)
+        active = _greedy_units(Hj[:, active], D, MAX_UNITS, ridge * samples, active)
         Ha = Hj[:, active]
         X = np.linalg.solve(Ha.T @ Ha + ridge * samples * np.eye(len(active)), Ha.T @ D)  # (a, 3n)
         fit = Ha @ X
-        err_before.append(np.sqrt((D ** 2).mean()))
-        err_after.append(np.sqrt(((D - fit) ** 2).mean()))
+        err_after.append(float(np.sqrt((((D - fit) ** 2).sum() + dropped) / (samples * n_region))))
         X = X.reshape(len(active), len(region), 3)
         for a, unit in enumerate(active):
             keep = np.linalg.norm(X[a], axis=1) > KEEP_CM

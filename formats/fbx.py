@@ -399,9 +399,20 @@ def _col_major(m: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.asarray(m, np.float64).T).reshape(16)
 
 
+def matrix_to_euler_xyz_degrees(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix → FBX Euler XYZ degrees (R = Rz·Ry·Rx), also at gimbal lock (ry = ±90°)."""
+    from mhr_cli.kinematics import matrix_to_euler_xyz
+
+    R = np.asarray(R, np.float64)
+    if abs(R[2, 0]) > 1.0 - 1e-10:
+        # cos(ry) = 0: only rz - rx (or rz + rx) is defined; take rx = 0.
+        return np.degrees([0.0, -np.sign(R[2, 0]) * np.pi / 2, np.arctan2(-R[0, 1], R[1, 1])])
+    return np.degrees(matrix_to_euler_xyz(R))
+
+
 def fbx_rig_nodes(rig: FbxRig, creator: str = "mhr") -> list[FbxNode]:
     """The top-level FBX nodes of a skinned, blend-shaped rig (structured like MHR's ``lod{N}.fbx``)."""
-    from mhr_cli.kinematics import forward_kinematics, matrix_to_euler_xyz
+    from mhr_cli.kinematics import forward_kinematics
 
     J = len(rig.joint_names)
     V = rig.vertices.shape[0]
@@ -449,7 +460,7 @@ def fbx_rig_nodes(rig: FbxRig, creator: str = "mhr") -> list[FbxNode]:
         kind = "Root" if is_root else "LimbNode"
         objects.append(FbxNode("NodeAttribute", [attr_id[j], f"{name}\x00\x01NodeAttribute", kind],
                                [FbxNode("TypeFlags", ["Null", "Skeleton", "Root"] if is_root else ["Skeleton"])]))
-        pre = np.degrees(matrix_to_euler_xyz(rig.pre_rotations[j]))
+        pre = matrix_to_euler_xyz_degrees(rig.pre_rotations[j])
         props = [_p("RotationActive", "bool", "", "", 1), _p("InheritType", "enum", "", "", 1),
                  _p("DefaultAttributeIndex", "int", "Integer", "", 0),
                  _p("Lcl Translation", "Lcl Translation", "", "A", *map(float, rig.offsets[j]))]

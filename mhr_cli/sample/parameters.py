@@ -249,7 +249,7 @@ def _limits() -> dict[str, tuple[float, float]]:
         for ch in ("rx", "ry", "rz"):
             L[f"spine{k}_{ch}_flexible"] = (-0.3, 0.3)
     for s in SIDES:
-        L.update({f"{s}_clavicle_rx": (-0.3, 0.3), f"{s}_clavicle_ry": (-0.3, 0.6), f"{s}_clavicle_rz": (-0.4, 0.4),
+        L.update({f"{s}_clavicle_rx": (-0.6, 0.6), f"{s}_clavicle_ry": (-0.3, 0.7), f"{s}_clavicle_rz": (-0.4, 0.4),
                   f"{s}_uparm_twist": (-1.5, 1.5), f"{s}_uparm_ry": (-1.2, 1.4), f"{s}_uparm_rz": (-1.4, 2.2),
                   f"{s}_elbow_bend": (-0.7, 2.3), f"{s}_lowarm_twist": (-1.6, 1.6),
                   f"{s}_wrist_ry": (-0.7, 0.7), f"{s}_wrist_rz": (-1.3, 1.3),

@@ -1,0 +1,55 @@
+"""``mhr preview``: render the (posed) model to a PNG with the built-in software rasterizer."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+# Same options as the other commands (defined here: importing mhr_cli.cli from a command module is circular).
+def assets_option(f):  # noqa: ANN001, ANN201
+    return click.option("--assets", type=click.Path(file_okay=False, path_type=Path), default=None,
+                        envvar="MHR_ASSETS", show_envvar=True,
+                        help="MHR assets folder (lod{N}.fbx, *.model, correctives). Default: the embedded model.")(f)
+
+
+def lod_option():  # noqa: ANN201
+    return click.option("--lod", type=click.Choice([str(i) for i in range(7)]), default="1", show_default=True,
+                        help="Level of detail.")
+
+
+@click.command("preview")
+@click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Parameter file (.json/.npz, or a SAM 3D Body .npz). Default: the rest pose.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True, help="OUT.png")
+@assets_option
+@lod_option()
+@click.option("--frame", type=int, default=0, show_default=True, help="Frame of a sequence to render.")
+@click.option("--size", type=(int, int), default=(600, 800), show_default=True, help="Width and height in pixels.")
+@click.option("--yaw", type=float, default=20.0, show_default=True, help="Camera angle around the body (degrees).")
+@click.option("--no-correctives", is_flag=True, help="Skip the pose correctives.")
+def preview(params_path: Path | None, output: Path, assets: Path | None, lod: str, frame: int,
+            size: tuple[int, int], yaw: float, no_correctives: bool) -> None:
+    """Render the model (rest pose, or posed by a parameter file) to a PNG."""
+    from mhr_cli.errors import InvalidOutput, InvalidParameters
+    from mhr_cli.model import load_model
+    from mhr_cli.params import load_params
+    from mhr_cli.render import fit_camera, render, write_png
+
+    if output.suffix.lower() != ".png":
+        raise InvalidOutput(f"{output}: preview writes PNG images (use a .png name)")
+    if not (16 <= size[0] <= 8192 and 16 <= size[1] <= 8192):
+        raise InvalidOutput(f"--size {size[0]} {size[1]}: width and height must be between 16 and 8192")
+    model = load_model(assets, int(lod))
+    params = load_params(params_path, model)
+    if not 0 <= frame < params.num_frames:
+        raise InvalidParameters(f"{params_path}: --frame {frame} is out of range (the file has {params.num_frames} frame(s))")
+    p = params.frame(frame)
+    posed = model.evaluate(p.identity, p.pose, p.expression, correctives=not no_correctives)
+    verts = posed.vertices[0]
+    image = render(verts, model.faces, size[0], size[1], fit_camera(verts, yaw=yaw, aspect=size[0] / size[1]))
+    write_png(output, image)
+    click.echo(f"wrote {output} ({size[0]}x{size[1]}, LOD{lod}, {model.mesh.num_vertices} vertices)")
+
+
+COMMANDS = [preview]

@@ -27,7 +27,8 @@ def _along(a: np.ndarray, b: np.ndarray, hint=(0.0, 0.0, 1.0)) -> np.ndarray:
     return frame_from(d, h)
 
 
-def _left_parts(S: SkeletonDesign) -> list[Primitive]:
+def _left_parts(S: SkeletonDesign) -> tuple[list[Primitive], list[Primitive], list[Primitive]]:
+    """Left-side parts: (body parts, eye-socket subtractions, eyeballs)."""
     P = S.position
     parts: list[Primitive] = []
     # Legs.

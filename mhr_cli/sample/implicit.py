@@ -265,7 +265,7 @@ def mesh_field(prims: list[Primitive], h: float, block: int = 16
             pos_all.append(X)
     K = np.concatenate(keys_all)
     X = np.concatenate(pos_all)
-    uniq, first, inv = np.unique(K.ravel(), return_index=True, return_inverse=True)
+    _, first, inv = np.unique(K.ravel(), return_index=True, return_inverse=True)
     verts = X.reshape(-1, 3)[first]
     faces = inv.reshape(-1, 3)
     return largest_component(verts, faces)

@@ -174,7 +174,7 @@ class SkinningPlan:
                 if d is not None:
                     d = d.reshape(Fb, 3, Vc)
                     Rb = (Ac[..., :3].transpose(0, 2, 3, 1).reshape(Fb * 9, m) @ c.weights).reshape(Fb, 3, 3, Vc)
-                    res += Rb[:, :, 0] * d[:, None, 0] + Rb[:, :, 1] * d[:, None, 1] + Rb[:, :, 2] * d[:, None, 2]
+                    res += np.einsum("fiav,fav->fiv", Rb, d)
                 block[:Fb, self._starts[i]:self._starts[i + 1]] = res.transpose(0, 2, 1)
             np.take(block[:Fb], self._inverse, axis=1, out=out[f0:f1])
         return out

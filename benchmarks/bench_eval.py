@@ -160,23 +160,24 @@ def bench_smplx(runs: int) -> list[dict]:
     return rows
 
 
-def peak_memory(assets: str | None, lod: int, batch: int, corr: bool) -> float:
-    """Peak RSS growth (MB) of one evaluation in a fresh process."""
+def peak_memory(assets: str | None, lod: int, batch: int, corr: bool) -> tuple[float, float]:
+    """(peak bytes numpy allocates during one evaluation, peak RSS of the whole process), MB, fresh process."""
     code = f"""
-import resource, sys, warnings, numpy as np
+import resource, sys, tracemalloc, warnings, numpy as np
 sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r})
 warnings.simplefilter('ignore')
-sys.argv = ['x']
 from benchmarks.bench_eval import load_model, random_poses
 m = load_model({assets!r}, {lod})
 pose = random_poses(m, {batch})
-m.evaluate(np.zeros(45), pose[:1], correctives={corr})
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+m.evaluate(np.zeros(45), pose[:1], correctives={corr})  # builds the plan
+tracemalloc.start()
 m.evaluate(np.zeros(45), pose, correctives={corr})
-print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024)
+peak = tracemalloc.get_traced_memory()[1]
+print(peak / 2**20, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    return float(out.stdout.strip().splitlines()[-1])
+    traced, rss = out.stdout.strip().splitlines()[-1].split()
+    return float(traced), float(rss)
 
 
 def main() -> None:
@@ -214,9 +215,11 @@ def main() -> None:
                 print(f"  {r['what']:<30} batch {r['batch']:>5}: {r['fps'] / peer[r['batch']]:.2f}x")
     if 1 in lods:
         for corr in (False, True):
-            mb = peak_memory(str(folder), 1, 1024, corr)
-            print(f"peak memory, LOD1 batch 1024 {'with' if corr else 'without'} correctives: {mb:.0f} MB")
-            rows.append({"what": "peak_memory_mb", "lod": 1, "batch": 1024, "correctives": corr, "mb": mb})
+            traced, rss = peak_memory(str(folder), 1, 1024, corr)
+            print(f"peak memory, LOD1 batch 1024 {'with' if corr else 'without'} correctives: "
+                  f"{traced:.0f} MB allocated by the evaluation, {rss:.0f} MB peak RSS of the process")
+            rows.append({"what": "peak_memory", "lod": 1, "batch": 1024, "correctives": corr,
+                         "evaluation_mb": traced, "process_rss_mb": rss})
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -81,3 +81,11 @@ def format_for(path: str | Path, name: str | None = None) -> Format:
 
 
 register_format("fbx", (".fbx",), reader="formats.fbx:read_fbx_rig", animated=False)
+# Rigged formats first: a bare .glb means the rigged glTF; the static one is "mesh-glb".
+register_format("glb", (".glb",), writer="formats.gltf:write_glb")
+register_format("gltf", (".gltf",), writer="formats.gltf:write_gltf")
+register_format("usd", (".usda", ".usdc", ".usdz"), writer="formats.usd:write_usd", multi_lod=True)
+register_format("obj", (".obj",), writer="formats.mesh:write_obj", animated=False)
+register_format("ply", (".ply",), writer="formats.mesh:write_ply", animated=False)
+register_format("stl", (".stl",), writer="formats.mesh:write_stl", animated=False)
+register_format("mesh-glb", (".glb",), writer="formats.mesh:write_mesh_glb", animated=False)

@@ -1,0 +1,393 @@
+"""Rigged glTF 2.0 writer (``.glb``; ``.gltf`` + ``.bin``): skin, sparse morph targets, animation.
+
+What the file holds, and why it reproduces ``Model.evaluate`` exactly (glTF's rule is
+"morph, then skin": ``v = Σ_k w_k · world_k · IBM_k · (base + Σ_i λ_i δ_i)``):
+
+* one node per joint with its local TRS (Momentum's ``T(offset + t) · Rpre · R · S(2^sc)``
+  is a TRS, so nothing is approximated) and a skin whose ``inverseBindMatrices`` are the
+  zero-parameter bind, as MHR's skinning uses ``world(pose) · bind(0)⁻¹``;
+* morph targets: the 45 identity and 72 expression blendshapes (POSITION + NORMAL deltas,
+  sparse), ``mesh.weights`` = the coefficients; with ``bake_identity`` the identity is added
+  to the base POSITION instead and the skeleton-scale parameters go into the joints' rest TRS
+  (the inverse bind matrices stay the zero-parameter bind, so this is still exact);
+* a single pose: the nodes carry the pose, correctives are added to the base POSITION;
+* several frames: an animation (joint TRS channels, a morph-weight channel); correctives are
+  dropped (a warning says so) unless ``bake_correctives``: then every corrective hidden unit
+  active in the animation becomes a morph target whose weight channel is its activation
+  (MHR's corrective second layer is linear, so this is exact).
+
+Units: metres (model centimetres × 0.01), Y up. UVs are flipped to glTF's v-down; vertices
+are split on UV seams and the attribute ``_MHR_VERTEX`` gives each one's MHR vertex index.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formats import ExportJob
+from formats.gltf_buffers import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder, index_dtype
+from formats.meshdata import NormalDeltas, SplitTopology, split_uv_seams
+from mhr_cli.errors import InvalidOutput, InvalidParameters
+from mhr_cli.io_utils import atomic_path, write_bytes_atomic
+
+UNIT = 0.01               # model centimetres → glTF metres
+NORMAL_EPS = 5e-3         # unit-normal deltas below this (0.3°) are left out of the sparse targets
+SKIN_COLOR = [0.8, 0.62, 0.52, 1.0]
+
+
+@dataclass
+class Target:
+    """One morph target on the split vertices: sparse POSITION and NORMAL deltas."""
+
+    name: str
+    indices: np.ndarray         # (n,) sorted new-vertex indices where the position moves
+    positions: np.ndarray       # (n, 3) float32 metres
+    normal_indices: np.ndarray  # (m,) sorted new-vertex indices where the normal changes
+    normals: np.ndarray         # (m, 3) float32
+
+
+@dataclass
+class Animation:
+    """Sampled at the frame times: per-joint channels and the morph weights."""
+
+    times: np.ndarray                                  # (F,) float32 seconds
+    channels: list[tuple[int, str, np.ndarray]]        # (joint, "translation"|"rotation"|"scale", (F, C))
+    weights: np.ndarray | None                         # (F, T) or None when constant
+
+
+@dataclass
+class RigScene:
+    """Everything the glTF file holds, as arrays (metres, glTF conventions)."""
+
+    lod: int
+    joint_names: list[str]
+    parents: np.ndarray
+    translation: np.ndarray    # (J, 3) float32
+    rotation: np.ndarray       # (J, 4) float32 (x, y, z, w)
+    scale: np.ndarray          # (J, 3) float32
+    inverse_bind: np.ndarray   # (J, 4, 4) float32, row-major here
+    positions: np.ndarray      # (V', 3) float32
+    normals: np.ndarray        # (V', 3) float32
+    uvs: np.ndarray | None     # (V', 2) float32, v down
+    source: np.ndarray         # (V',) MHR vertex index
+    faces: np.ndarray          # (T, 3)
+    joints: np.ndarray         # (V', K) uint8/uint16
+    weights: np.ndarray        # (V', K) float32
+    targets: list[Target]
+    target_weights: np.ndarray  # (T,) mesh.weights
+    animation: Animation | None
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+# -- building the scene from a job ---------------------------------------------------------
+
+def rig_scene(job: ExportJob) -> RigScene:
+    """Evaluate what the glTF file must contain for ``job`` (one LOD)."""
+    from mhr_cli.model import MhrWarning
+    from mhr_cli.params import broadcast_inputs
+    from mhr_cli.rig import local_transforms, scale_only
+    from mhr_cli.skinning import pose_features
+
+    model = job.model
+    mesh = model.mesh
+    src = job.params.source or "parameters"
+    ident, pose, expr = broadcast_inputs(model, job.params.identity, job.params.pose, job.params.expression,
+                                         source=job.params.source)
+    F = pose.shape[0]
+    animated = F > 1
+    scale_mask = model.definition.scale_mask()
+    if job.bake_identity:
+        if not np.all(ident == ident[:1]):
+            raise InvalidParameters(f"{src}: identity varies over the {F} frames; --bake-identity needs one identity")
+        if not np.all(pose[:, scale_mask] == pose[:1, scale_mask]):
+            raise InvalidParameters(f"{src}: the skeleton-scale parameters vary over the {F} frames; "
+                                    "--bake-identity needs one skeleton scale")
+    jp = model.joint_parameters(pose)
+
+    # Base shape (cm, bind space) and which blendshapes stay live.
+    base = mesh.vertices.astype(np.float64).copy()
+    if job.bake_identity:
+        base += np.tensordot(ident[0], mesh.identity_shapes.astype(np.float64), axes=(0, 0))
+    corr_mode = "none"
+    hidden = None
+    if model.correctives is not None and job.correctives:
+        hidden = model.correctives.hidden(pose_features(jp))
+        if not animated:
+            base += np.asarray(model.correctives.second.T @ hidden[0].astype(np.float64)).reshape(-1, 3)
+            corr_mode = "baked into the base shape"
+        elif job.bake_correctives:
+            corr_mode = "morph targets"
+        else:
+            corr_mode = "dropped"
+            warnings.warn(f"{src}: pose correctives are not exported for a {F}-frame animation "
+                          "(use --bake-correctives to add them as morph targets)", MhrWarning, stacklevel=2)
+
+    topo = split_uv_seams(mesh.faces, mesh.num_vertices, mesh.uvs, mesh.uv_faces)
+    normals = NormalDeltas(base, mesh.faces)
+
+    names: list[str] = []
+    shapes: list[np.ndarray] = []
+    coeffs: list[np.ndarray] = []
+    if not job.bake_identity:
+        names += list(mesh.identity_names) or [f"identity_{i}" for i in range(len(mesh.identity_shapes))]
+        shapes += list(mesh.identity_shapes)
+        coeffs.append(ident)
+    names += list(mesh.expression_names) or [f"expression_{i}" for i in range(len(mesh.expression_shapes))]
+    shapes += list(mesh.expression_shapes)
+    coeffs.append(expr)
+    targets = [_target(n, s, normals, topo) for n, s in zip(names, shapes)]
+    if corr_mode == "morph targets":
+        active = np.flatnonzero(hidden.max(axis=0) > 0)
+        second = model.correctives.second.tocsr()
+        for u in active:
+            row = second.getrow(int(u))
+            d = np.zeros((mesh.num_vertices, 3), np.float32)
+            d.reshape(-1)[row.indices] = row.data
+            targets.append(_target(f"corrective_{int(u):04d}", d, normals, topo))
+        coeffs.append(hidden[:, active])
+    W = np.concatenate(coeffs, axis=1) if coeffs else np.zeros((F, 0))
+
+    # Joint rest TRS: the pose itself for one frame; for an animation the zero pose
+    # (with bake_identity: the personalised skeleton, i.e. the scale parameters alone).
+    rest_pose = pose[:1] if not animated else (scale_only(model, pose[:1]) if job.bake_identity
+                                               else np.zeros_like(pose[:1]))
+    rest = local_transforms(model, model.joint_parameters(rest_pose))
+    J = model.skeleton.num_joints
+    t0 = (rest.translation[0] * UNIT).astype(np.float32)
+    q0 = rest.quaternions[0].astype(np.float32)
+    s0 = np.repeat(rest.scale[0][:, None], 3, axis=1).astype(np.float32)
+
+    animation = None
+    if animated:
+        lt = local_transforms(model, jp)
+        fps = float(job.fps)
+        times = (np.arange(F, dtype=np.float64) / fps).astype(np.float32)
+        channels = []
+        tr = (lt.translation * UNIT).astype(np.float32)
+        rq = _continuous(lt.quaternions).astype(np.float32)
+        sc = np.repeat(lt.scale[..., None], 3, axis=2).astype(np.float32)
+        for j in range(J):
+            for path, values, rest_value in (("translation", tr[:, j], t0[j]), ("rotation", rq[:, j], q0[j]),
+                                             ("scale", sc[:, j], s0[j])):
+                # a channel that never leaves the rest value adds nothing: the node TRS already has it
+                if not (np.all(values == values[:1]) and np.array_equal(values[0], rest_value)):
+                    channels.append((j, path, values))
+        varying = not np.all(W == W[:1])
+        animation = Animation(times, channels, W.astype(np.float32) if varying else None)
+        default_w = W[0].copy()
+        if corr_mode == "morph targets":
+            default_w[-len(active):] = 0.0  # the rest pose has no correctives
+    else:
+        default_w = W[0]
+
+    # Skin: joints sorted by weight, duplicates merged, padded to a multiple of 4 with zeros.
+    joints, weights = _skin(mesh.skin_indices, mesh.skin_weights, J)
+    ibm = model.inverse_bind.copy()
+    ibm[:, :3, 3] *= UNIT
+    ibm[:, 3] = (0.0, 0.0, 0.0, 1.0)
+
+    uvs = None
+    if topo.uvs is not None:
+        uvs = topo.uvs.copy()
+        uvs[:, 1] = 1.0 - uvs[:, 1]  # FBX/OBJ v-up → glTF v-down
+    extras = _extras(job, model, names, targets, corr_mode, ident, pose, expr, animated)
+    return RigScene(
+        lod=model.lod, joint_names=list(model.skeleton.names), parents=model.skeleton.parents,
+        translation=t0, rotation=q0, scale=s0, inverse_bind=ibm.astype(np.float32),
+        positions=(topo.expand(base) * UNIT).astype(np.float32),
+        normals=topo.expand(normals.base_unit).astype(np.float32),
+        uvs=uvs, source=topo.source, faces=topo.faces,
+        joints=topo.expand(joints), weights=topo.expand(weights),
+        targets=targets, target_weights=np.asarray(default_w, np.float32), animation=animation, extras=extras)
+
+
+def _target(name: str, shape: np.ndarray, normals: NormalDeltas, topo: SplitTopology) -> Target:
+    """A blendshape ``(V, 3)`` cm → sparse POSITION (m) and NORMAL deltas on the split vertices."""
+    shape = np.asarray(shape, dtype=np.float32)
+    support = np.any(shape != 0, axis=1)
+    nv, nd = normals(shape, support)
+    keep = np.abs(nd).max(axis=1) > NORMAL_EPS if len(nv) else np.zeros(0, bool)
+    rows_p = np.flatnonzero(support)
+    idx_p, sel_p = _expand_rows(rows_p, topo)
+    idx_n, sel_n = _expand_rows(nv[keep], topo)
+    return Target(name, idx_p, (shape[rows_p] * np.float32(UNIT))[sel_p],
+                  idx_n, nd[keep].astype(np.float32)[sel_n])
+
+
+def _expand_rows(rows: np.ndarray, topo: SplitTopology) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted original-vertex ``rows`` → (new-vertex indices, which row each one copies)."""
+    if len(rows) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pos = np.minimum(np.searchsorted(rows, topo.source), len(rows) - 1)
+    idx = np.flatnonzero(rows[pos] == topo.source)
+    return idx, pos[idx]
+
+
+def _continuous(q: np.ndarray) -> np.ndarray:
+    """Flip quaternion signs along the frame axis so consecutive keys are in one hemisphere."""
+    dots = np.einsum("fjc,fjc->fj", q[1:], q[:-1])
+    flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
+    out = q.copy()
+    out[1:] *= flips[..., None]
+    return out
+
+
+def _skin(indices: np.ndarray, weights: np.ndarray, num_joints: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex influences, heaviest first, duplicate joints merged, normalised, zero-padded."""
+    V, K = indices.shape
+    w = np.where(weights > 0, weights, 0).astype(np.float64)
+    idx = np.where(w > 0, indices, 0).astype(np.int64)
+    # merge duplicates: sum weights per (vertex, joint)
+    order = np.argsort(idx, axis=1, kind="stable")
+    idx = np.take_along_axis(idx, order, 1)
+    w = np.take_along_axis(w, order, 1)
+    dup = np.zeros_like(w, dtype=bool)
+    dup[:, 1:] = (idx[:, 1:] == idx[:, :-1]) & (w[:, 1:] > 0) & (w[:, :-1] > 0)
+    for k in range(K - 1, 0, -1):  # fold each duplicate into its predecessor
+        w[:, k - 1] += np.where(dup[:, k], w[:, k], 0)
+    w[dup] = 0
+    idx[w <= 0] = 0
+    order = np.argsort(-w, axis=1, kind="stable")
+    idx = np.take_along_axis(idx, order, 1)
+    w = np.take_along_axis(w, order, 1)
+    used = int((w > 0).sum(1).max()) if V else 1
+    width = max(4, -(-used // 4) * 4)
+    idx, w = idx[:, :width], w[:, :width]
+    if idx.shape[1] < width:
+        idx = np.pad(idx, ((0, 0), (0, width - idx.shape[1])))
+        w = np.pad(w, ((0, 0), (0, width - w.shape[1])))
+    total = w.sum(1, keepdims=True)
+    w = w / np.where(total > 0, total, 1.0)
+    w32 = w.astype(np.float32)
+    # put float32 rounding residue on the heaviest weight so each row sums to 1 in float32
+    w32[:, 0] += np.float32(1.0) - w32.sum(1, dtype=np.float32)
+    return idx.astype(index_dtype(num_joints - 1)), w32
+
+
+def _extras(job: ExportJob, model, names, targets, corr_mode, ident, pose, expr, animated) -> dict[str, Any]:  # noqa: ANN001
+    mhr: dict[str, Any] = {
+        "format": "mhr-gltf/1", "lod": model.lod, "units": "m", "modelUnits": "cm", "upAxis": "Y",
+        "jointNames": list(model.skeleton.names), "parameterNames": list(model.parameter_names),
+        "identityNames": list(model.mesh.identity_names), "expressionNames": list(model.mesh.expression_names),
+        "targetNames": [t.name for t in targets], "bakeIdentity": bool(job.bake_identity),
+        "correctives": corr_mode, "frames": int(pose.shape[0]), "vertexAttribute": "_MHR_VERTEX",
+    }
+    if animated:
+        mhr["fps"] = float(job.fps)
+    else:
+        mhr["parameters"] = {"identity": [float(x) for x in ident[0]], "pose": [float(x) for x in pose[0]],
+                             "expression": [float(x) for x in expr[0]]}
+    if job.bake_identity:
+        mhr["bakedIdentity"] = [float(x) for x in ident[0]]
+    if job.extras:
+        mhr["source"] = job.extras
+    return mhr
+
+
+# -- encoding -------------------------------------------------------------------------------
+
+def encode(scene: RigScene, generator: str) -> GltfBuilder:
+    """The glTF document and binary buffer of a :class:`RigScene`."""
+    b = GltfBuilder(generator)
+    b.doc["asset"]["extras"] = {"mhr": scene.extras}
+    J = len(scene.joint_names)
+    V = len(scene.positions)
+    b.doc["scene"] = 0
+    children: list[list[int]] = [[] for _ in range(J)]
+    roots = []
+    for j, p in enumerate(scene.parents):
+        (roots if p < 0 else children[int(p)]).append(j)
+    for j in range(J):
+        node: dict[str, Any] = {"name": scene.joint_names[j],
+                                "translation": _fl(scene.translation[j]), "rotation": _fl(scene.rotation[j]),
+                                "scale": _fl(scene.scale[j])}
+        if children[j]:
+            node["children"] = children[j]
+        b.add("nodes", node)
+    mesh_node = b.add("nodes", {"name": "mhr_body", "mesh": 0, "skin": 0})
+    b.doc["scenes"] = [{"name": "mhr", "nodes": roots + [mesh_node]}]
+
+    ibm = np.ascontiguousarray(np.swapaxes(scene.inverse_bind, 1, 2)).reshape(J, 16)  # column-major
+    b.add("skins", {"name": "mhr_skeleton", "inverseBindMatrices": b.accessor(ibm.reshape(J, 4, 4)),
+                    "joints": list(range(J)), "skeleton": roots[0]})
+
+    attrs = {"POSITION": b.accessor(scene.positions, ARRAY_BUFFER, bounds=True),
+             "NORMAL": b.accessor(scene.normals, ARRAY_BUFFER)}
+    if scene.uvs is not None:
+        attrs["TEXCOORD_0"] = b.accessor(scene.uvs, ARRAY_BUFFER)
+    K = scene.joints.shape[1]
+    for s in range(K // 4):
+        attrs[f"JOINTS_{s}"] = b.accessor(np.ascontiguousarray(scene.joints[:, 4 * s:4 * s + 4]), ARRAY_BUFFER)
+        attrs[f"WEIGHTS_{s}"] = b.accessor(np.ascontiguousarray(scene.weights[:, 4 * s:4 * s + 4]), ARRAY_BUFFER)
+    attrs["_MHR_VERTEX"] = b.accessor(scene.source.astype(np.float32), ARRAY_BUFFER)
+    # 65535 is the primitive-restart value of unsigned shorts, which indices must not use
+    faces = scene.faces.astype(np.uint16 if V - 1 < 65535 else np.uint32).reshape(-1)
+    prim: dict[str, Any] = {"attributes": attrs, "indices": b.accessor(faces, ELEMENT_ARRAY_BUFFER),
+                            "mode": 4, "material": b.add("materials", {
+                                "name": "mhr_skin", "pbrMetallicRoughness": {
+                                    "baseColorFactor": SKIN_COLOR, "metallicFactor": 0.0, "roughnessFactor": 0.6}})}
+    if scene.targets:
+        prim["targets"] = []
+        for t in scene.targets:
+            pos = b.sparse_accessor(V, b.sparse_indices(V, t.indices), t.positions, bounds=True)
+            nrm = b.sparse_accessor(V, b.sparse_indices(V, t.normal_indices), t.normals)
+            prim["targets"].append({"POSITION": pos, "NORMAL": nrm})
+    mesh: dict[str, Any] = {"name": "mhr_body", "primitives": [prim]}
+    if scene.targets:
+        mesh["weights"] = _fl(scene.target_weights)
+        mesh["extras"] = {"targetNames": [t.name for t in scene.targets]}
+    b.add("meshes", mesh)
+
+    if scene.animation is not None:
+        a = scene.animation
+        time = b.accessor(a.times, bounds=True)
+        samplers, channels = [], []
+        for j, path, values in a.channels:
+            channels.append({"sampler": len(samplers), "target": {"node": j, "path": path}})
+            samplers.append({"input": time, "interpolation": "LINEAR", "output": b.accessor(values)})
+        if a.weights is not None:
+            channels.append({"sampler": len(samplers), "target": {"node": mesh_node, "path": "weights"}})
+            samplers.append({"input": time, "interpolation": "LINEAR",
+                             "output": b.accessor(np.ascontiguousarray(a.weights).reshape(-1))})
+        b.add("animations", {"name": "mhr", "samplers": samplers, "channels": channels})
+    return b
+
+
+def _fl(a: np.ndarray) -> list[float]:
+    return [float(x) for x in np.asarray(a, dtype=np.float32).ravel()]
+
+
+def _generator() -> str:
+    from mhr_cli import __version__
+
+    return f"mhr {__version__}"
+
+
+# -- writers (registry entry points) ----------------------------------------------------
+
+def write_glb(path: Path, job: ExportJob) -> list[Path]:
+    """Write a rigged binary glTF (``.glb``) for one LOD."""
+    data = encode(rig_scene(job), _generator()).glb()
+    write_bytes_atomic(path, data)
+    return [Path(path)]
+
+
+def write_gltf(path: Path, job: ExportJob) -> list[Path]:
+    """Write a rigged ``.gltf`` with its buffer in ``<stem>.bin`` beside it, for one LOD."""
+    path = Path(path)
+    bin_path = path.with_suffix(".bin")
+    if bin_path == path:
+        raise InvalidOutput(f"{path}: a .gltf output needs the .gltf extension (its buffer goes in a .bin)")
+    text, binary = encode(rig_scene(job), _generator()).gltf(bin_path.name)
+    try:
+        # the .bin is renamed into place first, so a .gltf never points at a missing buffer
+        with atomic_path(path) as tmp_gltf, atomic_path(bin_path) as tmp_bin:
+            tmp_bin.write_bytes(binary)
+            tmp_gltf.write_bytes(text)
+    except PermissionError as e:
+        raise InvalidOutput(f"{path}: cannot write ({e.strerror})") from None
+    return [path, bin_path]

@@ -1,0 +1,113 @@
+"""Mesh data shared by the writers: smooth normals, normal deltas, UV-seam splitting.
+
+MHR meshes store UVs per face corner (FBX style), while glTF, OBJ-as-trimesh-writes-it
+and PLY need one UV per vertex, so vertices on UV seams are duplicated. Normals are
+always computed on the original (unsplit) topology, so a seam never shows in shading.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FALLBACK_NORMAL = np.array([0.0, 1.0, 0.0])  # for vertices that belong to no (non-degenerate) face
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unnormalised face normals (length = 2 × area), float64 ``(T, 3)``."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+
+def scatter_faces(faces: np.ndarray, values: np.ndarray, num_vertices: int) -> np.ndarray:
+    """Sum per-face vectors ``(T, 3)`` onto their three corners → ``(V, 3)``."""
+    out = np.zeros((num_vertices, 3))
+    for c in range(3):
+        for k in range(3):
+            out[:, k] += np.bincount(faces[:, c], weights=values[:, k], minlength=num_vertices)
+    return out
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted smooth unit vertex normals ``(V, 3)`` float64."""
+    return normalize(scatter_faces(np.asarray(faces), face_normals(vertices, faces), len(vertices)))
+
+
+class NormalDeltas:
+    """How adding a blendshape to ``base`` changes the smooth unit normals (for morph targets)."""
+
+    def __init__(self, base: np.ndarray, faces: np.ndarray):
+        self.base = np.asarray(base, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        self.num_vertices = len(self.base)
+        self.base_face = face_normals(self.base, self.faces)
+        self.base_summed = scatter_faces(self.faces, self.base_face, self.num_vertices)
+        self.base_unit = normalize(self.base_summed)
+
+    def __call__(self, shape: np.ndarray, support: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normal deltas of ``base + shape`` on the vertices it can affect.
+
+        ``support`` is the (V,) bool mask of vertices the shape moves; only faces touching it change,
+        so only their corners are recomputed. Returns (vertex indices, ``(n, 3)`` deltas).
+        """
+        hit = np.flatnonzero(support[self.faces].any(axis=1))
+        if hit.size == 0:
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+        f = self.faces[hit]
+        moved = self.base[f] + np.asarray(shape, dtype=np.float64)[f]  # (n, 3 corners, 3)
+        change = np.cross(moved[:, 1] - moved[:, 0], moved[:, 2] - moved[:, 0]) - self.base_face[hit]
+        touched = np.zeros(self.num_vertices, bool)
+        touched[f.ravel()] = True
+        verts = np.flatnonzero(touched)
+        summed = self.base_summed[verts] + scatter_faces(f, change, self.num_vertices)[verts]
+        return verts, normalize(summed) - self.base_unit[verts]
+
+
+def normalize(n: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length; zero rows become :data:`FALLBACK_NORMAL`."""
+    n = np.asarray(n, dtype=np.float64)
+    length = np.linalg.norm(n, axis=-1, keepdims=True)
+    ok = length[..., 0] > 1e-20
+    out = np.where(ok[..., None], n / np.where(length > 1e-20, length, 1.0), FALLBACK_NORMAL)
+    return out
+
+
+@dataclass(frozen=True)
+class SplitTopology:
+    """Vertices duplicated along UV seams: new vertex ``i`` is original vertex ``source[i]``."""
+
+    source: np.ndarray      # (V',) int64, non-decreasing
+    faces: np.ndarray       # (T, 3) int32 into the new vertices
+    uvs: np.ndarray | None  # (V', 2) float32, v up (FBX/OBJ convention), or None
+
+    @property
+    def num_vertices(self) -> int:
+        return len(self.source)
+
+    def expand(self, values: np.ndarray) -> np.ndarray:
+        """Per-original-vertex values → per-new-vertex values."""
+        return values[..., self.source, :] if values.ndim > 1 else values[self.source]
+
+
+def split_uv_seams(faces: np.ndarray, num_vertices: int, uvs: np.ndarray | None,
+                   uv_faces: np.ndarray | None) -> SplitTopology:
+    """One vertex per distinct (vertex, uv) corner pair; vertices used by no face are kept once.
+
+    New vertices are ordered by original vertex, then uv index, so the result is deterministic
+    and ``source`` is sorted (sparse per-vertex data stays sorted after expansion).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    if uvs is None or uv_faces is None:
+        return SplitTopology(np.arange(num_vertices, dtype=np.int64), faces.astype(np.int32), None)
+    uv_faces = np.asarray(uv_faces, dtype=np.int64)
+    U = len(uvs) + 1  # slot U-1 (= -1 + U) stands for "no uv" (unused vertices)
+    unused = np.setdiff1d(np.arange(num_vertices), faces.ravel())
+    keys = np.concatenate([faces.ravel() * U + uv_faces.ravel(), unused * U + (U - 1)])
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    source = uniq // U
+    uv_index = uniq % U
+    table = np.vstack([np.asarray(uvs, np.float32), np.zeros((1, 2), np.float32)])
+    new_uvs = table[np.where(uv_index == U - 1, len(uvs), uv_index)]
+    new_faces = inverse[: faces.size].reshape(faces.shape).astype(np.int32)
+    return SplitTopology(source.astype(np.int64), new_faces, new_uvs)

@@ -1,0 +1,92 @@
+"""Shared helpers of the export tests: model variants, parameters, the Khronos validator."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from mhr_cli.model import LodMesh, Model
+from mhr_cli.params import Params
+from mhr_cli.skinning import Correctives
+
+TOOLS = Path(__file__).resolve().parent / "tools"
+VALIDATOR = TOOLS / "validate_gltf.mjs"
+
+
+def with_correctives(model: Model, reference_dir: Path, seed: int = 0, units: int = 300) -> Model:
+    """``model`` with (the first ``units`` hidden units of) MHR's real corrective first layer
+    and a synthetic second layer.
+
+    The shared data has no ``corrective_blendshapes_lod{N}.npz``; the second layer here is
+    random but shaped like MHR's (H × 3V, each hidden unit moving a few local vertices),
+    which is all the exporters need to prove they reproduce ``evaluate``. Fewer units than
+    MHR's 3000 keep the tests fast (about half of them are active in any pose).
+    """
+    with np.load(reference_dir / "corrective_activation.npz") as z:
+        H, nfeat = z["posedirs_sparse_mask"].shape
+        idx, w = z["0.sparse_indices"], z["0.sparse_weight"]
+    first = sp.csr_matrix((w.astype(np.float32), (idx[0], idx[1])), shape=(H, nfeat))[:units]
+    H = first.shape[0]
+    rng = np.random.default_rng(seed)
+    V = model.mesh.num_vertices
+    rows, cols, vals = [], [], []
+    for h in range(H):
+        verts = rng.choice(V, size=8, replace=False)
+        c = (3 * verts[:, None] + np.arange(3)).ravel()
+        rows.append(np.full(c.size, h))
+        cols.append(c)
+        vals.append(rng.normal(0, 0.3, c.size))
+    second = sp.csr_matrix((np.concatenate(vals).astype(np.float32), (np.concatenate(rows), np.concatenate(cols))),
+                           shape=(H, 3 * V))
+    second.sort_indices()
+    return Model(model.definition, model.skeleton, model.mesh, model.bind_world, Correctives(first, second),
+                 dict(model.sources), list(model.notes))
+
+
+def with_eight_influences(model: Model, seed: int = 0) -> Model:
+    """``model`` whose vertices have up to 8 skin influences (like MHR's LOD0)."""
+    m = model.mesh
+    rng = np.random.default_rng(seed)
+    V, K = m.skin_indices.shape
+    J = model.skeleton.num_joints
+    extra_i = np.zeros((V, 4), np.int32)
+    for v in range(V):
+        extra_i[v] = rng.choice(np.setdiff1d(np.arange(J), m.skin_indices[v]), size=4, replace=False)
+    extra_w = rng.uniform(0.01, 0.08, (V, 4)).astype(np.float32)
+    idx = np.concatenate([m.skin_indices, extra_i], axis=1)
+    w = np.concatenate([m.skin_weights, extra_w], axis=1)
+    w = (w / w.sum(1, keepdims=True)).astype(np.float32)
+    mesh = LodMesh(m.lod, m.vertices, m.faces, idx, w, m.identity_shapes, m.expression_shapes, m.identity_names,
+                   m.expression_names, m.uvs, m.uv_faces)
+    return Model(model.definition, model.skeleton, mesh, model.bind_world, model.correctives,
+                 dict(model.sources), list(model.notes))
+
+
+def random_params(model: Model, frames: int, seed: int = 0, identity_sigma: float = 1.0,
+                  pose_sigma: float = 0.25, expression_sigma: float = 0.5, fps: float | None = None) -> Params:
+    """Plausible random parameters: identity shared, pose and expression per frame, scales small."""
+    rng = np.random.default_rng(seed)
+    P = model.num_parameters
+    scale = model.definition.scale_mask()
+    pose = rng.normal(0, pose_sigma, (frames, P))
+    pose[:, scale] = rng.normal(0, 0.1, (1, int(scale.sum())))  # one skeleton scale for the sequence
+    ident = rng.normal(0, identity_sigma, (1, model.mesh.identity_shapes.shape[0]))
+    expr = np.abs(rng.normal(0, expression_sigma, (frames, model.mesh.expression_shapes.shape[0])))
+    return Params(ident, pose, expr, fps, f"random(seed={seed})")
+
+
+def validator_available() -> bool:
+    return shutil.which("node") is not None and (TOOLS / "node_modules" / "gltf-validator").is_dir()
+
+
+def validate(paths: list[Path]) -> dict[str, dict]:
+    """Khronos glTF-Validator reports by file (runs ``node tests/tools/validate_gltf.mjs``)."""
+    assert validator_available(), ("the Khronos glTF-Validator is not installed: run "
+                                   "`npm ci --prefix tests/tools` (needs node)")
+    out = subprocess.run(["node", str(VALIDATOR), *map(str, paths)], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return {r["file"]: r["report"] for r in json.loads(out.stdout)}

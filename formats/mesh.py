@@ -51,26 +51,28 @@ def _meshes(job: ExportJob, file_type: str):  # noqa: ANN202
         if with_uv:
             material = PBRMaterial(name="mhr_skin", baseColorFactor=SKIN_COLOR, metallicFactor=0.0,
                                    roughnessFactor=0.6)
-            visual = TextureVisuals(uv=topo.uvs, material=material if file_type == "glb" else None)
+            visual = TextureVisuals(uv=topo.uvs, material=material)
         yield trimesh.Trimesh(vertices=topo.expand(v) * scale, faces=topo.faces, vertex_normals=topo.expand(n),
                               visual=visual, process=False, validate=False)
 
 
-def _export(mesh, file_type: str, header: str) -> bytes:  # noqa: ANN001
+def _export(mesh, file_type: str, header: str, mtl_name: str | None = None) -> tuple[bytes, dict[str, bytes]]:  # noqa: ANN001
+    """The file's bytes and its side files (an OBJ's material library)."""
     from trimesh.exchange.obj import export_obj
     from trimesh.exchange.ply import export_ply
     from trimesh.exchange.stl import export_stl
 
     if file_type == "obj":
-        return export_obj(mesh, include_normals=True, include_color=False, include_texture=mesh.visual is not None
-                          and getattr(mesh.visual, "uv", None) is not None, write_texture=False,
-                          header=header).encode("utf-8")
+        has_uv = getattr(mesh.visual, "uv", None) is not None
+        text, side = export_obj(mesh, include_normals=True, include_color=False, include_texture=has_uv,
+                                write_texture=False, return_texture=True, mtl_name=mtl_name, header=header)
+        return text.encode("utf-8"), dict(side or {})
     if file_type == "ply":
-        return export_ply(mesh, encoding="binary", vertex_normal=True)
+        return export_ply(mesh, encoding="binary", vertex_normal=True), {}
     if file_type == "stl":
-        return export_stl(mesh)
+        return export_stl(mesh), {}
     if file_type == "glb":
-        return mesh.export(file_type="glb", include_normals=True)
+        return mesh.export(file_type="glb", include_normals=True), {}
     raise InvalidOutput(f"unknown mesh file type '{file_type}'")
 
 
@@ -81,19 +83,26 @@ def write_posed(path: Path, job: ExportJob, file_type: str) -> list[Path]:
     paths = frame_paths(Path(path), frames)
     header = (f"MHR LOD{model.lod} posed mesh, {'metres' if file_type == 'glb' else 'centimetres'}, Y up, "
               f"correctives {'on' if job.correctives and model.correctives is not None else 'off'}")
+    mtl_name = f"{Path(path).stem}.mtl"  # one material library shared by every frame
+    written = list(paths)
     try:
         with contextlib.ExitStack() as stack:
             # every frame goes to its own temporary file; they are renamed together at the end
-            for target, mesh in zip(paths, _meshes(job, file_type)):
-                tmp = stack.enter_context(atomic_path(target))
-                tmp.write_bytes(_export(mesh, file_type, header))
+            for i, (target, mesh) in enumerate(zip(paths, _meshes(job, file_type))):
+                data, side = _export(mesh, file_type, header, mtl_name)
+                stack.enter_context(atomic_path(target)).write_bytes(data)
+                if i == 0:
+                    for name, content in sorted(side.items()):
+                        side_path = Path(path).with_name(name)
+                        stack.enter_context(atomic_path(side_path)).write_bytes(content)
+                        written.append(side_path)
     except PermissionError as e:
         raise InvalidOutput(f"{path}: cannot write ({e.strerror})") from None
-    return paths
+    return written
 
 
 def write_obj(path: Path, job: ExportJob) -> list[Path]:
-    """Posed Wavefront OBJ (v, vt, vn; centimetres)."""
+    """Posed Wavefront OBJ (v, vt, vn; centimetres) and its material library ``<stem>.mtl``."""
     return write_posed(path, job, "obj")
 
 

@@ -351,7 +351,11 @@ def _plan_job(index: int, label: str, params: Path | None, output: Path | None, 
 
 def _side_files(job: PlannedJob, unit: Unit) -> list[Path]:
     """Files a unit writes beside its main one (known in advance)."""
-    return [unit.path.with_suffix(".bin")] if job.format == "gltf" else []
+    if job.format == "gltf":
+        return [unit.path.with_suffix(".bin")]
+    if job.format == "obj":
+        return [unit.path.with_suffix(".mtl")]
+    return []
 
 
 def _collisions(jobs: list[PlannedJob]) -> list[MhrError]:

@@ -1,0 +1,122 @@
+"""Posed-mesh writers (OBJ, PLY, STL, static GLB): geometry read back by third-party readers."""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from formats import ExportJob
+from formats.mesh import frame_paths, write_mesh_glb, write_obj, write_ply, write_stl
+from tests.export_helpers import random_params, validate, with_correctives
+from tests.gltf_reader import GltfFile
+
+WRITERS = {"obj": (write_obj, 1.0), "ply": (write_ply, 1.0), "stl": (write_stl, 1.0), "glb": (write_mesh_glb, 0.01)}
+TOL_CM = 1e-2  # 1e-4 m
+
+
+def _read_points(path: Path, kind: str) -> np.ndarray:
+    """Vertex positions as a third-party reader sees them (model units of the file)."""
+    if kind == "glb":
+        f = GltfFile(path)
+        return f.attribute("POSITION")
+    if kind == "ply":  # trimesh's PLY parser (its loader would need Pillow for the UV material)
+        from trimesh.exchange.ply import load_ply
+
+        with open(path, "rb") as fh:
+            return np.asarray(load_ply(fh)["vertices"], np.float64)
+    mesh = trimesh.load(path, process=False, force="mesh")
+    return np.asarray(mesh.vertices, np.float64)
+
+
+def _same_point_sets(got: np.ndarray, expected: np.ndarray, tol: float) -> None:
+    """Every exported vertex is an evaluated vertex and every evaluated vertex is exported."""
+    d_got, _ = cKDTree(expected).query(got)
+    d_exp, _ = cKDTree(got).query(expected)
+    assert d_got.max() < tol and d_exp.max() < tol, (d_got.max(), d_exp.max())
+
+
+@pytest.fixture(scope="module")
+def corr_model(lod6_model, reference_dir):  # noqa: ANN001, ANN201
+    return with_correctives(lod6_model, reference_dir)
+
+
+@pytest.mark.parametrize("kind", sorted(WRITERS))
+def test_posed_mesh_matches_evaluate(corr_model, tmp_path, kind) -> None:  # noqa: ANN001
+    writer, unit = WRITERS[kind]
+    params = random_params(corr_model, frames=1, seed=11)
+    files = writer(tmp_path / f"body.{kind}", ExportJob({6: corr_model}, params))
+    assert files[0] == tmp_path / f"body.{kind}"
+    assert [f.name for f in files[1:]] == (["body.mtl"] if kind == "obj" else [])
+    expected = corr_model.evaluate(params.identity, params.pose, params.expression).vertices[0].astype(np.float64)
+    plain = corr_model.evaluate(params.identity, params.pose, params.expression, correctives=False).vertices[0]
+    assert np.abs(expected - plain).max() > 0.1, "the case exercises the correctives"
+    _same_point_sets(_read_points(files[0], kind) / unit, expected, TOL_CM)
+
+
+def test_obj_has_normals_and_uvs(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    path = write_obj(tmp_path / "a.obj", ExportJob({6: lod6_model}, random_params(lod6_model, 1)))[0]
+    text = path.read_text()
+    counts = {k: sum(1 for line in text.splitlines() if line.startswith(k + " ")) for k in ("v", "vt", "vn", "f")}
+    assert counts["f"] == len(lod6_model.faces)
+    assert counts["vt"] == counts["v"] == counts["vn"] > lod6_model.mesh.num_vertices  # split on UV seams
+    assert "mtllib a.mtl" in text and (tmp_path / "a.mtl").is_file()
+    n = np.array([[float(x) for x in line.split()[1:]] for line in text.splitlines() if line.startswith("vn ")])
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+
+
+def test_static_glb_is_valid_and_in_metres(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    path = write_mesh_glb(tmp_path / "a.glb", ExportJob({6: lod6_model}, random_params(lod6_model, 1)))[0]
+    rep = validate([path])[str(path)]
+    assert rep["issues"]["numErrors"] == 0, rep["issues"]["messages"][:5]
+    height = np.ptp(GltfFile(path).attribute("POSITION")[:, 1])
+    assert 1.0 < height < 2.5  # a person in metres
+
+
+def test_frames_are_numbered_and_match(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    params = random_params(lod6_model, frames=3, seed=12)
+    files = write_ply(tmp_path / "seq.ply", ExportJob({6: lod6_model}, params))
+    assert [f.name for f in files] == ["seq_0000.ply", "seq_0001.ply", "seq_0002.ply"]
+    expected = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices
+    for f, e in zip(files, expected):
+        _same_point_sets(_read_points(f, "ply"), e.astype(np.float64), TOL_CM)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f.name for f in files]
+
+
+def test_frame_paths_widen_for_long_sequences() -> None:
+    assert frame_paths(Path("a/b.obj"), 1) == [Path("a/b.obj")]
+    assert frame_paths(Path("b.obj"), 12345)[-1] == Path("b_12344.obj")
+
+
+@pytest.mark.parametrize("kind", sorted(WRITERS))
+def test_deterministic_bytes(lod6_model, tmp_path, kind) -> None:  # noqa: ANN001
+    writer, _ = WRITERS[kind]
+    job = ExportJob({6: lod6_model}, random_params(lod6_model, 1, seed=13))
+    (tmp_path / "1").mkdir()
+    (tmp_path / "2").mkdir()
+    a = [f.read_bytes() for f in writer(tmp_path / "1" / f"a.{kind}", job)]
+    b = [f.read_bytes() for f in writer(tmp_path / "2" / f"a.{kind}", job)]
+    assert a == b
+
+
+def test_failed_frame_leaves_no_file(lod6_model, tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    import formats.mesh as fm
+
+    real = fm._export
+    calls = []
+
+    def flaky(mesh, file_type, header, mtl_name=None):  # noqa: ANN001, ANN202
+        calls.append(1)
+        if len(calls) == 3:
+            raise OSError("disk full")
+        return real(mesh, file_type, header, mtl_name)
+
+    monkeypatch.setattr(fm, "_export", flaky)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(OSError):
+            write_obj(tmp_path / "seq.obj", ExportJob({6: lod6_model}, random_params(lod6_model, frames=4)))
+    assert list(tmp_path.iterdir()) == []

@@ -77,6 +77,9 @@ def main() -> None:
     ap.add_argument("--lod", type=int, default=1)
     ap.add_argument("--proxy-lod1", type=Path, default=None, metavar="REFERENCE_DIR",
                     help="use a LOD1-sized stand-in built from the reference data (timing and size only)")
+    ap.add_argument("--synthetic-correctives", type=Path, default=None, metavar="REFERENCE_DIR",
+                    help="attach MHR's real corrective first layer and a synthetic second layer "
+                         "(to measure --bake-correctives where the real layer is absent)")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--frames", type=int, default=1000)
     args = ap.parse_args()
@@ -99,6 +102,11 @@ def main() -> None:
         assets = resolve_assets(args.assets)
         model = load_model(assets, args.lod)
         label = f"LOD{args.lod} of {assets}"
+    if args.synthetic_correctives and model.correctives is None:
+        from proxy_model import with_synthetic_correctives
+
+        model = with_synthetic_correctives(model, args.synthetic_correctives)
+        label += " + synthetic corrective second layer (200 vertices per unit)"
     lod = model.lod
     neutral = load_params(None, model)
     rows: list[tuple[str, float, float | None, str, float | None]] = []  # name, seconds, MB, budget, ratio
@@ -155,9 +163,14 @@ def main() -> None:
         t, p = timed(lambda: write_glb(tmp / "anim.glb", ajob)[0], max(1, args.runs // 2))
         rows.append((f"mhr glb, {args.frames}-frame animation", t, p.stat().st_size / 1e6, "<= 5 s", t / t_peer))
         if model.correctives is not None:
+            from mhr_cli.skinning import pose_features
+
+            hidden = model.correctives.hidden(pose_features(model.joint_parameters(anim.pose)))
+            active = int((hidden.max(axis=0) > 0).sum())
             bjob = ExportJob({lod: model}, anim, fps=30.0, bake_correctives=True)
             t, p = timed(lambda: write_glb(tmp / "anim_corr.glb", bjob)[0], 1)
-            rows.append((f"mhr glb, {args.frames} frames + --bake-correctives", t, p.stat().st_size / 1e6, "", None))
+            rows.append((f"  + --bake-correctives ({active} of {model.correctives.num_hidden} units)", t,
+                         p.stat().st_size / 1e6, "", t / t_peer))
 
         if assets is not None:
             def lod_all() -> list[Path]:

@@ -52,3 +52,32 @@ def lod1_proxy(reference_dir: str | Path):  # noqa: ANN201
                    expression_names=mesh6.expression_names)
     return Model(m6.definition, m6.skeleton, mesh, m6.bind_world, None,
                  {"proxy": "LOD1 mesh + LOD6 rig/shapes (reference data)"}, [])
+
+
+def with_synthetic_correctives(model, reference_dir: str | Path, vertices_per_unit: int = 200,  # noqa: ANN001, ANN201
+                               seed: int = 0):
+    """``model`` with MHR's real corrective first layer (3000 hidden units, read in place) and a
+    synthetic second layer: each unit moves a compact patch of ``vertices_per_unit`` vertices
+    (the real second layer is not in the shared data). For measuring the cost of
+    ``--bake-correctives`` only."""
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
+    from mhr_cli.model import Model
+    from mhr_cli.skinning import Correctives
+
+    with np.load(Path(reference_dir) / "corrective_activation.npz") as z:
+        H, nfeat = z["posedirs_sparse_mask"].shape
+        idx, w = z["0.sparse_indices"], z["0.sparse_weight"]
+    first = sp.csr_matrix((w.astype(np.float32), (idx[0], idx[1])), shape=(H, nfeat))
+    rng = np.random.default_rng(seed)
+    verts = model.mesh.vertices
+    tree = cKDTree(verts)
+    centres = rng.integers(0, len(verts), H)
+    _, patch = tree.query(verts[centres], k=vertices_per_unit)
+    rows = np.repeat(np.arange(H), 3 * vertices_per_unit)
+    cols = (3 * patch[:, :, None] + np.arange(3)).reshape(H, -1).ravel()
+    vals = rng.normal(0, 0.2, rows.size).astype(np.float32)
+    second = sp.csr_matrix((vals, (rows, cols)), shape=(H, 3 * len(verts)))
+    return Model(model.definition, model.skeleton, model.mesh, model.bind_world, Correctives(first, second),
+                 dict(model.sources), list(model.notes))

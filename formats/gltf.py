@@ -241,16 +241,19 @@ def _skin(indices: np.ndarray, weights: np.ndarray, num_joints: int) -> tuple[np
     V, K = indices.shape
     w = np.where(weights > 0, weights, 0).astype(np.float64)
     idx = np.where(w > 0, indices, 0).astype(np.int64)
-    # merge duplicates: sum weights per (vertex, joint)
-    order = np.argsort(idx, axis=1, kind="stable")
-    idx = np.take_along_axis(idx, order, 1)
-    w = np.take_along_axis(w, order, 1)
-    dup = np.zeros_like(w, dtype=bool)
-    dup[:, 1:] = (idx[:, 1:] == idx[:, :-1]) & (w[:, 1:] > 0) & (w[:, :-1] > 0)
-    for k in range(K - 1, 0, -1):  # fold each duplicate into its predecessor
-        w[:, k - 1] += np.where(dup[:, k], w[:, k], 0)
-    w[dup] = 0
-    idx[w <= 0] = 0
+    # merge duplicate joints of a vertex (sum their weights); skipped when there are none
+    dup_any = any(np.any((idx[:, a] == idx[:, b]) & (w[:, a] > 0) & (w[:, b] > 0))
+                  for a in range(K) for b in range(a + 1, K))
+    if dup_any:
+        order = np.argsort(idx, axis=1, kind="stable")
+        idx = np.take_along_axis(idx, order, 1)
+        w = np.take_along_axis(w, order, 1)
+        dup = np.zeros_like(w, dtype=bool)
+        dup[:, 1:] = (idx[:, 1:] == idx[:, :-1]) & (w[:, 1:] > 0) & (w[:, :-1] > 0)
+        for k in range(K - 1, 0, -1):  # fold each duplicate into its predecessor
+            w[:, k - 1] += np.where(dup[:, k], w[:, k], 0)
+        w[dup] = 0
+        idx[w <= 0] = 0
     order = np.argsort(-w, axis=1, kind="stable")
     idx = np.take_along_axis(idx, order, 1)
     w = np.take_along_axis(w, order, 1)

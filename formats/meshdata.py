@@ -17,7 +17,16 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unnormalised face normals (length = 2 × area), float64 ``(T, 3)``."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
-    return np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return _cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of ``(N, 3)`` arrays (np.cross is several times slower here)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def scatter_faces(faces: np.ndarray, values: np.ndarray, num_vertices: int) -> np.ndarray:
@@ -56,7 +65,7 @@ class NormalDeltas:
             return np.zeros(0, np.int64), np.zeros((0, 3))
         f = self.faces[hit]
         moved = self.base[f] + np.asarray(shape, dtype=np.float64)[f]  # (n, 3 corners, 3)
-        change = np.cross(moved[:, 1] - moved[:, 0], moved[:, 2] - moved[:, 0]) - self.base_face[hit]
+        change = _cross(moved[:, 1] - moved[:, 0], moved[:, 2] - moved[:, 0]) - self.base_face[hit]
         touched = np.zeros(self.num_vertices, bool)
         touched[f.ravel()] = True
         verts = np.flatnonzero(touched)

@@ -275,3 +275,22 @@ def test_default_model_round_trip(default_model, tmp_path, kind) -> None:  # noq
     rep = validate([case.path])[str(case.path)]
     assert rep["issues"]["numErrors"] == 0
 
+
+
+def test_skin_merges_duplicate_joints_and_pads_with_zeros() -> None:
+    from formats.gltf import _skin
+
+    idx = np.array([[3, 3, 5, 9], [1, 2, 7, 7], [4, 0, 0, 0]])
+    w = np.array([[0.3, 0.2, 0.5, 0.0], [0.6, 0.3, 0.05, 0.05], [1.0, 0, 0, 0]], np.float32)
+    joints, weights = _skin(idx, w, 127)
+    assert joints.dtype == np.uint8 and joints.shape == (3, 4)
+    for row, (j, ww) in enumerate(zip(joints, weights)):
+        got = {int(a): float(b) for a, b in zip(j, ww) if b > 0}
+        want: dict[int, float] = {}
+        for a, b in zip(idx[row], w[row]):
+            if b > 0:
+                want[int(a)] = want.get(int(a), 0.0) + float(b)
+        assert got.keys() == want.keys()
+        np.testing.assert_allclose([got[k] for k in want], [want[k] for k in want], atol=1e-6)
+        assert np.all(j[ww == 0] == 0)
+    np.testing.assert_allclose(weights.sum(1), 1.0, atol=1e-7)

@@ -415,14 +415,17 @@ def _provenance(job: PlannedJob, models: dict[int, Any], params_sha: str | None)
     return out
 
 
-def run_job(job: PlannedJob, assets: Path) -> JobResult:
-    """Run one job; never raises for a job's own failure (it is in the result)."""
+def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = None) -> JobResult:
+    """Run one job; never raises for a job's own failure (it is in the result).
+
+    ``tick(1)`` is called after each writer call (a progress bar's update).
+    """
     t0 = time.perf_counter()
     result = JobResult(job.index, "ok")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            result.outputs, result.params_sha256 = _run(job, assets)
+            result.outputs, result.params_sha256 = _run(job, assets, tick or (lambda n: None))
         except MhrError as e:
             result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
         except Exception as e:  # a bug in one job must not stop the batch; keep its traceback
@@ -439,7 +442,7 @@ def run_job(job: PlannedJob, assets: Path) -> JobResult:
     return result
 
 
-def _run(job: PlannedJob, assets: Path) -> tuple[list[dict[str, Any]], str | None]:
+def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None]) -> tuple[list[dict[str, Any]], str | None]:
     from mhr_cli.params import load_params
 
     models = {n: _model(assets, n) for n in job.lods}
@@ -458,6 +461,7 @@ def _run(job: PlannedJob, assets: Path) -> tuple[list[dict[str, Any]], str | Non
                            extras=_provenance(job, unit_models, params_sha))
             for f in writer(staging / unit.path.name, ej):
                 written.append((Path(f), unit))
+            tick(1)
         # every file of the job exists: move them into place
         outputs = []
         for f, unit in written:
@@ -487,8 +491,14 @@ def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None =
     if jobs <= 1 or len(plan.jobs) <= 1:
         results = []
         for j in plan.jobs:
-            results.append(run_job(j, plan.assets))
-            tick(len(j.units))
+            done = [0]
+
+            def step(n: int) -> None:
+                done[0] += n
+                tick(n)
+
+            results.append(run_job(j, plan.assets, step))
+            tick(len(j.units) - done[0])  # a failed job's remaining units
         return results
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed

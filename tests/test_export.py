@@ -96,11 +96,17 @@ def test_numbered_frames_for_static_formats(run, tmp_path, lod6_model) -> None: 
     (["-o", "{tmp}/adir"], 5, "cannot tell the format"),
     (["--format", "glb", "-o", "{tmp}/adir.glb"], 5, "is a folder, not a file"),
     (["--report", "{tmp}/nope/r.json", "-o", "{tmp}/x.glb"], 5, "report folder '{tmp}/nope' does not exist"),
+    ([], 5, "no output path (-o)"),
+    (["--params", "{tmp}/adir", "-o", "{tmp}/x.glb"], 4, "no parameter files"),
+    (["--params", "{tmp}/pdir", "-o", "{tmp}/x.glb"], 5, "output folder is a file"),
 ])
 def test_bad_inputs_fail_before_any_work(run, tmp_path, args, code, message) -> None:  # noqa: ANN001
     (tmp_path / "adir").mkdir()
     (tmp_path / "adir.glb").mkdir()
     (tmp_path / "p.txt").write_text("x")
+    (tmp_path / "pdir").mkdir()
+    (tmp_path / "pdir" / "a.json").write_text("{}")
+    (tmp_path / "x.glb").write_bytes(b"an earlier result")
     before = _files(tmp_path)
     full = ["--lod", "6"] + [a.replace("{tmp}", str(tmp_path)) for a in args]
     r = run(*full)
@@ -108,6 +114,7 @@ def test_bad_inputs_fail_before_any_work(run, tmp_path, args, code, message) -> 
     assert message.replace("{tmp}", str(tmp_path)) in r.output
     assert "Traceback" not in r.output
     assert _files(tmp_path) == before
+    assert (tmp_path / "x.glb").read_bytes() == b"an earlier result"
 
 
 def test_missing_lod_is_reported_with_the_available_ones(run, tmp_path) -> None:  # noqa: ANN001
@@ -308,3 +315,27 @@ def test_neutral_rest_pose_without_params(run, tmp_path, lod6_model) -> None:  #
 
     d, _ = cKDTree(lod6_model.mesh.vertices).query(v)
     assert d.max() < 1e-4
+
+
+def test_progress_counts_every_writer_call(reference_dir, tmp_path, lod6_model) -> None:  # noqa: ANN001
+    src = tmp_path / "params"
+    src.mkdir()
+    for i in range(2):
+        _params_file(lod6_model, src / f"p{i}.json", seed=i)
+    (src / "bad.json").write_text("[1]")
+    plan = plan_export(src, tmp_path, reference_dir, Options(lod="all"))
+    ticks: list[int] = []
+    run_plan(plan, progress=ticks.append)
+    assert sum(ticks) == plan.num_units == 3
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdz"])
+def test_usd_through_the_driver(run, tmp_path, suffix) -> None:  # noqa: ANN001
+    pytest.importorskip("pxr")
+    r = run("--lod", "all", "-o", str(tmp_path / f"body{suffix}"))
+    assert r.exit_code == 0, r.output
+    assert _files(tmp_path) == [f"body{suffix}"]  # multi-LOD format: one file, no _lodN suffix
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(tmp_path / f"body{suffix}"))
+    assert stage.GetDefaultPrim().IsValid()

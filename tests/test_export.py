@@ -339,3 +339,17 @@ def test_usd_through_the_driver(run, tmp_path, suffix) -> None:  # noqa: ANN001
 
     stage = Usd.Stage.Open(str(tmp_path / f"body{suffix}"))
     assert stage.GetDefaultPrim().IsValid()
+
+
+def test_default_model_every_lod_validates(default_model, tmp_path) -> None:  # noqa: ANN001
+    """The embedded model (skips until it lands): ``--lod all`` gives one valid GLB per LOD."""
+    from mhr_cli.model import available_lods, default_assets_dir
+    from tests.export_helpers import validate
+
+    r = CliRunner().invoke(main, ["export", "--lod", "all", "-o", str(tmp_path / "body.glb")],
+                           catch_exceptions=False, env={"MHR_ASSETS": None})
+    assert r.exit_code == 0, r.output
+    names = [f"body_lod{n}.glb" for n in available_lods(default_assets_dir())]
+    assert _files(tmp_path) == sorted(names)
+    for path, rep in validate([tmp_path / n for n in names]).items():
+        assert rep["issues"]["numErrors"] == 0, (path, rep["issues"]["messages"][:5])

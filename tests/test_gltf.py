@@ -294,3 +294,31 @@ def test_skin_merges_duplicate_joints_and_pads_with_zeros() -> None:
         np.testing.assert_allclose([got[k] for k in want], [want[k] for k in want], atol=1e-6)
         assert np.all(j[ww == 0] == 0)
     np.testing.assert_allclose(weights.sum(1), 1.0, atol=1e-7)
+
+
+def test_large_mesh_uses_32_bit_indices(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    """Past 65535 vertices (MHR's LOD0 has 73639) indices and sparse indices are 32-bit."""
+    from mhr_cli.model import LodMesh, Model
+
+    m = lod6_model.mesh
+    copies = 111  # 595 × 111 = 66045 vertices
+    V = m.num_vertices
+    offsets = np.arange(copies)[:, None] * V
+    shift = np.repeat(np.arange(copies) * 0.5, V)[:, None] * np.array([1.0, 0, 0])
+    shapes = lambda s: np.tile(s, (1, copies, 1))  # noqa: E731
+    mesh = LodMesh(0, np.tile(m.vertices, (copies, 1)) + shift,
+                   (m.faces[None] + offsets[:, :, None]).reshape(-1, 3).astype(np.int32),
+                   np.tile(m.skin_indices, (copies, 1)), np.tile(m.skin_weights, (copies, 1)),
+                   shapes(m.identity_shapes[:2]), shapes(m.expression_shapes[:2]),
+                   m.identity_names[:2], m.expression_names[:2])
+    big = Model(lod6_model.definition, lod6_model.skeleton, mesh, lod6_model.bind_world, None, {}, [])
+    p = random_params(lod6_model, frames=1, seed=21)
+    params = Params(p.identity[:, :2], p.pose, p.expression[:, :2], None, "big")
+    case = Case("big", big, params)
+    _export(case, tmp_path)
+    g = GltfFile(case.path).gltf
+    prim = g.meshes[0].primitives[0]
+    assert g.accessors[prim.indices].componentType == 5125  # UNSIGNED_INT
+    assert g.accessors[prim.targets[0]["POSITION"]].sparse.indices.componentType == 5125
+    assert round_trip_error(case) < TOL_M
+    assert validate([case.path])[str(case.path)]["issues"]["numErrors"] == 0

@@ -120,3 +120,12 @@ def test_failed_frame_leaves_no_file(lod6_model, tmp_path, monkeypatch) -> None:
         with pytest.raises(OSError):
             write_obj(tmp_path / "seq.obj", ExportJob({6: lod6_model}, random_params(lod6_model, frames=4)))
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("kind", ["obj", "glb"])
+def test_default_model_posed_mesh(default_model, tmp_path, kind) -> None:  # noqa: ANN001
+    writer, unit = WRITERS[kind]
+    params = random_params(default_model, frames=1, seed=14)
+    path = writer(tmp_path / f"body.{kind}", ExportJob({default_model.lod: default_model}, params))[0]
+    expected = default_model.evaluate(params.identity, params.pose, params.expression).vertices[0]
+    _same_point_sets(_read_points(path, kind) / unit, expected.astype(np.float64), TOL_CM)

@@ -81,6 +81,7 @@ class RigScene:
     target_weights: np.ndarray  # (T,) mesh.weights
     animation: Animation | None
     extras: dict[str, Any] = field(default_factory=dict)
+    name: str = "mhr"          # the animation's name (the parameter file's stem)
 
 
 # -- building the scene from a job ---------------------------------------------------------
@@ -202,7 +203,8 @@ def rig_scene(job: ExportJob) -> RigScene:
         normals=topo.expand(normals.base_unit).astype(np.float32),
         uvs=uvs, source=topo.source, faces=topo.faces,
         joints=topo.expand(joints), weights=topo.expand(weights),
-        targets=targets, target_weights=np.asarray(default_w, np.float32), animation=animation, extras=extras)
+        targets=targets, target_weights=np.asarray(default_w, np.float32), animation=animation, extras=extras,
+        name=Path(job.params.source).stem if job.params.source else "mhr")
 
 
 def _target(name: str, shape: np.ndarray, normals: NormalDeltas, topo: SplitTopology) -> Target:
@@ -356,7 +358,7 @@ def encode(scene: RigScene, generator: str) -> GltfBuilder:
             channels.append({"sampler": len(samplers), "target": {"node": mesh_node, "path": "weights"}})
             samplers.append({"input": time, "interpolation": "LINEAR",
                              "output": b.accessor(np.ascontiguousarray(a.weights).reshape(-1))})
-        b.add("animations", {"name": "mhr", "samplers": samplers, "channels": channels})
+        b.add("animations", {"name": scene.name, "samplers": samplers, "channels": channels})
     return b
 
 

@@ -322,3 +322,22 @@ def test_large_mesh_uses_32_bit_indices(lod6_model, tmp_path) -> None:  # noqa: 
     assert g.accessors[prim.targets[0]["POSITION"]].sparse.indices.componentType == 5125
     assert round_trip_error(case) < TOL_M
     assert validate([case.path])[str(case.path)]["issues"]["numErrors"] == 0
+
+
+def test_all_zero_blendshape_is_a_valid_empty_target(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    from mhr_cli.model import LodMesh, Model
+
+    m = lod6_model.mesh
+    ident = m.identity_shapes.copy()
+    ident[0] = 0.0
+    mesh = LodMesh(m.lod, m.vertices, m.faces, m.skin_indices, m.skin_weights, ident, m.expression_shapes,
+                   m.identity_names, m.expression_names, m.uvs, m.uv_faces)
+    model = Model(lod6_model.definition, lod6_model.skeleton, mesh, lod6_model.bind_world, None, {}, [])
+    case = Case("zero_target", model, random_params(model, frames=1, seed=31))
+    _export(case, tmp_path)
+    g = GltfFile(case.path).gltf
+    acc = g.accessors[g.meshes[0].primitives[0].targets[0]["POSITION"]]
+    assert acc.bufferView is None and acc.sparse is None and acc.min == [0, 0, 0] == acc.max
+    assert round_trip_error(case) < TOL_M
+    issues = validate([case.path])[str(case.path)]["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]

@@ -140,15 +140,22 @@ def rig_scene(job: ExportJob) -> RigScene:
     names += list(mesh.expression_names) or [f"expression_{i}" for i in range(len(mesh.expression_shapes))]
     shapes += list(mesh.expression_shapes)
     coeffs.append(expr)
-    targets = [_target(n, s, normals, topo) for n, s in zip(names, shapes)]
+    targets = []
+    for n, shape in zip(names, shapes):
+        shape = np.asarray(shape, dtype=np.float32)
+        targets.append(_target(n, shape, np.flatnonzero(np.any(shape != 0, axis=1)), normals, topo))
     if corr_mode == "morph targets":
         active = np.flatnonzero(hidden.max(axis=0) > 0)
         second = model.correctives.second.tocsr()
+        scratch = np.zeros((mesh.num_vertices, 3), np.float32)  # one dense buffer, cleared after each unit
         for u in active:
-            row = second.getrow(int(u))
-            d = np.zeros((mesh.num_vertices, 3), np.float32)
-            d.reshape(-1)[row.indices] = row.data
-            targets.append(_target(f"corrective_{int(u):04d}", d, normals, topo))
+            lo, hi = second.indptr[u], second.indptr[u + 1]
+            cols, vals = second.indices[lo:hi], second.data[lo:hi]
+            scratch.reshape(-1)[cols] = vals
+            support = np.unique(cols // 3)
+            support = support[np.any(scratch[support] != 0, axis=1)]
+            targets.append(_target(f"corrective_{int(u):04d}", scratch, support, normals, topo))
+            scratch.reshape(-1)[cols] = 0.0
         coeffs.append(hidden[:, active])
     W = np.concatenate(coeffs, axis=1) if coeffs else np.zeros((F, 0))
 
@@ -207,26 +214,16 @@ def rig_scene(job: ExportJob) -> RigScene:
         name=Path(job.params.source).stem if job.params.source else "mhr")
 
 
-def _target(name: str, shape: np.ndarray, normals: NormalDeltas, topo: SplitTopology) -> Target:
-    """A blendshape ``(V, 3)`` cm → sparse POSITION (m) and NORMAL deltas on the split vertices."""
-    shape = np.asarray(shape, dtype=np.float32)
-    support = np.any(shape != 0, axis=1)
+def _target(name: str, shape: np.ndarray, support: np.ndarray, normals: NormalDeltas,
+            topo: SplitTopology) -> Target:
+    """A blendshape ``(V, 3)`` cm moving the sorted vertices ``support`` → sparse POSITION (m) and
+    NORMAL deltas on the split vertices."""
     nv, nd = normals(shape, support)
     keep = np.abs(nd).max(axis=1) > NORMAL_EPS if len(nv) else np.zeros(0, bool)
-    rows_p = np.flatnonzero(support)
-    idx_p, sel_p = _expand_rows(rows_p, topo)
-    idx_n, sel_n = _expand_rows(nv[keep], topo)
-    return Target(name, idx_p, (shape[rows_p] * np.float32(UNIT))[sel_p],
-                  idx_n, nd[keep].astype(np.float32)[sel_n])
-
-
-def _expand_rows(rows: np.ndarray, topo: SplitTopology) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted original-vertex ``rows`` → (new-vertex indices, which row each one copies)."""
-    if len(rows) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    pos = np.minimum(np.searchsorted(rows, topo.source), len(rows) - 1)
-    idx = np.flatnonzero(rows[pos] == topo.source)
-    return idx, pos[idx]
+    idx_p, sel_p = topo.copies(support)
+    idx_n, sel_n = topo.copies(nv[keep])
+    positions = (np.asarray(shape[support], np.float32) * np.float32(UNIT))[sel_p]
+    return Target(name, idx_p, positions, idx_n, nd[keep].astype(np.float32)[sel_n])
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:

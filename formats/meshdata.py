@@ -43,6 +43,16 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return normalize(scatter_faces(np.asarray(faces), face_normals(vertices, faces), len(vertices)))
 
 
+def ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Concatenated ``arange(start, start + count)`` for every pair, vectorised."""
+    counts = np.asarray(counts, dtype=np.int64)
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    ends = np.cumsum(counts)
+    return np.repeat(np.asarray(starts, np.int64) - ends + counts, counts) + np.arange(total)
+
+
 class NormalDeltas:
     """How adding a blendshape to ``base`` changes the smooth unit normals (for morph targets)."""
 
@@ -53,23 +63,44 @@ class NormalDeltas:
         self.base_face = face_normals(self.base, self.faces)
         self.base_summed = scatter_faces(self.faces, self.base_face, self.num_vertices)
         self.base_unit = normalize(self.base_summed)
+        # vertex → incident faces (CSR), so a local shape only visits its own faces
+        corner_vertex = self.faces.ravel()
+        order = np.argsort(corner_vertex, kind="stable")
+        self._v2f = order // 3
+        self._ptr = np.concatenate([[0], np.cumsum(np.bincount(corner_vertex, minlength=self.num_vertices))])
 
     def __call__(self, shape: np.ndarray, support: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normal deltas of ``base + shape`` on the vertices it can affect.
 
-        ``support`` is the (V,) bool mask of vertices the shape moves; only faces touching it change,
-        so only their corners are recomputed. Returns (vertex indices, ``(n, 3)`` deltas).
+        ``shape`` is ``(V, 3)``; ``support`` the sorted indices of the vertices it moves. Only faces
+        touching them change, so only those faces' corners are recomputed.
+        Returns (sorted vertex indices, ``(n, 3)`` deltas of the unit normals).
         """
-        hit = np.flatnonzero(support[self.faces].any(axis=1))
+        support = np.asarray(support, dtype=np.int64)
+        if support.size == 0:
+            return np.zeros(0, np.int64), np.zeros((0, 3))
+        V = self.num_vertices
+        if 8 * support.size < V:  # a local shape: visit its own faces only
+            starts = self._ptr[support]
+            hit = np.unique(self._v2f[ranges(starts, self._ptr[support + 1] - starts)])
+        else:  # a wide one: one pass over all faces is cheaper than sorting face lists
+            mask = np.zeros(V, bool)
+            mask[support] = True
+            hit = np.flatnonzero(mask[self.faces].any(axis=1))
         if hit.size == 0:
             return np.zeros(0, np.int64), np.zeros((0, 3))
         f = self.faces[hit]
         moved = self.base[f] + np.asarray(shape, dtype=np.float64)[f]  # (n, 3 corners, 3)
         change = _cross(moved[:, 1] - moved[:, 0], moved[:, 2] - moved[:, 0]) - self.base_face[hit]
-        touched = np.zeros(self.num_vertices, bool)
+        touched = np.zeros(V, bool)
         touched[f.ravel()] = True
         verts = np.flatnonzero(touched)
-        summed = self.base_summed[verts] + scatter_faces(f, change, self.num_vertices)[verts]
+        lookup = np.zeros(V, np.int64)
+        lookup[verts] = np.arange(len(verts))
+        local = lookup[f.ravel()]
+        summed = self.base_summed[verts].copy()
+        for k in range(3):  # each face's change lands on its three corners
+            summed[:, k] += np.bincount(local, weights=np.repeat(change[:, k], 3), minlength=len(verts))
         return verts, normalize(summed) - self.base_unit[verts]
 
 
@@ -93,6 +124,13 @@ class SplitTopology:
     @property
     def num_vertices(self) -> int:
         return len(self.source)
+
+    def copies(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sorted original vertices ``rows`` → (their new vertices, which row each one copies)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        first = np.searchsorted(self.source, rows, side="left")
+        counts = np.searchsorted(self.source, rows, side="right") - first
+        return ranges(first, counts), np.repeat(np.arange(len(rows)), counts)
 
     def expand(self, values: np.ndarray) -> np.ndarray:
         """Per-original-vertex values → per-new-vertex values."""

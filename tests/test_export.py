@@ -353,3 +353,26 @@ def test_default_model_every_lod_validates(default_model, tmp_path) -> None:  # 
     assert _files(tmp_path) == sorted(names)
     for path, rep in validate([tmp_path / n for n in names]).items():
         assert rep["issues"]["numErrors"] == 0, (path, rep["issues"]["messages"][:5])
+
+
+def test_same_bytes_from_separate_processes(reference_dir, tmp_path, lod6_model) -> None:  # noqa: ANN001
+    """Hash twice across interpreter runs (different hash seeds): same SHA-256 for every format."""
+    import os
+    import subprocess
+
+    params = _params_file(lod6_model, tmp_path / "p.json", frames=2, seed=40)
+    root = Path(__file__).resolve().parents[1]
+    digests = []
+    for seed in ("1", "2"):
+        out = tmp_path / f"run{seed}"
+        out.mkdir()
+        manifest = tmp_path / f"m{seed}.json"
+        manifest.write_text(json.dumps({"defaults": {"lod": 6}, "jobs": [
+            {"params": str(params), "output": name} for name in ("a.glb", "a.gltf", "a.obj", "a.ply", "a.stl")]}))
+        env = {**os.environ, "PYTHONHASHSEED": seed, "PYTHONPATH": str(root)}
+        done = subprocess.run([sys.executable, "-m", "mhr_cli.cli", "export", "--assets", str(reference_dir),
+                               "--params", str(manifest), "-o", str(out)], env=env, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        digests.append({p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())})
+    assert len(digests[0]) == 10  # glb; gltf + bin; 2 obj frames + their mtl; 2 ply; 2 stl
+    assert digests[0] == digests[1]

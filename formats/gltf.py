@@ -144,19 +144,12 @@ def rig_scene(job: ExportJob) -> RigScene:
     for n, shape in zip(names, shapes):
         shape = np.asarray(shape, dtype=np.float32)
         targets.append(_target(n, shape, np.flatnonzero(np.any(shape != 0, axis=1)), normals, topo))
+    num_corrective = 0
     if corr_mode == "morph targets":
-        active = np.flatnonzero(hidden.max(axis=0) > 0)
-        second = model.correctives.second.tocsr()
-        scratch = np.zeros((mesh.num_vertices, 3), np.float32)  # one dense buffer, cleared after each unit
-        for u in active:
-            lo, hi = second.indptr[u], second.indptr[u + 1]
-            cols, vals = second.indices[lo:hi], second.data[lo:hi]
-            scratch.reshape(-1)[cols] = vals
-            support = np.unique(cols // 3)
-            support = support[np.any(scratch[support] != 0, axis=1)]
-            targets.append(_target(f"corrective_{int(u):04d}", scratch, support, normals, topo))
-            scratch.reshape(-1)[cols] = 0.0
+        active = np.flatnonzero(hidden.max(axis=0) > 0)  # units that never fire add nothing
+        targets += _corrective_targets(model.correctives.second, active, normals, topo)
         coeffs.append(hidden[:, active])
+        num_corrective = len(active)
     W = np.concatenate(coeffs, axis=1) if coeffs else np.zeros((F, 0))
 
     # Joint rest TRS: the pose itself for one frame; for an animation the zero pose
@@ -170,27 +163,10 @@ def rig_scene(job: ExportJob) -> RigScene:
     s0 = np.repeat(rest.scale[0][:, None], 3, axis=1).astype(np.float32)
 
     animation = None
+    default_w = W[0].copy()
     if animated:
-        lt = local_transforms(model, jp)
-        fps = float(job.fps)
-        times = (np.arange(F, dtype=np.float64) / fps).astype(np.float32)
-        channels = []
-        tr = (lt.translation * UNIT).astype(np.float32)
-        rq = _continuous(lt.quaternions).astype(np.float32)
-        sc = np.repeat(lt.scale[..., None], 3, axis=2).astype(np.float32)
-        for j in range(J):
-            for path, values, rest_value in (("translation", tr[:, j], t0[j]), ("rotation", rq[:, j], q0[j]),
-                                             ("scale", sc[:, j], s0[j])):
-                # a channel that never leaves the rest value adds nothing: the node TRS already has it
-                if not (np.all(values == values[:1]) and np.array_equal(values[0], rest_value)):
-                    channels.append((j, path, values))
-        varying = not np.all(W == W[:1])
-        animation = Animation(times, channels, W.astype(np.float32) if varying else None)
-        default_w = W[0].copy()
-        if corr_mode == "morph targets":
-            default_w[-len(active):] = 0.0  # the rest pose has no correctives
-    else:
-        default_w = W[0]
+        animation = _animation(local_transforms(model, jp), W, float(job.fps), t0, q0, s0)
+        default_w[W.shape[1] - num_corrective:] = 0.0  # the rest pose has no correctives
 
     # Skin: joints sorted by weight, duplicates merged, padded to a multiple of 4 with zeros.
     joints, weights = _skin(mesh.skin_indices, mesh.skin_weights, J)
@@ -224,6 +200,42 @@ def _target(name: str, shape: np.ndarray, support: np.ndarray, normals: NormalDe
     idx_n, sel_n = topo.copies(nv[keep])
     positions = (np.asarray(shape[support], np.float32) * np.float32(UNIT))[sel_p]
     return Target(name, idx_p, positions, idx_n, nd[keep].astype(np.float32)[sel_n])
+
+
+def _corrective_targets(second, active: np.ndarray, normals: NormalDeltas,  # noqa: ANN001
+                        topo: SplitTopology) -> list[Target]:
+    """One morph target per active hidden unit: its row of the corrective second layer (CSR, 3V)."""
+    second = second.tocsr()
+    scratch = np.zeros((normals.num_vertices, 3), np.float32)  # one dense buffer, cleared after each unit
+    out = []
+    for u in active:
+        lo, hi = second.indptr[u], second.indptr[u + 1]
+        cols, vals = second.indices[lo:hi], second.data[lo:hi]
+        scratch.reshape(-1)[cols] = vals
+        support = np.unique(cols // 3)
+        support = support[np.any(scratch[support] != 0, axis=1)]
+        out.append(_target(f"corrective_{int(u):04d}", scratch, support, normals, topo))
+        scratch.reshape(-1)[cols] = 0.0
+    return out
+
+
+def _animation(lt, W: np.ndarray, fps: float, t0: np.ndarray, q0: np.ndarray,  # noqa: ANN001
+               s0: np.ndarray) -> Animation:
+    """Per-frame local TRS (:class:`mhr_cli.rig.LocalTRS`, cm) and morph weights → glTF channels."""
+    F, J = lt.scale.shape
+    times = (np.arange(F, dtype=np.float64) / fps).astype(np.float32)
+    tr = (lt.translation * UNIT).astype(np.float32)
+    rq = _continuous(lt.quaternions).astype(np.float32)
+    sc = np.repeat(lt.scale[..., None], 3, axis=2).astype(np.float32)
+    channels = []
+    for j in range(J):
+        for path, values, rest_value in (("translation", tr[:, j], t0[j]), ("rotation", rq[:, j], q0[j]),
+                                         ("scale", sc[:, j], s0[j])):
+            # a channel that never leaves the rest value adds nothing: the node TRS already has it
+            if not (np.all(values == values[:1]) and np.array_equal(values[0], rest_value)):
+                channels.append((j, path, values))
+    varying = not np.all(W == W[:1])
+    return Animation(times, channels, W.astype(np.float32) if varying else None)
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:

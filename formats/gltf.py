@@ -265,9 +265,10 @@ def _skin(indices: np.ndarray, weights: np.ndarray, num_joints: int) -> tuple[np
             w[:, k - 1] += np.where(dup[:, k], w[:, k], 0)
         w[dup] = 0
         idx[w <= 0] = 0
-    order = np.argsort(-w, axis=1, kind="stable")
-    idx = np.take_along_axis(idx, order, 1)
-    w = np.take_along_axis(w, order, 1)
+    if not np.all(w[:, :-1] >= w[:, 1:]):  # heaviest first (most assets already are)
+        order = np.argsort(-w, axis=1, kind="stable")
+        idx = np.take_along_axis(idx, order, 1)
+        w = np.take_along_axis(w, order, 1)
     used = int((w > 0).sum(1).max()) if V else 1
     width = max(4, -(-used // 4) * 4)
     idx, w = idx[:, :width], w[:, :width]

@@ -63,11 +63,17 @@ class NormalDeltas:
         self.base_face = face_normals(self.base, self.faces)
         self.base_summed = scatter_faces(self.faces, self.base_face, self.num_vertices)
         self.base_unit = normalize(self.base_summed)
-        # vertex → incident faces (CSR), so a local shape only visits its own faces
-        corner_vertex = self.faces.ravel()
-        order = np.argsort(corner_vertex, kind="stable")
-        self._v2f = order // 3
-        self._ptr = np.concatenate([[0], np.cumsum(np.bincount(corner_vertex, minlength=self.num_vertices))])
+        self._v2f: np.ndarray | None = None  # vertex → incident faces (CSR), built on first use
+        self._ptr: np.ndarray | None = None
+
+    def _faces_of(self, verts: np.ndarray) -> np.ndarray:
+        """Sorted faces incident to ``verts``, so a local shape only visits its own faces."""
+        if self._v2f is None:
+            corner_vertex = self.faces.ravel()
+            self._v2f = np.argsort(corner_vertex, kind="stable") // 3
+            self._ptr = np.concatenate([[0], np.cumsum(np.bincount(corner_vertex, minlength=self.num_vertices))])
+        starts = self._ptr[verts]
+        return np.unique(self._v2f[ranges(starts, self._ptr[verts + 1] - starts)])
 
     def __call__(self, shape: np.ndarray, support: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normal deltas of ``base + shape`` on the vertices it can affect.
@@ -81,8 +87,7 @@ class NormalDeltas:
             return np.zeros(0, np.int64), np.zeros((0, 3))
         V = self.num_vertices
         if 8 * support.size < V:  # a local shape: visit its own faces only
-            starts = self._ptr[support]
-            hit = np.unique(self._v2f[ranges(starts, self._ptr[support + 1] - starts)])
+            hit = self._faces_of(support)
         else:  # a wide one: one pass over all faces is cheaper than sorting face lists
             mask = np.zeros(V, bool)
             mask[support] = True

@@ -485,9 +485,14 @@ def _worker_init() -> None:
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
 
 
-def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None = None) -> list[JobResult]:
-    """Run every job (``jobs`` > 1: in that many worker processes); results in job order."""
+def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None = None,
+             on_result: Callable[[PlannedJob, JobResult], None] | None = None) -> list[JobResult]:
+    """Run every job (``jobs`` > 1: in that many worker processes); results in job order.
+
+    ``progress(n)`` counts finished writer calls; ``on_result`` sees each job's result as it ends.
+    """
     tick = progress or (lambda n: None)
+    done_cb = on_result or (lambda j, r: None)
     if jobs <= 1 or len(plan.jobs) <= 1:
         results = []
         for j in plan.jobs:
@@ -499,6 +504,7 @@ def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None =
 
             results.append(run_job(j, plan.assets, step))
             tick(len(j.units) - done[0])  # a failed job's remaining units
+            done_cb(j, results[-1])
         return results
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -516,6 +522,7 @@ def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None =
             except BrokenProcessPool as e:
                 by_index[j.index] = JobResult(j.index, "failed", error=f"worker process died: {e}", exit_code=1)
             tick(len(j.units))
+            done_cb(j, by_index[j.index])
     return [by_index[j.index] for j in plan.jobs]
 
 

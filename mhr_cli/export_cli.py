@@ -70,32 +70,38 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     check_report_path(report)
     plan = plan_export(params, output, assets, options)
 
-    t0 = time.perf_counter()
-    old_term = signal.getsignal(signal.SIGTERM)
-    # SIGTERM → SystemExit so that interrupted jobs remove their staging folders
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
-    try:
-        if plan.num_units > 1:
-            with click.progressbar(length=plan.num_units, label="exporting", file=sys.stderr) as bar:
-                results = run_plan(plan, jobs, bar.update)
-        else:
-            results = run_plan(plan, jobs)
-    finally:
-        signal.signal(signal.SIGTERM, old_term)
-    seconds = time.perf_counter() - t0
-
     shown: set[str] = set()
-    for job, r in zip(plan.jobs, results):
+    batch = len(plan.jobs) > 1
+
+    def show(job, r) -> None:  # noqa: ANN001
         for w in r.warnings:
             if w not in shown:
                 shown.add(w)
                 click.echo(f"warning: {w}", err=True)
         for o in r.outputs:
             click.echo(f"wrote {o['path']} ({o['bytes']:,} bytes)")
-        if not r.ok and len(plan.jobs) > 1:
+        if not r.ok and batch:
             click.echo(f"error: {job.label}: {r.error}", err=True)
         if r.traceback:
             click.echo(r.traceback, err=True)
+
+    t0 = time.perf_counter()
+    old_term = signal.getsignal(signal.SIGTERM)
+    # SIGTERM → SystemExit so that interrupted jobs remove their staging folders
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        if plan.num_units > 1 and sys.stderr.isatty():
+            # a live bar on the terminal: the per-job lines follow it
+            with click.progressbar(length=plan.num_units, label="exporting", file=sys.stderr) as bar:
+                results = run_plan(plan, jobs, bar.update)
+            for job, r in zip(plan.jobs, results):
+                show(job, r)
+        else:  # lines as jobs finish (logs, CI)
+            results = run_plan(plan, jobs, on_result=show)
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+    seconds = time.perf_counter() - t0
+
     if report is not None:
         write_report(report, build_report(plan, results, seconds))
     failed = [r for r in results if not r.ok]

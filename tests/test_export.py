@@ -376,3 +376,34 @@ def test_same_bytes_from_separate_processes(reference_dir, tmp_path, lod6_model)
         digests.append({p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())})
     assert len(digests[0]) == 10  # glb; gltf + bin; 2 obj frames + their mtl; 2 ply; 2 stl
     assert digests[0] == digests[1]
+
+
+def test_sigterm_mid_batch_leaves_only_complete_files(reference_dir, tmp_path) -> None:  # noqa: ANN001
+    """A batch killed with SIGTERM keeps the files it finished and leaves no partial or temporary one."""
+    import os
+    import signal
+    import struct
+    import subprocess
+
+    out = tmp_path / "out"
+    out.mkdir()
+    manifest = tmp_path / "m.json"
+    manifest.write_text(json.dumps({"defaults": {"lod": 6}, "jobs": [
+        {"params": None, "output": f"n{i:03d}.glb"} for i in range(300)]}))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen([sys.executable, "-m", "mhr_cli.cli", "export", "--assets", str(reference_dir),
+                             "--params", str(manifest), "-o", str(out)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    assert proc.stdout is not None
+    for _ in range(3):  # a few files are done: the batch is running
+        assert proc.stdout.readline().startswith("wrote ")
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode != 0, "the batch finished before the signal: the test proved nothing"
+    names = _files(out)
+    assert 3 <= len(names) < 300
+    for name in names:
+        assert not name.startswith("."), f"left behind: {name}"
+        data = (out / name).read_bytes()
+        magic, version, length = struct.unpack("<III", data[:12])
+        assert magic == 0x46546C67 and length == len(data), f"{name} is incomplete"

@@ -515,14 +515,20 @@ def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None =
     with ProcessPoolExecutor(max_workers=min(jobs, len(plan.jobs)), mp_context=ctx,
                              initializer=_worker_init) as pool:
         futures = {pool.submit(run_job, j, plan.assets): j for j in plan.jobs}
-        for fut in as_completed(futures):
-            j = futures[fut]
-            try:
-                by_index[j.index] = fut.result()
-            except BrokenProcessPool as e:
-                by_index[j.index] = JobResult(j.index, "failed", error=f"worker process died: {e}", exit_code=1)
-            tick(len(j.units))
-            done_cb(j, by_index[j.index])
+        try:
+            for fut in as_completed(futures):
+                j = futures[fut]
+                try:
+                    by_index[j.index] = fut.result()
+                except BrokenProcessPool as e:
+                    by_index[j.index] = JobResult(j.index, "failed", error=f"worker process died: {e}",
+                                                  exit_code=1)
+                tick(len(j.units))
+                done_cb(j, by_index[j.index])
+        except BaseException:
+            # interrupted: jobs not started yet are dropped; running ones finish (atomically)
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
     return [by_index[j.index] for j in plan.jobs]
 
 

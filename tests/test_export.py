@@ -378,7 +378,8 @@ def test_same_bytes_from_separate_processes(reference_dir, tmp_path, lod6_model)
     assert digests[0] == digests[1]
 
 
-def test_sigterm_mid_batch_leaves_only_complete_files(reference_dir, tmp_path) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_sigterm_mid_batch_leaves_only_complete_files(reference_dir, tmp_path, workers) -> None:  # noqa: ANN001
     """A batch killed with SIGTERM keeps the files it finished and leaves no partial or temporary one."""
     import os
     import signal
@@ -392,7 +393,8 @@ def test_sigterm_mid_batch_leaves_only_complete_files(reference_dir, tmp_path) -
         {"params": None, "output": f"n{i:03d}.glb"} for i in range(300)]}))
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     proc = subprocess.Popen([sys.executable, "-m", "mhr_cli.cli", "export", "--assets", str(reference_dir),
-                             "--params", str(manifest), "-o", str(out)], env=env, stdout=subprocess.PIPE,
+                             "--params", str(manifest), "-o", str(out), "--jobs", workers], env=env,
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True)
     assert proc.stdout is not None
     for _ in range(3):  # a few files are done: the batch is running

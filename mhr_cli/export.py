@@ -343,18 +343,19 @@ def _plan_job(index: int, label: str, params: Path | None, output: Path | None, 
     else:
         units = [Unit(lods, output)]
     for u in units:
-        if u.path.is_dir():
-            raise InvalidOutput(f"{u.path}: is a folder, not a file")
+        for p in [u.path] + _side_paths(fmt.name, u.path):
+            if p.is_dir():
+                raise InvalidOutput(f"{p}: is a folder, not a file")
     return PlannedJob(index, label, params, output, fmt.name, lods, units, opts.fps, bool(opts.bake_identity),
                       bool(opts.bake_correctives), correctives, bool(opts.clamp))
 
 
-def _side_files(job: PlannedJob, unit: Unit) -> list[Path]:
-    """Files a unit writes beside its main one (known in advance)."""
-    if job.format == "gltf":
-        return [unit.path.with_suffix(".bin")]
-    if job.format == "obj":
-        return [unit.path.with_suffix(".mtl")]
+def _side_paths(format_name: str, path: Path) -> list[Path]:
+    """Files a writer puts beside its main file (known in advance)."""
+    if format_name == "gltf":
+        return [path.with_suffix(".bin")]
+    if format_name == "obj":
+        return [path.with_suffix(".mtl")]
     return []
 
 
@@ -363,7 +364,7 @@ def _collisions(jobs: list[PlannedJob]) -> list[MhrError]:
     problems: list[MhrError] = []
     for j in jobs:
         for u in j.units:
-            for p in [u.path] + _side_files(j, u):
+            for p in [u.path] + _side_paths(j.format, u.path):
                 key = Path(os.path.abspath(p))
                 if key in seen:
                     problems.append(InvalidOutput(f"{p}: written by both {seen[key]} and {j.label}"))

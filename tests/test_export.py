@@ -97,12 +97,14 @@ def test_numbered_frames_for_static_formats(run, tmp_path, lod6_model) -> None: 
     (["--format", "glb", "-o", "{tmp}/adir.glb"], 5, "is a folder, not a file"),
     (["--report", "{tmp}/nope/r.json", "-o", "{tmp}/x.glb"], 5, "report folder '{tmp}/nope' does not exist"),
     ([], 5, "no output path (-o)"),
+    (["-o", "{tmp}/x.gltf"], 5, "{tmp}/x.bin: is a folder, not a file"),
     (["--params", "{tmp}/adir", "-o", "{tmp}/x.glb"], 4, "no parameter files"),
     (["--params", "{tmp}/pdir", "-o", "{tmp}/x.glb"], 5, "output folder is a file"),
 ])
 def test_bad_inputs_fail_before_any_work(run, tmp_path, args, code, message) -> None:  # noqa: ANN001
     (tmp_path / "adir").mkdir()
     (tmp_path / "adir.glb").mkdir()
+    (tmp_path / "x.bin").mkdir()
     (tmp_path / "p.txt").write_text("x")
     (tmp_path / "pdir").mkdir()
     (tmp_path / "pdir" / "a.json").write_text("{}")

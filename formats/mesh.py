@@ -40,12 +40,11 @@ def _meshes(job: ExportJob, file_type: str):  # noqa: ANN202
     model = job.model
     m = model.mesh
     p = job.params
-    posed = model.evaluate(p.identity, p.pose, p.expression, correctives=job.correctives)
     with_uv = file_type != "stl" and m.uvs is not None
     topo = split_uv_seams(m.faces, m.num_vertices, m.uvs if with_uv else None, m.uv_faces if with_uv else None)
     scale = 0.01 if file_type == "glb" else 1.0
-    for f in range(posed.vertices.shape[0]):
-        v = posed.vertices[f].astype(np.float64)
+    for v in _posed_frames(job):
+        v = v.astype(np.float64)
         n = vertex_normals(v, m.faces)  # on the unsplit topology: no shading seams at UV seams
         visual = None
         if with_uv:
@@ -54,6 +53,17 @@ def _meshes(job: ExportJob, file_type: str):  # noqa: ANN202
             visual = TextureVisuals(uv=topo.uvs, material=material)
         yield trimesh.Trimesh(vertices=topo.expand(v) * scale, faces=topo.faces, vertex_normals=topo.expand(n),
                               visual=visual, process=False, validate=False)
+
+
+def _posed_frames(job: ExportJob, block: int = 64):  # noqa: ANN202
+    """Evaluated vertices frame by frame, ``block`` frames at a time (long sequences stay small in memory)."""
+    p = job.params
+    pick = lambda a, f0, f1: a if a.shape[0] == 1 else a[f0:f1]  # noqa: E731  (1|F rows)
+    for f0 in range(0, p.num_frames, block):
+        f1 = min(p.num_frames, f0 + block)
+        posed = job.model.evaluate(pick(p.identity, f0, f1), pick(p.pose, f0, f1), pick(p.expression, f0, f1),
+                                   correctives=job.correctives)
+        yield from posed.vertices
 
 
 def _export(mesh, file_type: str, header: str, mtl_name: str | None = None) -> tuple[bytes, dict[str, bytes]]:  # noqa: ANN001

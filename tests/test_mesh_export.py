@@ -129,3 +129,14 @@ def test_default_model_posed_mesh(default_model, tmp_path, kind) -> None:  # noq
     path = writer(tmp_path / f"body.{kind}", ExportJob({default_model.lod: default_model}, params))[0]
     expected = default_model.evaluate(params.identity, params.pose, params.expression).vertices[0]
     _same_point_sets(_read_points(path, kind) / unit, expected.astype(np.float64), TOL_CM)
+
+
+def test_long_sequences_are_evaluated_in_blocks(lod6_model) -> None:  # noqa: ANN001
+    from formats.mesh import _posed_frames
+
+    params = random_params(lod6_model, frames=70, seed=15)
+    job = ExportJob({6: lod6_model}, params)
+    frames = list(_posed_frames(job, block=16))
+    whole = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices
+    assert len(frames) == 70
+    np.testing.assert_allclose(np.stack(frames), whole, atol=1e-5)

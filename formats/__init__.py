@@ -29,6 +29,13 @@ class ExportJob:
     bake_correctives: bool = False    # animations: reproduce correctives per frame
     correctives: bool = True          # apply pose correctives at all
     extras: dict = field(default_factory=dict)  # provenance written into the file's metadata
+    # optional: writers of long outputs (frame sequences) call it with the fraction done, 0..1
+    progress: Callable[[float], None] | None = field(default=None, repr=False, compare=False)
+
+    def report(self, fraction: float) -> None:
+        """Tell the caller how far the writer is (no-op without a ``progress`` callback)."""
+        if self.progress is not None:
+            self.progress(min(1.0, max(0.0, float(fraction))))
 
     @property
     def model(self) -> "Model":

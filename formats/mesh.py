@@ -37,9 +37,7 @@ def _meshes(job: ExportJob, file_type: str):  # noqa: ANN202
     from trimesh.visual import TextureVisuals
     from trimesh.visual.material import PBRMaterial
 
-    model = job.model
-    m = model.mesh
-    p = job.params
+    m = job.model.mesh
     with_uv = file_type != "stl" and m.uvs is not None
     topo = split_uv_seams(m.faces, m.num_vertices, m.uvs if with_uv else None, m.uv_faces if with_uv else None)
     scale = 0.01 if file_type == "glb" else 1.0
@@ -101,6 +99,7 @@ def write_posed(path: Path, job: ExportJob, file_type: str) -> list[Path]:
             for i, (target, mesh) in enumerate(zip(paths, _meshes(job, file_type))):
                 data, side = _export(mesh, file_type, header, mtl_name)
                 stack.enter_context(atomic_path(target)).write_bytes(data)
+                job.report((i + 1) / frames)
                 if i == 0:
                     for name, content in sorted(side.items()):
                         side_path = Path(path).with_name(name)

@@ -34,6 +34,7 @@ MANIFEST_SUFFIXES = (".yaml", ".yml")
 DEFAULT_FORMAT = "glb"
 DEFAULT_LOD = 1
 DEFAULT_FPS = 30.0
+STEPS = 100  # progress steps per writer call (writers of frame sequences report fractions)
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,11 @@ class Plan:
     @property
     def num_units(self) -> int:
         return sum(len(j.units) for j in self.jobs)
+
+    @property
+    def num_steps(self) -> int:
+        """Length of a progress bar: :data:`STEPS` per writer call."""
+        return STEPS * self.num_units
 
 
 @dataclass
@@ -419,7 +425,7 @@ def _provenance(job: PlannedJob, models: dict[int, Any], params_sha: str | None)
 def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = None) -> JobResult:
     """Run one job; never raises for a job's own failure (it is in the result).
 
-    ``tick(1)`` is called after each writer call (a progress bar's update).
+    ``tick(n)`` advances a progress bar by ``n`` steps, :data:`STEPS` per writer call in all.
     """
     t0 = time.perf_counter()
     result = JobResult(job.index, "ok")
@@ -457,12 +463,20 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None]) -> tuple[li
         written: list[tuple[Path, Unit]] = []
         for unit in job.units:
             unit_models = {n: models[n] for n in unit.lods}
+            done = [0]
+
+            def advance(fraction: float) -> None:
+                steps = int(fraction * STEPS)
+                if steps > done[0]:
+                    tick(steps - done[0])
+                    done[0] = steps
+
             ej = ExportJob(unit_models, params, fps=fps, bake_identity=job.bake_identity,
                            bake_correctives=job.bake_correctives, correctives=job.correctives,
-                           extras=_provenance(job, unit_models, params_sha))
+                           extras=_provenance(job, unit_models, params_sha), progress=advance)
             for f in writer(staging / unit.path.name, ej):
                 written.append((Path(f), unit))
-            tick(1)
+            advance(1.0)
         # every file of the job exists: move them into place
         outputs = []
         for f, unit in written:
@@ -490,7 +504,8 @@ def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None =
              on_result: Callable[[PlannedJob, JobResult], None] | None = None) -> list[JobResult]:
     """Run every job (``jobs`` > 1: in that many worker processes); results in job order.
 
-    ``progress(n)`` counts finished writer calls; ``on_result`` sees each job's result as it ends.
+    ``progress(n)`` advances by ``n`` of :attr:`Plan.num_steps` steps; ``on_result`` sees each job's
+    result as it ends.
     """
     tick = progress or (lambda n: None)
     done_cb = on_result or (lambda j, r: None)
@@ -504,7 +519,8 @@ def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None =
                 tick(n)
 
             results.append(run_job(j, plan.assets, step))
-            tick(len(j.units) - done[0])  # a failed job's remaining units
+            if STEPS * len(j.units) > done[0]:
+                tick(STEPS * len(j.units) - done[0])  # a failed job's remaining steps
             done_cb(j, results[-1])
         return results
     import multiprocessing
@@ -524,7 +540,7 @@ def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None =
                 except BrokenProcessPool as e:
                     by_index[j.index] = JobResult(j.index, "failed", error=f"worker process died: {e}",
                                                   exit_code=1)
-                tick(len(j.units))
+                tick(STEPS * len(j.units))
                 done_cb(j, by_index[j.index])
         except BaseException:
             # interrupted: jobs not started yet are dropped; running ones finish (atomically)

@@ -60,6 +60,7 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
       mhr export --params frames.npz --format obj -o out/frame.obj   # frame_0000.obj …
       mhr export --params jobs.yaml --jobs 2 --report report.json
     """
+    from formats import FORMATS
     from mhr_cli.cli import CliError
     from mhr_cli.export import Options, build_report, check_report_path, plan_export, run_plan, write_report
 
@@ -90,9 +91,10 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     # SIGTERM → SystemExit so that interrupted jobs remove their staging folders
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
-        if plan.num_units > 1 and sys.stderr.isatty():
+        long_work = plan.num_units > 1 or FORMATS[plan.jobs[0].format].animated is False
+        if long_work and sys.stderr.isatty():
             # a live bar on the terminal: the per-job lines follow it
-            with click.progressbar(length=plan.num_units, label="exporting", file=sys.stderr) as bar:
+            with click.progressbar(length=plan.num_steps, label="exporting", file=sys.stderr) as bar:
                 results = run_plan(plan, jobs, bar.update)
             for job, r in zip(plan.jobs, results):
                 show(job, r)

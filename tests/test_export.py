@@ -328,7 +328,18 @@ def test_progress_counts_every_writer_call(reference_dir, tmp_path, lod6_model) 
     plan = plan_export(src, tmp_path, reference_dir, Options(lod="all"))
     ticks: list[int] = []
     run_plan(plan, progress=ticks.append)
-    assert sum(ticks) == plan.num_units == 3
+    assert plan.num_units == 3
+    assert sum(ticks) == plan.num_steps
+
+
+def test_progress_follows_the_frames_of_a_sequence(reference_dir, tmp_path, lod6_model) -> None:  # noqa: ANN001
+    from mhr_cli.export import STEPS
+
+    params = _params_file(lod6_model, tmp_path / "seq.json", frames=4)
+    plan = plan_export(params, tmp_path / "f.ply", reference_dir, Options(lod="6"))
+    ticks: list[int] = []
+    run_plan(plan, progress=ticks.append)
+    assert ticks == [STEPS // 4] * 4
 
 
 @pytest.mark.parametrize("suffix", [".usda", ".usdz"])

@@ -135,7 +135,8 @@ def test_invalid_parameters_fail_cleanly(run, tmp_path) -> None:  # noqa: ANN001
     assert _files(tmp_path) == ["bad.json"]
 
 
-def test_folder_batch_with_one_failure_and_report(run, tmp_path, lod6_model) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_folder_batch_with_one_failure_and_report(run, tmp_path, lod6_model, workers) -> None:  # noqa: ANN001
     src = tmp_path / "params"
     src.mkdir()
     _params_file(lod6_model, src / "a.json", seed=1)
@@ -149,7 +150,7 @@ def test_folder_batch_with_one_failure_and_report(run, tmp_path, lod6_model) -> 
     out = tmp_path / "out"
     out.mkdir()
     report = tmp_path / "report.json"
-    r = run("--params", str(src), "--lod", "6", "-o", str(out), "--report", str(report))
+    r = run("--params", str(src), "--lod", "6", "-o", str(out), "--report", str(report), "--jobs", workers)
     assert r.exit_code == 4, r.output
     assert "1 of 3 jobs failed" in r.output
     assert f"{src / 'c.json'}: invalid JSON" in r.output
@@ -422,3 +423,15 @@ def test_sigterm_mid_batch_leaves_only_complete_files(reference_dir, tmp_path, w
         data = (out / name).read_bytes()
         magic, version, length = struct.unpack("<III", data[:12])
         assert magic == 0x46546C67 and length == len(data), f"{name} is incomplete"
+
+
+def test_manifest_entries_override_defaults_and_command_line(run, tmp_path, lod6_model) -> None:  # noqa: ANN001
+    _params_file(lod6_model, tmp_path / "a.json")
+    manifest = tmp_path / "m.json"
+    manifest.write_text(json.dumps({"defaults": {"format": "ply"}, "jobs": [
+        {"params": "a.json", "output": "one"},                    # defaults: ply
+        {"params": "a.json", "output": "two", "format": "stl"},   # the entry wins
+    ]}))
+    r = run("--params", str(manifest), "--lod", "6", "--format", "obj")  # the command line is the base layer
+    assert r.exit_code == 0, r.output
+    assert {"one.ply", "two.stl"} <= set(_files(tmp_path)) and "one.obj" not in _files(tmp_path)

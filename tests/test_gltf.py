@@ -265,11 +265,14 @@ def test_failing_write_leaves_nothing(lod6_model, tmp_path, monkeypatch) -> None
 
 # -- the default (embedded) model: skips until it lands -------------------------------------
 
-@pytest.mark.parametrize("kind", ["rest", "pose", "animation"])
+@pytest.mark.parametrize("kind", ["rest", "pose", "animation", "animation_bake_correctives"])
 def test_default_model_round_trip(default_model, tmp_path, kind) -> None:  # noqa: ANN001
     params = {"rest": load_params(None, default_model), "pose": random_params(default_model, frames=1, seed=7),
-              "animation": random_params(default_model, frames=3, seed=8)}[kind]
-    case = Case(kind, default_model, params, expect_correctives=(kind != "animation"))
+              "animation": random_params(default_model, frames=3, seed=8),
+              "animation_bake_correctives": random_params(default_model, frames=2, seed=9)}[kind]
+    baked = kind == "animation_bake_correctives"
+    case = Case(kind, default_model, params, {"bake_correctives": True} if baked else {},
+                expect_correctives=(kind != "animation"))
     _export(case, tmp_path)
     assert round_trip_error(case) < TOL_M
     rep = validate([case.path])[str(case.path)]

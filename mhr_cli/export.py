@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import itertools
 import json
 import math
 import os
@@ -381,6 +382,7 @@ def _collisions(jobs: list[PlannedJob]) -> list[MhrError]:
 # -- running ------------------------------------------------------------------------------
 
 _MODELS: dict[tuple[str, int], Any] = {}
+_STAGING = itertools.count()
 
 
 def _model(assets: Path, lod: int):  # noqa: ANN202
@@ -458,8 +460,11 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None]) -> tuple[li
     fps = job.fps or params.fps or DEFAULT_FPS
     writer = FORMATS[job.format].load("writer")
     folder = job.output.parent if str(job.output.parent) else Path(".")
-    staging = Path(tempfile.mkdtemp(prefix=f".{job.output.name}.mhr-", dir=folder))
+    # a prefix unique to this run, so the clean-up finds the folder even if a signal lands
+    # between its creation and the ``try``
+    prefix = f".{job.output.name}.mhr-{os.getpid()}-{next(_STAGING)}-"
     try:
+        staging = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
         written: list[tuple[Path, Unit]] = []
         for unit in job.units:
             unit_models = {n: models[n] for n in unit.lods}
@@ -486,7 +491,8 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None]) -> tuple[li
                             "lods": list(unit.lods)})
         return outputs, params_sha
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        for leftover in folder.glob(prefix + "*"):
+            shutil.rmtree(leftover, ignore_errors=True)
 
 
 def _exit_on_sigterm(signum: int, frame: Any) -> None:  # noqa: ARG001

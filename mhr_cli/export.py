@@ -437,6 +437,9 @@ def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = 
             result.outputs, result.params_sha256 = _run(job, assets, tick or (lambda n: None))
         except MhrError as e:
             result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
+        except OSError as e:  # disk full, permissions, a vanished folder: the output could not be written
+            result.status, result.exit_code = "failed", InvalidOutput.exit_code
+            result.error = f"{job.output}: cannot write ({e.strerror or e})"
         except Exception as e:  # a bug in one job must not stop the batch; keep its traceback
             result.status, result.exit_code = "failed", 1
             result.error = f"internal error: {type(e).__name__}: {e}"

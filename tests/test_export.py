@@ -266,6 +266,11 @@ def _partial_writer(path: Path, job) -> list[Path]:  # noqa: ANN001
     raise OSError("disk full")
 
 
+def _buggy_writer(path: Path, job) -> list[Path]:  # noqa: ANN001
+    Path(path).write_bytes(b"half a file")
+    raise ZeroDivisionError("a bug")
+
+
 def _interrupted_writer(path: Path, job) -> list[Path]:  # noqa: ANN001
     Path(path).write_bytes(b"half a file")
     raise KeyboardInterrupt
@@ -275,7 +280,9 @@ def _interrupted_writer(path: Path, job) -> list[Path]:  # noqa: ANN001
 def test_formats():  # noqa: ANN201
     formats.register_format("test-partial", (".tpart",), writer="tests.test_export:_partial_writer")
     formats.register_format("test-interrupt", (".tint",), writer="tests.test_export:_interrupted_writer")
+    formats.register_format("test-bug", (".tbug",), writer="tests.test_export:_buggy_writer")
     yield
+    formats.FORMATS.pop("test-bug")
     formats.FORMATS.pop("test-partial")
     formats.FORMATS.pop("test-interrupt")
 
@@ -284,9 +291,17 @@ def test_failing_writer_leaves_nothing(reference_dir, tmp_path, test_formats) ->
     (tmp_path / "keep.tpart").write_bytes(b"previous result")
     plan = plan_export(None, tmp_path / "keep.tpart", reference_dir, Options(lod="6"))
     (result,) = run_plan(plan)
-    assert not result.ok and "internal error: OSError: disk full" in result.error and result.traceback
+    assert not result.ok and result.error == f"{tmp_path / 'keep.tpart'}: cannot write (disk full)"
+    assert result.exit_code == 5
     assert _files(tmp_path) == ["keep.tpart"]
     assert (tmp_path / "keep.tpart").read_bytes() == b"previous result"  # the old file is untouched
+
+
+def test_a_bug_in_one_job_is_reported_with_its_traceback(run, reference_dir, tmp_path, test_formats) -> None:  # noqa: ANN001
+    r = run("--lod", "6", "-o", str(tmp_path / "x.tbug"))
+    assert r.exit_code == 1
+    assert "internal error: ZeroDivisionError: a bug" in r.output and "Traceback" in r.output
+    assert _files(tmp_path) == []
 
 
 def test_interrupted_job_leaves_nothing(reference_dir, tmp_path, test_formats) -> None:  # noqa: ANN001

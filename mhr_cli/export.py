@@ -110,6 +110,7 @@ class JobResult:
     exit_code: int = 0
     traceback: str | None = None
     params_sha256: str | None = None
+    model: dict[str, Any] = field(default_factory=dict)  # model files used, by LOD: name and SHA-256
 
     @property
     def ok(self) -> bool:
@@ -434,7 +435,7 @@ def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            result.outputs, result.params_sha256 = _run(job, assets, tick or (lambda n: None))
+            result.outputs, result.params_sha256, result.model = _run(job, assets, tick or (lambda n: None))
         except MhrError as e:
             result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
         except OSError as e:  # disk full, permissions, a vanished folder: the output could not be written
@@ -454,7 +455,8 @@ def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = 
     return result
 
 
-def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None]) -> tuple[list[dict[str, Any]], str | None]:
+def _run(job: PlannedJob, assets: Path,
+         tick: Callable[[int], None]) -> tuple[list[dict[str, Any]], str | None, dict[str, Any]]:
     from mhr_cli.params import load_params
 
     models = {n: _model(assets, n) for n in job.lods}
@@ -492,7 +494,7 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None]) -> tuple[li
             os.replace(f, final)
             outputs.append({"path": str(final), "bytes": final.stat().st_size, "sha256": _sha256(final),
                             "lods": list(unit.lods)})
-        return outputs, params_sha
+        return outputs, params_sha, _provenance(job, models, params_sha)["model"]
     finally:
         for leftover in folder.glob(prefix + "*"):
             shutil.rmtree(leftover, ignore_errors=True)
@@ -568,7 +570,7 @@ def build_report(plan: Plan, results: list[JobResult], seconds: float) -> dict[s
     for j, r in zip(plan.jobs, results):
         entry: dict[str, Any] = {
             "index": j.index, "source": j.label, "params": str(j.params) if j.params else None,
-            "params_sha256": r.params_sha256, "format": j.format, "lods": list(j.lods),
+            "params_sha256": r.params_sha256, "model": r.model, "format": j.format, "lods": list(j.lods),
             "output": str(j.output),
             "options": {"fps": j.fps, "bake_identity": j.bake_identity, "bake_correctives": j.bake_correctives,
                         "correctives": j.correctives, "clamp": j.clamp},

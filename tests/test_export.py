@@ -136,7 +136,8 @@ def test_invalid_parameters_fail_cleanly(run, tmp_path) -> None:  # noqa: ANN001
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])
-def test_folder_batch_with_one_failure_and_report(run, tmp_path, lod6_model, workers) -> None:  # noqa: ANN001
+def test_folder_batch_with_one_failure_and_report(run, tmp_path, lod6_model, workers,  # noqa: ANN001
+                                                  reference_dir) -> None:
     src = tmp_path / "params"
     src.mkdir()
     _params_file(lod6_model, src / "a.json", seed=1)
@@ -168,6 +169,8 @@ def test_folder_batch_with_one_failure_and_report(run, tmp_path, lod6_model, wor
         data = Path(o["path"]).read_bytes()
         assert o["bytes"] == len(data) and o["sha256"] == hashlib.sha256(data).hexdigest()
         assert j["params_sha256"] == hashlib.sha256((src / name).read_bytes()).hexdigest()
+        fbx = j["model"]["lod6"]["fbx"]
+        assert fbx == {"file": "lod6.fbx", "sha256": hashlib.sha256((reference_dir / "lod6.fbx").read_bytes()).hexdigest()}
     assert any("outside the model's [Limits]" in w for w in by_name["a.json"]["warnings"])
     assert "warning: " in r.output
 

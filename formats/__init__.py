@@ -29,6 +29,13 @@ class ExportJob:
     bake_correctives: bool = False    # animations: reproduce correctives per frame
     correctives: bool = True          # apply pose correctives at all
     extras: dict = field(default_factory=dict)  # provenance written into the file's metadata
+    # optional: writers of long outputs (frame sequences) call it with the fraction done, 0..1
+    progress: Callable[[float], None] | None = field(default=None, repr=False, compare=False)
+
+    def report(self, fraction: float) -> None:
+        """Tell the caller how far the writer is (no-op without a ``progress`` callback)."""
+        if self.progress is not None:
+            self.progress(min(1.0, max(0.0, float(fraction))))
 
     @property
     def model(self) -> "Model":
@@ -81,3 +88,11 @@ def format_for(path: str | Path, name: str | None = None) -> Format:
 
 
 register_format("fbx", (".fbx",), reader="formats.fbx:read_fbx_rig", animated=False)
+# Rigged formats first: a bare .glb means the rigged glTF; the static one is "mesh-glb".
+register_format("glb", (".glb",), writer="formats.gltf:write_glb")
+register_format("gltf", (".gltf",), writer="formats.gltf:write_gltf")
+register_format("usd", (".usda", ".usdc", ".usdz"), writer="formats.usd:write_usd", multi_lod=True)
+register_format("obj", (".obj",), writer="formats.mesh:write_obj", animated=False)
+register_format("ply", (".ply",), writer="formats.mesh:write_ply", animated=False)
+register_format("stl", (".stl",), writer="formats.mesh:write_stl", animated=False)
+register_format("mesh-glb", (".glb",), writer="formats.mesh:write_mesh_glb", animated=False)

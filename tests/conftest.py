@@ -69,7 +69,7 @@ def default_model():
     from mhr_cli.model import available_lods, default_assets_dir, load_model
 
     if not available_lods(default_assets_dir()):
-        pytest.skip("the embedded default model has not been generated yet (sample_assets/ is empty)")
+        pytest.fail("the embedded default model is missing from sample_assets/ (regenerate it: mhr sample)")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return load_model(None, lod=1)

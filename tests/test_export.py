@@ -363,7 +363,7 @@ def test_progress_follows_the_frames_of_a_sequence(reference_dir, tmp_path, lod6
 
 @pytest.mark.parametrize("suffix", [".usda", ".usdz"])
 def test_usd_through_the_driver(run, tmp_path, suffix) -> None:  # noqa: ANN001
-    pytest.importorskip("pxr")
+    import pxr  # noqa: F401
     r = run("--lod", "all", "-o", str(tmp_path / f"body{suffix}"))
     assert r.exit_code == 0, r.output
     assert _files(tmp_path) == [f"body{suffix}"]  # multi-LOD format: one file, no _lodN suffix
@@ -374,7 +374,7 @@ def test_usd_through_the_driver(run, tmp_path, suffix) -> None:  # noqa: ANN001
 
 
 def test_default_model_every_lod_validates(default_model, tmp_path) -> None:  # noqa: ANN001
-    """The embedded model (skips until it lands): ``--lod all`` gives one valid GLB per LOD."""
+    """The embedded model: ``--lod all`` gives one valid GLB per LOD."""
     from mhr_cli.model import available_lods, default_assets_dir
     from tests.export_helpers import validate
 

@@ -263,7 +263,7 @@ def test_failing_write_leaves_nothing(lod6_model, tmp_path, monkeypatch) -> None
     assert list(tmp_path.iterdir()) == []
 
 
-# -- the default (embedded) model: skips until it lands -------------------------------------
+# -- the default (embedded) model --------------------------------------------------------
 
 @pytest.mark.parametrize("kind", ["rest", "pose", "animation", "animation_bake_correctives"])
 def test_default_model_round_trip(default_model, tmp_path, kind) -> None:  # noqa: ANN001

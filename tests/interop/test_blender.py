@@ -29,9 +29,6 @@ pytestmark = pytest.mark.blender
 SCRIPT = Path(__file__).with_name("blender_eval.py")
 TOL_CM = 0.1  # 1 mm
 
-# LEAD: set True once the glTF writer (formats.gltf, registered for .glb) is merged.
-GLB_CASE_ENABLED = False
-
 
 def blender_to_mhr(points: np.ndarray, cm_per_unit: float) -> np.ndarray:
     """Undo the importers' Y-up → Z-up turn ((x, y, z) → (x, -z, y)) and their unit."""
@@ -115,6 +112,9 @@ USD_CASES = [
 ]
 GLB_CASES = [
     Case("glb-animation", ".glb", lambda s, m: animation(m, sam3d_params(s["img_subj01"]), 4), [0, 1, 2, 3]),
+    Case("glb-single-pose", ".glb", lambda s, m: sam3d_params(s["img_subj00"]), [0]),
+    Case("gltf-bake-identity", ".gltf", lambda s, m: animation(m, sam3d_params(s["img_subj00"]), 3), [0, 2],
+         {"bake_identity": True}),
 ]
 
 
@@ -169,11 +169,16 @@ def test_blender_imports_usd_default_model(case: Case, default_model: Model, sam
     check_case(case, default_model, sam3d_outputs, blender_python, tmp_path)
 
 
-@pytest.mark.skipif(not GLB_CASE_ENABLED, reason="GLB case: enable GLB_CASE_ENABLED after merging the glTF writer")
 @pytest.mark.parametrize("case", GLB_CASES, ids=lambda c: c.name)
 def test_blender_imports_glb(case: Case, lod6_model: Model, sam3d_outputs: dict, blender_python: Path,
                              tmp_path: Path) -> None:
     check_case(case, lod6_model, sam3d_outputs, blender_python, tmp_path)
+
+
+@pytest.mark.parametrize("case", GLB_CASES[:2], ids=lambda c: c.name)
+def test_blender_imports_glb_default_model(case: Case, default_model: Model, sam3d_outputs: dict,
+                                           blender_python: Path, tmp_path: Path) -> None:
+    check_case(case, default_model, sam3d_outputs, blender_python, tmp_path)
 
 
 def test_blender_sees_scaled_and_shifted_points_as_errors(lod6_model: Model, sam3d_outputs: dict,

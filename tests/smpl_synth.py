@@ -174,11 +174,20 @@ def smplx_arrays_from_mhr(model, vertices: np.ndarray, faces: np.ndarray, num_be
     weights /= weights.sum(1, keepdims=True)
     v = np.asarray(vertices, np.float64)
     jpos = np.stack([model.bind_world[index[SMPLX_FROM_MHR[s]], :3, 3] for s in range(55)])
+    # Like SMPL's regressor: non-negative weights on vertices around each joint (those the joint
+    # and its parent move, plus the nearest ones), reproducing the rest joint (NNLS). Convex
+    # weights keep the joints inside the body when the shape changes.
+    from scipy.optimize import nnls
+
+    par = parents_for("smplx")
     jreg = np.zeros((55, len(v)))
+    dist = np.linalg.norm(v[None] - jpos[:, None], axis=2)
     for s in range(55):
-        near = np.argsort(np.linalg.norm(v - jpos[s], axis=1))[:12]
-        A = np.vstack([v[near].T, np.ones(len(near))])            # affine weights: Σw v = p, Σw = 1
-        jreg[s, near] = np.linalg.lstsq(A, np.append(jpos[s], 1.0), rcond=None)[0]
+        ring = weights[:, s] + (weights[:, par[s]] if par[s] >= 0 else 0) > 0.3
+        cand = np.union1d(np.flatnonzero(ring & (dist[s] < 2 * np.sort(dist[s])[min(40, len(v) - 1)])),
+                          np.argsort(dist[s])[:30])
+        A = np.vstack([v[cand].T, 100.0 * np.ones(len(cand))])  # the sum-to-one row weighs heavily
+        jreg[s, cand] = nnls(A, np.append(jpos[s], 100.0))[0]
     ids = mp.apply(mesh.faces, np.moveaxis(mesh.identity_shapes[:num_betas], 0, -1).reshape(Vm, -1))
     exs = mp.apply(mesh.faces, np.moveaxis(mesh.expression_shapes[:num_expression], 0, -1).reshape(Vm, -1))
     shapedirs = np.concatenate([ids.reshape(len(v), 3, num_betas), exs.reshape(len(v), 3, num_expression)], 2)

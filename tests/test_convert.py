@@ -10,7 +10,7 @@ from click.testing import CliRunner
 from formats.mapping import build_mapping, save_mapping
 from mhr_cli.convert import mhr_to_smpl, smpl_meshes, smpl_to_mhr, smpl_to_mhr_map
 from mhr_cli.errors import FitError, InvalidAsset
-from mhr_cli.fit import FitOptions, Problem, Rig
+from mhr_cli.fit import FitOptions, Fitter, Rig
 from mhr_cli.motion import load_motion
 from mhr_cli.smpl import SmplParams, forward, model_from_arrays
 from mhr_cli.smpl_fit import SmplProblem, SmplRig
@@ -53,7 +53,12 @@ def _mhr_params(model, frames: int, seed: int):
     rig = Rig(model)
     rng = np.random.default_rng(seed)
     lo, hi = np.nan_to_num(rig.lo, neginf=-0.5), np.nan_to_num(rig.hi, posinf=0.5)
-    pose = np.clip(rng.normal(0, 0.2, (frames, rig.P)), lo, hi) * ~model.definition.scale_mask()
+    # SMPL's bones have fixed lengths: zero the parameters that change the skeleton (scale, and
+    # the translation channels of the flexible joints) except the rigid placement
+    Tj = np.abs(model.definition.transform.reshape(-1, 7, rig.P))
+    skeletal = (Tj[:, [0, 1, 2, 6]].sum((0, 1)) > 0) | model.definition.scale_mask()
+    skeletal[Fitter(model).rigid] = False
+    pose = np.clip(rng.normal(0, 0.2, (frames, rig.P)), lo, hi) * ~skeletal
     pose[:, 3:6] = rng.normal(0, 0.3, (frames, 3))
     identity = np.repeat(rng.normal(0, 0.8, (1, rig.NI)), frames, 0)
     return identity, pose, np.zeros((frames, rig.NE))
@@ -68,10 +73,10 @@ def _roundtrip(model, tmp_path, frames=2):
     save_mapping(m2s, tmp_path / "mhr2smplx.npz")
     save_mapping(s2m, tmp_path / "smplx2mhr.npz")
     ident, pose, expr = _mhr_params(model, frames, 11)
-    original = model.evaluate(ident, pose, expr, correctives=False).vertices
+    original = model.evaluate(ident, pose, expr).vertices  # what mhr eval gives (with the model's correctives)
     sp, err_smpl, _ = mhr_to_smpl(model, smplx, ident, pose, expr, tmp_path / "mhr2smplx.npz")
     res, _ = smpl_to_mhr(model, smplx, sp, tmp_path / "smplx2mhr.npz", single_identity=True)
-    back = model.evaluate(res.identity, res.pose, res.expression, correctives=False).vertices
+    back = model.evaluate(res.identity, res.pose, res.expression).vertices
     return np.linalg.norm(back - original, axis=2).mean(1) * 10, err_smpl
 
 

@@ -48,6 +48,7 @@ class FitOptions:
     expression_prior: float = 1e-4
     max_iterations: tuple[int, int, int] = (6, 2, 25)   # rigid, each body level, all
     warm_iterations: int = 12
+    warm_tolerance: float = 1e-4  # a warm start is close: stop once an iteration gains < 0.01 %
     tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
     restage_error: float = 10.0   # cm: a warm start worse than this (median) is re-fitted in stages
     max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
@@ -58,6 +59,8 @@ class FitOptions:
     #                              otherwise make the first Gauss-Newton steps of a stage overshoot
     correctives: bool = True      # include the model's pose correctives (when it has them)
     corrective_rounds: int = 2
+    corrective_iterations: int = 6   # LM iterations per corrective round
+    warm_corrective_rounds: int = 0  # extra rounds after a warm start (it starts with the predicted pose's correctives)
 
 
 @dataclass
@@ -400,7 +403,7 @@ class Problem:
 
 
 def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, iterations: int,
-                        c: dict | None = None) -> tuple[np.ndarray, dict, int]:
+                        c: dict | None = None, tolerance: float | None = None) -> tuple[np.ndarray, dict, int]:
     """Minimise the problem over ``x[free]``; returns x, its evaluation and the iterations used.
 
     Marquardt's scaled damping with Nielsen's update of λ from the gain ratio.
@@ -438,7 +441,7 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
             nu *= 2
         else:
             break
-        if rel < opts.tolerance:
+        if rel < (opts.tolerance if tolerance is None else tolerance):
             break
     return x, c, it
 
@@ -701,8 +704,9 @@ class Fitter:
             if np.median(prob.errors(c)) <= opts.restage_error:
                 self._set_sigma(prob, c)
                 prob.rest_offset = self.corrective_offsets(x)
-                x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations)
-                return self._with_correctives(prob, x, c, it, keep, rounds=1)
+                x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations,
+                                               tolerance=opts.warm_tolerance)
+                return self._with_correctives(prob, x, c, it, keep, rounds=opts.warm_corrective_rounds)
         else:
             x = np.zeros(rig.N)
         x = self.initial_rotation(x, prob.target)
@@ -750,7 +754,7 @@ class Fitter:
         rounds = self.opts.corrective_rounds if rounds is None else rounds
         for _ in range(rounds if self.use_correctives else 0):
             prob.rest_offset = self.corrective_offsets(x)
-            x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), self.opts.warm_iterations)
+            x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), self.opts.corrective_iterations)
             its += it
         return x, c, its
 

@@ -13,46 +13,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import resource
 import subprocess
 import sys
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.common import machine, median_time, mhr_sized_correctives  # noqa: E402
 from mhr_cli.model import Model, load_model  # noqa: E402
-from mhr_cli.skinning import Correctives  # noqa: E402
 
 BATCHES = (1, 64, 1024)
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
-
-
-def median_time(fn, runs: int) -> float:
-    fn()  # warm-up (plan building, caches)
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
 
 
 def random_poses(model: Model, F: int, seed: int = 0) -> np.ndarray:
@@ -64,37 +38,6 @@ def random_poses(model: Model, F: int, seed: int = 0) -> np.ndarray:
     pose = rng.uniform(lo, hi, (F, model.num_parameters))
     pose[:, model.definition.scale_mask()] *= 0.2
     return pose
-
-
-def mhr_sized_correctives(model: Model, density: float = 0.10, hidden: int = 3000, seed: int = 0) -> Correctives:
-    """A corrective network of MHR's size whose second layer is local to each joint's region."""
-    rng = np.random.default_rng(seed)
-    J = model.skeleton.num_joints
-    nfeat = 6 * (J - 2)
-    per_joint = hidden // (J - 2)
-    rows, cols = [], []
-    for h in range(hidden):
-        j = 2 + min(h // per_joint, J - 3)
-        for f in range(6 * (j - 2), 6 * (j - 1)):
-            rows.append(h)
-            cols.append(f)
-    first = sp.csr_matrix((rng.normal(0, 1, len(rows)).astype(np.float32), (rows, cols)), shape=(hidden, nfeat))
-    V = model.mesh.num_vertices
-    # Each joint's region: the vertices nearest its rest position, ~density of the mesh.
-    joints = model.bind_world[:, :3, 3]
-    verts = model.mesh.vertices
-    k = max(1, int(density * V))
-    r_idx, c_idx = [], []
-    for h in range(hidden):
-        j = 2 + min(h // per_joint, J - 3)
-        near = np.argpartition(np.linalg.norm(verts - joints[j], axis=1), k - 1)[:k]
-        c = (3 * near[:, None] + np.arange(3)).ravel()
-        r_idx.append(np.full(len(c), h))
-        c_idx.append(c)
-    r = np.concatenate(r_idx)
-    second = sp.csr_matrix((rng.normal(0, 0.05, len(r)).astype(np.float32), (r, np.concatenate(c_idx))),
-                           shape=(hidden, 3 * V))
-    return Correctives(first, second)
 
 
 def bench_mhr(model: Model, runs: int, label: str, corr: bool) -> list[dict]:

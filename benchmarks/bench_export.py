@@ -3,7 +3,6 @@ animation, against writing the same static mesh with trimesh's own GLB exporter.
 
     python benchmarks/bench_export.py                      # embedded default model, LOD1
     python benchmarks/bench_export.py --assets DIR --lod 6
-    python benchmarks/bench_export.py --proxy-lod1 ../shared/reference/mhr   # LOD1-sized stand-in
 
 Each row is the median of ``--runs`` runs (the model is loaded once beforehand; every row
 includes building the file's data and writing it to disk). Budgets are the issue's.
@@ -12,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import platform
 import statistics
 import sys
 import tempfile
@@ -24,21 +22,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import os
-
-    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, numpy {np.__version__}"
+from benchmarks.common import machine  # noqa: E402
 
 
 def timed(fn, runs: int) -> tuple[float, object]:  # noqa: ANN001
@@ -75,11 +60,6 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--assets", type=Path, default=None, help="assets folder (default: the embedded model)")
     ap.add_argument("--lod", type=int, default=1)
-    ap.add_argument("--proxy-lod1", type=Path, default=None, metavar="REFERENCE_DIR",
-                    help="use a LOD1-sized stand-in built from the reference data (timing and size only)")
-    ap.add_argument("--synthetic-correctives", type=Path, default=None, metavar="REFERENCE_DIR",
-                    help="attach MHR's real corrective first layer and a synthetic second layer "
-                         "(to measure --bake-correctives where the real layer is absent)")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--frames", type=int, default=1000)
     args = ap.parse_args()
@@ -92,21 +72,9 @@ def main() -> None:
     from mhr_cli.params import load_params
 
     warnings.simplefilter("ignore")
-    if args.proxy_lod1:
-        from proxy_model import lod1_proxy
-
-        model = lod1_proxy(args.proxy_lod1)
-        label = "LOD1 proxy (real LOD1 mesh, LOD6 rig/shapes transferred; no UVs)"
-        assets = None
-    else:
-        assets = resolve_assets(args.assets)
-        model = load_model(assets, args.lod)
-        label = f"LOD{args.lod} of {assets}"
-    if args.synthetic_correctives and model.correctives is None:
-        from proxy_model import with_synthetic_correctives
-
-        model = with_synthetic_correctives(model, args.synthetic_correctives)
-        label += " + synthetic corrective second layer (200 vertices per unit)"
+    assets = resolve_assets(args.assets)
+    model = load_model(assets, args.lod)
+    label = f"LOD{args.lod} of {assets}"
     lod = model.lod
     neutral = load_params(None, model)
     rows: list[tuple[str, float, float | None, str, float | None]] = []  # name, seconds, MB, budget, ratio

@@ -6,18 +6,14 @@ as blendshapes; median of ``--runs`` runs each. Named peer: usd-core writing the
 as a plain static ``UsdGeom.Mesh`` (points + faces, no rig), the least any USD exporter does.
 Target (issue 4): LOD1 USD ≤ 2 s.
 
-Without ``--assets`` the embedded default model is used; while it is absent, the real LOD6 from
-``../shared/reference/mhr`` (and, with ``--stand-in``, a LOD1-sized stand-in built in memory
-from the reference LOD1 rest mesh with LOD6's rig and shapes carried over; timing only).
+Without ``--assets`` the embedded default model is used. A model without corrective files gets
+MHR-sized synthetic ones (``benchmarks.common.mhr_sized_correctives``) for the corrective case.
 """
 from __future__ import annotations
 
 import argparse
-import os
-import statistics
 import sys
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
@@ -25,46 +21,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-REFERENCE = Path(os.environ.get("MHR_REFERENCE", ROOT / ".." / "shared" / "reference" / "mhr")).resolve()
+
+from benchmarks.common import REFERENCE, machine, median_time, mhr_sized_correctives, real_first_layer  # noqa: E402
 TARGET_S = 2.0
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}"
-
-
-def median_time(fn, runs: int) -> float:  # noqa: ANN001
-    times = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
-
-
-def stand_in_lod1(reference: Path):  # noqa: ANN201
-    """LOD1-sized model: reference LOD1 rest mesh, LOD6 rig; skin and shapes from the nearest LOD6 vertex."""
-    import trimesh
-    from scipy.spatial import cKDTree
-
-    from mhr_cli.model import LodMesh, Model, load_model
-
-    m6 = load_model(reference, lod=6)
-    ply = trimesh.load(reference / "lod1_rest_face_mask.ply", process=False)
-    v = np.asarray(ply.vertices, np.float64)
-    near = cKDTree(m6.mesh.vertices).query(v)[1]
-    me = m6.mesh
-    mesh = LodMesh(1, v, np.asarray(ply.faces, np.int32), me.skin_indices[near], me.skin_weights[near],
-                   me.identity_shapes[:, near], me.expression_shapes[:, near], me.identity_names, me.expression_names)
-    return Model(m6.definition, m6.skeleton, mesh, m6.bind_world, None, m6.sources)
 
 
 def sam3d_params(model, frames: int = 1):  # noqa: ANN001, ANN201
@@ -97,39 +56,6 @@ def peer_static_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Non
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(faces, np.int32).ravel()))
     stage.GetRootLayer().Export(str(path))
-
-
-def real_first_layer():  # noqa: ANN201
-    """The real first corrective layer (reference data), or None."""
-    import scipy.sparse as sp
-
-    act = REFERENCE / "corrective_activation.npz"
-    if not act.is_file():
-        return None
-    with np.load(act) as z:
-        r, c = z["0.sparse_indices"]
-        return sp.csr_matrix((z["0.sparse_weight"].astype(np.float32), (r, c)), shape=z["posedirs_sparse_mask"].shape)
-
-
-def with_synthetic_correctives(model, density: float):  # noqa: ANN001, ANN201
-    """``model`` plus the real first layer and a random second layer touching ``density`` of the vertices per unit."""
-    import scipy.sparse as sp
-
-    from mhr_cli.model import Model
-    from mhr_cli.skinning import Correctives
-
-    first = real_first_layer()
-    if first is None:
-        return None
-    H, V = first.shape[0], model.mesh.num_vertices
-    rng = np.random.default_rng(0)
-    per = max(1, int(density * V))
-    rows = np.repeat(np.arange(H), per * 3)
-    verts = np.stack([rng.choice(V, per, replace=False) for _ in range(H)])
-    cols = (3 * verts[..., None] + np.arange(3)).ravel()
-    second = sp.csr_matrix((rng.normal(0, 0.2, rows.size).astype(np.float32), (rows, cols)), shape=(H, 3 * V))
-    return Model(model.definition, model.skeleton, model.mesh, model.bind_world, Correctives(first, second),
-                 model.sources)
 
 
 def active_correctives(model, frames: int) -> str:  # noqa: ANN001
@@ -174,10 +100,12 @@ def bench(model, label: str, runs: int, frames: int, density: float) -> list[tup
             cases.append((f"usdc, {frames} frames, correctives as blendshapes", "c.usdc", anim,
                           {"bake_correctives": True}, model))
         else:
-            synth = with_synthetic_correctives(model, density)
-            if synth is not None:
-                cases.append((f"usdc, {frames} frames, correctives as blendshapes (synthetic 2nd layer, "
-                              f"{density:.0%} of vertices per unit)", "c.usdc", anim, {"bake_correctives": True}, synth))
+            from mhr_cli.model import Model
+
+            synth = Model(model.definition, model.skeleton, model.mesh, model.bind_world,
+                          mhr_sized_correctives(model, density), model.sources)
+            cases.append((f"usdc, {frames} frames, correctives as blendshapes (synthetic MHR-sized 2nd layer, "
+                          f"{density:.0%} of vertices per unit)", "c.usdc", anim, {"bake_correctives": True}, synth))
         for name, fname, params, opts, mdl in cases:
             path = d / fname
             job = ExportJob({mdl.lod: mdl}, params, fps=30.0, **opts)
@@ -194,8 +122,7 @@ def main() -> None:
     ap.add_argument("--lod", type=int, default=1)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--frames", type=int, default=100)
-    ap.add_argument("--stand-in", action="store_true", help="also time a LOD1-sized stand-in (reference data)")
-    ap.add_argument("--corrective-density", type=float, default=0.02,
+    ap.add_argument("--corrective-density", type=float, default=0.10,
                     help="vertices per hidden unit of the synthetic corrective layer used when the model has none")
     args = ap.parse_args()
 
@@ -214,9 +141,6 @@ def main() -> None:
             print(f"note: {e}\n      using the real LOD6 from {REFERENCE}")
             m = load_model(REFERENCE, lod=6)
             models.append((m, f"LOD6 real ({m.mesh.num_vertices} v)"))
-        if args.stand_in:
-            m1 = stand_in_lod1(REFERENCE)
-            models.append((m1, f"LOD1 stand-in ({m1.mesh.num_vertices} v)"))
     print(f"machine: {machine()}; runs: {args.runs} (median)")
     rows = []
     for model, label in models:

@@ -416,7 +416,6 @@ def fbx_rig_nodes(rig: FbxRig, creator: str = "mhr") -> list[FbxNode]:
     from mhr_cli.kinematics import forward_kinematics
 
     J = len(rig.joint_names)
-    V = rig.vertices.shape[0]
     ids = {"mesh_model": _ID_BASE + 1, "geometry": _ID_BASE + 2, "skin": _ID_BASE + 3, "blendshape": _ID_BASE + 4,
            "pose": _ID_BASE + 5}
     joint_id = [_ID_BASE + 100_000 + j for j in range(J)]

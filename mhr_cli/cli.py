@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from mhr_cli.errors import InvalidOutput, MhrError
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from mhr_cli.model import available_lods, load_model, resolve_assets
 

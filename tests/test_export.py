@@ -363,7 +363,6 @@ def test_progress_follows_the_frames_of_a_sequence(reference_dir, tmp_path, lod6
 
 @pytest.mark.parametrize("suffix", [".usda", ".usdz"])
 def test_usd_through_the_driver(run, tmp_path, suffix) -> None:  # noqa: ANN001
-    import pxr  # noqa: F401
     r = run("--lod", "all", "-o", str(tmp_path / f"body{suffix}"))
     assert r.exit_code == 0, r.output
     assert _files(tmp_path) == [f"body{suffix}"]  # multi-LOD format: one file, no _lodN suffix

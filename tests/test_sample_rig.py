@@ -1,7 +1,6 @@
 """The sample generator's skeleton table and .model writer (cheap, no generated assets needed)."""
 from __future__ import annotations
 
-import warnings
 
 import numpy as np
 import pytest

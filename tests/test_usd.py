@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-import pxr  # noqa: E402,F401  (usd-core is a runtime dependency)
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdValidation  # noqa: E402
 
 from formats import ExportJob  # noqa: E402

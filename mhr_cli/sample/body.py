@@ -132,7 +132,6 @@ def _mirror(p: Primitive) -> Primitive:
 
 def body_primitives(S: SkeletonDesign) -> list[Primitive]:
     """All primitives in blending order."""
-    P = S.position
     centre = [
         ellipsoid([0.0, 93.0, -1.0], (14.6, 10.0, 10.6), "root", 0.0),                   # pelvis
         ellipsoid([0.0, 99.5, 1.2], (13.4, 8.5, 9.8), "c_spine0", 4.0),                   # lower abdomen

@@ -18,7 +18,6 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from mhr_cli.sample.lods import TARGET_VERTICES
 
 VOXEL = 0.25           # cm, iso-surface grid (resolves the gaps between fingers)
 CORRECTIVE_QUANTUM = 1e-3  # cm, storage step of the corrective offsets (int16)

@@ -13,8 +13,6 @@ autograd. Reported: medians over ``--runs`` runs.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -23,25 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-REFERENCE = Path(os.environ.get("MHR_REFERENCE", ROOT / ".." / "shared" / "reference" / "mhr")).resolve()
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.common import REFERENCE, machine  # noqa: E402
 from mhr_cli.fit import FitOptions, Fitter, Problem, Rig  # noqa: E402
 from mhr_cli.model import load_model  # noqa: E402
 from mhr_cli.threads import single_blas_thread  # noqa: E402
-
-
-def machine() -> str:
-    cpu = "?"
-    try:
-        for line in open("/proc/cpuinfo", encoding="utf-8"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, numpy {np.__version__}"
 
 
 def real_targets(model) -> list[np.ndarray] | None:  # noqa: ANN001

@@ -52,7 +52,7 @@ class FitOptions:
     tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
     restage_error: float = 10.0   # cm: a warm start worse than this (median) is re-fitted in stages
     max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
-    hands_in_levels: bool = True
+    hands_in_levels: bool = True  # fingers join the coarse-to-fine levels (else only the last stage)
     lm_decrease: float = 1 / 3   # smallest factor λ shrinks by after a good step (Nielsen: 1/3)
     lm_floor: float = 1e-6       # damping on every variable, relative to the largest curvature: tames
     #                              near-singular directions (e.g. finger scale vs finger pose) that would
@@ -61,15 +61,6 @@ class FitOptions:
     corrective_rounds: int = 2
     corrective_iterations: int = 6   # LM iterations per corrective round
     warm_corrective_rounds: int = 0  # extra rounds after a warm start (it starts with the predicted pose's correctives)
-
-
-@dataclass
-class FrameFit:
-    pose: np.ndarray        # (P,)
-    identity: np.ndarray    # (45,)
-    expression: np.ndarray  # (72,)
-    error: np.ndarray       # (V,) per-vertex distance, cm
-    iterations: int = 0
 
 
 @dataclass

@@ -24,7 +24,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import REFERENCE, machine  # noqa: E402
-from mhr_cli.fit import FitOptions, Fitter, Problem, Rig  # noqa: E402
+from mhr_cli.fit import FitOptions, Fitter  # noqa: E402
+from mhr_cli.fit_rig import Rig  # noqa: E402
+from mhr_cli.fit_solve import Problem  # noqa: E402
 from mhr_cli.model import load_model  # noqa: E402
 from mhr_cli.threads import single_blas_thread  # noqa: E402
 
@@ -120,7 +122,6 @@ def adam_baseline(model, fitter: Fitter, target: np.ndarray, iterations: int, lr
         lr_ = pre @ euler(jp[:, 3:6])
         lt = offsets + jp[:, :3]
         ls = torch.exp2(jp[:, 6]) * rest_s
-        R, t, s = [None] * rig.J, [None] * rig.J, [None] * rig.J
         Rw = torch.zeros(rig.J, 3, 3, dtype=dt)
         tw = torch.zeros(rig.J, 3, dtype=dt)
         sw_ = torch.zeros(rig.J, dtype=dt)
@@ -215,7 +216,7 @@ def main() -> None:
             rows.append((f"ours, {args.frames}-frame sequence{' (single identity)' if shared else ''}",
                          sec, float(res.vertex_error_mm.mean()), args.frames / sec))
     print()
-    print(f"| run | time (s) | mean vertex error (mm) | frames/s |")
+    print("| run | time (s) | mean vertex error (mm) | frames/s |")
     print("| --- | ---: | ---: | ---: |")
     for r in rows:
         print(f"| {r[0]} | {r[1]:.3f} | {r[2]:.2f} | {r[3] if len(r) > 3 else 1 / r[1]:.1f} |")

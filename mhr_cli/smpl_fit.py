@@ -20,7 +20,9 @@ from typing import Callable
 
 import numpy as np
 
-from mhr_cli.fit import FitOptions, Problem, _ancestors, joint_levenberg_marquardt, levenberg_marquardt
+from mhr_cli.fit import FitOptions
+from mhr_cli.fit_rig import _ancestors
+from mhr_cli.fit_solve import Problem, joint_levenberg_marquardt, levenberg_marquardt
 from mhr_cli.smpl import SmplModel, SmplParams, matrix_to_rotvec, rigid_transforms, rodrigues, skew
 
 CM = 100.0
@@ -146,14 +148,14 @@ class SmplProblem(Problem):
         return self.rig.forward(x)
 
     def cost(self, c: dict) -> float:
-        from mhr_cli.fit import robust_cost
+        from mhr_cli.fit_solve import robust_cost
 
         e = self.errors(c)
         x = c["x"]
         return float(self.vw @ robust_cost(e, self.kind, self.sigma) + self.prior @ (x * x))
 
     def normal_equations(self, c: dict, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from mhr_cli.fit import robust_weights
+        from mhr_cli.fit_solve import robust_weights
 
         r = c["verts"] - self.target
         e = np.linalg.norm(r, axis=1)

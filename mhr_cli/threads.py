@@ -18,8 +18,8 @@ from typing import Iterator
 @functools.lru_cache(maxsize=1)
 def _openblas_handles() -> tuple:
     """(get, set) function pairs of every OpenBLAS loaded in this process."""
-    import numpy  # noqa: F401  (loads numpy's BLAS)
-    import scipy.linalg  # noqa: F401
+    import numpy  # noqa: F401  (loads numpy's BLAS, so /proc/self/maps lists it)
+    import scipy.linalg  # noqa: F401  (and scipy's)
 
     paths = set()
     try:

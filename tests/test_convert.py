@@ -10,7 +10,8 @@ from click.testing import CliRunner
 from formats.mapping import build_mapping, save_mapping
 from mhr_cli.convert import mhr_to_smpl, smpl_meshes, smpl_to_mhr, smpl_to_mhr_map
 from mhr_cli.errors import FitError, InvalidAsset
-from mhr_cli.fit import FitOptions, Fitter, Rig
+from mhr_cli.fit import FitOptions, Fitter
+from mhr_cli.fit_rig import Rig
 from mhr_cli.motion import load_motion
 from mhr_cli.smpl import SmplParams, forward, model_from_arrays
 from mhr_cli.smpl_fit import SmplProblem, SmplRig

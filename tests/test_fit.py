@@ -10,7 +10,9 @@ from click.testing import CliRunner
 
 from formats.mapping import load_mapping
 from mhr_cli.errors import FitError
-from mhr_cli.fit import FitOptions, Fitter, Problem, Rig, fit_vertices, robust_cost, robust_weights
+from mhr_cli.fit import FitOptions, Fitter, fit_vertices
+from mhr_cli.fit_rig import Rig
+from mhr_cli.fit_solve import Problem, robust_cost, robust_weights
 from tests.conftest import SAM3D, camera_to_model
 
 
@@ -259,7 +261,6 @@ def test_pose_correctives_are_included(lod6_model):
 
     from mhr_cli.skinning import Correctives
 
-    rng = np.random.default_rng(8)
     J, V, H = lod6_model.skeleton.num_joints, lod6_model.mesh.num_vertices, 48
     first = sp.random(H, 6 * (J - 2), density=0.02, random_state=1, format="csr", dtype=np.float32) * 4
     second = sp.random(H, 3 * V, density=0.3, random_state=2, format="csr", dtype=np.float32)
@@ -304,3 +305,14 @@ def test_cli_fit_with_mhr_lod1_masks(tmp_path, reference_dir, sam3d_lod6):
     r = _cli("fit", "--vertices", tmp_path / "t.npy", "--assets", reference_dir, "--lod", 6, "--weights", mask,
              "--weights-key", "nope", "-o", tmp_path / "o2.npz")
     assert r.exit_code == FitError.exit_code and "no 'nope' array" in r.output
+
+
+def test_single_blas_thread_restores_the_pool():
+    from mhr_cli.threads import _openblas_handles, single_blas_thread
+
+    handles = _openblas_handles()
+    assert handles  # numpy's and scipy's wheels bundle OpenBLAS
+    before = [get() for get, _ in handles]
+    with single_blas_thread():
+        assert all(get() == 1 for get, _ in handles)
+    assert [get() for get, _ in handles] == before

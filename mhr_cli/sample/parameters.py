@@ -217,7 +217,7 @@ def parameter_terms(skel: SkeletonDesign) -> Terms:
         T["scale_hip_depth"] += _translate(skel, f"{s}_upleg", [0.0, 0.0, 10.0])
         T["scale_knee_knock"].append((f"{s}_lowleg", "ry", 1.0))
         T["scale_ankle_height"] += _translate(skel, f"{s}_subtalar", [0.0, -10.0, 0.0])
-        toe = skel.position(f"l_ball") - skel.position("l_subtalar")
+        toe = skel.position("l_ball") - skel.position("l_subtalar")  # _translate mirrors it for the right side
         toe = np.array([toe[0], 0.0, toe[2]]) / np.hypot(toe[0], toe[2])
         T["scale_foot_length"] += _translate(skel, f"{s}_transversetarsal", 5.0 * toe)
         T["scale_foot_length"] += _translate(skel, f"{s}_ball", 5.0 * toe)

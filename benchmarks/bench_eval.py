@@ -104,23 +104,22 @@ def bench_smplx(runs: int) -> list[dict]:
 
 
 def peak_memory(assets: str | None, lod: int, batch: int, corr: bool) -> tuple[float, float]:
-    """(peak bytes numpy allocates during one evaluation, peak RSS of the whole process), MB, fresh process."""
+    """(peak RSS of a fresh process evaluating one batch, its RSS before the batch), MB."""
     code = f"""
-import resource, sys, tracemalloc, warnings, numpy as np
+import resource, sys, warnings, numpy as np
 sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r})
 warnings.simplefilter('ignore')
 from benchmarks.bench_eval import load_model, random_poses
 m = load_model({assets!r}, {lod})
 pose = random_poses(m, {batch})
 m.evaluate(np.zeros(45), pose[:1], correctives={corr})  # builds the plan
-tracemalloc.start()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 m.evaluate(np.zeros(45), pose, correctives={corr})
-peak = tracemalloc.get_traced_memory()[1]
-print(peak / 2**20, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, before / 1024)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    traced, rss = out.stdout.strip().splitlines()[-1].split()
-    return float(traced), float(rss)
+    peak, before = out.stdout.strip().splitlines()[-1].split()
+    return float(peak), float(before)
 
 
 def main() -> None:
@@ -158,11 +157,11 @@ def main() -> None:
                 print(f"  {r['what']:<30} batch {r['batch']:>5}: {r['fps'] / peer[r['batch']]:.2f}x")
     if 1 in lods:
         for corr in (False, True):
-            traced, rss = peak_memory(str(folder), 1, 1024, corr)
+            peak, before = peak_memory(str(folder), 1, 1024, corr)
             print(f"peak memory, LOD1 batch 1024 {'with' if corr else 'without'} correctives: "
-                  f"{traced:.0f} MB allocated by the evaluation, {rss:.0f} MB peak RSS of the process")
+                  f"{peak:.0f} MB peak RSS of the whole process ({before:.0f} MB before the batch)")
             rows.append({"what": "peak_memory", "lod": 1, "batch": 1024, "correctives": corr,
-                         "evaluation_mb": traced, "process_rss_mb": rss})
+                         "process_peak_mb": peak, "before_batch_mb": before})
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

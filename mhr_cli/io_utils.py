@@ -109,3 +109,31 @@ def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[
         path.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(path, npz_bytes(arrays))
     return arrays
+
+
+def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` (``keys`` only, all required; or every non-object array).
+
+    Any unreadable, truncated or corrupted file raises ``error`` naming the file.
+    """
+    import zipfile
+
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if keys is not None:
+                missing = [k for k in keys if k not in z.files]
+                if missing:
+                    raise error(f"{p}: missing arrays {missing} (has {z.files})")
+                return {k: z[k] for k in keys}
+            out = {}
+            for k in z.files:
+                try:
+                    out[k] = z[k]
+                except ValueError:
+                    continue  # object arrays (pickled) are never needed
+            return out
+    except FileNotFoundError:
+        raise error(f"{p}: file not found") from None
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        raise error(f"{p}: not a readable .npz ({e})") from None

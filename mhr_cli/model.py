@@ -289,7 +289,7 @@ def import_fbx(path: Path) -> dict[str, np.ndarray]:
 
 def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int) -> tuple[Correctives | None, str | None]:
     """Read ``corrective_activation.npz`` + ``corrective_blendshapes_lod{N}.npz``; (None, reason) if absent."""
-    from mhr_cli.io_utils import cached_arrays, file_digest
+    from mhr_cli.io_utils import cached_arrays, file_digest, read_npz
 
     act = folder / "corrective_activation.npz"
     blend = folder / f"corrective_blendshapes_lod{lod}.npz"
@@ -302,7 +302,7 @@ def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int)
     nfeat = 6 * (num_joints - 2)
 
     def build() -> dict[str, np.ndarray]:
-        a = _npz(act, ("posedirs_sparse_mask", "0.sparse_indices", "0.sparse_weight"))
+        a = read_npz(act, InvalidAsset, ("posedirs_sparse_mask", "0.sparse_indices", "0.sparse_weight"))
         mask, idx, w = a["posedirs_sparse_mask"], a["0.sparse_indices"], a["0.sparse_weight"]
         if mask.ndim != 2 or mask.shape[1] != nfeat:
             raise InvalidAsset(f"{act}: posedirs_sparse_mask has shape {mask.shape}, expected (H, {nfeat})")
@@ -341,19 +341,19 @@ def _second_layer(blend: Path, H: int, num_vertices: int) -> sp.csr_matrix:
     sparse_indptr[h+1]]`` with offsets ``sparse_values`` (n, 3) int × ``sparse_scale`` cm,
     and ``sparse_shape`` = (H, V, 3).
     """
-    import zipfile
+    from mhr_cli.io_utils import read_npz
 
-    try:
-        with np.load(blend, allow_pickle=False) as z:
-            files = set(z.files)
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-        raise InvalidAsset(f"{blend}: not a readable .npz ({e})") from None
-    if "corrective_blendshapes" in files or not files & set(SPARSE_CORRECTIVE_KEYS):
-        b = _npz(blend, ("corrective_blendshapes",))["corrective_blendshapes"]
+    a = read_npz(blend, InvalidAsset)
+    if "corrective_blendshapes" in a or not set(a) & set(SPARSE_CORRECTIVE_KEYS):
+        if "corrective_blendshapes" not in a:
+            raise InvalidAsset(f"{blend}: missing arrays ['corrective_blendshapes'] (has {sorted(a)})")
+        b = a["corrective_blendshapes"]
         if b.ndim != 3 or b.shape[0] != H or b.shape[1:] != (num_vertices, 3):
             raise InvalidAsset(f"{blend}: corrective_blendshapes has shape {b.shape}, expected ({H}, {num_vertices}, 3)")
         return sp.csr_matrix(b.reshape(H, -1).astype(np.float32))
-    a = _npz(blend, SPARSE_CORRECTIVE_KEYS)
+    missing = [k for k in SPARSE_CORRECTIVE_KEYS if k not in a]
+    if missing:
+        raise InvalidAsset(f"{blend}: missing arrays {missing} of the sparse corrective layout")
     shape, ptr, vert, val = a["sparse_shape"], a["sparse_indptr"], a["sparse_vertices"], a["sparse_values"]
     if tuple(shape.tolist()) != (H, num_vertices, 3):
         raise InvalidAsset(f"{blend}: sparse_shape is {tuple(shape.tolist())}, expected ({H}, {num_vertices}, 3)")
@@ -368,19 +368,6 @@ def _second_layer(blend: Path, H: int, num_vertices: int) -> sp.csr_matrix:
     cols = 3 * vert.astype(np.int64)[:, None] + np.arange(3)
     data = val.astype(np.float32) * np.float32(a["sparse_scale"])
     return sp.csr_matrix((data.ravel(), (np.repeat(rows, 3), cols.ravel())), shape=(H, 3 * num_vertices))
-
-
-def _npz(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
-    import zipfile
-
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in keys if k not in z.files]
-            if missing:
-                raise InvalidAsset(f"{path}: missing arrays {missing} (has {z.files})")
-            return {k: z[k] for k in keys}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-        raise InvalidAsset(f"{path}: not a readable .npz ({e})") from None
 
 
 _warned: set[str] = set()

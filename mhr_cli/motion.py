@@ -20,12 +20,12 @@ from __future__ import annotations
 import json
 import math
 import warnings
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mhr_cli.io_utils import read_npz
 from mhr_cli.errors import InvalidParameters
 from mhr_cli.smpl import NUM_HAND_JOINTS, SmplModel, SmplParams, compose_full_pose
 
@@ -45,17 +45,7 @@ def read_motion_file(path: str | Path) -> dict[str, Any]:
         raise InvalidParameters(f"{p}: motion file not found")
     suffix = p.suffix.lower()
     if suffix == ".npz":
-        out: dict[str, Any] = {}
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                for k in z.files:
-                    try:
-                        out[k] = z[k]
-                    except ValueError:
-                        continue  # object arrays are never needed
-        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
-            raise InvalidParameters(f"{p}: not a readable .npz ({e})") from None
-        return out
+        return read_npz(p, InvalidParameters)
     if suffix == ".pkl":
         from mhr_cli.errors import InvalidAsset
         from mhr_cli.smpl import read_pickle_arrays

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import io
 import pickle
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mhr_cli.io_utils import read_npz
 from mhr_cli.errors import InvalidAsset, InvalidParameters
 
 # Joint count → model kind; the kinematic layout follows from it.
@@ -212,17 +212,7 @@ def read_model_arrays(path: str | Path) -> dict[str, Any]:
     if suffix == ".pkl":
         return read_pickle_arrays(p)
     if suffix == ".npz":
-        out: dict[str, Any] = {}
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                for k in z.files:
-                    try:
-                        out[k] = z[k]
-                    except ValueError:
-                        continue  # object arrays (joint2num, part2num …) are not needed
-        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
-            raise InvalidAsset(f"{p}: not a readable .npz ({e})") from None
-        return out
+        return read_npz(p, InvalidAsset)  # object arrays (joint2num, part2num …) are skipped
     raise InvalidAsset(f"{p}: unsupported SMPL model file type '{p.suffix}' (use the .npz or .pkl as distributed)")
 
 

@@ -72,19 +72,23 @@ def _check(m: Mapping, path: Path, num_source_faces: int, what: str) -> Mapping:
     return m
 
 
+def _default_mapping(folder: Path | None, stem: str, what: str, build_args: str) -> Path:
+    """The assets folder's ``smpl_mappings/{stem}_mapping.npz`` (or one beside the LODs)."""
+    cands = [] if folder is None else [folder / "smpl_mappings" / f"{stem}_mapping.npz",
+                                       folder / f"{stem}_mapping.npz"]
+    for c in cands:
+        if c.is_file():
+            return c
+    raise FitError(f"no {what} mapping in the assets folder: pass --mapping FILE "
+                   f"(build one with: mhr mapping build {build_args} -o FILE)")
+
+
 def smpl_to_mhr_map(model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:  # noqa: ANN001
     """The map from ``smpl``'s vertices (m) to ``model``'s (cm, at its LOD)."""
     folder = _assets_folder(model)
     topo = _topology(smpl.kind)
-    if mapping is None:
-        cands = [] if folder is None else [folder / "smpl_mappings" / f"{topo}2mhr_mapping.npz",
-                                           folder / f"{topo}2mhr_mapping.npz"]
-        found = [c for c in cands if c.is_file()]
-        if not found:
-            raise FitError(f"no {topo.upper()}→MHR mapping in the assets folder: pass --mapping FILE "
-                           f"(build one with: mhr mapping build SMPL_REST_MESH MHR_REST_MESH -o FILE)")
-        mapping = found[0]
-    path = Path(mapping)
+    path = Path(mapping) if mapping is not None else _default_mapping(
+        folder, f"{topo}2mhr", f"{topo.upper()}→MHR", "SMPL_REST_MESH MHR_REST_MESH")
     m = _check(load_mapping(path), path, len(smpl.faces), f"the {smpl.kind.upper()} mesh")
     V = model.mesh.num_vertices
     steps = [(m, smpl.faces)]
@@ -107,15 +111,8 @@ def mhr_to_smpl_map(model, smpl: SmplModel, mapping: str | Path | None = None) -
     """The map from ``model``'s vertices (cm) to ``smpl``'s (m)."""
     folder = _assets_folder(model)
     topo = _topology(smpl.kind)
-    if mapping is None:
-        cands = [] if folder is None else [folder / "smpl_mappings" / f"mhr2{topo}_mapping.npz",
-                                           folder / f"mhr2{topo}_mapping.npz"]
-        found = [c for c in cands if c.is_file()]
-        if not found:
-            raise FitError(f"no MHR→{topo.upper()} mapping in the assets folder: pass --mapping FILE "
-                           f"(build one with: mhr mapping build MHR_REST_MESH SMPL_REST_MESH -o FILE)")
-        mapping = found[0]
-    path = Path(mapping)
+    path = Path(mapping) if mapping is not None else _default_mapping(
+        folder, f"mhr2{topo}", f"MHR→{topo.upper()}", "MHR_REST_MESH SMPL_REST_MESH")
     m = _check(load_mapping(path), path, len(model.faces), f"the LOD{model.lod} MHR mesh")
     if m.num_targets != smpl.num_vertices:
         raise FitError(f"{path}: maps onto {m.num_targets} vertices but {smpl.source} has {smpl.num_vertices}")

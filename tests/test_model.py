@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import warnings
 
 import numpy as np
@@ -91,3 +92,24 @@ def test_evaluate_validates_inputs(tiny) -> None:
         m.evaluate(identity=np.zeros(44))
     with pytest.raises(InvalidParameters, match="expression has 2 frames but another block has 3"):
         m.evaluate(pose=np.zeros((3, 14)), expression=np.zeros((2, 72)))
+
+
+def test_parallel_first_loads_share_the_cache_safely(tmp_path) -> None:
+    """Several processes importing the same FBX into an empty cache all succeed and agree."""
+    import subprocess
+    import sys
+
+    folder = write_assets(tmp_path / "a", correctives=False)
+    cache = tmp_path / "cache"
+    code = ("import sys, warnings, numpy as np; warnings.simplefilter('ignore'); sys.path.insert(0, sys.argv[2]);"
+            "from mhr_cli.model import load_model; m = load_model(sys.argv[1], 1);"
+            "print(float(np.abs(m.evaluate(pose=np.full(14, 0.1)).vertices).sum()))")
+    root = str(Path(__file__).resolve().parents[1])
+    env = dict(os.environ, MHR_CACHE_DIR=str(cache))
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(folder), root], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(4)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [e for _, e in outs]
+    assert len({o.strip() for o, _ in outs}) == 1
+    entries = [p for p in cache.iterdir() if p.name.startswith("fbx-")]
+    assert len(entries) == 1 and not list(cache.glob(".*tmp*"))

@@ -12,8 +12,8 @@ from mhr_cli.smpl import (SmplParams, compose_full_pose, forward, load_smpl_mode
                           split_full_pose)
 from tests.smpl_synth import parents_for, random_pose, synthetic_arrays, write_chumpy_pkl, write_npz
 
-torch = pytest.importorskip("torch")
-smplx = pytest.importorskip("smplx")
+import torch  # noqa: E402  (test dependency: pip install torch==2.13.0 smplx)
+import smplx  # noqa: E402
 
 
 def _struct(arrays):

@@ -85,6 +85,33 @@ def _fragments(sx: np.ndarray, sy: np.ndarray, W: int, H: int, size: int, tri: n
     return px[inside], py[inside], t_idx[inside], np.stack([w0[inside], w1[inside], w2[inside]], 1)
 
 
+def rasterize(sx: np.ndarray, sy: np.ndarray, faces: np.ndarray, tris: np.ndarray, W: int, H: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels ``(px, py)`` whose centres lie in triangles ``faces[tris]`` (screen coordinates ``sx``, ``sy``).
+
+    Returns the pixel coordinates, the triangle of each fragment and its barycentric weights.
+    """
+    f = np.asarray(faces, np.int64)
+    tris = np.asarray(tris, np.int64)
+    ext = np.maximum(np.ptp(sx[f[tris]], axis=1), np.ptp(sy[f[tris]], axis=1)) if tris.size else np.zeros(0)
+    fx, fy, ft, fw = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros((0, 3))]
+    size = 2
+    remaining = tris
+    rem_ext = ext
+    while remaining.size:
+        sel = rem_ext < size - 1
+        if size >= 1024:
+            sel = np.ones_like(sel)
+        group = remaining[sel]
+        for start in range(0, len(group), max(1, 4_000_000 // (size * size))):
+            g = group[start:start + max(1, 4_000_000 // (size * size))]
+            px, py, ti, bw = _fragments(sx, sy, W, H, size, f[g])
+            fx.append(px), fy.append(py), ft.append(g[ti]), fw.append(bw)
+        remaining, rem_ext = remaining[~sel], rem_ext[~sel]
+        size *= 2
+    return tuple(np.concatenate(x) for x in (fx, fy, ft, fw))  # type: ignore[return-value]
+
+
 def render(vertices: np.ndarray, faces: np.ndarray, width: int = 600, height: int = 800,
            camera: Camera | None = None, color: np.ndarray = SKIN, ss: int = 2) -> np.ndarray:
     """Render a triangle mesh to an ``(height, width, 3)`` uint8 image."""
@@ -105,23 +132,7 @@ def render(vertices: np.ndarray, faces: np.ndarray, width: int = 600, height: in
     signed = (sx[b] - sx[a]) * (sy[c] - sy[a]) - (sx[c] - sx[a]) * (sy[b] - sy[a])
     keep = (signed < 0) & (depth[f].min(1) > 1e-3)
     tris = np.flatnonzero(keep)
-    ext = np.maximum(np.ptp(sx[f[tris]], axis=1), np.ptp(sy[f[tris]], axis=1))
-    fx, fy, ft, fw = [], [], [], []
-    size = 2
-    remaining = tris
-    rem_ext = ext
-    while remaining.size:
-        sel = rem_ext < size - 1
-        if size >= 1024:
-            sel = np.ones_like(sel)
-        group = remaining[sel]
-        for start in range(0, len(group), max(1, 4_000_000 // (size * size))):
-            g = group[start:start + max(1, 4_000_000 // (size * size))]
-            px, py, ti, bw = _fragments(sx, sy, W, H, size, f[g])
-            fx.append(px), fy.append(py), ft.append(g[ti]), fw.append(bw)
-        remaining, rem_ext = remaining[~sel], rem_ext[~sel]
-        size *= 2
-    px, py, ti, bw = (np.concatenate(x) for x in (fx, fy, ft, fw))
+    px, py, ti, bw = rasterize(sx, sy, f, tris, W, H)
     fz = np.einsum("nk,nk->n", bw, depth[f[ti]])
     pix = py * W + px
     order = np.lexsort((ti, fz, pix))

@@ -172,3 +172,10 @@ def test_info_shows_the_default(default_model):
     s = model_summary(None, 1)
     assert s["joints"] == 127 and s["parameters"]["total"] == 204
     assert s["lods"]["1"]["correctives"] and s["identity_blendshapes"] == 45
+
+
+def test_committed_default_model_stays_under_25_mb():
+    from mhr_cli.model import default_assets_dir
+
+    total = sum(p.stat().st_size for p in default_assets_dir().iterdir() if p.is_file())
+    assert total < 25_000_000, total

@@ -4,9 +4,9 @@
 
 Steps: skeleton and ``.model`` → implicit body → dense iso-surface → LOD1
 (simplified, relaxed) → LOD0 (Loop subdivision) and LOD2..6 (simplified) →
-skin weights, identity and expression shapes on LOD1 → barycentric transfer
-to every LOD → pose correctives fitted on LOD1 and transferred → files in
-MHR's release layout.
+skin weights, UV layout, identity and expression shapes on LOD1 →
+barycentric transfer to every LOD → pose correctives fitted on LOD1 and
+transferred → files in MHR's release layout.
 """
 from __future__ import annotations
 
@@ -72,6 +72,7 @@ def generate(log: Callable[[str], None] = print) -> SampleData:
     from mhr_cli.sample.parameters import model_definition_text
     from mhr_cli.sample.shapes import SPARSE_EPS, expression_shapes, identity_shapes
     from mhr_cli.sample.skeleton import build_skeleton
+    from mhr_cli.sample.uvs import subdivided_uvs, transfer_uvs, uv_layout
     from mhr_cli.sample.weights import heat_weights, sparsify
 
     t0 = time.perf_counter()
@@ -89,6 +90,8 @@ def generate(log: Callable[[str], None] = print) -> SampleData:
     id_names, ident = identity_shapes(v1, n1, W1, skel)
     ex_names, expr = expression_shapes(v1, n1, W1, skel)
     stamp("skin weights, 45 identity and 72 expression shapes on LOD1")
+    layout = uv_layout(v1, f1, W1, skel)
+    stamp(f"UV layout: {len(layout.chart_names)} charts, {len(layout.uvs)} UV vertices on LOD1")
     data = SampleData(skel, text, identity_names=id_names, expression_names=ex_names)
     maps: dict[int, sp.csr_matrix] = {}
     for n, (v, f) in sorted(meshes.items()):
@@ -100,7 +103,14 @@ def generate(log: Callable[[str], None] = print) -> SampleData:
         maps[n] = M
         W = np.clip(M @ W1, 0.0, None)
         idx, w = sparsify(W / W.sum(1, keepdims=True), MAX_INFLUENCES[n])
+        if n == 1:
+            uvs, uv_faces = layout.uvs, layout.uv_faces
+        elif n == 0:
+            uvs, uv_faces = subdivided_uvs(layout)
+        else:
+            uvs, uv_faces = transfer_uvs(layout, v1, f1, v, f)
         data.lods[n] = {"vertices": v, "faces": f.astype(np.int32), "skin_indices": idx, "skin_weights": w,
+                        "uvs": uvs, "uv_faces": uv_faces,
                         "identity": ident if n == 1 else _transfer_sparse(ident, M, SPARSE_EPS),
                         "expression": expr if n == 1 else _transfer_sparse(expr, M, SPARSE_EPS)}
     stamp("barycentric transfer to every LOD")
@@ -162,7 +172,7 @@ def write_sample(data: SampleData, out: str | Path) -> list[Path]:
     for n, lod in sorted(data.lods.items()):
         rig = FbxRig(joint_names=list(skel.names), parents=skel.parents, offsets=skel.offsets,
                      pre_rotations=skel.pre_rotations, rest_scales=np.ones(J), vertices=lod["vertices"],
-                     faces=lod["faces"], uvs=None, uv_faces=None, skin_indices=lod["skin_indices"],
+                     faces=lod["faces"], uvs=lod["uvs"], uv_faces=lod["uv_faces"], skin_indices=lod["skin_indices"],
                      skin_weights=lod["skin_weights"], bind_world=bind,
                      blendshape_names=data.identity_names + data.expression_names,
                      blendshapes=np.concatenate([lod["identity"], lod["expression"]]), mesh_name="body_mesh")

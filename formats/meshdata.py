@@ -153,13 +153,27 @@ def split_uv_seams(faces: np.ndarray, num_vertices: int, uvs: np.ndarray | None,
     if uvs is None or uv_faces is None:
         return SplitTopology(np.arange(num_vertices, dtype=np.int64), faces.astype(np.int32), None)
     uv_faces = np.asarray(uv_faces, dtype=np.int64)
-    U = len(uvs) + 1  # slot U-1 (= -1 + U) stands for "no uv" (unused vertices)
-    unused = np.setdiff1d(np.arange(num_vertices), faces.ravel())
-    keys = np.concatenate([faces.ravel() * U + uv_faces.ravel(), unused * U + (U - 1)])
-    uniq, inverse = np.unique(keys, return_inverse=True)
-    source = uniq // U
-    uv_index = uniq % U
+    used = np.zeros(num_vertices, bool)
+    used[faces.ravel()] = True
+    unused = np.flatnonzero(~used)
+    owner = np.full(len(uvs), -1, np.int64)
+    owner[uv_faces.ravel()] = faces.ravel()
+    if np.array_equal(owner[uv_faces], faces):
+        # Usual case: every UV vertex belongs to one mesh vertex, so the pairs are the used UV vertices.
+        uv_used = np.flatnonzero(owner >= 0)
+        pair_vertex = np.concatenate([owner[uv_used], unused])
+        pair_uv = np.concatenate([uv_used, np.full(len(unused), len(uvs))])
+        order = np.lexsort((pair_uv, pair_vertex))
+        source, uv_index = pair_vertex[order], pair_uv[order]
+        rank = np.empty(len(uvs) + 1, np.int64)
+        rank[uv_index] = np.arange(len(order))
+        new_faces = rank[uv_faces].astype(np.int32)
+    else:
+        U = len(uvs) + 1  # slot U-1 stands for "no uv" (unused vertices)
+        keys = np.concatenate([faces.ravel() * U + uv_faces.ravel(), unused * U + (U - 1)])
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        source, uv_index = uniq // U, uniq % U
+        new_faces = inverse[: faces.size].reshape(faces.shape).astype(np.int32)
     table = np.vstack([np.asarray(uvs, np.float32), np.zeros((1, 2), np.float32)])
-    new_uvs = table[np.where(uv_index == U - 1, len(uvs), uv_index)]
-    new_faces = inverse[: faces.size].reshape(faces.shape).astype(np.int32)
+    new_uvs = table[uv_index]
     return SplitTopology(source.astype(np.int64), new_faces, new_uvs)

@@ -140,3 +140,22 @@ def test_long_sequences_are_evaluated_in_blocks(lod6_model) -> None:  # noqa: AN
     whole = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices
     assert len(frames) == 70
     np.testing.assert_allclose(np.stack(frames), whole, atol=1e-5)
+
+
+@pytest.mark.parametrize("shared_uv", [False, True])
+def test_split_uv_seams_matches_a_brute_force_split(shared_uv):
+    from formats.meshdata import split_uv_seams
+
+    faces = np.array([[0, 1, 2], [2, 1, 3]])
+    uv_faces = np.array([[0, 1, 2], [3, 4, 5]])  # vertices 1 and 2 are on a seam
+    if shared_uv:
+        uv_faces = np.array([[0, 1, 2], [2, 4, 5]])  # one UV vertex used by two mesh vertices (legal in FBX)
+    uvs = np.arange(12, dtype=np.float32).reshape(6, 2)
+    topo = split_uv_seams(faces, 5, uvs, uv_faces)  # vertex 4 is used by no face
+    pairs = sorted({(int(v), int(u)) for v, u in zip(faces.ravel(), uv_faces.ravel())} | {(4, 6)})
+    assert topo.source.tolist() == [v for v, _ in pairs]
+    index = {p: i for i, p in enumerate(pairs)}
+    assert topo.faces.tolist() == [[index[(int(v), int(u))] for v, u in zip(fv, fu)]
+                                   for fv, fu in zip(faces, uv_faces)]
+    np.testing.assert_array_equal(topo.uvs[:-1], uvs[[u for _, u in pairs[:-1]]])
+    np.testing.assert_array_equal(topo.uvs[-1], [0, 0])

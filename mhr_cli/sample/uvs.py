@@ -169,6 +169,20 @@ def twin_half_edges(faces: np.ndarray) -> np.ndarray:
     return twin
 
 
+def number_corner_groups(comp: np.ndarray, vert: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ids for groups of corners (``comp`` per corner), numbered by (mesh vertex, first corner).
+
+    Returns each corner's id and each id's mesh vertex (``vert`` per corner); deterministic.
+    """
+    n = len(comp)
+    first = np.full(comp.max() + 1, n, np.int64)
+    np.minimum.at(first, comp, np.arange(n))
+    order = np.lexsort((first, vert[first]))
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[comp], vert[first][order]
+
+
 def corner_vertices(faces: np.ndarray, twin: np.ndarray, seam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """UV vertex per corner: corners around a vertex join unless a seam half-edge separates them.
 
@@ -186,14 +200,8 @@ def corner_vertices(faces: np.ndarray, twin: np.ndarray, seam: np.ndarray) -> tu
     cols = np.concatenate([((k2 + 1) % 3) * T + t2, k2 * T + t2])
     G = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * T, 3 * T))
     _, comp = connected_components(G, directed=False)
-    vert = f.T.ravel()
-    first = np.full(comp.max() + 1, 3 * T, np.int64)
-    np.minimum.at(first, comp, np.arange(3 * T))
-    order = np.lexsort((first, vert[first]))
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    uvid = rank[comp]
-    return uvid.reshape(3, T).T, vert[first][order]
+    uvid, owner = number_corner_groups(comp, f.T.ravel())
+    return uvid.reshape(3, T).T, owner
 
 
 def boundary_loops(uv_faces: np.ndarray, seam: np.ndarray, face_mask: np.ndarray) -> list[np.ndarray]:
@@ -691,13 +699,9 @@ def transfer_uvs(layout: UvLayout, vertices1: np.ndarray, faces1: np.ndarray, ve
     G = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
         sp.coo_matrix((n, n))
     _, comp = connected_components(G, directed=False)
-    first = np.full(comp.max() + 1, n, np.int64)
-    np.minimum.at(first, comp, np.arange(n))
-    order = np.lexsort((first, vert[first]))
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    uvs = np.zeros((len(order), 2))
-    np.add.at(uvs, rank[comp], flat_uv)
-    uvs /= np.bincount(rank[comp])[:, None]
+    uvid, owner = number_corner_groups(comp, vert)
+    uvs = np.zeros((len(owner), 2))
+    np.add.at(uvs, uvid, flat_uv)
+    uvs /= np.bincount(uvid)[:, None]
     # Extrapolated corners may reach past the square's edge (into the margin, never into another chart).
-    return np.clip(uvs, 0.0, 1.0).astype(np.float32), rank[comp].reshape(-1, 3).astype(np.int32)
+    return np.clip(uvs, 0.0, 1.0).astype(np.float32), uvid.reshape(-1, 3).astype(np.int32)

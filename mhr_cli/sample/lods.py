@@ -111,9 +111,15 @@ def loop_subdivide(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
     even = (1 - n * beta)[:, None] * vertices + beta[:, None] * (A @ vertices)
     T = len(f)
     m = V + inv.reshape(3, T).T  # edge-point index of (v0v1, v1v2, v2v0) per face
-    new_f = np.concatenate([np.stack([f[:, 0], m[:, 0], m[:, 2]], 1), np.stack([f[:, 1], m[:, 1], m[:, 0]], 1),
-                            np.stack([f[:, 2], m[:, 2], m[:, 1]], 1), m])
-    return np.concatenate([even, edge_pts]), new_f
+    return np.concatenate([even, edge_pts]), split_faces(f, m)
+
+
+def split_faces(corners: np.ndarray, mids: np.ndarray) -> np.ndarray:
+    """The 4 sub-triangles of each face (corners, and midpoints of edges v0v1, v1v2, v2v0), in the
+    order ``loop_subdivide`` uses, so per-corner data (UVs) can be split the same way."""
+    c, m = corners, mids
+    return np.concatenate([np.stack([c[:, 0], m[:, 0], m[:, 2]], 1), np.stack([c[:, 1], m[:, 1], m[:, 0]], 1),
+                           np.stack([c[:, 2], m[:, 2], m[:, 1]], 1), m])
 
 
 def _angle(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:

@@ -623,15 +623,15 @@ def uv_layout(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray, skel
 
 def subdivided_uvs(layout: UvLayout) -> tuple[np.ndarray, np.ndarray]:
     """UVs of the mesh from ``lods.loop_subdivide``: corners keep theirs, edge points take midpoints."""
+    from mhr_cli.sample.lods import split_faces
+
     uf = layout.uv_faces.astype(np.int64)
     T = len(uf)
     pairs = np.sort(np.concatenate([uf[:, [0, 1]], uf[:, [1, 2]], uf[:, [2, 0]]]), axis=1)
     e, inv = np.unique(pairs, axis=0, return_inverse=True)
     U = len(layout.uvs)
     mid = 0.5 * (layout.uvs[e[:, 0]].astype(np.float64) + layout.uvs[e[:, 1]])
-    m = U + inv.ravel().reshape(3, T).T
-    new_f = np.concatenate([np.stack([uf[:, 0], m[:, 0], m[:, 2]], 1), np.stack([uf[:, 1], m[:, 1], m[:, 0]], 1),
-                            np.stack([uf[:, 2], m[:, 2], m[:, 1]], 1), m])
+    new_f = split_faces(uf, U + inv.ravel().reshape(3, T).T)
     return np.concatenate([layout.uvs, mid.astype(np.float32)]), new_f.astype(np.int32)
 
 
@@ -665,28 +665,31 @@ def transfer_uvs(layout: UvLayout, vertices1: np.ndarray, faces1: np.ndarray, ve
     from scipy.spatial import cKDTree
 
     from formats.mapping import build_mapping
+    from mhr_cli.sample.topology import face_areas
 
     v1, f1 = np.asarray(vertices1, np.float64), np.asarray(faces1, np.int64)
     v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
     cent = v[f].mean(1)
-    face_chart = layout.chart[build_mapping(v1, f1, cent)[0].triangle_ids]
-    vertex_chart = layout.chart[build_mapping(v1, f1, v)[0].triangle_ids]
+    nearest = layout.chart[build_mapping(v1, f1, np.concatenate([cent, v]))[0].triangle_ids]
+    face_chart, vertex_chart = nearest[:len(f)], nearest[len(f):]
+
+    def affine_uv(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+        """UVs of ``points`` under the affine maps of LOD1 triangles ``tri``."""
+        return np.einsum("nk,nkc->nc", plane_barycentric(points, v1[f1[tri]]),
+                         layout.uvs[layout.uv_faces[tri]].astype(np.float64))
+
     corner_uv = np.zeros((len(f), 3, 2))
     for c in np.unique(face_chart):
         mine = np.flatnonzero(layout.chart == c)
         sel = np.flatnonzero(face_chart == c)
         p = v[f[sel]]                                   # (n, 3, 3) corners
-        t = mine[build_mapping(v1, f1[mine], p.reshape(-1, 3))[0].triangle_ids]
-        plain = np.einsum("nk,nkc->nc", plane_barycentric(p.reshape(-1, 3), v1[f1[t]]),
-                          layout.uvs[layout.uv_faces[t]].astype(np.float64)).reshape(-1, 3, 2)
+        t = mine[build_mapping(v1, f1[mine], np.concatenate([p.reshape(-1, 3), cent[sel]]))[0].triangle_ids]
+        plain = affine_uv(p.reshape(-1, 3), t[:3 * len(sel)]).reshape(-1, 3, 2)
         # The face's own side of any cut: the affine map of the LOD1 triangle under its centroid.
-        tc = np.repeat(mine[build_mapping(v1, f1[mine], cent[sel])[0].triangle_ids], 3)
-        own = np.einsum("nk,nkc->nc", plane_barycentric(p.reshape(-1, 3), v1[f1[tc]]),
-                        layout.uvs[layout.uv_faces[tc]].astype(np.float64)).reshape(-1, 3, 2)
+        own = affine_uv(p.reshape(-1, 3), np.repeat(t[3 * len(sel):], 3)).reshape(-1, 3, 2)
         # Texels per cm of this chart, to tell a jump across a cut from ordinary curvature.
         uva = np.abs(signed_areas(layout.uvs.astype(np.float64), layout.uv_faces[mine])).sum()
-        e1, e2 = v1[f1[mine, 1]] - v1[f1[mine, 0]], v1[f1[mine, 2]] - v1[f1[mine, 0]]
-        k = np.sqrt(uva / (0.5 * np.linalg.norm(np.cross(e1, e2), axis=1).sum()))
+        k = np.sqrt(uva / face_areas(v1, f1[mine]).sum())
         reach = np.linalg.norm(p - cent[sel][:, None], axis=2) * k
         across = (np.linalg.norm(plain - own, axis=2) > 2.0 * reach + 1e-4) | (vertex_chart[f[sel]] != c)
         corner_uv[sel] = np.where(across[..., None], own, plain)

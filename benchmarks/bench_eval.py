@@ -24,7 +24,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine, median_time, mhr_sized_correctives  # noqa: E402
-from mhr_cli.model import Model, load_model  # noqa: E402
+from mhr_cli.model import Model  # noqa: E402
+from mhr_cli.assets import load_model
 
 BATCHES = (1, 64, 1024)
 
@@ -130,7 +131,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
-    from mhr_cli.model import available_lods, resolve_assets
+    from mhr_cli.assets import available_lods, resolve_assets
 
     folder = resolve_assets(args.assets)
     lods = [int(x) for x in args.lods.split(",")] if args.lods else available_lods(folder)

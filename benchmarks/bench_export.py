@@ -10,7 +10,6 @@ includes building the file's data and writing it to disk). Budgets are the issue
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import statistics
 import sys
 import tempfile
@@ -64,18 +63,20 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1000)
     args = ap.parse_args()
 
-    from formats import ExportJob
-    from formats.gltf import write_glb
-    from formats.mesh import write_mesh_glb
-    from mhr_cli.export import Options, plan_export, run_plan
-    from mhr_cli.model import load_model, resolve_assets
+    from mhr_cli.assets import load_model, resolve_assets
+    from mhr_cli.evaluate import RigOptions
+    from mhr_cli.export import Options, plan_export, run_plan, write_export
+    from mhr_cli.formats import format_for
     from mhr_cli.params import load_params
+
+    def export(path: Path, mdl, params, fmt: str | None = None, **opts) -> Path:  # noqa: ANN001
+        """Evaluate and encode one file, as ``mhr export`` does."""
+        return write_export(path, mdl, params, format_for(path, fmt), RigOptions(**opts))[0]
 
     warnings.simplefilter("ignore")
     assets = resolve_assets(args.assets)
     model = load_model(assets, args.lod)
     label = f"LOD{args.lod} of {assets}"
-    lod = model.lod
     neutral = load_params(None, model)
     rows: list[tuple[str, float, float | None, str, float | None]] = []  # name, seconds, MB, budget, ratio
     with tempfile.TemporaryDirectory() as tmp:
@@ -86,7 +87,7 @@ def main() -> None:
         from trimesh.visual import TextureVisuals
         from trimesh.visual.material import PBRMaterial
 
-        from formats.meshdata import split_uv_seams, vertex_normals
+        from mhr_cli.formats.meshdata import split_uv_seams, vertex_normals
 
         m = model.mesh
         topo = split_uv_seams(m.faces, m.num_vertices, m.uvs, m.uv_faces)
@@ -104,39 +105,31 @@ def main() -> None:
         t_peer, p = timed(peer, args.runs)
         rows.append(("trimesh GLB, static mesh (peer)", t_peer, p.stat().st_size / 1e6, "", 1.0))
 
-        job = ExportJob({lod: model}, neutral)
-        t, p = timed(lambda: write_mesh_glb(tmp / "static.glb", job)[0], args.runs)
+        t, p = timed(lambda: export(tmp / "static.glb", model, neutral, "mesh-glb"), args.runs)
         rows.append(("mhr mesh-glb, static posed mesh", t, p.stat().st_size / 1e6, "", t / t_peer))
 
         bare = without_morphs(model)
-        bare_job = ExportJob({lod: bare}, load_params(None, bare))
-        t, p = timed(lambda: write_glb(tmp / "skin.glb", bare_job)[0], args.runs)
+        bare_neutral = load_params(None, bare)
+        t, p = timed(lambda: export(tmp / "skin.glb", bare, bare_neutral), args.runs)
         rows.append(("mhr glb, rig + skin, no morph targets", t, p.stat().st_size / 1e6, "", t / t_peer))
 
-        t, p = timed(lambda: write_glb(tmp / "full.glb", job)[0], args.runs)
+        t, p = timed(lambda: export(tmp / "full.glb", model, neutral), args.runs)
         ntargets = len(m.identity_shapes) + len(m.expression_shapes)
         rows.append((f"mhr glb, rig + {ntargets} sparse morph targets", t, p.stat().st_size / 1e6,
                      "<= 1.0 s, <= 15 MB", t / t_peer))
 
-        if importlib.util.find_spec("formats.usd") is not None:
-            from formats.usd import write_usd
-
-            t, p = timed(lambda: write_usd(tmp / "full.usdc", job)[0], args.runs)
-            rows.append(("mhr usd (.usdc), rig + morph targets", t, p.stat().st_size / 1e6, "<= 2 s", t / t_peer))
-        else:
-            rows.append(("mhr usd: formats/usd.py not present", float("nan"), None, "<= 2 s", None))
+        t, p = timed(lambda: export(tmp / "full.usdc", model, neutral), args.runs)
+        rows.append(("mhr usd (.usdc), rig + morph targets", t, p.stat().st_size / 1e6, "<= 2 s", t / t_peer))
 
         anim = animation_params(model, args.frames)
-        ajob = ExportJob({lod: model}, anim, fps=30.0)
-        t, p = timed(lambda: write_glb(tmp / "anim.glb", ajob)[0], max(1, args.runs // 2))
+        t, p = timed(lambda: export(tmp / "anim.glb", model, anim, fps=30.0), max(1, args.runs // 2))
         rows.append((f"mhr glb, {args.frames}-frame animation", t, p.stat().st_size / 1e6, "<= 5 s", t / t_peer))
         if model.correctives is not None:
-            from mhr_cli.skinning import pose_features
+            from mhr_cli.correctives import pose_features
 
             hidden = model.correctives.hidden(pose_features(model.joint_parameters(anim.pose)))
             active = int((hidden.max(axis=0) > 0).sum())
-            bjob = ExportJob({lod: model}, anim, fps=30.0, bake_correctives=True)
-            t, p = timed(lambda: write_glb(tmp / "anim_corr.glb", bjob)[0], 1)
+            t, p = timed(lambda: export(tmp / "anim_corr.glb", model, anim, fps=30.0, bake_correctives=True), 1)
             rows.append((f"  + --bake-correctives ({active} of {model.correctives.num_hidden} units)", t,
                          p.stat().st_size / 1e6, "", t / t_peer))
 

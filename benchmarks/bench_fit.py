@@ -25,16 +25,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import REFERENCE, machine  # noqa: E402
 from mhr_cli.fit import FitOptions, Fitter  # noqa: E402
-from mhr_cli.fit_rig import Rig  # noqa: E402
-from mhr_cli.fit_solve import Problem  # noqa: E402
-from mhr_cli.model import load_model  # noqa: E402
+from mhr_cli.fit.forward import FitForward as Rig  # noqa: E402
+from mhr_cli.fit.solve import Problem  # noqa: E402
+from mhr_cli.assets import load_model  # noqa: E402
 from mhr_cli.threads import single_blas_thread  # noqa: E402
 
 
 def real_targets(model) -> list[np.ndarray] | None:  # noqa: ANN001
     """SAM 3D Body's LOD1 meshes mapped to the model's LOD (needs the reference data)."""
-    from formats.mapping import load_mapping
-    from mhr_cli.fit_io import load_mesh
+    from mhr_cli.formats.mapping import load_mapping
+    from mhr_cli.formats.mesh import read_mesh as load_mesh
 
     # only the real MHR rig shares SAM 3D Body's topology (the default model's meshes are its own)
     if Path(model.sources.get("assets", "")).resolve() != REFERENCE:

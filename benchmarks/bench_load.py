@@ -24,7 +24,7 @@ CODE = """
 import sys, time, warnings
 sys.path.insert(0, {root!r})
 warnings.simplefilter('ignore')
-from mhr_cli.model import load_model
+from mhr_cli.assets import load_model
 t = time.perf_counter()
 load_model({assets!r}, {lod})
 print(time.perf_counter() - t)
@@ -43,7 +43,7 @@ def main() -> None:
     ap.add_argument("--assets", default=None)
     ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args()
-    from mhr_cli.model import available_lods, resolve_assets
+    from mhr_cli.assets import available_lods, resolve_assets
 
     folder = str(resolve_assets(args.assets))
     print(f"machine: {machine()}\n")

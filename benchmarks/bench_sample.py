@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / ".." / "shared" / "reference" / "mhr"
 SNIPPET = ("import time,warnings;warnings.simplefilter('ignore');t=time.perf_counter();"
-           "from mhr_cli.model import load_model;m=load_model({assets!r},{lod});print(time.perf_counter()-t)")
+           "from mhr_cli.assets import load_model;m=load_model({assets!r},{lod});print(time.perf_counter()-t)")
 
 
 def load_seconds(assets: str | None, lod: int, runs: int, env: dict) -> float:

@@ -62,7 +62,7 @@ def active_correctives(model, frames: int) -> str:  # noqa: ANN001
     """How many of the corrective network's hidden units a real pose / animation activates."""
     import scipy.sparse as sp
 
-    from mhr_cli.skinning import Correctives, pose_features
+    from mhr_cli.correctives import Correctives, pose_features
 
     corr = model.correctives
     if corr is None:
@@ -78,8 +78,8 @@ def active_correctives(model, frames: int) -> str:  # noqa: ANN001
 
 
 def bench(model, label: str, runs: int, frames: int, density: float) -> list[tuple]:  # noqa: ANN001
-    from formats import ExportJob
-    from formats.usd import write_usd
+    from mhr_cli.evaluate import RigOptions
+    from mhr_cli.export import write_export
 
     rows = []
     one = sam3d_params(model, 1)
@@ -108,10 +108,10 @@ def bench(model, label: str, runs: int, frames: int, density: float) -> list[tup
                           f"{density:.0%} of vertices per unit)", "c.usdc", anim, {"bake_correctives": True}, synth))
         for name, fname, params, opts, mdl in cases:
             path = d / fname
-            job = ExportJob({mdl.lod: mdl}, params, fps=30.0, **opts)
+            options = RigOptions(fps=30.0, **opts)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                t = median_time(lambda: write_usd(path, job), runs)
+                t = median_time(lambda: write_export(path, mdl, params, options=options), runs)
             rows.append((label, name, t, path.stat().st_size, t / peer))
     return rows
 
@@ -127,7 +127,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from mhr_cli.errors import MhrError
-    from mhr_cli.model import load_model
+    from mhr_cli.assets import load_model
 
     models = []
     with warnings.catch_warnings():

@@ -54,7 +54,7 @@ def mhr_sized_correctives(model, density: float = 0.10, seed: int = 0):  # noqa:
     """Correctives of MHR's size for timing: 3000 hidden units (MHR's real first layer when the shared
     data is present, else 24 units per joint on its own features) and a second layer where each unit
     moves the ``density`` fraction of vertices nearest its joint (MHR's is local, ~10 % non-zeros)."""
-    from mhr_cli.skinning import Correctives
+    from mhr_cli.correctives import Correctives
 
     rng = np.random.default_rng(seed)
     J = model.skeleton.num_joints

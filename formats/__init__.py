@@ -1,60 +1,46 @@
 """Readers and writers, one module per format, behind a small registry (the meshio pattern).
 
-A writer is ``write(path: Path, job: ExportJob) -> list[Path]`` (the files it wrote);
-it must write atomically (``mhr_cli.io_utils.atomic_path``) and deterministically.
-Modules are imported only when their format is used, so ``import formats`` stays cheap.
+A writer is ``write(path, data, progress=None) -> list[Path]`` (the files it wrote), where
+``data`` is what the core evaluated for it (``takes``): a :class:`~mhr_cli.rigpose.RigPose`
+for rigged formats, :class:`~mhr_cli.rigpose.PosedFrames` for posed meshes. Writers only
+convert units and axes and encode; they write atomically and deterministically, and report
+their progress (0..1) to ``progress`` when they take long. Modules are imported only when
+their format is used, so ``import formats`` stays cheap.
 """
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 from mhr_cli.errors import InvalidOutput
 
-if TYPE_CHECKING:
-    from mhr_cli.model import Model
-    from mhr_cli.params import Params
-
-
-@dataclass
-class ExportJob:
-    """What a writer needs: the model (one per LOD), the parameters and the options."""
-
-    models: dict[int, "Model"]        # LOD -> model; a single-LOD writer gets exactly one
-    params: "Params"
-    fps: float = 30.0
-    bake_identity: bool = False       # identity + skeleton scale baked in, expressions stay live
-    bake_correctives: bool = False    # animations: reproduce correctives per frame
-    correctives: bool = True          # apply pose correctives at all
-    extras: dict = field(default_factory=dict)  # provenance written into the file's metadata
-    # optional: writers of long outputs (frame sequences) call it with the fraction done, 0..1
-    progress: Callable[[float], None] | None = field(default=None, repr=False, compare=False)
-
-    def report(self, fraction: float) -> None:
-        """Tell the caller how far the writer is (no-op without a ``progress`` callback)."""
-        if self.progress is not None:
-            self.progress(min(1.0, max(0.0, float(fraction))))
-
-    @property
-    def model(self) -> "Model":
-        """The model of a single-LOD job."""
-        if len(self.models) != 1:
-            raise InvalidOutput("this writer takes one LOD at a time")
-        return next(iter(self.models.values()))
+Progress = Callable[[float], None]
+RIG, FRAMES = "rig", "frames"   # what a writer is handed
 
 
 @dataclass(frozen=True)
 class Format:
     name: str
     extensions: tuple[str, ...]
-    writer: str | None = None   # "module:function", imported on first use
+    writer: str | None = None       # "module:function", imported on first use
     reader: str | None = None
-    multi_lod: bool = False     # can hold every LOD in one file (USD variant set)
-    animated: bool = True       # can hold several frames in one file
+    takes: str = RIG                # RIG: a RigPose; FRAMES: PosedFrames (one file per frame)
+    multi_lod: bool = False         # can hold every LOD in one file (USD variant set)
+    side_suffixes: tuple[str, ...] = ()  # files written beside the main one (same stem)
+
+    @property
+    def animated(self) -> bool:
+        """Holds several frames (and the rig options: fps, baking) in one file."""
+        return self.takes == RIG
+
+    def side_paths(self, path: str | Path) -> list[Path]:
+        """The files this format writes beside ``path`` (known before any work)."""
+        return [Path(path).with_suffix(s) for s in self.side_suffixes]
 
     def load(self, which: str = "writer") -> Callable:
+        """The format's writer (or reader) function."""
         ref = getattr(self, which)
         if ref is None:
             raise InvalidOutput(f"format '{self.name}' has no {which}")
@@ -66,33 +52,44 @@ FORMATS: dict[str, Format] = {}
 
 
 def register_format(name: str, extensions: tuple[str, ...], writer: str | None = None, reader: str | None = None,
-                    multi_lod: bool = False, animated: bool = True) -> Format:
+                    takes: str = RIG, multi_lod: bool = False, side_suffixes: tuple[str, ...] = ()) -> Format:
     """Add a format to the registry (later registrations replace earlier ones)."""
-    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, multi_lod, animated)
+    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, takes, multi_lod, side_suffixes)
     FORMATS[name] = fmt
     return fmt
 
 
-def format_for(path: str | Path, name: str | None = None) -> Format:
-    """The format named ``name``, or the one whose extension ``path`` has."""
+def writable(role: str = "writer") -> list[Format]:
+    """Formats that have a ``role`` ("writer" or "reader"), in registration order."""
+    return [f for f in FORMATS.values() if getattr(f, role)]
+
+
+def format_for(path: str | Path | None = None, name: str | None = None, where: str = "",
+               role: str = "writer") -> Format:
+    """The format named ``name``, or the one with a ``role`` whose extension ``path`` has."""
+    prefix = f"{where}: " if where else ""
+    candidates = writable(role)
     if name:
-        if name not in FORMATS:
-            raise InvalidOutput(f"unknown format '{name}' (known: {', '.join(sorted(FORMATS))})")
-        return FORMATS[name]
-    suffix = Path(path).suffix.lower()
-    for fmt in FORMATS.values():
+        fmt = FORMATS.get(name)
+        if fmt is None or fmt not in candidates:
+            what = "unknown format" if fmt is None else ("no writer for" if role == "writer" else "no reader for")
+            raise InvalidOutput(f"{prefix}{what} '{name}' (known: {', '.join(f.name for f in candidates)})")
+        return fmt
+    suffix = Path(path or "").suffix.lower()
+    for fmt in candidates:
         if suffix in fmt.extensions:
             return fmt
-    known = sorted({e for f in FORMATS.values() for e in f.extensions})
-    raise InvalidOutput(f"{path}: cannot tell the format from '{suffix or '(no extension)'}' (known: {', '.join(known)}; or pass --format)")
+    known = sorted({e for f in candidates for e in f.extensions})
+    raise InvalidOutput(f"{prefix}{path}: cannot tell the format from '{suffix or '(no extension)'}' "
+                        f"(known: {', '.join(known)}; or pass --format)")
 
 
-register_format("fbx", (".fbx",), reader="formats.fbx:read_fbx_rig", animated=False)
+register_format("fbx", (".fbx",), reader="mhr_cli.formats.fbx.reader:read_fbx_asset")
 # Rigged formats first: a bare .glb means the rigged glTF; the static one is "mesh-glb".
-register_format("glb", (".glb",), writer="formats.gltf:write_glb")
-register_format("gltf", (".gltf",), writer="formats.gltf:write_gltf")
-register_format("usd", (".usda", ".usdc", ".usdz"), writer="formats.usd:write_usd", multi_lod=True)
-register_format("obj", (".obj",), writer="formats.mesh:write_obj", animated=False)
-register_format("ply", (".ply",), writer="formats.mesh:write_ply", animated=False)
-register_format("stl", (".stl",), writer="formats.mesh:write_stl", animated=False)
-register_format("mesh-glb", (".glb",), writer="formats.mesh:write_mesh_glb", animated=False)
+register_format("glb", (".glb",), writer="mhr_cli.formats.gltf.writer:write_glb")
+register_format("gltf", (".gltf",), writer="mhr_cli.formats.gltf.writer:write_gltf", side_suffixes=(".bin",))
+register_format("usd", (".usda", ".usdc", ".usdz"), writer="mhr_cli.formats.usd:write_usd", multi_lod=True)
+register_format("obj", (".obj",), writer="mhr_cli.formats.mesh:write_obj", takes=FRAMES, side_suffixes=(".mtl",))
+register_format("ply", (".ply",), writer="mhr_cli.formats.mesh:write_ply", takes=FRAMES)
+register_format("stl", (".stl",), writer="mhr_cli.formats.mesh:write_stl", takes=FRAMES)
+register_format("mesh-glb", (".glb",), writer="mhr_cli.formats.mesh:write_mesh_glb", takes=FRAMES)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from mhr_cli.errors import InvalidAsset
+from mhr_cli.files import npz_bytes, write_bytes_atomic
 
 
 @dataclass(frozen=True)
@@ -71,8 +72,6 @@ def load_mapping(path: str | Path) -> Mapping:
 
 def save_mapping(mapping: Mapping, path: str | Path) -> None:
     """Write a mapping in MHR's layout, atomically and deterministically."""
-    from mhr_cli.io_utils import npz_bytes, write_bytes_atomic
-
     write_bytes_atomic(path, npz_bytes({"triangle_ids": mapping.triangle_ids.astype(np.int64),
                                         "baryc_coords": mapping.baryc.astype(np.float64)}))
 

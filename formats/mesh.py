@@ -1,7 +1,7 @@
 """Posed-mesh writers (OBJ, PLY, STL, static GLB) through trimesh.
 
-Each frame of the parameters is evaluated with ``Model.evaluate`` (correctives included
-unless the job turns them off) and written as one file; several frames give numbered files
+Each frame of the :class:`~mhr_cli.rigpose.PosedFrames` (evaluated by the core, block by
+block) is written as one file; several frames give numbered files
 ``<stem>_0000<ext>`` … (all of them or none: they are renamed into place together).
 Normals are smooth vertex normals of the posed surface computed on MHR's own topology;
 where the model has UVs, vertices are split on UV seams (OBJ, PLY and GLB carry the UVs).
@@ -10,14 +10,16 @@ Units: OBJ/PLY/STL keep the model's centimetres (like the MHR FBX); GLB is in me
 from __future__ import annotations
 
 import contextlib
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from formats import ExportJob
-from formats.meshdata import split_uv_seams, vertex_normals
-from mhr_cli.errors import InvalidOutput
-from mhr_cli.io_utils import atomic_path
+from mhr_cli.formats import Progress
+from mhr_cli.formats.meshdata import split_uv_seams, vertex_normals
+from mhr_cli.errors import InvalidAsset, InvalidOutput
+from mhr_cli.files import atomic_path
+from mhr_cli.rigpose import PosedFrames
 
 SKIN_COLOR = [204, 158, 133, 255]
 
@@ -31,19 +33,19 @@ def frame_paths(path: Path, frames: int) -> list[Path]:
     return [path.with_name(f"{path.stem}_{i:0{digits}d}{path.suffix}") for i in range(frames)]
 
 
-def _meshes(job: ExportJob, file_type: str):  # noqa: ANN202
+def _meshes(frames: PosedFrames, file_type: str):  # noqa: ANN202
     """Yield one trimesh per frame (lazily, so long sequences are not all held in memory)."""
     import trimesh
     from trimesh.visual import TextureVisuals
     from trimesh.visual.material import PBRMaterial
 
-    m = job.model.mesh
-    with_uv = file_type != "stl" and m.uvs is not None
-    topo = split_uv_seams(m.faces, m.num_vertices, m.uvs if with_uv else None, m.uv_faces if with_uv else None)
+    with_uv = file_type != "stl" and frames.uvs is not None
+    topo = split_uv_seams(frames.faces, frames.num_vertices, frames.uvs if with_uv else None,
+                          frames.uv_faces if with_uv else None)
     scale = 0.01 if file_type == "glb" else 1.0
-    for v in _posed_frames(job):
+    for v in frames.vertices():
         v = v.astype(np.float64)
-        n = vertex_normals(v, m.faces)  # on the unsplit topology: no shading seams at UV seams
+        n = vertex_normals(v, frames.faces)  # on the unsplit topology: no shading seams at UV seams
         visual = None
         if with_uv:
             material = PBRMaterial(name="mhr_skin", baseColorFactor=SKIN_COLOR, metallicFactor=0.0,
@@ -51,17 +53,6 @@ def _meshes(job: ExportJob, file_type: str):  # noqa: ANN202
             visual = TextureVisuals(uv=topo.uvs, material=material)
         yield trimesh.Trimesh(vertices=topo.expand(v) * scale, faces=topo.faces, vertex_normals=topo.expand(n),
                               visual=visual, process=False, validate=False)
-
-
-def _posed_frames(job: ExportJob, block: int = 64):  # noqa: ANN202
-    """Evaluated vertices frame by frame, ``block`` frames at a time (long sequences stay small in memory)."""
-    p = job.params
-    pick = lambda a, f0, f1: a if a.shape[0] == 1 else a[f0:f1]  # noqa: E731  (1|F rows)
-    for f0 in range(0, p.num_frames, block):
-        f1 = min(p.num_frames, f0 + block)
-        posed = job.model.evaluate(pick(p.identity, f0, f1), pick(p.pose, f0, f1), pick(p.expression, f0, f1),
-                                   correctives=job.correctives)
-        yield from posed.vertices
 
 
 def _export(mesh, file_type: str, header: str, mtl_name: str | None = None) -> tuple[bytes, dict[str, bytes]]:  # noqa: ANN001
@@ -84,22 +75,22 @@ def _export(mesh, file_type: str, header: str, mtl_name: str | None = None) -> t
     raise InvalidOutput(f"unknown mesh file type '{file_type}'")
 
 
-def write_posed(path: Path, job: ExportJob, file_type: str) -> list[Path]:
-    """Write every frame of ``job`` as a posed mesh of ``file_type``; returns the files written."""
-    model = job.model
-    frames = job.params.num_frames
-    paths = frame_paths(Path(path), frames)
-    header = (f"MHR LOD{model.lod} posed mesh, {'metres' if file_type == 'glb' else 'centimetres'}, Y up, "
-              f"correctives {'on' if job.correctives and model.correctives is not None else 'off'}")
+def write_posed(path: Path, frames: PosedFrames, file_type: str, progress: Progress | None = None) -> list[Path]:
+    """Write every frame as a posed mesh of ``file_type``; returns the files written."""
+    count = frames.num_frames
+    paths = frame_paths(Path(path), count)
+    header = (f"MHR LOD{frames.lod} posed mesh, {'metres' if file_type == 'glb' else 'centimetres'}, Y up, "
+              f"correctives {'on' if frames.correctives else 'off'}")
     mtl_name = f"{Path(path).stem}.mtl"  # one material library shared by every frame
     written = list(paths)
     try:
         with contextlib.ExitStack() as stack:
             # every frame goes to its own temporary file; they are renamed together at the end
-            for i, (target, mesh) in enumerate(zip(paths, _meshes(job, file_type))):
+            for i, (target, mesh) in enumerate(zip(paths, _meshes(frames, file_type))):
                 data, side = _export(mesh, file_type, header, mtl_name)
                 stack.enter_context(atomic_path(target)).write_bytes(data)
-                job.report((i + 1) / frames)
+                if progress is not None:
+                    progress((i + 1) / count)
                 if i == 0:
                     for name, content in sorted(side.items()):
                         side_path = Path(path).with_name(name)
@@ -110,21 +101,66 @@ def write_posed(path: Path, job: ExportJob, file_type: str) -> list[Path]:
     return written
 
 
-def write_obj(path: Path, job: ExportJob) -> list[Path]:
+def write_obj(path: Path, frames: PosedFrames, progress: Progress | None = None) -> list[Path]:
     """Posed Wavefront OBJ (v, vt, vn; centimetres) and its material library ``<stem>.mtl``."""
-    return write_posed(path, job, "obj")
+    return write_posed(path, frames, "obj", progress)
 
 
-def write_ply(path: Path, job: ExportJob) -> list[Path]:
+def write_ply(path: Path, frames: PosedFrames, progress: Progress | None = None) -> list[Path]:
     """Posed binary PLY (positions, normals, UVs as s/t; centimetres)."""
-    return write_posed(path, job, "ply")
+    return write_posed(path, frames, "ply", progress)
 
 
-def write_stl(path: Path, job: ExportJob) -> list[Path]:
+def write_stl(path: Path, frames: PosedFrames, progress: Progress | None = None) -> list[Path]:
     """Posed binary STL (centimetres)."""
-    return write_posed(path, job, "stl")
+    return write_posed(path, frames, "stl", progress)
 
 
-def write_mesh_glb(path: Path, job: ExportJob) -> list[Path]:
+def write_mesh_glb(path: Path, frames: PosedFrames, progress: Progress | None = None) -> list[Path]:
     """Posed static GLB without rig (metres), written by trimesh."""
-    return write_posed(path, job, "glb")
+    return write_posed(path, frames, "glb", progress)
+
+
+# -- reading ---------------------------------------------------------------------------
+
+def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """Vertices (and faces) of ``.obj``/``.ply`` (trimesh, unprocessed) or ``.npz``.
+
+    An ``.npz`` may hold ``vertices``/``faces`` or an SMPL-family model's ``v_template``/``f``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidAsset(f"{p}: mesh file not found")
+    suffix = p.suffix.lower()
+    if suffix == ".npz":
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                vk = "vertices" if "vertices" in z.files else ("v_template" if "v_template" in z.files else None)
+                fk = "faces" if "faces" in z.files else ("f" if "f" in z.files else None)
+                if vk is None:
+                    raise InvalidAsset(f"{p}: no 'vertices' (or 'v_template') array (has {z.files})")
+                v = np.asarray(z[vk], np.float64)
+                f = None if fk is None else np.asarray(z[fk], np.int64)
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+            raise InvalidAsset(f"{p}: not a readable .npz ({e})") from None
+        if v.ndim == 3 and v.shape[0] == 1:
+            v = v[0]
+    elif suffix in (".obj", ".ply", ".off", ".stl", ".glb"):
+        import trimesh  # noqa: PLC0415 (heavy; only mesh files need it)
+
+        try:
+            mesh = trimesh.load(p, process=False, force="mesh")
+        except Exception as e:  # noqa: BLE001 (trimesh raises many kinds)
+            raise InvalidAsset(f"{p}: cannot read mesh ({e})") from None
+        v = np.asarray(mesh.vertices, np.float64)
+        f = np.asarray(mesh.faces, np.int64) if len(mesh.faces) else None
+    else:
+        raise InvalidAsset(f"{p}: unsupported mesh type '{p.suffix}' (use .obj, .ply or .npz)")
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or not np.all(np.isfinite(v)):
+        raise InvalidAsset(f"{p}: vertices have shape {v.shape} (or non-finite values); expected (V, 3)")
+    if need_faces:
+        if f is None or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise InvalidAsset(f"{p}: needs triangle faces (T, 3)")
+        if f.min() < 0 or f.max() >= len(v):
+            raise InvalidAsset(f"{p}: faces refer to vertex {int(f.max())} but there are {len(v)}")
+    return v, f

@@ -9,7 +9,7 @@ Layout (one ``Body`` mesh, or one child mesh per LOD under ``Body`` with a ``lod
       Body                    Mesh (single LOD), or Xform + LODRootAPI with Mesh children lod0 …
         <shape>               BlendShape: sparse offsets + pointIndices (identity, expression, corrective)
 
-Units: centimetres (``metersPerUnit`` 0.01), ``upAxis`` Y, time codes = frames at ``job.fps``.
+Units: centimetres (``metersPerUnit`` 0.01), ``upAxis`` Y, time codes = frames at the rig's fps.
 Momentum's local joint transform ``T(offset + t) · Rpre · R(euler) · S`` is exactly UsdSkel's
 translate · rotate · scale, so the animation needs no approximation except that UsdSkel stores
 scales as half floats; :func:`quantise_scales` rounds them along the hierarchy and compensates the
@@ -19,21 +19,18 @@ skinning matrices carries the half rounding (relative ≤ 2.5e-4 for MHR's scale
 from __future__ import annotations
 
 import json
-import math
 import tempfile
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
-from mhr_cli.errors import InvalidOutput, InvalidParameters
-
-if TYPE_CHECKING:
-    from formats import ExportJob
-    from mhr_cli.model import Model
+from mhr_cli.formats import Progress
+from mhr_cli.constants import GENERATOR
+from mhr_cli.errors import InvalidOutput
+from mhr_cli.files import atomic_path
+from mhr_cli.rigpose import Morph, RigMesh, RigPose
 
 EXTENSIONS = (".usda", ".usdc", ".usdz")
 ROOT = "/MHR"
@@ -75,40 +72,6 @@ def quantise_scales(parents: np.ndarray, local_t: np.ndarray, local_s: np.ndarra
         quant[:, j] = quant[:, p] * half[:, j].astype(np.float64)
         t[:, j] *= (exact[:, p] / quant[:, p])[:, None]
     return half, t
-
-
-def continuous_quaternions(q: np.ndarray) -> np.ndarray:
-    """Flip signs over frames ``(F, J, 4)`` so consecutive samples interpolate the short way."""
-    q = np.array(q, copy=True)
-    for f in range(1, q.shape[0]):
-        flip = np.einsum("jk,jk->j", q[f], q[f - 1]) < 0
-        q[f, flip] *= -1
-    return q
-
-
-def sparse_rows(shape: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A ``(V, 3)`` offset field as (point indices, offsets) of its non-zero rows.
-
-    An all-zero shape keeps one zero row: UsdSkel reads an empty ``pointIndices`` as invalid.
-    """
-    idx = np.flatnonzero(np.any(shape != 0, axis=1))
-    if idx.size == 0:
-        idx = np.zeros(1, np.int64)
-    return idx.astype(np.int32), np.ascontiguousarray(shape[idx], dtype=np.float32)
-
-
-def csr_row_offsets(matrix, row: int) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
-    """Row ``row`` of a ``(n, 3V)`` CSR offset matrix as (point indices, offsets), without densifying."""
-    lo, hi = matrix.indptr[row], matrix.indptr[row + 1]
-    cols, vals = matrix.indices[lo:hi], matrix.data[lo:hi]
-    keep = vals != 0
-    cols, vals = cols[keep], vals[keep]
-    verts, inverse = np.unique(cols // 3, return_inverse=True)
-    if verts.size == 0:
-        return np.zeros(1, np.int32), np.zeros((1, 3), np.float32)
-    offsets = np.zeros((len(verts), 3), np.float32)
-    offsets[inverse, cols % 3] = vals
-    return verts.astype(np.int32), offsets
 
 
 def unique_identifiers(names: list[str], used: set[str] | None = None) -> list[str]:
@@ -160,6 +123,9 @@ def custom_value(value: Any) -> Any:
 
 # -- what goes into the file ---------------------------------------------------------
 
+CORRECTIVE_LABELS = {"none": "none", "baked": "baked", "morphs": "blendshapes", "dropped": "dropped"}
+
+
 @dataclass
 class SkelData:
     """Skeleton and animation arrays shared by every LOD (they do not depend on the mesh)."""
@@ -172,91 +138,20 @@ class SkelData:
     scales: np.ndarray        # (F, J) float16
 
 
-@dataclass
-class Inputs:
-    """Validated, broadcast parameters and the decisions taken from the job's options."""
+def skeleton_data(rig: RigPose) -> SkelData:
+    """Joint tokens, bind/rest matrices and the per-frame local TRS of the animation.
 
-    identity: np.ndarray      # (F, 45)
-    pose: np.ndarray          # (F, P)
-    expression: np.ndarray    # (F, 72)
-    correctives: str          # "none" | "baked" | "blendshapes" | "dropped"
-
-    @property
-    def frames(self) -> int:
-        return self.pose.shape[0]
-
-
-def prepare_inputs(job: "ExportJob") -> Inputs:
-    """Broadcast the parameters against the first model and decide how correctives are written."""
-    from mhr_cli.params import broadcast_inputs
-
-    models = list(job.models.values())
-    if not models:
-        raise InvalidOutput("USD export: no model to write (job.models is empty)")
-    if not math.isfinite(job.fps) or job.fps <= 0:
-        raise InvalidParameters(f"fps must be a positive number, got {job.fps}")
-    p = job.params
-    ident, pose, expr = (np.array(a, dtype=np.float64) for a in
-                         broadcast_inputs(models[0], p.identity, p.pose, p.expression, p.source))
-    if job.bake_identity and not np.allclose(ident, ident[:1], rtol=0, atol=0):
-        raise InvalidParameters(f"{p.source or 'parameters'}: identity: --bake-identity needs one identity, "
-                                f"but it varies over the {len(ident)} frames")
-    if job.bake_identity:
-        mask = models[0].definition.scale_mask()
-        if not np.all(pose[:, mask] == pose[:1, mask]):
-            raise InvalidParameters(f"{p.source or 'parameters'}: pose: --bake-identity needs constant skeleton-scale "
-                                    "parameters, but they vary over the frames")
-    has_corr = job.correctives and any(m.correctives is not None for m in models)
-    if not has_corr:
-        mode = "none"
-    elif pose.shape[0] == 1:
-        mode = "baked"
-    elif job.bake_correctives:
-        mode = "blendshapes"
-    else:
-        mode = "dropped"
-        from mhr_cli.model import MhrWarning
-
-        warnings.warn(f"{p.source or 'parameters'}: pose correctives are not in the USD animation "
-                      f"({pose.shape[0]} frames); pass --bake-correctives to write them as blendshapes",
-                      MhrWarning, stacklevel=3)
-    return Inputs(ident, pose, expr, mode)
-
-
-def corrective_activations(models: list["Model"], inp: Inputs) -> np.ndarray | None:
-    """Hidden activations ``(F, H)`` of the corrective network, when correctives are written at all.
-
-    The first layer is shared by every LOD (it reads only the pose), so one evaluation serves all.
+    The bind stays the zero-parameter world transforms, also when identity is baked: the
+    personalised skeleton lives in restTransforms / the animation, the bind in the points.
     """
-    from mhr_cli.skinning import pose_features
-
-    corr = next((m.correctives for m in models if m.correctives is not None), None)
-    if corr is None or inp.correctives not in ("baked", "blendshapes"):
-        return None
-    return corr.hidden(pose_features(models[0].joint_parameters(inp.pose)))
-
-
-def skeleton_data(model: "Model", inp: Inputs, bake_identity: bool) -> SkelData:
-    """Joint tokens, bind/rest matrices and the per-frame local TRS of the animation."""
-    from mhr_cli.kinematics import forward_kinematics
-    from mhr_cli.rig import local_transforms, matrix_to_quaternion, scale_only
-
-    s = model.skeleton
-    jp = model.joint_parameters(inp.pose)
-    trs = local_transforms(model, jp)
-    half, t = quantise_scales(s.parents, trs.translation, trs.scale)
-    q = continuous_quaternions(matrix_to_quaternion(trs.rotation))
-    rest_pose = scale_only(model, inp.pose[:1]) if bake_identity else np.zeros((1, model.num_parameters))
-    rest_trs = local_transforms(model, model.joint_parameters(rest_pose))
-    rest = np.zeros((s.num_joints, 4, 4))
+    half, t = quantise_scales(rig.parents, rig.pose.translation, rig.pose.scale)
+    rest_trs = rig.rest
+    rest = np.zeros((len(rig.joint_names), 4, 4))
     rest[:, :3, :3] = rest_trs.rotation[0] * rest_trs.scale[0][:, None, None]
     rest[:, :3, 3] = rest_trs.translation[0]
     rest[:, 3, 3] = 1.0
-    # The bind stays the zero-parameter world transforms, also when identity is baked: the
-    # personalised skeleton lives in restTransforms / the animation, the bind in the points.
-    zero = forward_kinematics(s.parents, s.offsets, s.pre_rotations, np.zeros((1, s.num_joints, 7)), s.rest_scales, s.levels)
-    return SkelData(joint_paths(s.names, s.parents), zero.matrices()[0], rest,
-                    t.astype(np.float32), q.astype(np.float32), half)
+    return SkelData(joint_paths(rig.joint_names, rig.parents), rig.bind_world, rest,
+                    t.astype(np.float32), rig.pose.quaternion.astype(np.float32), half)
 
 
 @dataclass
@@ -268,136 +163,98 @@ class MeshData:
     weights: np.ndarray              # (F, S) weights of ``shapes`` per frame
 
 
-def mesh_data(model: "Model", inp: Inputs, bake_identity: bool, hidden: np.ndarray | None) -> MeshData:
-    """Rest points (+ baked identity, + baked single-pose correctives) and the live blendshapes."""
-    m = model.mesh
-    points = m.vertices.astype(np.float64).copy()
-    names: list[str] = []
-    fields: list[np.ndarray] = []
-    weights: list[np.ndarray] = []
-    if bake_identity:
-        points += np.tensordot(inp.identity[0], m.identity_shapes.astype(np.float64), axes=(0, 0))
-    else:
-        names += list(m.identity_names) or [f"identity_{i}" for i in range(len(m.identity_shapes))]
-        fields += list(m.identity_shapes)
-        weights.append(inp.identity)
-    names += list(m.expression_names) or [f"expression_{i}" for i in range(len(m.expression_shapes))]
-    fields += list(m.expression_shapes)
-    weights.append(inp.expression)
-    if hidden is not None and model.correctives is not None:
-        second = model.correctives.second
-        if inp.correctives == "baked":
-            points += np.asarray(second.T @ hidden[0].astype(np.float64)).reshape(-1, 3)
-        elif inp.correctives == "blendshapes":
-            # Exact: the second layer is linear in the hidden activations, i.e. a set of
-            # blendshapes; only units active in some frame are worth writing.
-            active = np.flatnonzero(hidden.max(axis=0) > 0)
-            rows = sp.csr_matrix(second[active])
-            for k, unit in enumerate(active):
-                names.append(f"corrective_{unit:04d}")
-                fields.append(csr_row_offsets(rows, k))
-            weights.append(hidden[:, active])
-    prim_names = unique_identifiers(names)
-    shapes = [(n,) + (f if isinstance(f, tuple) else sparse_rows(np.asarray(f))) for n, f in zip(prim_names, fields)]
-    W = np.concatenate(weights, axis=1) if weights else np.zeros((inp.frames, 0))
-    return MeshData(points.astype(np.float32), shapes, W.astype(np.float32))
+def mesh_data(mesh: RigMesh) -> MeshData:
+    """A LOD's points and BlendShapes with valid, unique prim names."""
+    prim_names = unique_identifiers([m.name for m in mesh.morphs])
+    shapes = [(n, *_point_offsets(m)) for n, m in zip(prim_names, mesh.morphs)]
+    return MeshData(mesh.points.astype(np.float32), shapes, mesh.weights.astype(np.float32))
+
+
+def _point_offsets(morph: Morph) -> tuple[np.ndarray, np.ndarray]:
+    """A morph as UsdSkel point indices and offsets; an empty one keeps one zero row
+    (UsdSkel reads an empty ``pointIndices`` as invalid)."""
+    if morph.indices.size == 0:
+        return np.zeros(1, np.int32), np.zeros((1, 3), np.float32)
+    return morph.indices.astype(np.int32), np.ascontiguousarray(morph.deltas, dtype=np.float32)
 
 
 # -- authoring ---------------------------------------------------------------------------
 
-def build_layer(job: "ExportJob", file_format: str = "usda"):  # noqa: ANN201 (pxr types)
+def build_layer(rig: RigPose, file_format: str = "usda"):  # noqa: ANN201 (pxr types)
     """The whole asset as an anonymous ``Sdf.Layer`` in ``file_format`` (usda or usdc)."""
     from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
-    inp = prepare_inputs(job)
-    lods = sorted(job.models)
-    models = [job.models[n] for n in lods]
-    skel = skeleton_data(models[0], inp, job.bake_identity)
-    F = inp.frames
+    lods = rig.lods
+    skel = skeleton_data(rig)
+    F = rig.num_frames
     layer = Sdf.Layer.CreateAnonymous(f"mhr.{file_format}")
     stage = Usd.Stage.Open(layer)
     stage.SetMetadata("metersPerUnit", 0.01)
     stage.SetMetadata("upAxis", UsdGeom.Tokens.y)
-    stage.SetTimeCodesPerSecond(float(job.fps))
-    stage.SetFramesPerSecond(float(job.fps))
+    stage.SetTimeCodesPerSecond(float(rig.fps))
+    stage.SetFramesPerSecond(float(rig.fps))
     stage.SetStartTimeCode(0.0)
     stage.SetEndTimeCode(float(F - 1))
     root = UsdSkel.Root.Define(stage, ROOT)
     stage.SetDefaultPrim(root.GetPrim())
     Usd.ModelAPI(root).SetKind("component")
-    meta = provenance(job, inp, models, lods)
+    meta = provenance(rig)
     root.GetPrim().SetCustomDataByKey("mhr", custom_value(meta))
     layer.customLayerData = {"mhr": custom_value({"format": FORMAT_TAG, "generator": meta["generator"]})}
 
-    skeleton = author_skeleton(stage, models[0], skel)
+    skeleton = author_skeleton(stage, rig, skel)
     anim_shapes: list[str] = []
-    hidden = corrective_activations(models, inp)
-    meshes = [mesh_data(m, inp, job.bake_identity, hidden) for m in models]
+    meshes = [mesh_data(rig.meshes[n]) for n in lods]
     for md in meshes:
         for name, _, _ in md.shapes:
             if name not in anim_shapes:
                 anim_shapes.append(name)
     author_animation(stage, skel, meshes, anim_shapes, F)
-    if len(models) == 1:
-        author_mesh(stage, f"{ROOT}/Body", models[0], meshes[0], skeleton)
+    if len(lods) == 1:
+        author_mesh(stage, f"{ROOT}/Body", rig.meshes[lods[0]], meshes[0], skeleton)
     else:
         body = UsdGeom.Xform.Define(stage, f"{ROOT}/Body")
         lod_root = _lod_root(body.GetPrim())
-        for n, m, md in zip(lods, models, meshes):
-            author_mesh(stage, f"{ROOT}/Body/lod{n}", m, md, skeleton)
+        for n, md in zip(lods, meshes):
+            author_mesh(stage, f"{ROOT}/Body/lod{n}", rig.meshes[n], md, skeleton)
         # LODRootAPI reads the LOD index from the child order; the variants' overs must not change it.
         body.GetPrim().SetChildrenReorder([f"lod{n}" for n in lods])
         author_lod_variants(root.GetPrim(), lods, lod_root)
     return layer
 
 
-def provenance(job: "ExportJob", inp: Inputs, models: list["Model"], lods: list[int]) -> dict[str, Any]:
+def provenance(rig: RigPose) -> dict[str, Any]:
     """customData written on ``/MHR``: enough for a reader to map the file back to MHR parameters."""
-    from mhr_cli import __version__
-    from mhr_cli.io_utils import file_digest
-
-    m0 = models[0]
-    sources: dict[str, Any] = {}
-    for key, value in sorted(m0.sources.items()):
-        p = Path(value)
-        entry: dict[str, Any] = {"file": p.name}
-        if p.is_file():
-            try:
-                entry["sha256"] = file_digest(p)
-            except OSError:
-                pass
-        sources[key] = entry
     meta: dict[str, Any] = {
         "format": FORMAT_TAG,
-        "generator": f"mhr {__version__}",
-        "lods": lods,
-        "frames": inp.frames,
-        "fps": float(job.fps),
-        "jointNames": list(m0.skeleton.names),
-        "parameterNames": list(m0.parameter_names),
-        "identityNames": list(m0.mesh.identity_names),
-        "expressionNames": list(m0.mesh.expression_names),
-        "bakeIdentity": bool(job.bake_identity),
-        "correctives": inp.correctives,
-        "sources": sources,
+        "generator": GENERATOR,
+        "lods": rig.lods,
+        "frames": rig.num_frames,
+        "fps": float(rig.fps),
+        "jointNames": list(rig.joint_names),
+        "parameterNames": list(rig.parameter_names),
+        "identityNames": list(rig.identity_names),
+        "expressionNames": list(rig.expression_names),
+        "bakeIdentity": bool(rig.bake_identity),
+        "correctives": CORRECTIVE_LABELS[rig.correctives],
+        "sources": rig.sources,
     }
-    if job.bake_identity:
-        mask = m0.definition.scale_mask()
-        meta["bakedIdentity"] = inp.identity[0].tolist()
+    if rig.bake_identity:
+        meta["bakedIdentity"] = rig.identity[0].tolist()
         meta["bakedScaleParameters"] = {n: float(v) for n, v, keep in
-                                        zip(m0.parameter_names, inp.pose[0], mask) if keep}
-    if job.extras:
-        meta["extras"] = job.extras
+                                        zip(rig.parameter_names, rig.parameters[0], rig.scale_mask) if keep}
+    if rig.provenance:
+        meta["extras"] = rig.provenance
     return meta
 
 
-def author_skeleton(stage, model: "Model", skel: SkelData):  # noqa: ANN001, ANN201
+def author_skeleton(stage, rig: RigPose, skel: SkelData):  # noqa: ANN001, ANN201
     """The Skeleton prim (bound to its animation)."""
     from pxr import Vt, UsdSkel
 
     sk = UsdSkel.Skeleton.Define(stage, f"{ROOT}/Skeleton")
     sk.CreateJointsAttr(Vt.TokenArray(skel.joints))
-    sk.CreateJointNamesAttr(Vt.TokenArray(list(model.skeleton.names)))
+    sk.CreateJointNamesAttr(Vt.TokenArray(list(rig.joint_names)))
     sk.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(to_usd_matrices(skel.bind)))
     sk.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(to_usd_matrices(skel.rest)))
     binding = UsdSkel.BindingAPI.Apply(sk.GetPrim())
@@ -432,11 +289,10 @@ def author_animation(stage, skel: SkelData, meshes: list[MeshData], shape_names:
             attr.Set(make(np.ascontiguousarray(arr[f])), Usd.TimeCode(f))
 
 
-def author_mesh(stage, path: str, model: "Model", md: MeshData, skeleton) -> None:  # noqa: ANN001
+def author_mesh(stage, path: str, m: RigMesh, md: MeshData, skeleton) -> None:  # noqa: ANN001
     """A skinned Mesh with UVs, joint influences and its BlendShape children."""
     from pxr import Gf, Sdf, UsdGeom, UsdSkel, Vt
 
-    m = model.mesh
     mesh = UsdGeom.Mesh.Define(stage, path)
     pts = md.points
     mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
@@ -515,17 +371,15 @@ def author_lod_variants(root_prim, lods: list[int], lod_root) -> None:  # noqa: 
 
 # -- saving ----------------------------------------------------------------------------
 
-def write_usd(path: Path, job: "ExportJob") -> list[Path]:
-    """Write ``job`` as ``.usda``, ``.usdc`` or ``.usdz`` at ``path`` (atomically); returns ``[path]``."""
-    from mhr_cli.io_utils import atomic_path
-
+def write_usd(path: Path, rig: RigPose, progress: Progress | None = None) -> list[Path]:
+    """Write ``rig`` as ``.usda``, ``.usdc`` or ``.usdz`` at ``path`` (atomically); returns ``[path]``."""
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in EXTENSIONS:
         raise InvalidOutput(f"{path}: USD output must end in {', '.join(EXTENSIONS)}")
     if not path.parent.is_dir():  # before any work, not after it
         raise InvalidOutput(f"{path}: output folder '{path.parent}' does not exist")
-    layer = build_layer(job, "usda" if ext == ".usda" else "usdc")
+    layer = build_layer(rig, "usda" if ext == ".usda" else "usdc")
     try:
         with atomic_path(path) as tmp:
             if ext == ".usdz":

@@ -25,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mhr_cli.constants import JOINT_CHANNELS as CHANNELS
+from mhr_cli.constants import PARAMS_PER_JOINT
 from mhr_cli.errors import InvalidAsset
-
-CHANNELS = ("tx", "ty", "tz", "rx", "ry", "rz", "sc")
-PARAMS_PER_JOINT = 7
 HEADER = "Momentum Model Definition V1.0"
 _KNOWN_SECTIONS = ("ParameterTransform", "ParameterSets", "Limits", "PoseConstraints")
 _NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")

@@ -4,7 +4,8 @@ Per joint the 7 joint parameters are ``tx ty tz rx ry rz sc``. The local
 transform is ``T(offset + t) · Rpre · Rz(rz) · Ry(ry) · Rx(rx) · S(2^sc)`` and
 ``world = parent · local`` (momentum's ``JointState::set``). Scale is uniform,
 so a world transform is kept as (rotation R, translation t, scale s) and a
-point maps to ``t + s · R · p``.
+point maps to ``t + s · R · p``. The local transform is exactly a TRS, which is
+what file formats animate, so exporting needs no approximation.
 
 All functions are pure and batched over a leading frame axis F.
 """
@@ -14,36 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-PARAMS_PER_JOINT = 7
-
-
-def euler_xyz_to_matrix(angles: np.ndarray) -> np.ndarray:
-    """Euler XYZ angles (radians, ``(..., 3)``) → ``Rz · Ry · Rx`` as ``(..., 3, 3)``."""
-    a = np.asarray(angles, dtype=np.float64)
-    c, s = np.cos(a), np.sin(a)
-    cx, cy, cz = c[..., 0], c[..., 1], c[..., 2]
-    sx, sy, sz = s[..., 0], s[..., 1], s[..., 2]
-    out = np.empty(a.shape[:-1] + (3, 3))
-    out[..., 0, 0] = cy * cz
-    out[..., 0, 1] = -cx * sz + sx * sy * cz
-    out[..., 0, 2] = sx * sz + cx * sy * cz
-    out[..., 1, 0] = cy * sz
-    out[..., 1, 1] = cx * cz + sx * sy * sz
-    out[..., 1, 2] = -sx * cz + cx * sy * sz
-    out[..., 2, 0] = -sy
-    out[..., 2, 1] = sx * cy
-    out[..., 2, 2] = cx * cy
-    return out
-
-
-def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`euler_xyz_to_matrix` (one of the two solutions; ry in [-π/2, π/2])."""
-    R = np.asarray(R, dtype=np.float64)
-    sy = np.clip(-R[..., 2, 0], -1.0, 1.0)
-    ry = np.arcsin(sy)
-    rx = np.arctan2(R[..., 2, 1], R[..., 2, 2])
-    rz = np.arctan2(R[..., 1, 0], R[..., 0, 0])
-    return np.stack([rx, ry, rz], axis=-1)
+from mhr_cli.constants import PARAMS_PER_JOINT
+from mhr_cli.rotations import euler_xyz_to_matrix
 
 
 def apply_parameter_transform(transform: np.ndarray, offsets: np.ndarray, model_params: np.ndarray) -> np.ndarray:
@@ -64,6 +37,27 @@ def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
 
 
 @dataclass(frozen=True)
+class LocalTRS:
+    """Local joint transforms ``(F, J, …)``: translation (cm), rotation matrices, uniform scale."""
+
+    translation: np.ndarray  # (F, J, 3)
+    rotation: np.ndarray     # (F, J, 3, 3)
+    scale: np.ndarray        # (F, J)
+
+
+def local_transforms(offsets: np.ndarray, pre_rotations: np.ndarray, joint_params: np.ndarray,
+                     rest_scales: np.ndarray | None = None) -> LocalTRS:
+    """Joint parameters ``(F, J, 7)`` → every joint's local ``T(offset + t) · Rpre · R(euler) · S``."""
+    jp = np.asarray(joint_params, dtype=np.float64)
+    t = offsets[None] + jp[..., :3]
+    R = np.matmul(pre_rotations[None], euler_xyz_to_matrix(jp[..., 3:6]))
+    s = np.exp2(jp[..., 6])
+    if rest_scales is not None:
+        s = s * rest_scales[None]
+    return LocalTRS(t, R, s)
+
+
+@dataclass(frozen=True)
 class SkeletonState:
     """World transforms of every joint: ``p_world = t + s · R · p_local``."""
 
@@ -81,17 +75,10 @@ class SkeletonState:
         return m
 
 
-def forward_kinematics(parents: np.ndarray, offsets: np.ndarray, pre_rotations: np.ndarray,
-                       joint_params: np.ndarray, rest_scales: np.ndarray | None = None,
-                       levels: list[np.ndarray] | None = None) -> SkeletonState:
-    """Joint parameters ``(F, J, 7)`` → world :class:`SkeletonState` (float64)."""
-    jp = np.asarray(joint_params, dtype=np.float64)
-    F, J, _ = jp.shape
-    local_t = offsets[None] + jp[..., :3]
-    local_r = np.matmul(pre_rotations[None], euler_xyz_to_matrix(jp[..., 3:6]))
-    local_s = np.exp2(jp[..., 6])
-    if rest_scales is not None:
-        local_s = local_s * rest_scales[None]
+def compose_world(parents: np.ndarray, local: LocalTRS, levels: list[np.ndarray] | None = None) -> SkeletonState:
+    """Local transforms → world transforms down the hierarchy (``world = parent · local``)."""
+    local_t, local_r, local_s = local.translation, local.rotation, local.scale
+    F, J = local_s.shape
     R = np.empty((F, J, 3, 3))
     t = np.empty((F, J, 3))
     s = np.empty((F, J))
@@ -107,11 +94,9 @@ def forward_kinematics(parents: np.ndarray, offsets: np.ndarray, pre_rotations: 
     return SkeletonState(R, t, s)
 
 
-def invert_rigid_scale(R: np.ndarray, t: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Inverse of ``p ↦ t + s R p`` as ``(..., 4, 4)`` matrices."""
-    inv = np.zeros(R.shape[:-2] + (4, 4))
-    Rt = np.swapaxes(R, -1, -2) / s[..., None, None]
-    inv[..., :3, :3] = Rt
-    inv[..., :3, 3] = -np.einsum("...ab,...b->...a", Rt, t)
-    inv[..., 3, 3] = 1.0
-    return inv
+def forward_kinematics(parents: np.ndarray, offsets: np.ndarray, pre_rotations: np.ndarray,
+                       joint_params: np.ndarray, rest_scales: np.ndarray | None = None,
+                       levels: list[np.ndarray] | None = None) -> SkeletonState:
+    """Joint parameters ``(F, J, 7)`` → world :class:`SkeletonState` (float64)."""
+    return compose_world(parents, local_transforms(offsets, pre_rotations, joint_params, rest_scales), levels)
+

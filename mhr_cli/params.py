@@ -13,24 +13,23 @@ Missing blocks are zero. Every error names the file, the field and the index.
 """
 from __future__ import annotations
 
-import difflib
 import json
 import math
 import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from mhr_cli.errors import InvalidParameters
-
-if TYPE_CHECKING:
-    from mhr_cli.model import Model
+from mhr_cli.blocks import BLOCKS, as_block, common_frames
+from mhr_cli.errors import InvalidParameters, MhrWarning
+from mhr_cli.files import write_result
+from mhr_cli.model import Model
 
 SAM3D_KEYS = {"mhr_model_params": "pose", "shape_params": "identity", "expr_params": "expression"}
-OWN_KEYS = ("identity", "pose", "expression")
+OWN_KEYS = BLOCKS
 # Per-frame reports that fitting/conversion write beside the parameters; readers ignore them.
 REPORT_KEYS = ("vertex_error_mm", "vertex_error_max_mm", "fit")
 
@@ -53,75 +52,6 @@ class Params:
         """One frame of a sequence as its own ``Params``."""
         pick = lambda a: a[min(f, a.shape[0] - 1)][None]  # noqa: E731
         return Params(pick(self.identity), pick(self.pose), pick(self.expression), self.fps, self.source)
-
-
-def _names(model: "Model", block: str) -> list[str]:
-    if block == "pose":
-        return model.parameter_names
-    if block == "identity":
-        return model.mesh.identity_names or [f"identity_{i}" for i in range(model.mesh.identity_shapes.shape[0])]
-    return model.mesh.expression_names or [f"expression_{i}" for i in range(model.mesh.expression_shapes.shape[0])]
-
-
-def _sizes(model: "Model") -> dict[str, int]:
-    return {"identity": model.mesh.identity_shapes.shape[0], "pose": model.num_parameters,
-            "expression": model.mesh.expression_shapes.shape[0]}
-
-
-def _as_matrix(value: Any, block: str, n: int, src: str, names: list[str]) -> np.ndarray:
-    """A block's value → (F, n) float64, with errors naming ``src``, field and index."""
-    where = f"{src}: {block}" if src else block
-    if isinstance(value, dict):
-        value = [value]
-    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-        out = np.zeros((len(value), n))
-        index = {nm: i for i, nm in enumerate(names)}
-        for f, frame in enumerate(value):
-            for key, v in frame.items():
-                if key not in index:
-                    close = difflib.get_close_matches(str(key), names, n=1)
-                    hint = f" (did you mean '{close[0]}'?)" if close else ""
-                    raise InvalidParameters(f"{where}[{f}]: unknown name '{key}'{hint}")
-                if isinstance(v, bool) or not isinstance(v, (int, float)):
-                    raise InvalidParameters(f"{where}[{f}]['{key}']: expected a number, got {type(v).__name__}")
-                out[f, index[key]] = float(v)
-        arr = out
-    else:
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InvalidParameters(f"{where}: expected numbers, got {type(value).__name__}") from None
-    if arr.ndim == 1:
-        arr = arr[None]
-    if arr.ndim != 2 or arr.shape[1] != n or arr.shape[0] == 0:
-        raise InvalidParameters(f"{where}: shape {tuple(np.shape(value)) if not isinstance(value, np.ndarray) else value.shape}"
-                                f" is not ({n},) or (F, {n})")
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        f, i = (int(x) for x in np.argwhere(bad)[0])
-        what = "NaN" if math.isnan(arr[f, i]) else "infinite"
-        label = f" ({names[i]})" if i < len(names) else ""
-        raise InvalidParameters(f"{where}[{f}, {i}]{label} is {what} ({int(bad.sum())} non-finite value(s) in all)")
-    return arr
-
-
-def broadcast_inputs(model: "Model", identity: Any = None, pose: Any = None, expression: Any = None,
-                     source: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Validate and broadcast the three blocks to a common frame count F."""
-    sizes = _sizes(model)
-    blocks = {}
-    for name, value in (("identity", identity), ("pose", pose), ("expression", expression)):
-        blocks[name] = (np.zeros((1, sizes[name])) if value is None
-                        else _as_matrix(value, name, sizes[name], source, _names(model, name)))
-    F = max(b.shape[0] for b in blocks.values())
-    for name, b in blocks.items():
-        if b.shape[0] not in (1, F):
-            where = f"{source}: " if source else ""
-            raise InvalidParameters(f"{where}{name} has {b.shape[0]} frames but another block has {F}")
-    ident = np.broadcast_to(blocks["identity"], (F, sizes["identity"]))
-    expr = np.broadcast_to(blocks["expression"], (F, sizes["expression"]))
-    pose_ = np.broadcast_to(blocks["pose"], (F, sizes["pose"]))
-    return ident, pose_, expr
 
 
 def read_params_file(path: str | Path) -> dict[str, Any]:
@@ -182,29 +112,24 @@ def _fps(value: Any, src: str) -> float | None:
     return fps
 
 
-def load_params(path: str | Path | None, model: "Model", clamp: bool = False) -> Params:
+def load_params(path: str | Path | None, model: Model, clamp: bool = False) -> Params:
     """Read and validate a parameter file against a model (``None``: the neutral rest pose)."""
     if path is None:
-        ident, pose, expr = broadcast_inputs(model)
+        ident, pose, expr = model.broadcast()
         return Params(ident[:1].copy(), pose.copy(), expr[:1].copy())
     raw = read_params_file(path)
     src = str(path)
-    sizes = _sizes(model)
-    blocks = {name: (_as_matrix(raw[name], name, sizes[name], src, _names(model, name)) if name in raw
+    sizes, names = model.block_sizes, model.block_names
+    blocks = {name: (as_block(raw[name], name, sizes[name], src, names[name]) if name in raw
                      else np.zeros((1, sizes[name]))) for name in OWN_KEYS}
-    F = max(b.shape[0] for b in blocks.values())
-    for name, b in blocks.items():
-        if b.shape[0] not in (1, F):
-            raise InvalidParameters(f"{src}: {name} has {b.shape[0]} frames but another block has {F}")
+    F = common_frames(blocks, src)
     pose = np.broadcast_to(blocks["pose"], (F, sizes["pose"])).copy()
     pose = check_limits(model, pose, src, clamp)
     return Params(blocks["identity"], pose, blocks["expression"], _fps(raw.get("fps"), src), src)
 
 
-def check_limits(model: "Model", pose: np.ndarray, src: str = "", clamp: bool = False) -> np.ndarray:
+def check_limits(model: Model, pose: np.ndarray, src: str = "", clamp: bool = False) -> np.ndarray:
     """Warn (once, summarised) about values outside the model's ``[Limits]``; clamp them if asked."""
-    from mhr_cli.model import MhrWarning
-
     lo, hi, _ = model.definition.limit_arrays()
     out = (pose < lo - 1e-9) | (pose > hi + 1e-9)
     if out.any():
@@ -220,7 +145,7 @@ def check_limits(model: "Model", pose: np.ndarray, src: str = "", clamp: bool = 
     return pose
 
 
-def params_to_json(params: Params, model: "Model") -> dict[str, Any]:
+def params_to_json(params: Params, model: Model) -> dict[str, Any]:
     """A ``Params`` as the project's JSON layout (arrays as nested lists)."""
     out: dict[str, Any] = {"format": "mhr-params/1", "identity": params.identity.tolist(),
                            "pose": params.pose.tolist(), "expression": params.expression.tolist(),
@@ -228,3 +153,22 @@ def params_to_json(params: Params, model: "Model") -> dict[str, Any]:
     if params.fps:
         out["fps"] = params.fps
     return out
+
+
+def write_params(path: str | Path, params: Params, model: Model, reports: dict[str, np.ndarray] | None = None,
+                 meta: dict[str, Any] | None = None) -> None:
+    """An MHR parameter file (the layout ``load_params`` reads), with optional per-frame reports
+    (e.g. ``vertex_error_mm``) and, in JSON, a ``fit`` record of how the parameters were made."""
+    reports = reports or {}
+    arrays = {"identity": np.asarray(params.identity, np.float64), "pose": np.asarray(params.pose, np.float64),
+              "expression": np.asarray(params.expression, np.float64)}
+    for k, v in reports.items():
+        arrays[k] = np.asarray(v, np.float32)
+    if params.fps:
+        arrays["fps"] = np.asarray(params.fps, np.float64)
+    doc = params_to_json(params, model)
+    for k, v in reports.items():
+        doc[k] = [round(float(x), 4) for x in np.asarray(v).reshape(-1)]
+    if meta:
+        doc["fit"] = meta
+    write_result(path, arrays, doc)

@@ -16,6 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mhr_cli.files import write_bytes_atomic
+from mhr_cli.formats.meshdata import vertex_normals
+
 SKIN = np.array([0.80, 0.62, 0.52])
 BACKGROUND_TOP = np.array([0.93, 0.94, 0.96])
 BACKGROUND_BOTTOM = np.array([0.74, 0.76, 0.80])
@@ -52,15 +55,6 @@ def fit_camera(vertices: np.ndarray, yaw: float = 20.0, pitch: float = 5.0, fov:
     t = np.tan(np.radians(fov) / 2)
     dist = 1.06 * max(half_h / t, half_w / (t * aspect)) + 0.5 * np.hypot(hi[0] - lo[0], hi[2] - lo[2])
     return Camera(centre, float(dist), yaw, pitch, fov)
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals."""
-    fn = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    n = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
 def _fragments(sx: np.ndarray, sy: np.ndarray, W: int, H: int, size: int, tri: np.ndarray
@@ -174,6 +168,4 @@ def png_bytes(image: np.ndarray) -> bytes:
 
 def write_png(path: str | Path, image: np.ndarray) -> None:
     """Write a PNG atomically."""
-    from mhr_cli.io_utils import write_bytes_atomic
-
     write_bytes_atomic(path, png_bytes(image))

@@ -1,8 +1,7 @@
-"""Blendshapes, pose correctives and linear blend skinning.
+"""Blendshapes and linear blend skinning.
 
-The reference functions (``blend_shapes``, ``pose_features``,
-``corrective_offsets``, ``linear_blend_skinning``) read like the equations and
-are what the tests compare against. ``SkinningPlan`` evaluates the same thing
+The reference functions (``blend_shapes``, ``linear_blend_skinning``) read like
+the equations and are what the tests compare against. ``SkinningPlan`` evaluates the same thing
 fast: vertices are grouped by their main joint, so each group depends on a
 handful of joints and skinning becomes a few small dense matrix products
 (BLAS) per group instead of per-vertex gathers; the per-frame rest offsets
@@ -18,49 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from mhr_cli.kinematics import euler_xyz_to_matrix
-
-# joints 0 (body_world) and 1 (root) carry the global placement, not the pose.
-CORRECTIVE_FIRST_JOINT = 2
-
 
 def blend_shapes(base: np.ndarray, shapes: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     """``base (V,3) + Σ_s coeffs[f,s] · shapes[s]`` → ``(F, V, 3)``."""
     S, V, _ = shapes.shape
     return base[None] + (coeffs @ shapes.reshape(S, V * 3)).reshape(-1, V, 3)
-
-
-def pose_features(joint_params: np.ndarray) -> np.ndarray:
-    """MHR corrective input: per joint 2..J-1, the first two columns of R(rx,ry,rz) minus identity's."""
-    R = euler_xyz_to_matrix(joint_params[:, CORRECTIVE_FIRST_JOINT:, 3:6])
-    feat = np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
-    feat[..., 0] -= 1.0
-    feat[..., 4] -= 1.0
-    return feat.reshape(joint_params.shape[0], -1)
-
-
-@dataclass
-class Correctives:
-    """MHR's pose-corrective network: sparse linear → ReLU → linear (no biases)."""
-
-    first: sp.csr_matrix   # (H, 6·(J-2)) float32
-    second: sp.csr_matrix  # (H, 3·V) float32, rows = hidden units, columns = (vertex, xyz)
-
-    @property
-    def num_hidden(self) -> int:
-        return self.first.shape[0]
-
-    def hidden(self, features: np.ndarray) -> np.ndarray:
-        """Hidden activations ``(F, H)`` = ReLU(W1 · features)."""
-        h = np.asarray((self.first @ features.astype(np.float32).T).T)
-        return np.maximum(h, 0.0, out=h)
-
-
-def corrective_offsets(correctives: Correctives, joint_params: np.ndarray) -> np.ndarray:
-    """Reference corrective vertex offsets ``(F, V, 3)`` for joint parameters ``(F, J, 7)``."""
-    h = correctives.hidden(pose_features(joint_params))
-    out = np.asarray((correctives.second.T @ h.T).T)
-    return out.reshape(joint_params.shape[0], -1, 3)
 
 
 def linear_blend_skinning(rest: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray,

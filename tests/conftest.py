@@ -41,7 +41,7 @@ def reference_dir() -> Path:
 @pytest.fixture(scope="session")
 def lod6_model(reference_dir: Path):
     """The real MHR LOD6 rig (no corrective second layer in the shared set)."""
-    from mhr_cli.model import load_model
+    from mhr_cli.assets import load_model
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -66,7 +66,7 @@ def camera_to_model(points_m: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="session")
 def default_model():
     """The embedded default model at LOD1 (built by the sample-assets generator)."""
-    from mhr_cli.model import available_lods, default_assets_dir, load_model
+    from mhr_cli.assets import available_lods, default_assets_dir, load_model
 
     if not available_lods(default_assets_dir()):
         pytest.fail("the embedded default model is missing from sample_assets/ (regenerate it: mhr sample)")

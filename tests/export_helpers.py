@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
+from mhr_cli.correctives import Correctives
+from mhr_cli.evaluate import RigOptions, pose_rig, posed_frames
 from mhr_cli.model import LodMesh, Model
 from mhr_cli.params import Params
-from mhr_cli.skinning import Correctives
+from mhr_cli.rigpose import PosedFrames, RigPose
 
 TOOLS = Path(__file__).resolve().parent / "tools"
 VALIDATOR = TOOLS / "validate_gltf.mjs"
@@ -77,6 +79,17 @@ def random_params(model: Model, frames: int, seed: int = 0, identity_sigma: floa
     ident = rng.normal(0, identity_sigma, (1, model.mesh.identity_shapes.shape[0]))
     expr = np.abs(rng.normal(0, expression_sigma, (frames, model.mesh.expression_shapes.shape[0])))
     return Params(ident, pose, expr, fps, f"random(seed={seed})")
+
+
+def rig(models: Model | dict[int, Model], params: Params, fps: float = 30.0, provenance: dict | None = None,
+        **options) -> RigPose:
+    """The rigged writers' input (``pose_rig``) for ``models`` and ``params`` with RigOptions ``options``."""
+    return pose_rig(models, params, RigOptions(fps=fps, **options), provenance)
+
+
+def frames(model: Model, params: Params, correctives: bool = True) -> PosedFrames:
+    """The posed-mesh writers' input for ``model`` and ``params``."""
+    return posed_frames(model, params, correctives)
 
 
 def validator_available() -> bool:

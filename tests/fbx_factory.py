@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from formats.fbx_binary import FbxNode, write_fbx_bytes
-from mhr_cli.kinematics import euler_xyz_to_matrix
+from mhr_cli.formats.fbx.binary import FbxNode, write_fbx_bytes
+from mhr_cli.rotations import euler_xyz_to_matrix
 
 
 def P(name: str, kind: str, *values) -> FbxNode:  # noqa: N802 - FBX's own name for a property

@@ -154,7 +154,7 @@ def smplx_arrays_from_mhr(model, vertices: np.ndarray, faces: np.ndarray, num_be
     MHR's rest joints; shape and expression directions are MHR's first blendshapes; no pose
     correctives. Units are metres, as in the real files.
     """
-    from formats.mapping import build_mapping
+    from mhr_cli.formats.mapping import build_mapping
 
     sk, mesh = model.skeleton, model.mesh
     index = {n: i for i, n in enumerate(sk.names)}

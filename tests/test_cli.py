@@ -63,7 +63,7 @@ def test_errors_exit_codes_and_no_partial_output(tiny, tmp_path, args, code, mes
 
 
 def test_default_model_missing_is_explained(monkeypatch, tmp_path) -> None:
-    import mhr_cli.model as model
+    import mhr_cli.assets as model
 
     monkeypatch.delenv("MHR_ASSETS", raising=False)
     monkeypatch.setattr(model, "default_assets_dir", lambda: tmp_path)

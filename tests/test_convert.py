@@ -7,14 +7,15 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from formats.mapping import build_mapping, save_mapping
-from mhr_cli.convert import mhr_to_smpl, smpl_meshes, smpl_to_mhr, smpl_to_mhr_map
+from mhr_cli.formats.mapping import build_mapping, save_mapping
+from mhr_cli.smpl.convert import mhr_to_smpl, smpl_meshes, smpl_to_mhr, smpl_to_mhr_map
 from mhr_cli.errors import FitError, InvalidAsset
 from mhr_cli.fit import FitOptions, Fitter
-from mhr_cli.fit_rig import Rig
-from mhr_cli.motion import load_motion
-from mhr_cli.smpl import SmplParams, forward, model_from_arrays
-from mhr_cli.smpl_fit import SmplProblem, SmplRig
+from mhr_cli.fit.forward import FitForward as Rig
+from mhr_cli.smpl.motion import load_motion
+from mhr_cli.smpl.body import SmplParams, forward
+from mhr_cli.smpl.model_file import model_from_arrays
+from mhr_cli.smpl.fitter import SmplProblem, SmplForward as SmplRig
 from tests.smpl_synth import smplx_arrays_from_mhr, synthetic_arrays, write_npz
 
 
@@ -119,7 +120,7 @@ def test_mapping_errors(lod6_model, tmp_path):
     bare.sources = {}
     with pytest.raises(FitError, match="no SMPLX→MHR mapping"):
         smpl_to_mhr_map(bare, small)
-    from formats.mapping import Mapping
+    from mhr_cli.formats.mapping import Mapping
 
     save_mapping(Mapping(np.full(595, 10_000), np.full((595, 3), 1 / 3)), tmp_path / "big.npz")
     with pytest.raises(InvalidAsset, match="refers to triangle 10000"):

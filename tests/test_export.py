@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-import formats
+import mhr_cli.formats as formats
 from mhr_cli.cli import main
 from mhr_cli.export import Options, plan_export, run_job, run_plan
 from mhr_cli.errors import InvalidOutput
@@ -87,7 +87,7 @@ def test_numbered_frames_for_static_formats(run, tmp_path, lod6_model) -> None: 
     (["-o", "{tmp}/x.abc"], 5, "cannot tell the format from '.abc'"),
     (["--format", "obj", "-o", "{tmp}/x.glb"], 5, "format 'obj' writes .obj files, not '.glb'"),
     (["--format", "nope", "-o", "{tmp}/x.glb"], 5, "unknown format 'nope'"),
-    (["--format", "fbx", "-o", "{tmp}/x.fbx"], 5, "can be read but not written"),
+    (["--format", "fbx", "-o", "{tmp}/x.fbx"], 5, "no writer for 'fbx'"),
     (["--bake-identity", "-o", "{tmp}/x.obj"], 5, "--bake-identity applies to the rigged formats"),
     (["--fps", "24", "-o", "{tmp}/x.ply"], 5, "--fps applies to the rigged formats"),
     (["--bake-correctives", "--no-correctives", "-o", "{tmp}/x.glb"], 5, "contradicts --no-correctives"),
@@ -264,17 +264,17 @@ def test_parallel_jobs_match_serial(run, tmp_path, lod6_model) -> None:  # noqa:
 
 # -- atomicity: failing and interrupted writers ---------------------------------------------
 
-def _partial_writer(path: Path, job) -> list[Path]:  # noqa: ANN001
+def _partial_writer(path: Path, data, progress=None) -> list[Path]:  # noqa: ANN001
     Path(path).write_bytes(b"half a file")  # a careless writer: writes in place, then fails
     raise OSError("disk full")
 
 
-def _buggy_writer(path: Path, job) -> list[Path]:  # noqa: ANN001
+def _buggy_writer(path: Path, data, progress=None) -> list[Path]:  # noqa: ANN001
     Path(path).write_bytes(b"half a file")
     raise ZeroDivisionError("a bug")
 
 
-def _interrupted_writer(path: Path, job) -> list[Path]:  # noqa: ANN001
+def _interrupted_writer(path: Path, data, progress=None) -> list[Path]:  # noqa: ANN001
     Path(path).write_bytes(b"half a file")
     raise KeyboardInterrupt
 
@@ -352,7 +352,7 @@ def test_progress_counts_every_writer_call(reference_dir, tmp_path, lod6_model) 
 
 
 def test_progress_follows_the_frames_of_a_sequence(reference_dir, tmp_path, lod6_model) -> None:  # noqa: ANN001
-    from mhr_cli.export import STEPS
+    from mhr_cli.export.plan import STEPS
 
     params = _params_file(lod6_model, tmp_path / "seq.json", frames=4)
     plan = plan_export(params, tmp_path / "f.ply", reference_dir, Options(lod="6"))
@@ -374,7 +374,7 @@ def test_usd_through_the_driver(run, tmp_path, suffix) -> None:  # noqa: ANN001
 
 def test_default_model_every_lod_validates(default_model, tmp_path) -> None:  # noqa: ANN001
     """The embedded model: ``--lod all`` gives one valid GLB per LOD."""
-    from mhr_cli.model import available_lods, default_assets_dir
+    from mhr_cli.assets import available_lods, default_assets_dir
     from tests.export_helpers import validate
 
     r = CliRunner().invoke(main, ["export", "--lod", "all", "-o", str(tmp_path / "body.glb")],

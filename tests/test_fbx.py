@@ -7,10 +7,10 @@ import zlib
 import numpy as np
 import pytest
 
-from formats.fbx import MAX_INFLUENCES, _pack_influences, read_fbx_rig
-from formats.fbx_binary import FbxNode, parse_fbx_bytes, write_fbx_bytes
+from mhr_cli.formats.fbx.reader import MAX_INFLUENCES, _pack_influences, read_fbx_asset as read_fbx_rig
+from mhr_cli.formats.fbx.binary import FbxNode, parse_fbx_bytes, write_fbx_bytes
 from mhr_cli.errors import InvalidAsset
-from mhr_cli.kinematics import euler_xyz_to_matrix
+from mhr_cli.rotations import euler_xyz_to_matrix
 from tests.fbx_factory import TinyRig
 
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from formats.mapping import load_mapping
+from mhr_cli.formats.mapping import load_mapping
 from mhr_cli.errors import FitError
 from mhr_cli.fit import FitOptions, Fitter, fit_vertices
-from mhr_cli.fit_rig import Rig
-from mhr_cli.fit_solve import Problem, robust_cost, robust_weights
+from mhr_cli.fit.forward import FitForward as Rig
+from mhr_cli.fit.solve import Problem, robust_cost, robust_weights
 from tests.conftest import SAM3D, camera_to_model
 
 
@@ -223,7 +223,7 @@ def test_cli_fit_errors(tmp_path, reference_dir):
 def test_cli_mapping_build(tmp_path, lod6_model):
     import trimesh
 
-    from formats.mapping import load_mapping as load
+    from mhr_cli.formats.mapping import load_mapping as load
 
     m = lod6_model.mesh
     src = trimesh.Trimesh(m.vertices, m.faces, process=False)
@@ -259,7 +259,7 @@ def test_pose_correctives_are_included(lod6_model):
 
     import scipy.sparse as sp
 
-    from mhr_cli.skinning import Correctives
+    from mhr_cli.correctives import Correctives
 
     J, V, H = lod6_model.skeleton.num_joints, lod6_model.mesh.num_vertices, 48
     first = sp.random(H, 6 * (J - 2), density=0.02, random_state=1, format="csr", dtype=np.float32) * 4

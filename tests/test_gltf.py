@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formats import ExportJob
-from formats.gltf import write_glb, write_gltf
+from mhr_cli.formats.gltf.writer import write_glb, write_gltf
 from mhr_cli.params import Params, load_params
-from tests.export_helpers import random_params, validate, with_correctives, with_eight_influences
+from tests.export_helpers import random_params, rig, validate, with_correctives, with_eight_influences
 from tests.gltf_reader import GltfFile
 
 TOL_M = 1e-4  # the bound: 1e-4 m
@@ -37,7 +36,7 @@ def _sam3d_params(sam3d_outputs) -> Params:  # noqa: ANN001
 
 def _export(case: Case, folder: Path) -> Path:
     path = folder / f"{case.name}{case.suffix}"
-    job = ExportJob({case.model.lod: case.model}, case.params, fps=case.params.fps or 30.0, **case.options)
+    job = rig({case.model.lod: case.model}, case.params, fps=case.params.fps or 30.0, **case.options)
     writer = write_glb if case.suffix == ".glb" else write_gltf
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -205,7 +204,7 @@ def test_correctives_as_morph_targets(exported) -> None:  # noqa: ANN001
     g = GltfFile(case.path).gltf
     names = g.meshes[0].extras["targetNames"]
     extra = [n for n in names if n.startswith("corrective_")]
-    from mhr_cli.skinning import pose_features
+    from mhr_cli.correctives import pose_features
 
     jp = case.model.joint_parameters(case.params.pose)
     active = np.flatnonzero(case.model.correctives.hidden(pose_features(jp)).max(0) > 0)
@@ -219,9 +218,8 @@ def test_correctives_as_morph_targets(exported) -> None:  # noqa: ANN001
 
 def test_dropped_correctives_warn(lod6_model, reference_dir, tmp_path) -> None:  # noqa: ANN001
     corr = with_correctives(lod6_model, reference_dir)
-    job = ExportJob({6: corr}, random_params(corr, frames=3))
     with pytest.warns(UserWarning, match="correctives are not exported"):
-        write_glb(tmp_path / "a.glb", job)
+        write_glb(tmp_path / "a.glb", rig({6: corr}, random_params(corr, frames=3)))
 
 
 def test_bake_identity_rejects_varying_identity(lod6_model, tmp_path) -> None:  # noqa: ANN001
@@ -230,7 +228,7 @@ def test_bake_identity_rejects_varying_identity(lod6_model, tmp_path) -> None:  
     p = random_params(lod6_model, frames=3)
     p = Params(np.random.default_rng(0).normal(size=(3, 45)), p.pose, p.expression, None, "varying")
     with pytest.raises(InvalidParameters, match="identity varies"):
-        write_glb(tmp_path / "a.glb", ExportJob({6: lod6_model}, p, bake_identity=True))
+        write_glb(tmp_path / "a.glb", rig({6: lod6_model}, p, bake_identity=True))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -252,14 +250,14 @@ def test_gltf_json_points_at_its_bin(exported) -> None:  # noqa: ANN001
 
 
 def test_failing_write_leaves_nothing(lod6_model, tmp_path, monkeypatch) -> None:  # noqa: ANN001
-    import formats.gltf_buffers as gb
+    import mhr_cli.formats.gltf.buffers as gb
 
     def boom(self):  # noqa: ANN001, ANN202
         raise RuntimeError("disk on fire")
 
     monkeypatch.setattr(gb.GltfBuilder, "binary", boom)
     with pytest.raises(RuntimeError):
-        write_gltf(tmp_path / "a.gltf", ExportJob({6: lod6_model}, load_params(None, lod6_model)))
+        write_gltf(tmp_path / "a.gltf", rig({6: lod6_model}, load_params(None, lod6_model)))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -281,7 +279,7 @@ def test_default_model_round_trip(default_model, tmp_path, kind) -> None:  # noq
 
 
 def test_skin_merges_duplicate_joints_and_pads_with_zeros() -> None:
-    from formats.gltf import _skin
+    from mhr_cli.formats.gltf.writer import _skin
 
     idx = np.array([[3, 3, 5, 9], [1, 2, 7, 7], [4, 0, 0, 0]])
     w = np.array([[0.3, 0.2, 0.5, 0.0], [0.6, 0.3, 0.05, 0.05], [1.0, 0, 0, 0]], np.float32)

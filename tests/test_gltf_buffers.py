@@ -7,7 +7,7 @@ import struct
 import numpy as np
 import pytest
 
-from formats.gltf_buffers import ARRAY_BUFFER, GltfBuilder, index_dtype
+from mhr_cli.formats.gltf.buffers import ARRAY_BUFFER, GltfBuilder, index_dtype
 
 
 def _chunks(glb: bytes) -> tuple[dict, bytes]:

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mhr_cli.kinematics import (apply_parameter_transform, depth_levels, euler_xyz_to_matrix, forward_kinematics,
-                                invert_rigid_scale, matrix_to_euler_xyz)
+from mhr_cli.kinematics import apply_parameter_transform, depth_levels, forward_kinematics
+from mhr_cli.rotations import euler_xyz_to_matrix, matrix_to_euler_xyz
 
 
 def axis_rotation(axis: int, angle: float) -> np.ndarray:
@@ -46,14 +46,9 @@ def test_fk_matches_explicit_products_with_scale() -> None:
     np.testing.assert_allclose(st.scale[:, 5], np.exp2(jp[:, [0, 1, 3, 4, 5], 6].sum(1)))  # scale propagates
 
 
-def test_levels_and_inverse() -> None:
+def test_levels() -> None:
     levels = depth_levels(np.array([-1, 0, 0, 1, 3]))
-    assert [l.tolist() for l in levels] == [[0], [1, 2], [3], [4]]
-    R = euler_xyz_to_matrix(np.array([0.1, 0.2, 0.3]))
-    inv = invert_rigid_scale(R, np.array([1.0, 2, 3]), np.array(2.0))
-    M = np.eye(4)
-    M[:3, :3], M[:3, 3] = 2 * R, [1, 2, 3]
-    np.testing.assert_allclose(inv @ M, np.eye(4), atol=1e-12)
+    assert [lv.tolist() for lv in levels] == [[0], [1, 2], [3], [4]]
 
 
 def test_parameter_transform_shape() -> None:

@@ -9,9 +9,8 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from formats import ExportJob
-from formats.mesh import frame_paths, write_mesh_glb, write_obj, write_ply, write_stl
-from tests.export_helpers import random_params, validate, with_correctives
+from mhr_cli.formats.mesh import frame_paths, write_mesh_glb, write_obj, write_ply, write_stl
+from tests.export_helpers import frames, random_params, validate, with_correctives
 from tests.gltf_reader import GltfFile
 
 WRITERS = {"obj": (write_obj, 1.0), "ply": (write_ply, 1.0), "stl": (write_stl, 1.0), "glb": (write_mesh_glb, 0.01)}
@@ -48,7 +47,7 @@ def corr_model(lod6_model, reference_dir):  # noqa: ANN001, ANN201
 def test_posed_mesh_matches_evaluate(corr_model, tmp_path, kind) -> None:  # noqa: ANN001
     writer, unit = WRITERS[kind]
     params = random_params(corr_model, frames=1, seed=11)
-    files = writer(tmp_path / f"body.{kind}", ExportJob({6: corr_model}, params))
+    files = writer(tmp_path / f"body.{kind}", frames(corr_model, params))
     assert files[0] == tmp_path / f"body.{kind}"
     assert [f.name for f in files[1:]] == (["body.mtl"] if kind == "obj" else [])
     expected = corr_model.evaluate(params.identity, params.pose, params.expression).vertices[0].astype(np.float64)
@@ -58,7 +57,7 @@ def test_posed_mesh_matches_evaluate(corr_model, tmp_path, kind) -> None:  # noq
 
 
 def test_obj_has_normals_and_uvs(lod6_model, tmp_path) -> None:  # noqa: ANN001
-    path = write_obj(tmp_path / "a.obj", ExportJob({6: lod6_model}, random_params(lod6_model, 1)))[0]
+    path = write_obj(tmp_path / "a.obj", frames(lod6_model, random_params(lod6_model, 1)))[0]
     text = path.read_text()
     counts = {k: sum(1 for line in text.splitlines() if line.startswith(k + " ")) for k in ("v", "vt", "vn", "f")}
     assert counts["f"] == len(lod6_model.faces)
@@ -69,7 +68,7 @@ def test_obj_has_normals_and_uvs(lod6_model, tmp_path) -> None:  # noqa: ANN001
 
 
 def test_static_glb_is_valid_and_in_metres(lod6_model, tmp_path) -> None:  # noqa: ANN001
-    path = write_mesh_glb(tmp_path / "a.glb", ExportJob({6: lod6_model}, random_params(lod6_model, 1)))[0]
+    path = write_mesh_glb(tmp_path / "a.glb", frames(lod6_model, random_params(lod6_model, 1)))[0]
     rep = validate([path])[str(path)]
     assert rep["issues"]["numErrors"] == 0, rep["issues"]["messages"][:5]
     height = np.ptp(GltfFile(path).attribute("POSITION")[:, 1])
@@ -78,7 +77,7 @@ def test_static_glb_is_valid_and_in_metres(lod6_model, tmp_path) -> None:  # noq
 
 def test_frames_are_numbered_and_match(lod6_model, tmp_path) -> None:  # noqa: ANN001
     params = random_params(lod6_model, frames=3, seed=12)
-    files = write_ply(tmp_path / "seq.ply", ExportJob({6: lod6_model}, params))
+    files = write_ply(tmp_path / "seq.ply", frames(lod6_model, params))
     assert [f.name for f in files] == ["seq_0000.ply", "seq_0001.ply", "seq_0002.ply"]
     expected = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices
     for f, e in zip(files, expected):
@@ -94,7 +93,7 @@ def test_frame_paths_widen_for_long_sequences() -> None:
 @pytest.mark.parametrize("kind", sorted(WRITERS))
 def test_deterministic_bytes(lod6_model, tmp_path, kind) -> None:  # noqa: ANN001
     writer, _ = WRITERS[kind]
-    job = ExportJob({6: lod6_model}, random_params(lod6_model, 1, seed=13))
+    job = frames(lod6_model, random_params(lod6_model, 1, seed=13))
     (tmp_path / "1").mkdir()
     (tmp_path / "2").mkdir()
     a = [f.read_bytes() for f in writer(tmp_path / "1" / f"a.{kind}", job)]
@@ -103,7 +102,7 @@ def test_deterministic_bytes(lod6_model, tmp_path, kind) -> None:  # noqa: ANN00
 
 
 def test_failed_frame_leaves_no_file(lod6_model, tmp_path, monkeypatch) -> None:  # noqa: ANN001
-    import formats.mesh as fm
+    import mhr_cli.formats.mesh as fm
 
     real = fm._export
     calls = []
@@ -118,7 +117,7 @@ def test_failed_frame_leaves_no_file(lod6_model, tmp_path, monkeypatch) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with pytest.raises(OSError):
-            write_obj(tmp_path / "seq.obj", ExportJob({6: lod6_model}, random_params(lod6_model, frames=4)))
+            write_obj(tmp_path / "seq.obj", frames(lod6_model, random_params(lod6_model, frames=4)))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -126,25 +125,27 @@ def test_failed_frame_leaves_no_file(lod6_model, tmp_path, monkeypatch) -> None:
 def test_default_model_posed_mesh(default_model, tmp_path, kind) -> None:  # noqa: ANN001
     writer, unit = WRITERS[kind]
     params = random_params(default_model, frames=1, seed=14)
-    path = writer(tmp_path / f"body.{kind}", ExportJob({default_model.lod: default_model}, params))[0]
+    path = writer(tmp_path / f"body.{kind}", frames(default_model, params))[0]
     expected = default_model.evaluate(params.identity, params.pose, params.expression).vertices[0]
     _same_point_sets(_read_points(path, kind) / unit, expected.astype(np.float64), TOL_CM)
 
 
 def test_long_sequences_are_evaluated_in_blocks(lod6_model) -> None:  # noqa: ANN001
-    from formats.mesh import _posed_frames
+    from mhr_cli.evaluate import posed_frames
 
     params = random_params(lod6_model, frames=70, seed=15)
-    job = ExportJob({6: lod6_model}, params)
-    frames = list(_posed_frames(job, block=16))
+    posed = posed_frames(lod6_model, params, block=16)
+    blocks = list(posed.blocks())
+    assert [len(b) for b in blocks] == [16, 16, 16, 16, 6]
     whole = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices
-    assert len(frames) == 70
-    np.testing.assert_allclose(np.stack(frames), whole, atol=1e-5)
+    # float32 results of a 16-frame and a 70-frame batch may differ in the last bit (BLAS blocking)
+    np.testing.assert_allclose(np.concatenate(blocks), whole, rtol=0, atol=1e-4)
+    assert len(list(posed.vertices())) == 70
 
 
 @pytest.mark.parametrize("shared_uv", [False, True])
 def test_split_uv_seams_matches_a_brute_force_split(shared_uv):
-    from formats.meshdata import split_uv_seams
+    from mhr_cli.formats.meshdata import split_uv_seams
 
     faces = np.array([[0, 1, 2], [2, 1, 3]])
     uv_faces = np.array([[0, 1, 2], [3, 4, 5]])  # vertices 1 and 2 are on a seam

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from mhr_cli.errors import InvalidAsset, InvalidParameters
-from mhr_cli.model import MhrWarning, load_model
-from mhr_cli.skinning import corrective_offsets, linear_blend_skinning
+from mhr_cli.errors import MhrWarning
+from mhr_cli.assets import load_model
+from mhr_cli.correctives import corrective_offsets
+from mhr_cli.skinning import linear_blend_skinning
 from tests.fbx_factory import TinyRig, write_assets
 
 
@@ -102,7 +104,7 @@ def test_parallel_first_loads_share_the_cache_safely(tmp_path) -> None:
     folder = write_assets(tmp_path / "a", correctives=False)
     cache = tmp_path / "cache"
     code = ("import sys, warnings, numpy as np; warnings.simplefilter('ignore'); sys.path.insert(0, sys.argv[2]);"
-            "from mhr_cli.model import load_model; m = load_model(sys.argv[1], 1);"
+            "from mhr_cli.assets import load_model; m = load_model(sys.argv[1], 1);"
             "print(float(np.abs(m.evaluate(pose=np.full(14, 0.1)).vertices).sum()))")
     root = str(Path(__file__).resolve().parents[1])
     env = dict(os.environ, MHR_CACHE_DIR=str(cache))

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from mhr_cli.errors import InvalidParameters
-from mhr_cli.motion import MotionWarning, load_motion
-from mhr_cli.smpl import compose_full_pose, model_from_arrays
+from mhr_cli.smpl.motion import MotionWarning, load_motion
+from mhr_cli.smpl.body import compose_full_pose
+from mhr_cli.smpl.model_file import model_from_arrays
 from tests.smpl_synth import synthetic_arrays
 
 

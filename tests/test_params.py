@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mhr_cli.errors import InvalidParameters
-from mhr_cli.model import MhrWarning
+from mhr_cli.errors import MhrWarning
 from mhr_cli.params import load_params, params_to_json
 
 

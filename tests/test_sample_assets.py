@@ -6,10 +6,11 @@ import warnings
 import numpy as np
 import pytest
 
-from mhr_cli.model import LOD_VERTEX_COUNTS, load_model
+from mhr_cli.constants import LOD_VERTEX_COUNTS
+from mhr_cli.assets import load_model
 from mhr_cli.sample.topology import face_areas, is_closed_sphere, is_edge_manifold_oriented, signed_volume
 from mhr_cli.sample.shapes import expression_names
-from mhr_cli.render import vertex_normals
+from mhr_cli.formats.meshdata import vertex_normals
 
 
 @pytest.fixture(scope="module")
@@ -153,8 +154,8 @@ def test_correctives_reduce_volume_loss_at_elbows_and_knees(default_model, param
 def test_sparse_and_dense_corrective_layouts_load_the_same(tmp_path, default_model):
     import shutil
 
-    from mhr_cli.io_utils import npz_bytes, write_bytes_atomic
-    from mhr_cli.model import default_assets_dir, load_correctives
+    from mhr_cli.files import npz_bytes, write_bytes_atomic
+    from mhr_cli.assets import default_assets_dir, load_correctives
 
     src = default_assets_dir()
     sparse, _ = load_correctives(src, 6, 127, LOD_VERTEX_COUNTS[6])
@@ -167,7 +168,7 @@ def test_sparse_and_dense_corrective_layouts_load_the_same(tmp_path, default_mod
 
 
 def test_info_shows_the_default(default_model):
-    from mhr_cli.summary import model_summary
+    from mhr_cli.assets import describe_assets as model_summary
 
     s = model_summary(None, 1)
     assert s["joints"] == 127 and s["parameters"]["total"] == 204
@@ -175,7 +176,7 @@ def test_info_shows_the_default(default_model):
 
 
 def test_committed_default_model_stays_under_25_mb():
-    from mhr_cli.model import default_assets_dir
+    from mhr_cli.assets import default_assets_dir
 
     total = sum(p.stat().st_size for p in default_assets_dir().iterdir() if p.is_file())
     assert total < 25_000_000, total

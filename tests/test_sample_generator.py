@@ -53,7 +53,7 @@ def test_hand_has_five_separate_fingers():
 @pytest.mark.slow
 def test_full_regeneration_matches_the_committed_files(tmp_path):
     """Regenerates everything (3–8 minutes) and compares bytes with sample_assets/."""
-    from mhr_cli.model import default_assets_dir
+    from mhr_cli.assets import default_assets_dir
     from mhr_cli.sample.generate import main
 
     files = main(tmp_path, log=lambda s: None)

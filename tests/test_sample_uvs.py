@@ -8,7 +8,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from mhr_cli.model import load_model
+from mhr_cli.assets import load_model
 from mhr_cli.render import rasterize
 from mhr_cli.sample.lods import loop_subdivide
 from mhr_cli.sample.uvs import UvLayout, pack_charts, signed_areas, subdivided_uvs, transfer_uvs

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from mhr_cli.kinematics import euler_xyz_to_matrix
-from mhr_cli.skinning import (Correctives, SkinningPlan, blend_shapes, build_chunks, corrective_offsets,
-                              linear_blend_skinning, pose_features)
+from mhr_cli.rotations import euler_xyz_to_matrix
+from mhr_cli.correctives import Correctives, corrective_offsets, pose_features
+from mhr_cli.skinning import SkinningPlan, blend_shapes, build_chunks, linear_blend_skinning
 
 
 def random_rig(V=300, J=12, K=4, seed=0):

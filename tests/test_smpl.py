@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mhr_cli.errors import InvalidAsset
-from mhr_cli.smpl import (SmplParams, compose_full_pose, forward, load_smpl_model, matrix_to_rotvec, rodrigues,
-                          split_full_pose)
+from mhr_cli.smpl.body import SmplParams, compose_full_pose, forward, matrix_to_rotvec, rodrigues, split_full_pose
+from mhr_cli.smpl.model_file import load_smpl_model
 from tests.smpl_synth import parents_for, random_pose, synthetic_arrays, write_chumpy_pkl, write_npz
 
 import torch  # noqa: E402  (test dependency: pip install torch==2.13.0 smplx)

@@ -17,12 +17,12 @@ import scipy.sparse as sp
 
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdValidation  # noqa: E402
 
-from formats import ExportJob  # noqa: E402
-from formats.usd import quantise_scales, write_usd  # noqa: E402
+from mhr_cli.formats.usd import quantise_scales, write_usd  # noqa: E402
 from mhr_cli.errors import InvalidOutput, InvalidParameters  # noqa: E402
 from mhr_cli.model import LodMesh, Model  # noqa: E402
 from mhr_cli.params import Params  # noqa: E402
-from mhr_cli.skinning import Correctives  # noqa: E402
+from mhr_cli.correctives import Correctives  # noqa: E402
+from tests.export_helpers import rig  # noqa: E402
 
 TOL_CM = 1e-2
 EXTS = ("usda", "usdc", "usdz")
@@ -148,7 +148,7 @@ def any_model(request: pytest.FixtureRequest) -> Model:
 
 def write(tmp_path: Path, name: str, models: dict[int, Model], params: Params, **opts) -> Path:
     path = tmp_path / name
-    assert write_usd(path, ExportJob(models, params, **opts)) == [path]
+    assert write_usd(path, rig(models, params, **opts)) == [path]
     assert path.is_file()
     return path
 
@@ -228,8 +228,8 @@ def test_bake_identity(tmp_path: Path, any_model: Model, sam3d_outputs: dict) ->
     np.testing.assert_allclose(np.swapaxes(bind, 1, 2), any_model.bind_world, atol=1e-9)
     rest = np.swapaxes(np.array(skel.GetRestTransformsAttr().Get()), 1, 2)
     scales = np.linalg.norm(rest[:, :3, 0], axis=1)
-    from mhr_cli.rig import local_transforms, scale_only
-    want_s = local_transforms(any_model, any_model.joint_parameters(scale_only(any_model, params.pose[:1]))).scale[0]
+    from mhr_cli.evaluate import joint_tracks, scale_only
+    want_s = joint_tracks(any_model.skeleton, any_model.joint_parameters(scale_only(any_model, params.pose[:1]))).scale[0]
     np.testing.assert_allclose(scales, want_s, atol=1e-9)
     assert np.ptp(scales) > 0.05  # the personalised skeleton is really scaled
     meta = stage.GetDefaultPrim().GetCustomDataByKey("mhr")
@@ -242,11 +242,11 @@ def test_bake_identity(tmp_path: Path, any_model: Model, sam3d_outputs: dict) ->
 def test_bake_identity_needs_one_identity(tmp_path: Path, lod6_model: Model) -> None:
     params = Params(np.random.default_rng(0).normal(size=(2, 45)), np.zeros((2, 204)), np.zeros((1, 72)))
     with pytest.raises(InvalidParameters, match="identity"):
-        write_usd(tmp_path / "x.usda", ExportJob({6: lod6_model}, params, bake_identity=True))
+        write_usd(tmp_path / "x.usda", rig({6: lod6_model}, params, bake_identity=True))
     pose = np.zeros((2, 204))
     pose[1, lod6_model.definition.scale_mask()] = 0.1
     with pytest.raises(InvalidParameters, match="skeleton-scale"):
-        write_usd(tmp_path / "x.usda", ExportJob({6: lod6_model}, Params(np.zeros((1, 45)), pose, np.zeros((1, 72))),
+        write_usd(tmp_path / "x.usda", rig({6: lod6_model}, Params(np.zeros((1, 45)), pose, np.zeros((1, 72))),
                                                  bake_identity=True))
     assert not list(tmp_path.iterdir())
 
@@ -270,7 +270,7 @@ def test_animation_correctives_as_blendshapes(tmp_path: Path, corrective_model: 
     stage = Usd.Stage.Open(str(path))
     assert stage.GetDefaultPrim().GetCustomDataByKey("mhr")["correctives"] == "blendshapes"
     names = list(UsdSkel.BindingAPI(stage.GetPrimAtPath("/MHR/Body")).GetBlendShapesAttr().Get())
-    from mhr_cli.skinning import pose_features
+    from mhr_cli.correctives import pose_features
     h = corrective_model.correctives.hidden(pose_features(corrective_model.joint_parameters(params.pose)))
     active = np.flatnonzero(h.max(0) > 0)
     assert names[117:] == [f"corrective_{k:04d}" for k in active] and 0 < len(active) < h.shape[1]
@@ -300,7 +300,7 @@ def lod_models(model: Model) -> dict[int, Model]:
     """Real LODs of the default model when it is the one given, else stand-ins cut from LOD6."""
     if model.lod == 6:
         return {4: sub_lod(model, 4, 1), 5: sub_lod(model, 5, 2), 6: model}
-    from mhr_cli.model import load_model
+    from mhr_cli.assets import load_model
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -340,7 +340,7 @@ def test_lod_variant_set_every_variant(tmp_path: Path, any_model: Model, sam3d_o
 def test_prims_skeleton_and_metadata(tmp_path: Path, lod6_model: Model) -> None:
     params = neutral(lod6_model)
     extras = {"job": "ci-42", "params": "x.json", "frames": [0, 1]}
-    path = write(tmp_path, "m.usda", {6: lod6_model}, params, extras=extras)
+    path = write(tmp_path, "m.usda", {6: lod6_model}, params, provenance=extras)
     stage = Usd.Stage.Open(str(path))
     skel = UsdSkel.Skeleton(stage.GetPrimAtPath("/MHR/Skeleton"))
     joints = list(skel.GetJointsAttr().Get())
@@ -484,7 +484,7 @@ def test_same_inputs_same_bytes(tmp_path: Path, lod6_model: Model, sam3d_outputs
 
 
 def test_failed_write_leaves_nothing(tmp_path: Path, lod6_model: Model, monkeypatch: pytest.MonkeyPatch) -> None:
-    import formats.usd as usd
+    import mhr_cli.formats.usd as usd
 
     params = neutral(lod6_model)
     old = tmp_path / "keep.usdz"
@@ -497,7 +497,7 @@ def test_failed_write_leaves_nothing(tmp_path: Path, lod6_model: Model, monkeypa
     monkeypatch.setattr(usd, "write_usdz", broken)
     for name in ("keep.usdz", "new.usdz"):
         with pytest.raises(OSError):
-            write_usd(tmp_path / name, ExportJob({6: lod6_model}, params))
+            write_usd(tmp_path / name, rig({6: lod6_model}, params))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.usdz"]
     assert old.read_bytes() == b"previous version"
 
@@ -506,18 +506,18 @@ def test_failed_write_leaves_nothing(tmp_path: Path, lod6_model: Model, monkeypa
 
     monkeypatch.setattr(usd, "build_layer", fail_build)
     with pytest.raises(RuntimeError):
-        write_usd(tmp_path / "x.usda", ExportJob({6: lod6_model}, params))
+        write_usd(tmp_path / "x.usda", rig({6: lod6_model}, params))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.usdz"]
 
 
 def test_bad_outputs_get_clear_errors(tmp_path: Path, lod6_model: Model) -> None:
-    job = ExportJob({6: lod6_model}, neutral(lod6_model))
+    job = rig({6: lod6_model}, neutral(lod6_model))
     with pytest.raises(InvalidOutput, match="must end in"):
         write_usd(tmp_path / "x.usd", job)
     with pytest.raises(InvalidOutput, match="does not exist"):
         write_usd(tmp_path / "missing" / "x.usda", job)
-    with pytest.raises(InvalidOutput, match="no model"):
-        write_usd(tmp_path / "x.usda", ExportJob({}, neutral(lod6_model)))
+    with pytest.raises(InvalidParameters, match="no model"):
+        rig({}, neutral(lod6_model))
     with pytest.raises(InvalidParameters, match="fps"):
-        write_usd(tmp_path / "x.usda", ExportJob({6: lod6_model}, neutral(lod6_model), fps=0.0))
+        rig({6: lod6_model}, neutral(lod6_model), fps=0.0)
     assert not list(tmp_path.iterdir())

@@ -17,7 +17,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from mhr_cli.skinning import CORRECTIVE_FIRST_JOINT, pose_features
+from mhr_cli.constants import CORRECTIVE_FIRST_JOINT
+from mhr_cli.correctives import pose_features
+from mhr_cli.rotations import matrix_to_quaternion
 
 UNITS_PER_JOINT = 24
 KEEP_CM = 0.01  # per unit of activation; smaller outputs are dropped (the layer stays sparse)
@@ -48,8 +50,6 @@ def first_layer(num_joints: int) -> sp.csr_matrix:
 
 def dual_quaternion_skinning(rest: np.ndarray, idx: np.ndarray, w: np.ndarray, A: np.ndarray) -> np.ndarray:
     """DQS of ``rest (V, 3)`` with rigid skinning transforms ``A (F, J, 4, 4)`` → ``(F, V, 3)``."""
-    from mhr_cli.rig import matrix_to_quaternion
-
     R = A[..., :3, :3]
     t = A[..., :3, 3]
     q = matrix_to_quaternion(R)  # (F, J, 4) x y z w

@@ -18,6 +18,24 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from mhr_cli.definition import parse_model_definition
+from mhr_cli.files import npz_bytes, write_bytes_atomic
+from mhr_cli.formats.correctives import compact_second_layer
+from mhr_cli.formats.fbx.reader import FbxAsset
+from mhr_cli.formats.fbx.writer import write_fbx_asset
+from mhr_cli.formats.mapping import build_mapping
+from mhr_cli.model import LodMesh, Model, Skeleton
+from mhr_cli.sample.body import body_primitives
+from mhr_cli.sample.correctives import fit_correctives
+from mhr_cli.sample.implicit import mesh_field
+from mhr_cli.sample.lods import build_lods
+from mhr_cli.sample.parameters import model_definition_text
+from mhr_cli.sample.shapes import SPARSE_EPS, expression_shapes, identity_shapes
+from mhr_cli.sample.skeleton import build_skeleton
+from mhr_cli.sample.uvs import subdivided_uvs, transfer_uvs, uv_layout
+from mhr_cli.sample.weights import heat_weights, sparsify
+from mhr_cli.formats.meshdata import vertex_normals
+
 
 VOXEL = 0.25           # cm, iso-surface grid (resolves the gaps between fingers)
 CORRECTIVE_QUANTUM = 1e-3  # cm, storage step of the corrective offsets (int16)
@@ -41,17 +59,12 @@ class SampleData:
 
 def _rig_model(skel, definition_text: str, lod: dict[str, np.ndarray], lod_index: int = 1):
     """An in-memory Model of one LOD (no correctives), for fitting and checks."""
-    from mhr_cli.definition import parse_model_definition
-    from mhr_cli.kinematics import forward_kinematics
-    from mhr_cli.model import LodMesh, Model, Skeleton
-
     d = parse_model_definition(definition_text, list(skel.names))
     J = len(skel.names)
     sk = Skeleton(list(skel.names), skel.parents, skel.offsets, skel.pre_rotations, np.ones(J))
     mesh = LodMesh(lod_index, lod["vertices"], lod["faces"], lod["skin_indices"], lod["skin_weights"],
                    lod["identity"], lod["expression"])
-    bind = forward_kinematics(skel.parents, skel.offsets, skel.pre_rotations, np.zeros((1, J, 7))).matrices()[0]
-    return Model(d, sk, mesh, bind)
+    return Model(d, sk, mesh, sk.bind())
 
 
 def _transfer_sparse(X: np.ndarray, M: sp.csr_matrix, eps: float) -> np.ndarray:
@@ -64,17 +77,6 @@ def _transfer_sparse(X: np.ndarray, M: sp.csr_matrix, eps: float) -> np.ndarray:
 
 def generate(log: Callable[[str], None] = print) -> SampleData:
     """Build the whole sample model in memory."""
-    from formats.mapping import build_mapping
-    from mhr_cli.sample.body import body_primitives
-    from mhr_cli.sample.correctives import fit_correctives
-    from mhr_cli.sample.implicit import mesh_field
-    from mhr_cli.sample.lods import build_lods, vertex_normals
-    from mhr_cli.sample.parameters import model_definition_text
-    from mhr_cli.sample.shapes import SPARSE_EPS, expression_shapes, identity_shapes
-    from mhr_cli.sample.skeleton import build_skeleton
-    from mhr_cli.sample.uvs import subdivided_uvs, transfer_uvs, uv_layout
-    from mhr_cli.sample.weights import heat_weights, sparsify
-
     t0 = time.perf_counter()
     stamp = lambda what: log(f"[{time.perf_counter() - t0:6.1f} s] {what}")  # noqa: E731
     skel = build_skeleton()
@@ -138,48 +140,25 @@ def generate(log: Callable[[str], None] = print) -> SampleData:
     return data
 
 
-def corrective_second_layer_arrays(X: sp.csr_matrix, num_vertices: int) -> dict[str, np.ndarray]:
-    """The compact sparse layout of ``corrective_blendshapes_lod{N}.npz`` (see ``mhr_cli.model``)."""
-    H = X.shape[0]
-    coo = X.tocoo()
-    vert, axis = coo.col // 3, coo.col % 3
-    key = coo.row.astype(np.int64) * num_vertices + vert
-    uniq, inv = np.unique(key, return_inverse=True)
-    vals = np.zeros((len(uniq), 3), np.int16)
-    q = np.round(coo.data / CORRECTIVE_QUANTUM)
-    if np.abs(q).max(initial=0) > 32767:
-        raise ValueError("corrective offset too large for the int16 layout")
-    vals[inv, axis] = q.astype(np.int16)
-    rows = (uniq // num_vertices).astype(np.int64)
-    indptr = np.searchsorted(rows, np.arange(H + 1)).astype(np.int32)
-    return {"sparse_shape": np.array([H, num_vertices, 3], np.int64), "sparse_indptr": indptr,
-            "sparse_vertices": (uniq % num_vertices).astype(np.int32), "sparse_values": vals,
-            "sparse_scale": np.array(CORRECTIVE_QUANTUM, np.float32)}
-
-
 def write_sample(data: SampleData, out: str | Path) -> list[Path]:
     """Write the generated model in MHR's release layout (atomic, deterministic files)."""
-    from formats.fbx import FbxRig, write_fbx_rig
-    from mhr_cli.io_utils import npz_bytes, write_bytes_atomic
-    from mhr_cli.kinematics import forward_kinematics
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     skel = data.skeleton
     J = len(skel.names)
-    bind = forward_kinematics(skel.parents, skel.offsets, skel.pre_rotations, np.zeros((1, J, 7))).matrices()[0]
+    bind = Skeleton(list(skel.names), skel.parents, skel.offsets, skel.pre_rotations, np.ones(J)).bind()
     written = []
     for n, lod in sorted(data.lods.items()):
-        rig = FbxRig(joint_names=list(skel.names), parents=skel.parents, offsets=skel.offsets,
+        rig = FbxAsset(joint_names=list(skel.names), parents=skel.parents, offsets=skel.offsets,
                      pre_rotations=skel.pre_rotations, rest_scales=np.ones(J), vertices=lod["vertices"],
                      faces=lod["faces"], uvs=lod["uvs"], uv_faces=lod["uv_faces"], skin_indices=lod["skin_indices"],
                      skin_weights=lod["skin_weights"], bind_world=bind,
                      blendshape_names=data.identity_names + data.expression_names,
                      blendshapes=np.concatenate([lod["identity"], lod["expression"]]), mesh_name="body_mesh")
         path = out / f"lod{n}.fbx"
-        write_fbx_rig(rig, path, creator="mhr sample generator")
+        write_fbx_asset(rig, path, creator="mhr sample generator")
         written.append(path)
-        arrays = corrective_second_layer_arrays(data.second_layers[n], len(lod["vertices"]))
+        arrays = compact_second_layer(data.second_layers[n], len(lod["vertices"]), CORRECTIVE_QUANTUM)
         path = out / f"corrective_blendshapes_lod{n}.npz"
         write_bytes_atomic(path, npz_bytes(arrays, compress=True))
         written.append(path)

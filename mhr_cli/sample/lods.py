@@ -8,9 +8,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from mhr_cli.constants import LOD_VERTEX_COUNTS as TARGET_VERTICES
+from mhr_cli.formats.meshdata import vertex_normals
 from mhr_cli.sample.implicit import Primitive, field, field_gradient
-
-TARGET_VERTICES = {0: 73639, 1: 18439, 2: 10661, 3: 4899, 4: 2461, 5: 971, 6: 595}
+from mhr_cli.sample.topology import is_closed_sphere
 
 
 def simplify_to(vertices: np.ndarray, faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.ndarray]:
@@ -20,8 +21,6 @@ def simplify_to(vertices: np.ndarray, faces: np.ndarray, num_vertices: int) -> t
     then nudged by a few vertices (deterministically) until the result is a clean sphere.
     """
     import fast_simplification
-
-    from mhr_cli.sample.topology import is_closed_sphere
 
     for delta in (0, 1, -1, 2, -2, 3, -3, 5, -5, 8, -8, 13, -13, 21, -21):
         target = num_vertices + delta
@@ -67,13 +66,6 @@ def project_to_surface(points: np.ndarray, prims: list[Primitive], steps: int = 
         g = field_gradient(x, prims)
         x -= (f / np.maximum((g * g).sum(1), 1e-9))[:, None] * g
     return x
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals."""
-    from mhr_cli.render import vertex_normals as vn
-
-    return vn(vertices, faces)
 
 
 def relax(vertices: np.ndarray, faces: np.ndarray, prims: list[Primitive], iterations: int = 4,

@@ -34,6 +34,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from mhr_cli.formats.mapping import build_mapping
+from mhr_cli.render import rasterize
+from mhr_cli.sample.lods import split_faces
+from mhr_cli.sample.topology import face_areas
+
 FACE_SCALE = 1.4  # the face chart's texel density relative to the body (linear)
 
 
@@ -507,7 +512,6 @@ def _footprint(uv: np.ndarray, F: np.ndarray, px_per_unit: float, margin: int) -
     """Raster cells covered by a chart (``uv`` from the origin), dilated by ``margin`` cells."""
     from scipy.ndimage import binary_dilation, binary_fill_holes
 
-    from mhr_cli.render import rasterize
 
     p = uv * px_per_unit + margin
     w, h = (np.ceil(p.max(0)).astype(int) + margin + 1)
@@ -623,7 +627,6 @@ def uv_layout(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray, skel
 
 def subdivided_uvs(layout: UvLayout) -> tuple[np.ndarray, np.ndarray]:
     """UVs of the mesh from ``lods.loop_subdivide``: corners keep theirs, edge points take midpoints."""
-    from mhr_cli.sample.lods import split_faces
 
     uf = layout.uv_faces.astype(np.int64)
     T = len(uf)
@@ -664,8 +667,6 @@ def transfer_uvs(layout: UvLayout, vertices1: np.ndarray, faces1: np.ndarray, ve
     """
     from scipy.spatial import cKDTree
 
-    from formats.mapping import build_mapping
-    from mhr_cli.sample.topology import face_areas
 
     v1, f1 = np.asarray(vertices1, np.float64), np.asarray(faces1, np.int64)
     v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)

@@ -6,7 +6,7 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from formats.mapping import load_mapping
+from mhr_cli.formats.mapping import load_mapping
 from mhr_cli.cli import main
 from tests.conftest import SAM3D, camera_to_model
 

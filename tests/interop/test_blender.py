@@ -20,7 +20,8 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from formats import ExportJob
+from mhr_cli.evaluate import RigOptions
+from mhr_cli.export import write_export
 from mhr_cli.model import LodMesh, Model
 from mhr_cli.params import Params
 
@@ -118,22 +119,12 @@ GLB_CASES = [
 ]
 
 
-def writer_for(suffix: str) -> Callable:
-    if suffix.startswith(".usd"):
-        from formats.usd import write_usd
-
-        return write_usd
-    from formats import format_for
-
-    return format_for(f"x{suffix}").load("writer")
-
-
 def check_case(case: Case, model: Model, sam3d: dict, python: Path, tmp_path: Path) -> dict:
     params = case.params(sam3d, model)
     fps = params.fps or 30.0
     models = case.lods(model)
     path = tmp_path / f"{case.name}{case.suffix}"
-    writer_for(case.suffix)(path, ExportJob(models, params, fps=fps, **case.options))
+    write_export(path, models, params, options=RigOptions(fps=fps, **case.options))
     start = time.perf_counter()
     arrays, meta = run_blender(python, path, case.frames, fps)
     seconds = time.perf_counter() - start
@@ -186,11 +177,9 @@ def test_blender_sees_scaled_and_shifted_points_as_errors(lod6_model: Model, sam
     """Negative control: a file whose points are off by 2 mm must fail the comparison."""
     from pxr import Usd, UsdGeom, Vt
 
-    from formats.usd import write_usd
-
     params = sam3d_params(sam3d_outputs["img_subj00"])
     path = tmp_path / "shifted.usda"
-    write_usd(path, ExportJob({6: lod6_model}, params))
+    write_export(path, lod6_model, params)
     stage = Usd.Stage.Open(str(path))
     attr = UsdGeom.Mesh(stage.GetPrimAtPath("/MHR/Body")).GetPointsAttr()
     attr.Set(Vt.Vec3fArray.FromNumpy((np.array(attr.Get()) + np.float32(0.2)).astype(np.float32)))

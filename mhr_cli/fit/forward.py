@@ -24,12 +24,14 @@ import math
 
 import numpy as np
 
-from mhr_cli.kinematics import euler_xyz_to_matrix
+from mhr_cli.model import Model
+from mhr_cli.rotations import euler_xyz_to_matrix
 
 LN2 = math.log(2.0)
 
 
-def _ancestors(parents: np.ndarray) -> np.ndarray:
+def ancestors(parents: np.ndarray) -> np.ndarray:
+    """``anc[j, k]``: joint k is j or one of j's ancestors."""
     J = len(parents)
     anc = np.zeros((J, J), bool)
     for j in range(J):
@@ -39,10 +41,10 @@ def _ancestors(parents: np.ndarray) -> np.ndarray:
     return anc
 
 
-class Rig:
+class FitForward:
     """An MHR model prepared for fast float64 evaluation and Jacobians (no correctives)."""
 
-    def __init__(self, model, vertices: np.ndarray | None = None) -> None:  # noqa: ANN001
+    def __init__(self, model: Model, vertices: np.ndarray | None = None) -> None:
         """``vertices``: evaluate only this subset of the mesh (fitting a dense LOD on a sample)."""
         self.model = model
         d, sk, m = model.definition, model.skeleton, model.mesh
@@ -67,7 +69,6 @@ class Rig:
         self.skin_idx, self.skin_w = idx, w
         self.parents = sk.parents
         self._pairs_built = False  # the Jacobian's (vertex, joint) structure is built on first use
-        self.parents = sk.parents
         lo, hi, lw = d.limit_arrays()
         self.lo, self.hi, self.lw = lo, hi, lw
         self._term_cache: dict[bytes, tuple] = {}
@@ -81,7 +82,7 @@ class Rig:
         idx, w = self.skin_idx, self.skin_w
         Tj = self.transform.reshape(self.J, 7, self.P)
         active = np.abs(Tj).sum((1, 2)) > 0
-        anc = _ancestors(self.parents)
+        anc = ancestors(self.parents)
         below = anc[idx] & (w > 0)[..., None]          # (V, K, J): slot's joint is at or below j
         pair = below.any(1) & active[None]
         self.pv, self.pj = np.nonzero(pair)
@@ -102,11 +103,11 @@ class Rig:
         self.t_c, self.t_p, self.t_coef = cc[t], pp[t], coef[t]
         self.t_vert = self.pv[self.t_pair]
 
-    def restrict(self, rows: np.ndarray) -> "Rig":
+    def restrict(self, rows: np.ndarray) -> "FitForward":
         """The same rig on a subset of its vertices (``rows`` index this rig's vertices), by slicing."""
         self._ensure_pairs()
         rows = np.asarray(rows, np.int64)
-        out = object.__new__(Rig)
+        out = object.__new__(FitForward)
         out.__dict__.update(self.__dict__)
         out.subset = self.subset[rows]
         out.V = len(rows)

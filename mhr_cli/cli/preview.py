@@ -5,23 +5,12 @@ from pathlib import Path
 
 import click
 
-
-# Same options as the other commands (defined here: importing mhr_cli.cli from a command module is circular).
-def assets_option(f):  # noqa: ANN001, ANN201
-    return click.option("--assets", type=click.Path(file_okay=False, path_type=Path), default=None,
-                        envvar="MHR_ASSETS", show_envvar=True,
-                        help="MHR assets folder (lod{N}.fbx, *.model, correctives). Default: the embedded model.")(f)
-
-
-def lod_option():  # noqa: ANN201
-    return click.option("--lod", type=click.Choice([str(i) for i in range(7)]), default="1", show_default=True,
-                        help="Level of detail.")
+from mhr_cli.cli.shared import assets_option, lod_option, output_option, params_option
 
 
 @click.command("preview")
-@click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Parameter file (.json/.npz, or a SAM 3D Body .npz). Default: the rest pose.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True, help="OUT.png")
+@params_option()
+@output_option("OUT.png")
 @assets_option
 @lod_option()
 @click.option("--frame", type=int, default=0, show_default=True, help="Frame of a sequence to render.")
@@ -31,8 +20,8 @@ def lod_option():  # noqa: ANN201
 def preview(params_path: Path | None, output: Path, assets: Path | None, lod: str, frame: int,
             size: tuple[int, int], yaw: float, no_correctives: bool) -> None:
     """Render the model (rest pose, or posed by a parameter file) to a PNG."""
+    from mhr_cli.assets import load_model
     from mhr_cli.errors import InvalidOutput, InvalidParameters
-    from mhr_cli.model import load_model
     from mhr_cli.params import load_params
     from mhr_cli.render import fit_camera, render, write_png
 

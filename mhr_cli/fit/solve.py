@@ -1,6 +1,6 @@
 """The fitting objective and its solvers: robust vertex term, soft limits, priors; Levenberg-Marquardt.
 
-``Problem`` is one frame's objective on a :class:`~mhr_cli.fit_rig.Rig`;
+``Problem`` is one frame's objective on a :class:`~mhr_cli.fit.forward.FitForward`;
 ``levenberg_marquardt`` minimises it over a subset of the variables and
 ``joint_levenberg_marquardt`` several frames that share some variables
 (Schur complement). Both only need a problem's ``forward``, ``cost``,
@@ -8,14 +8,10 @@
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-from mhr_cli.fit_rig import Rig
-
-if TYPE_CHECKING:
-    from mhr_cli.fit import FitOptions
+from mhr_cli.fit.forward import FitForward
+from mhr_cli.fit.options import FitOptions
 
 
 def robust_weights(e: np.ndarray, kind: str, sigma: float) -> np.ndarray:
@@ -57,7 +53,7 @@ def gram(Jw: np.ndarray, sparse_cols: np.ndarray, rows: np.ndarray) -> np.ndarra
 class Problem:
     """One frame's objective: robust vertex term + joint limits + priors."""
 
-    def __init__(self, rig: Rig, target: np.ndarray, weights: np.ndarray | None, opts: FitOptions):
+    def __init__(self, rig: FitForward, target: np.ndarray, weights: np.ndarray | None, opts: FitOptions):
         self.rig, self.target, self.opts = rig, np.asarray(target, np.float64), opts
         self.vw = np.ones(rig.V) if weights is None else np.asarray(weights, np.float64)
         veff = float(self.vw.sum())

@@ -25,9 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from mhr_cli.io_utils import read_npz
-from mhr_cli.errors import InvalidParameters
-from mhr_cli.smpl import NUM_HAND_JOINTS, SmplModel, SmplParams, compose_full_pose
+from mhr_cli.errors import InvalidAsset, InvalidParameters
+from mhr_cli.files import read_npz
+from mhr_cli.smpl.body import NUM_HAND_JOINTS, SmplModel, SmplParams, compose_full_pose
+from mhr_cli.smpl.model_file import read_pickle_arrays
 
 AMASS_JOINTS = {72: "smpl", 156: "smplh", 165: "smplx"}
 PART_KEYS = ("global_orient", "body_pose", "betas", "transl", "left_hand_pose", "right_hand_pose",
@@ -47,9 +48,6 @@ def read_motion_file(path: str | Path) -> dict[str, Any]:
     if suffix == ".npz":
         return read_npz(p, InvalidParameters)
     if suffix == ".pkl":
-        from mhr_cli.errors import InvalidAsset
-        from mhr_cli.smpl import read_pickle_arrays
-
         try:
             return read_pickle_arrays(p)
         except InvalidAsset as e:

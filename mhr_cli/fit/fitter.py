@@ -2,63 +2,25 @@
 
 The unknowns of a frame are the 204 model parameters θ (pose and skeleton
 scale), 45 identity and 72 expression coefficients. The forward pass and its
-Jacobians are in :mod:`mhr_cli.fit_rig`, the objective (robust vertex term by
-IRLS, soft joint limits, priors) and the solvers in :mod:`mhr_cli.fit_solve`;
+Jacobians are in :mod:`mhr_cli.fit.forward`, the objective (robust vertex term by
+IRLS, soft joint limits, priors) and the solvers in :mod:`mhr_cli.fit.solve`;
 this module stages them: Kabsch + rigid, the body coarse to fine down the
 tree, then everything; warm starts and shared identities for sequences.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
+from mhr_cli.correctives import pose_features
 from mhr_cli.errors import FitError
-from mhr_cli.fit_rig import Rig
-from mhr_cli.fit_solve import Problem, joint_levenberg_marquardt, levenberg_marquardt
-from mhr_cli.kinematics import matrix_to_euler_xyz
-
-
-@dataclass
-class FitOptions:
-    """Objective and solver settings (lengths in cm)."""
-
-    robust: str = "gm"            # gm (Geman-McClure) | huber | none
-    sigma: float = 1.0            # floor of the robust scale, cm
-    sigma_factor: float = 3.0     # robust scale = max(sigma, factor · median residual) per stage
-    limit_weight: float = 10.0    # per vertex, cm² per (unit of parameter)²
-    identity_prior: float = 1e-4  # per vertex, cm² per unit²
-    expression_prior: float = 1e-4
-    max_iterations: tuple[int, int, int] = (6, 2, 25)   # rigid, each body level, all
-    warm_iterations: int = 12
-    warm_tolerance: float = 1e-4  # a warm start is close: stop once an iteration gains < 0.01 %
-    tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
-    restage_error: float = 10.0   # cm: a warm start worse than this (median) is re-fitted in stages
-    max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
-    hands_in_levels: bool = True  # fingers join the coarse-to-fine levels (else only the last stage)
-    lm_decrease: float = 1 / 3   # smallest factor λ shrinks by after a good step (Nielsen: 1/3)
-    lm_floor: float = 1e-6       # damping on every variable, relative to the largest curvature: tames
-    #                              near-singular directions (e.g. finger scale vs finger pose) that would
-    #                              otherwise make the first Gauss-Newton steps of a stage overshoot
-    correctives: bool = True      # include the model's pose correctives (when it has them)
-    corrective_rounds: int = 2
-    corrective_iterations: int = 6   # LM iterations per corrective round
-    warm_corrective_rounds: int = 0  # extra rounds after a warm start (it starts with the predicted pose's correctives)
-
-
-@dataclass
-class FitResult:
-    """Parameters of F frames and their per-frame mean vertex error (mm)."""
-
-    identity: np.ndarray          # (F, 45)
-    pose: np.ndarray              # (F, P)
-    expression: np.ndarray        # (F, 72)
-    vertex_error_mm: np.ndarray   # (F,) mean per-vertex distance to the target
-    vertex_error_max_mm: np.ndarray  # (F,)
-    iterations: np.ndarray        # (F,)
-    notes: list[str] = field(default_factory=list)
-    correctives: bool = False     # whether the fit included the model's pose correctives
+from mhr_cli.fit.forward import FitForward
+from mhr_cli.fit.options import FitOptions, FitResult
+from mhr_cli.fit.solve import Problem, joint_levenberg_marquardt, levenberg_marquardt
+from mhr_cli.model import Model
+from mhr_cli.rotations import matrix_to_euler_xyz
+from mhr_cli.threads import single_blas_thread
 
 
 # -- staged fitting -------------------------------------------------------------------
@@ -76,10 +38,10 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> np.ndarray:
 class Fitter:
     """Fits MHR parameters to target vertices of one LOD (see the module docstring)."""
 
-    def __init__(self, model, options: FitOptions | None = None,  # noqa: ANN001
+    def __init__(self, model: Model, options: FitOptions | None = None,
                  vertex_weights: np.ndarray | None = None):
         self.opts = options or FitOptions()
-        self.full = rig = Rig(model)
+        self.full = rig = FitForward(model)
         if vertex_weights is not None:
             vertex_weights = np.asarray(vertex_weights, np.float64).reshape(-1)
             if vertex_weights.shape != (rig.V,) or np.any(vertex_weights < 0) or not np.all(np.isfinite(vertex_weights)):
@@ -93,7 +55,7 @@ class Fitter:
         if limit and rig.V > limit:
             pool = np.arange(rig.V) if vertex_weights is None else np.flatnonzero(vertex_weights > 0)
             sel = np.sort(np.random.default_rng(0).choice(pool, min(limit, len(pool)), replace=False))
-            rig = self.rig = Rig(model, sel)
+            rig = self.rig = FitForward(model, sel)
         else:
             sel = np.arange(rig.V)
             self.rig = rig
@@ -113,7 +75,7 @@ class Fitter:
         self.root_joint = self._root_joint()
         self.torso = self._torso_vertices()
         self.body_levels = self._body_levels(body)
-        self._rigs: dict[bytes, Rig] = {}
+        self._rigs: dict[bytes, FitForward] = {}
         self.use_correctives = bool(self.opts.correctives and model.correctives is not None)
         self._second_sel = None
 
@@ -287,8 +249,6 @@ class Fitter:
         """Pose-corrective rest offsets at ``x`` on the fitted vertices (all of them if ``full``)."""
         if not self.use_correctives:
             return None
-        from mhr_cli.skinning import pose_features
-
         model = self.full.model
         h = model.correctives.hidden(pose_features(model.joint_parameters(x[None, :self.full.P])))
         if full:
@@ -329,8 +289,6 @@ class Fitter:
     def fit_sequence(self, targets: np.ndarray, single_identity: bool = False,
                      progress: Callable[[int], None] | None = None, keyframes: int = 4) -> FitResult:
         """Fit F frames, each warm-started from the previous one."""
-        from mhr_cli.threads import single_blas_thread
-
         with single_blas_thread():
             return self._fit_sequence(targets, single_identity, progress, keyframes)
 
@@ -380,7 +338,7 @@ class Fitter:
                          mean * 10.0, worst * 10.0, its, notes, self.use_correctives)
 
 
-def fit_vertices(model, targets: np.ndarray, single_identity: bool = False,  # noqa: ANN001
+def fit_vertices(model: Model, targets: np.ndarray, single_identity: bool = False,
                  vertex_weights: np.ndarray | None = None, options: FitOptions | None = None,
                  progress: Callable[[int], None] | None = None) -> FitResult:
     """Fit MHR parameters to ``targets`` (F, V, 3) cm in the model frame at the model's LOD."""

@@ -8,30 +8,22 @@ from pathlib import Path
 
 import click
 
-LOD_CHOICES = [str(i) for i in range(7)] + ["all"]
+from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option
+from mhr_cli.formats import writable
 
 
 def _format_help() -> str:
-    from formats import FORMATS
-
-    rows = [f"{f.name} ({'/'.join(f.extensions)})" for f in FORMATS.values() if f.writer]
+    rows = [f"{f.name} ({'/'.join(f.extensions)})" for f in writable()]
     return "Output format (default: from the extension): " + ", ".join(rows) + "."
-
-
-def _assets_option(f):  # noqa: ANN001, ANN202
-    # same as mhr_cli.cli.assets_option; not imported from there because cli.py imports this module
-    return click.option("--assets", type=click.Path(file_okay=False, path_type=Path), default=None,
-                        envvar="MHR_ASSETS", show_envvar=True,
-                        help="MHR assets folder (lod{N}.fbx, *.model, correctives). Default: the embedded model.")(f)
 
 
 @click.command("export")
 @click.option("--params", "params", type=click.Path(path_type=Path), default=None,
               help="Parameter file (.json/.npz, SAM 3D Body .npz), a folder of them, or a manifest "
                    "(.yaml/.yml/.json listing jobs). Default: the neutral model in rest pose.")
-@_assets_option
-@click.option("--lod", type=click.Choice(LOD_CHOICES), default=None,
-              help="Level of detail, or 'all' (one file per LOD: NAME_lod0.glb …; USD: one file). [default: 1]")
+@assets_option
+@lod_option(default=None, allow_all=True,
+            help="Level of detail, or 'all' (one file per LOD: NAME_lod0.glb …; USD: one file). [default: 1]")
 @click.option("--format", "fmt", default=None, help=_format_help())
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Animation frame rate (rigged formats). [default: the parameter file's, else 30]")
@@ -45,8 +37,8 @@ def _assets_option(f):  # noqa: ANN001, ANN202
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
 @click.option("--jobs", "jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Worker processes for a batch.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
-              help="Output file; for a folder of parameters or a manifest, the output folder.")
+@output_option("Output file; for a folder of parameters or a manifest, the output folder.", required=False,
+               dir_okay=True)
 def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str | None, fps: float | None,
            bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, report: Path | None,
            jobs: int, output: Path | None) -> None:
@@ -60,9 +52,8 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
       mhr export --params frames.npz --format obj -o out/frame.obj   # frame_0000.obj …
       mhr export --params jobs.yaml --jobs 2 --report report.json
     """
-    from formats import FORMATS
-    from mhr_cli.cli import CliError
     from mhr_cli.export import Options, build_report, check_report_path, plan_export, run_plan, write_report
+    from mhr_cli.formats import format_for
 
     # command-line options are the base layer; a manifest's defaults and entries override them
     options = Options(lod=lod, format=fmt, fps=fps, bake_identity=bake_identity or None,
@@ -91,7 +82,7 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     # SIGTERM → SystemExit so that interrupted jobs remove their staging folders
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
-        long_work = plan.num_units > 1 or FORMATS[plan.jobs[0].format].animated is False
+        long_work = plan.num_units > 1 or not format_for(name=plan.jobs[0].format).animated
         if long_work and sys.stderr.isatty():
             # a live bar on the terminal: the per-job lines follow it
             with click.progressbar(length=plan.num_steps, label="exporting", file=sys.stderr) as bar:

@@ -1,8 +1,8 @@
 """SMPL-family ⇄ MHR conversion: evaluate one model, map its meshes to the other topology, fit.
 
 ``smpl2mhr``: SMPL(-X) parameters → SMPL(-X) meshes (metres) → barycentric map to
-MHR's topology (cm) → :class:`mhr_cli.fit.Fitter`. ``mhr2smpl``: MHR parameters →
-MHR meshes → map to the SMPL(-X) topology → :class:`mhr_cli.smpl_fit.SmplFitter`.
+MHR's topology (cm) → :class:`mhr_cli.fit.fitter.Fitter`. ``mhr2smpl``: MHR parameters →
+MHR meshes → map to the SMPL(-X) topology → :class:`mhr_cli.smpl.fitter.SmplFitter`.
 
 Mappings are MHR's files (``smpl2mhr``, ``smplx2mhr``: per MHR LOD1 vertex an
 SMPL(-X) triangle; ``mhr2smpl``, ``mhr2smplx``: per SMPL(-X) vertex an MHR LOD1
@@ -18,11 +18,18 @@ from typing import Callable
 
 import numpy as np
 
-from formats.mapping import Mapping, load_mapping
+from mhr_cli.assets import load_model
+from mhr_cli.constants import LOD1_VERTICES
 from mhr_cli.errors import FitError, InvalidAsset
-from mhr_cli.smpl import SmplModel, SmplParams, forward, split_full_pose
+from mhr_cli.files import write_result
+from mhr_cli.fit.fitter import Fitter
+from mhr_cli.fit.options import FitOptions, FitResult
+from mhr_cli.formats.mapping import Mapping, load_mapping
+from mhr_cli.formats.mesh import read_mesh
+from mhr_cli.model import Model
+from mhr_cli.smpl.body import SmplModel, SmplParams, forward, split_full_pose
+from mhr_cli.smpl.fitter import SmplFitter
 
-LOD1_VERTICES = 18439
 CM = 100.0
 
 
@@ -30,7 +37,7 @@ def _topology(kind: str) -> str:
     return "smplx" if kind == "smplx" else "smpl"  # SMPL and SMPL+H share a mesh
 
 
-def _assets_folder(model) -> Path | None:  # noqa: ANN001
+def _assets_folder(model: Model) -> Path | None:
     a = model.sources.get("assets")
     return Path(a) if a else None
 
@@ -38,14 +45,10 @@ def _assets_folder(model) -> Path | None:  # noqa: ANN001
 def _lod1_faces(folder: Path) -> np.ndarray:
     """LOD1 triangles of an assets folder (``lod1.fbx``, else MHR's ``lod1_rest_face_mask.ply``)."""
     if (folder / "lod1.fbx").is_file():
-        from mhr_cli.model import load_model
-
         return load_model(folder, 1, correctives=False).faces
     ply = folder / "lod1_rest_face_mask.ply"
     if ply.is_file():
-        from mhr_cli.fit_io import load_mesh
-
-        return load_mesh(ply)[1]
+        return read_mesh(ply)[1]
     raise InvalidAsset(f"{folder}: the mapping targets LOD1, but the folder has no lod1.fbx (or "
                        "lod1_rest_face_mask.ply) to chain it to another LOD")
 
@@ -83,7 +86,7 @@ def _default_mapping(folder: Path | None, stem: str, what: str, build_args: str)
                    f"(build one with: mhr mapping build {build_args} -o FILE)")
 
 
-def smpl_to_mhr_map(model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:  # noqa: ANN001
+def smpl_to_mhr_map(model: Model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:
     """The map from ``smpl``'s vertices (m) to ``model``'s (cm, at its LOD)."""
     folder = _assets_folder(model)
     topo = _topology(smpl.kind)
@@ -107,7 +110,7 @@ def smpl_to_mhr_map(model, smpl: SmplModel, mapping: str | Path | None = None) -
     return VertexMap(steps, CM, desc)
 
 
-def mhr_to_smpl_map(model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:  # noqa: ANN001
+def mhr_to_smpl_map(model: Model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:
     """The map from ``model``'s vertices (cm) to ``smpl``'s (m)."""
     folder = _assets_folder(model)
     topo = _topology(smpl.kind)
@@ -119,7 +122,7 @@ def mhr_to_smpl_map(model, smpl: SmplModel, mapping: str | Path | None = None) -
     return VertexMap([(m, model.faces)], 1.0 / CM, path.name)
 
 
-def lod1_to_model_map(model) -> VertexMap | None:  # noqa: ANN001
+def lod1_to_model_map(model: Model) -> VertexMap | None:
     """LOD1 values → the model's LOD through the assets folder's ``lod_mappings`` (None if unavailable)."""
     folder = _assets_folder(model)
     if folder is None or model.lod == 1:
@@ -144,24 +147,20 @@ def smpl_meshes(smpl: SmplModel, params: SmplParams, chunk: int = 64) -> np.ndar
     return np.concatenate(out)
 
 
-def smpl_to_mhr(model, smpl: SmplModel, params: SmplParams, mapping: str | Path | None = None,  # noqa: ANN001
-                single_identity: bool = True, options=None,  # noqa: ANN001
+def smpl_to_mhr(model: Model, smpl: SmplModel, params: SmplParams, mapping: str | Path | None = None,
+                single_identity: bool = True, options: FitOptions | None = None,
                 progress: Callable[[int], None] | None = None):
     """SMPL(-X) parameters → MHR :class:`FitResult` (and the map used)."""
-    from mhr_cli.fit import Fitter
-
     vmap = smpl_to_mhr_map(model, smpl, mapping)
     targets = vmap(smpl_meshes(smpl, params))
     res = Fitter(model, options).fit_sequence(targets, single_identity=single_identity, progress=progress)
     return res, vmap
 
 
-def mhr_to_smpl(model, smpl: SmplModel, identity: np.ndarray, pose: np.ndarray, expression: np.ndarray,  # noqa: ANN001
-                mapping: str | Path | None = None, single_shape: bool = True, options=None,  # noqa: ANN001
+def mhr_to_smpl(model: Model, smpl: SmplModel, identity: np.ndarray, pose: np.ndarray, expression: np.ndarray,
+                mapping: str | Path | None = None, single_shape: bool = True, options: FitOptions | None = None,
                 num_betas: int | None = None, progress: Callable[[int], None] | None = None):
     """MHR parameters → SMPL-family :class:`SmplParams`, per-frame errors (mm) and the map used."""
-    from mhr_cli.smpl_fit import SmplFitter
-
     vmap = mhr_to_smpl_map(model, smpl, mapping)
     posed = model.evaluate(identity, pose, expression)
     targets = vmap(posed.vertices)
@@ -172,11 +171,6 @@ def mhr_to_smpl(model, smpl: SmplModel, identity: np.ndarray, pose: np.ndarray, 
 def write_smpl_params(path: str | Path, smpl: SmplModel, params: SmplParams, errors_mm: np.ndarray,
                       fps: float | None = None) -> None:
     """SMPL-family parameters as per-part fields plus AMASS's ``poses``/``trans`` (npz or json)."""
-    from mhr_cli.fit_io import check_output
-    from mhr_cli.io_utils import npz_bytes, write_bytes_atomic
-
-    p = Path(path)
-    suffix = check_output(p)
     F = params.num_frames
     arrays: dict[str, np.ndarray] = {}
     betas = params.betas[0] if params.betas.shape[0] == 1 else params.betas
@@ -194,9 +188,4 @@ def write_smpl_params(path: str | Path, smpl: SmplModel, params: SmplParams, err
     if fps:
         arrays["mocap_framerate"] = np.asarray(float(fps))
     arrays["vertex_error_mm"] = np.asarray(errors_mm, np.float64)
-    if suffix == ".npz":
-        data = npz_bytes(arrays)
-    else:
-        doc = {k: (v.item() if v.ndim == 0 else v.tolist()) for k, v in arrays.items()}
-        data = json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()
-    write_bytes_atomic(p, data)
+    write_result(path, arrays)

@@ -1,4 +1,10 @@
-"""Atomic writes, content hashing and the import cache."""
+"""Files in and out: atomic writes, content digests, deterministic ``.npz``, guarded ``.npz`` reads.
+
+Every file the project writes goes through :func:`atomic_path` (a temporary file beside the
+target, renamed over it only when complete), so an error or an interruption never leaves a
+partial file; and every container is written with fixed ordering and timestamps, so the same
+input always gives the same bytes.
+"""
 from __future__ import annotations
 
 import contextlib
@@ -7,8 +13,9 @@ import io
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -47,10 +54,17 @@ def write_bytes_atomic(target: str | Path, data: bytes) -> None:
         raise InvalidOutput(f"{target}: cannot write ({e.strerror})") from None
 
 
+def sha256_file(path: str | Path) -> str:
+    """SHA-256 of a file's content (hex), read in blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def npz_bytes(arrays: dict[str, np.ndarray], compress: bool = False) -> bytes:
     """Deterministic .npz bytes (fixed key order, fixed zip timestamps)."""
-    import zipfile
-
     buf = io.BytesIO()
     mode = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
     with zipfile.ZipFile(buf, "w", compression=mode) as zf:
@@ -65,50 +79,21 @@ def npz_bytes(arrays: dict[str, np.ndarray], compress: bool = False) -> bytes:
     return buf.getvalue()
 
 
-def cache_dir() -> Path:
-    """The user's cache folder for imported assets (``MHR_CACHE_DIR`` overrides)."""
-    env = os.environ.get("MHR_CACHE_DIR")
-    if env:
-        return Path(env).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "mhr"
+def json_bytes(document: Any) -> bytes:
+    """Compact, key-sorted JSON (the project's result files)."""
+    return json.dumps(document, sort_keys=True, separators=(",", ":")).encode()
 
 
-def file_digest(path: str | Path) -> str:
-    """SHA-256 of a file's content, memoised by (path, size, mtime, inode) in the cache folder."""
-    p = Path(path).resolve()
-    st = p.stat()
-    stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
-    memo = cache_dir() / "digests" / (hashlib.sha1(str(p).encode()).hexdigest() + ".json")
-    with contextlib.suppress(OSError, ValueError, KeyError):
-        rec = json.loads(memo.read_text())
-        if rec["stamp"] == stamp:
-            return rec["sha256"]
-    h = hashlib.sha256()
-    with open(p, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    digest = h.hexdigest()
-    with contextlib.suppress(OSError):
-        memo.parent.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(memo, json.dumps({"path": str(p), "stamp": stamp, "sha256": digest}).encode())
-    return digest
-
-
-def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Load arrays cached under ``key``, or build, store (atomically) and return them.
-
-    The cache is an optimisation only: an unreadable or unwritable cache falls back to building.
-    """
-    path = cache_dir() / f"{key}.npz"
-    with contextlib.suppress(OSError, ValueError, EOFError, KeyError):
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    arrays = build()
-    with contextlib.suppress(OSError, InvalidOutput):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(path, npz_bytes(arrays))
-    return arrays
+def write_result(path: str | Path, arrays: dict[str, np.ndarray], document: dict[str, Any] | None = None) -> None:
+    """A result file by its suffix: ``.npz`` holds ``arrays``; ``.json`` holds ``document``
+    (by default the arrays as nested lists). Written atomically and deterministically."""
+    if Path(path).suffix.lower() == ".json":
+        if document is None:
+            document = {k: (v.item() if np.ndim(v) == 0 else np.asarray(v).tolist()) for k, v in arrays.items()}
+        data = json_bytes(document)
+    else:
+        data = npz_bytes(arrays)
+    write_bytes_atomic(path, data)
 
 
 def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
@@ -116,8 +101,6 @@ def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | N
 
     Any unreadable, truncated or corrupted file raises ``error`` naming the file.
     """
-    import zipfile
-
     p = Path(path)
     try:
         with np.load(p, allow_pickle=False) as z:
@@ -137,3 +120,14 @@ def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | N
         raise error(f"{p}: file not found") from None
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
         raise error(f"{p}: not a readable .npz ({e})") from None
+
+
+def check_output(path: Path, allowed: tuple[str, ...] = (".npz", ".json")) -> str:
+    """Fail before any work if ``path`` has another suffix or its folder does not exist; the suffix."""
+    suffix = path.suffix.lower()
+    if suffix not in allowed:
+        raise InvalidOutput(f"{path}: unsupported output type '{path.suffix}' (use {', '.join(allowed)})")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise InvalidOutput(f"{path}: output folder '{folder}' does not exist")
+    return suffix

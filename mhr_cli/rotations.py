@@ -1,40 +1,47 @@
-"""Rig views for exporters: per-joint local TRS, quaternions, the scale-only pose.
+"""Rotation conventions: Momentum's Euler angles, unit quaternions, continuity over frames.
 
-File formats (glTF, USD) animate joints by local translation / rotation /
-scale. Momentum's local transform ``T(offset + t) · Rpre · R(rx,ry,rz) · S``
-is exactly such a TRS, so exporting needs no approximation.
+Momentum (and FBX's XYZ order) compose a joint's Euler rotation as ``Rz(rz) · Ry(ry) · Rx(rx)``.
+Quaternions are ``(x, y, z, w)`` (glTF's and UsdSkel's order). All functions are pure and
+broadcast over leading axes.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from mhr_cli.kinematics import euler_xyz_to_matrix
+GIMBAL_EPS = 1e-10
 
 
-@dataclass(frozen=True)
-class LocalTRS:
-    """Local joint transforms ``(F, J, …)``: translation (cm), rotation matrices, uniform scale."""
+def euler_xyz_to_matrix(angles: np.ndarray) -> np.ndarray:
+    """Euler XYZ angles (radians, ``(..., 3)``) → ``Rz · Ry · Rx`` as ``(..., 3, 3)``."""
+    a = np.asarray(angles, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    cx, cy, cz = c[..., 0], c[..., 1], c[..., 2]
+    sx, sy, sz = s[..., 0], s[..., 1], s[..., 2]
+    out = np.empty(a.shape[:-1] + (3, 3))
+    out[..., 0, 0] = cy * cz
+    out[..., 0, 1] = -cx * sz + sx * sy * cz
+    out[..., 0, 2] = sx * sz + cx * sy * cz
+    out[..., 1, 0] = cy * sz
+    out[..., 1, 1] = cx * cz + sx * sy * sz
+    out[..., 1, 2] = -sx * cz + cx * sy * sz
+    out[..., 2, 0] = -sy
+    out[..., 2, 1] = sx * cy
+    out[..., 2, 2] = cx * cy
+    return out
 
-    translation: np.ndarray  # (F, J, 3)
-    rotation: np.ndarray     # (F, J, 3, 3)
-    scale: np.ndarray        # (F, J)
 
-    @property
-    def quaternions(self) -> np.ndarray:
-        """Rotations as unit quaternions ``(F, J, 4)`` in (x, y, z, w) order, w ≥ 0."""
-        return matrix_to_quaternion(self.rotation)
+def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`euler_xyz_to_matrix`, ry in [-π/2, π/2].
 
-
-def local_transforms(model, joint_params: np.ndarray) -> LocalTRS:  # noqa: ANN001
-    """Joint parameters ``(F, J, 7)`` → local TRS of every joint."""
-    s = model.skeleton
-    jp = np.asarray(joint_params, dtype=np.float64)
-    t = s.offsets[None] + jp[..., :3]
-    R = np.matmul(s.pre_rotations[None], euler_xyz_to_matrix(jp[..., 3:6]))
-    sc = np.exp2(jp[..., 6]) * s.rest_scales[None]
-    return LocalTRS(t, R, sc)
+    At gimbal lock (cos ry = 0) only rz ∓ rx is defined; rx = 0 is taken.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    sy = np.clip(-R[..., 2, 0], -1.0, 1.0)
+    lock = np.abs(R[..., 2, 0]) > 1.0 - GIMBAL_EPS
+    rx = np.where(lock, 0.0, np.arctan2(R[..., 2, 1], R[..., 2, 2]))
+    ry = np.where(lock, -np.sign(R[..., 2, 0]) * (np.pi / 2), np.arcsin(sy))
+    rz = np.where(lock, np.arctan2(-R[..., 0, 1], R[..., 1, 1]), np.arctan2(R[..., 1, 0], R[..., 0, 0]))
+    return np.stack([rx, ry, rz], axis=-1)
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
@@ -48,7 +55,6 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     cand = np.stack([tr, m00, m11, m22], axis=-1)
     k = np.argmax(cand, axis=-1)
     q = np.empty(R.shape[:-2] + (4,))
-    # w largest
     s = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2
     qw = np.stack([(R[..., 2, 1] - R[..., 1, 2]) / s, (R[..., 0, 2] - R[..., 2, 0]) / s,
                    (R[..., 1, 0] - R[..., 0, 1]) / s, 0.25 * s], axis=-1)
@@ -79,8 +85,16 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     ], -2)
 
 
-def scale_only(model, pose: np.ndarray) -> np.ndarray:  # noqa: ANN001
-    """The pose with every non-scale parameter zeroed: the personalised skeleton at rest."""
-    pose = np.array(pose, dtype=np.float64, copy=True)
-    pose[..., ~model.definition.scale_mask()] = 0.0
-    return pose
+def continuous_quaternions(q: np.ndarray) -> np.ndarray:
+    """Flip signs along the frame axis (axis 0) so consecutive keys lie in one hemisphere.
+
+    Interpolating between such keys takes the short way; the rotations are unchanged.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[0] < 2:
+        return q.copy()
+    dots = np.einsum("...c,...c->...", q[1:], q[:-1])
+    flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
+    out = q.copy()
+    out[1:] *= flips[..., None]
+    return out

@@ -12,8 +12,8 @@ import click
 @click.option("-q", "--quiet", is_flag=True, help="Do not print progress.")
 def sample(output: Path | None, quiet: bool) -> None:
     """Regenerate the procedural default model from scratch (deterministic; a few minutes)."""
+    from mhr_cli.assets import default_assets_dir
     from mhr_cli.errors import InvalidOutput
-    from mhr_cli.model import default_assets_dir
     from mhr_cli.sample.generate import main
 
     out = output or default_assets_dir()

@@ -20,10 +20,11 @@ from typing import Callable
 
 import numpy as np
 
-from mhr_cli.fit import FitOptions
-from mhr_cli.fit_rig import _ancestors
-from mhr_cli.fit_solve import Problem, joint_levenberg_marquardt, levenberg_marquardt
-from mhr_cli.smpl import SmplModel, SmplParams, matrix_to_rotvec, rigid_transforms, rodrigues, skew
+from mhr_cli.fit.forward import ancestors
+from mhr_cli.fit.options import FitOptions
+from mhr_cli.fit.solve import Problem, joint_levenberg_marquardt, levenberg_marquardt, robust_cost, robust_weights
+from mhr_cli.smpl.body import SmplModel, SmplParams, matrix_to_rotvec, rigid_transforms, rodrigues, skew
+from mhr_cli.threads import single_blas_thread
 
 CM = 100.0
 
@@ -36,7 +37,7 @@ def _apply3(L: np.ndarray, X: np.ndarray) -> np.ndarray:
     return out
 
 
-class SmplRig:
+class SmplForward:
     """An SMPL-family model prepared for evaluation and Jacobians (cm)."""
 
     def __init__(self, model: SmplModel, num_betas: int | None = None, num_expression: int | None = None,
@@ -68,7 +69,7 @@ class SmplRig:
         order = np.argsort(-w, axis=1)[:, :K]
         self.skin_idx = order
         self.skin_w = np.take_along_axis(w, order, 1)
-        anc = _ancestors(self.parents)
+        anc = ancestors(self.parents)
         self.Wfull = w @ anc                                       # (V, J): weight of joints at or below j
         below = anc[self.skin_idx] & (self.skin_w > 0)[..., None]
         self.pv, self.pj = np.nonzero(below.any(1))
@@ -134,7 +135,7 @@ class SmplRig:
 class SmplProblem(Problem):
     """One frame's objective for an SMPL-family model (robust vertex term + shape prior)."""
 
-    def __init__(self, rig: SmplRig, target: np.ndarray, weights: np.ndarray | None, opts: FitOptions):
+    def __init__(self, rig: SmplForward, target: np.ndarray, weights: np.ndarray | None, opts: FitOptions):
         self.rig, self.target, self.opts = rig, np.asarray(target, np.float64), opts
         self.vw = np.ones(rig.V) if weights is None else np.asarray(weights, np.float64)
         veff = float(self.vw.sum())
@@ -148,15 +149,11 @@ class SmplProblem(Problem):
         return self.rig.forward(x)
 
     def cost(self, c: dict) -> float:
-        from mhr_cli.fit_solve import robust_cost
-
         e = self.errors(c)
         x = c["x"]
         return float(self.vw @ robust_cost(e, self.kind, self.sigma) + self.prior @ (x * x))
 
     def normal_equations(self, c: dict, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from mhr_cli.fit_solve import robust_weights
-
         r = c["verts"] - self.target
         e = np.linalg.norm(r, axis=1)
         w = self.vw * robust_weights(e, self.kind, self.sigma)
@@ -189,11 +186,11 @@ class SmplFitter:
     def __init__(self, model: SmplModel, options: FitOptions | None = None, num_betas: int | None = None,
                  num_expression: int | None = None):
         self.opts = options or FitOptions()
-        self.full = SmplRig(model, num_betas, num_expression)
+        self.full = SmplForward(model, num_betas, num_expression)
         limit = self.opts.max_fit_vertices
         if limit and model.num_vertices > limit:
             sel = np.sort(np.random.default_rng(0).choice(model.num_vertices, limit, replace=False))
-            self.rig = SmplRig(model, num_betas, num_expression, sel)
+            self.rig = SmplForward(model, num_betas, num_expression, sel)
         else:
             sel = np.arange(model.num_vertices)
             self.rig = self.full
@@ -247,8 +244,6 @@ class SmplFitter:
     def fit_sequence(self, targets_m: np.ndarray, single_shape: bool = True,
                      progress: Callable[[int], None] | None = None) -> tuple[SmplParams, np.ndarray]:
         """Fit F frames (targets in metres); returns the parameters and per-frame mean errors (mm)."""
-        from mhr_cli.threads import single_blas_thread
-
         with single_blas_thread():
             return self._fit_sequence(np.asarray(targets_m, np.float64), single_shape, progress)
 

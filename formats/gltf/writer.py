@@ -21,18 +21,19 @@ are split on UV seams and the attribute ``_MHR_VERTEX`` gives each one's MHR ver
 """
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from formats import ExportJob
-from formats.gltf_buffers import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder, index_dtype
-from formats.meshdata import NormalDeltas, SplitTopology, split_uv_seams
-from mhr_cli.errors import InvalidOutput, InvalidParameters
-from mhr_cli.io_utils import atomic_path, write_bytes_atomic
+from mhr_cli.formats import Progress
+from mhr_cli.formats.gltf.buffers import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder, index_dtype
+from mhr_cli.formats.meshdata import NormalDeltas, SplitTopology, split_uv_seams
+from mhr_cli.constants import GENERATOR
+from mhr_cli.errors import InvalidOutput
+from mhr_cli.files import atomic_path, write_bytes_atomic
+from mhr_cli.rigpose import JointTracks, RigPose
 
 UNIT = 0.01               # model centimetres → glTF metres
 NORMAL_EPS = 5e-3         # unit-normal deltas below this (0.3°) are left out of the sparse targets
@@ -60,7 +61,7 @@ class Animation:
 
 
 @dataclass
-class RigScene:
+class GltfScene:
     """Everything the glTF file holds, as arrays (metres, glTF conventions)."""
 
     lod: int
@@ -84,110 +85,53 @@ class RigScene:
     name: str = "mhr"          # the animation's name (the parameter file's stem)
 
 
-# -- building the scene from a job ---------------------------------------------------------
+# -- the scene ------------------------------------------------------------------------------
 
-def rig_scene(job: ExportJob) -> RigScene:
-    """Evaluate what the glTF file must contain for ``job`` (one LOD)."""
-    from mhr_cli.model import MhrWarning
-    from mhr_cli.params import broadcast_inputs
-    from mhr_cli.rig import local_transforms, scale_only
-    from mhr_cli.skinning import pose_features
+CORRECTIVE_LABELS = {"none": "none", "baked": "baked into the base shape", "morphs": "morph targets",
+                     "dropped": "dropped"}
 
-    model = job.model
-    mesh = model.mesh
-    src = job.params.source or "parameters"
-    ident, pose, expr = broadcast_inputs(model, job.params.identity, job.params.pose, job.params.expression,
-                                         source=job.params.source)
-    F = pose.shape[0]
-    animated = F > 1
-    scale_mask = model.definition.scale_mask()
-    if job.bake_identity:
-        if not np.all(ident == ident[:1]):
-            raise InvalidParameters(f"{src}: identity varies over the {F} frames; --bake-identity needs one identity")
-        if not np.all(pose[:, scale_mask] == pose[:1, scale_mask]):
-            raise InvalidParameters(f"{src}: the skeleton-scale parameters vary over the {F} frames; "
-                                    "--bake-identity needs one skeleton scale")
-    jp = model.joint_parameters(pose)
 
-    # Base shape (cm, bind space) and which blendshapes stay live.
-    base = mesh.vertices.astype(np.float64).copy()
-    if job.bake_identity:
-        base += np.tensordot(ident[0], mesh.identity_shapes.astype(np.float64), axes=(0, 0))
-    corr_mode = "none"
-    hidden = None
-    if model.correctives is not None and job.correctives:
-        hidden = model.correctives.hidden(pose_features(jp))
-        if not animated:
-            base += np.asarray(model.correctives.second.T @ hidden[0].astype(np.float64)).reshape(-1, 3)
-            corr_mode = "baked into the base shape"
-        elif job.bake_correctives:
-            corr_mode = "morph targets"
-        else:
-            corr_mode = "dropped"
-            warnings.warn(f"{src}: pose correctives are not exported for a {F}-frame animation "
-                          "(use --bake-correctives to add them as morph targets)", MhrWarning, stacklevel=2)
-
+def gltf_scene(rig: RigPose) -> GltfScene:
+    """What the glTF file holds for ``rig`` (one LOD), in glTF's units and conventions."""
+    mesh = rig.mesh
     topo = split_uv_seams(mesh.faces, mesh.num_vertices, mesh.uvs, mesh.uv_faces)
-    normals = NormalDeltas(base, mesh.faces)
-
-    names: list[str] = []
-    shapes: list[np.ndarray] = []
-    coeffs: list[np.ndarray] = []
-    if not job.bake_identity:
-        names += list(mesh.identity_names) or [f"identity_{i}" for i in range(len(mesh.identity_shapes))]
-        shapes += list(mesh.identity_shapes)
-        coeffs.append(ident)
-    names += list(mesh.expression_names) or [f"expression_{i}" for i in range(len(mesh.expression_shapes))]
-    shapes += list(mesh.expression_shapes)
-    coeffs.append(expr)
+    normals = NormalDeltas(mesh.points, mesh.faces)
+    scratch = np.zeros((mesh.num_vertices, 3), np.float32)  # one dense buffer, cleared after each morph
     targets = []
-    for n, shape in zip(names, shapes):
-        shape = np.asarray(shape, dtype=np.float32)
-        targets.append(_target(n, shape, np.flatnonzero(np.any(shape != 0, axis=1)), normals, topo))
-    num_corrective = 0
-    if corr_mode == "morph targets":
-        active = np.flatnonzero(hidden.max(axis=0) > 0)  # units that never fire add nothing
-        targets += _corrective_targets(model.correctives.second, active, normals, topo)
-        coeffs.append(hidden[:, active])
-        num_corrective = len(active)
-    W = np.concatenate(coeffs, axis=1) if coeffs else np.zeros((F, 0))
-
-    # Joint rest TRS: the pose itself for one frame; for an animation the zero pose
-    # (with bake_identity: the personalised skeleton, i.e. the scale parameters alone).
-    rest_pose = pose[:1] if not animated else (scale_only(model, pose[:1]) if job.bake_identity
-                                               else np.zeros_like(pose[:1]))
-    rest = local_transforms(model, model.joint_parameters(rest_pose))
-    J = model.skeleton.num_joints
+    for morph in mesh.morphs:
+        scratch[morph.indices] = morph.deltas
+        targets.append(_target(morph.name, scratch, morph.indices, normals, topo))
+        scratch[morph.indices] = 0.0
+    W = mesh.weights
+    # Nodes carry the pose itself for one frame; an animation's nodes rest at the rig's rest
+    # (zero parameters, or the personalised skeleton with bake_identity).
+    rest = rig.pose if not rig.animated else rig.rest
     t0 = (rest.translation[0] * UNIT).astype(np.float32)
-    q0 = rest.quaternions[0].astype(np.float32)
+    q0 = rest.quaternion[0].astype(np.float32)
     s0 = np.repeat(rest.scale[0][:, None], 3, axis=1).astype(np.float32)
-
     animation = None
     default_w = W[0].copy()
-    if animated:
-        animation = _animation(local_transforms(model, jp), W, float(job.fps), t0, q0, s0)
-        default_w[W.shape[1] - num_corrective:] = 0.0  # the rest pose has no correctives
-
-    # Skin: joints sorted by weight, duplicates merged, padded to a multiple of 4 with zeros.
-    joints, weights = _skin(mesh.skin_indices, mesh.skin_weights, J)
-    ibm = model.inverse_bind.copy()
+    if rig.animated:
+        animation = _animation(rig.pose, W, rig.fps, t0, q0, s0)
+        live = np.array([m.kind == "corrective" for m in mesh.morphs], bool)
+        default_w[live] = 0.0  # the rest pose has no correctives
+    joints, weights = _skin(mesh.skin_indices, mesh.skin_weights, len(rig.joint_names))
+    ibm = rig.inverse_bind.copy()
     ibm[:, :3, 3] *= UNIT
     ibm[:, 3] = (0.0, 0.0, 0.0, 1.0)
-
     uvs = None
     if topo.uvs is not None:
         uvs = topo.uvs.copy()
         uvs[:, 1] = 1.0 - uvs[:, 1]  # FBX/OBJ v-up → glTF v-down
-    extras = _extras(job, model, names, targets, corr_mode, ident, pose, expr, animated)
-    return RigScene(
-        lod=model.lod, joint_names=list(model.skeleton.names), parents=model.skeleton.parents,
+    return GltfScene(
+        lod=mesh.lod, joint_names=list(rig.joint_names), parents=rig.parents,
         translation=t0, rotation=q0, scale=s0, inverse_bind=ibm.astype(np.float32),
-        positions=(topo.expand(base) * UNIT).astype(np.float32),
+        positions=(topo.expand(mesh.points) * UNIT).astype(np.float32),
         normals=topo.expand(normals.base_unit).astype(np.float32),
         uvs=uvs, source=topo.source, faces=topo.faces,
         joints=topo.expand(joints), weights=topo.expand(weights),
-        targets=targets, target_weights=np.asarray(default_w, np.float32), animation=animation, extras=extras,
-        name=Path(job.params.source).stem if job.params.source else "mhr")
+        targets=targets, target_weights=np.asarray(default_w, np.float32), animation=animation,
+        extras=_extras(rig, targets), name=rig.name)
 
 
 def _target(name: str, shape: np.ndarray, support: np.ndarray, normals: NormalDeltas,
@@ -202,31 +146,14 @@ def _target(name: str, shape: np.ndarray, support: np.ndarray, normals: NormalDe
     return Target(name, idx_p, positions, idx_n, nd[keep].astype(np.float32)[sel_n])
 
 
-def _corrective_targets(second, active: np.ndarray, normals: NormalDeltas,  # noqa: ANN001
-                        topo: SplitTopology) -> list[Target]:
-    """One morph target per active hidden unit: its row of the corrective second layer (CSR, 3V)."""
-    second = second.tocsr()
-    scratch = np.zeros((normals.num_vertices, 3), np.float32)  # one dense buffer, cleared after each unit
-    out = []
-    for u in active:
-        lo, hi = second.indptr[u], second.indptr[u + 1]
-        cols, vals = second.indices[lo:hi], second.data[lo:hi]
-        scratch.reshape(-1)[cols] = vals
-        support = np.unique(cols // 3)
-        support = support[np.any(scratch[support] != 0, axis=1)]
-        out.append(_target(f"corrective_{int(u):04d}", scratch, support, normals, topo))
-        scratch.reshape(-1)[cols] = 0.0
-    return out
-
-
-def _animation(lt, W: np.ndarray, fps: float, t0: np.ndarray, q0: np.ndarray,  # noqa: ANN001
+def _animation(tracks: JointTracks, W: np.ndarray, fps: float, t0: np.ndarray, q0: np.ndarray,
                s0: np.ndarray) -> Animation:
-    """Per-frame local TRS (:class:`mhr_cli.rig.LocalTRS`, cm) and morph weights → glTF channels."""
-    F, J = lt.scale.shape
+    """Per-frame local joint transforms (cm) and morph weights → glTF channels."""
+    F, J = tracks.scale.shape
     times = (np.arange(F, dtype=np.float64) / fps).astype(np.float32)
-    tr = (lt.translation * UNIT).astype(np.float32)
-    rq = _continuous(lt.quaternions).astype(np.float32)
-    sc = np.repeat(lt.scale[..., None], 3, axis=2).astype(np.float32)
+    tr = (tracks.translation * UNIT).astype(np.float32)
+    rq = tracks.quaternion.astype(np.float32)
+    sc = np.repeat(tracks.scale[..., None], 3, axis=2).astype(np.float32)
     channels = []
     for j in range(J):
         for path, values, rest_value in (("translation", tr[:, j], t0[j]), ("rotation", rq[:, j], q0[j]),
@@ -236,15 +163,6 @@ def _animation(lt, W: np.ndarray, fps: float, t0: np.ndarray, q0: np.ndarray,  #
                 channels.append((j, path, values))
     varying = not np.all(W == W[:1])
     return Animation(times, channels, W.astype(np.float32) if varying else None)
-
-
-def _continuous(q: np.ndarray) -> np.ndarray:
-    """Flip quaternion signs along the frame axis so consecutive keys are in one hemisphere."""
-    dots = np.einsum("fjc,fjc->fj", q[1:], q[:-1])
-    flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
-    out = q.copy()
-    out[1:] *= flips[..., None]
-    return out
 
 
 def _skin(indices: np.ndarray, weights: np.ndarray, num_joints: int) -> tuple[np.ndarray, np.ndarray]:
@@ -283,30 +201,32 @@ def _skin(indices: np.ndarray, weights: np.ndarray, num_joints: int) -> tuple[np
     return idx.astype(index_dtype(num_joints - 1)), w32
 
 
-def _extras(job: ExportJob, model, names, targets, corr_mode, ident, pose, expr, animated) -> dict[str, Any]:  # noqa: ANN001
+def _extras(rig: RigPose, targets: list[Target]) -> dict[str, Any]:
     mhr: dict[str, Any] = {
-        "format": "mhr-gltf/1", "lod": model.lod, "units": "m", "modelUnits": "cm", "upAxis": "Y",
-        "jointNames": list(model.skeleton.names), "parameterNames": list(model.parameter_names),
-        "identityNames": list(model.mesh.identity_names), "expressionNames": list(model.mesh.expression_names),
-        "targetNames": [t.name for t in targets], "bakeIdentity": bool(job.bake_identity),
-        "correctives": corr_mode, "frames": int(pose.shape[0]), "vertexAttribute": "_MHR_VERTEX",
+        "format": "mhr-gltf/1", "lod": rig.mesh.lod, "units": "m", "modelUnits": "cm", "upAxis": "Y",
+        "jointNames": list(rig.joint_names), "parameterNames": list(rig.parameter_names),
+        "identityNames": list(rig.identity_names), "expressionNames": list(rig.expression_names),
+        "targetNames": [t.name for t in targets], "bakeIdentity": bool(rig.bake_identity),
+        "correctives": CORRECTIVE_LABELS[rig.correctives], "frames": int(rig.num_frames),
+        "vertexAttribute": "_MHR_VERTEX",
     }
-    if animated:
-        mhr["fps"] = float(job.fps)
+    if rig.animated:
+        mhr["fps"] = float(rig.fps)
     else:
-        mhr["parameters"] = {"identity": [float(x) for x in ident[0]], "pose": [float(x) for x in pose[0]],
-                             "expression": [float(x) for x in expr[0]]}
-    if job.bake_identity:
-        mhr["bakedIdentity"] = [float(x) for x in ident[0]]
-    if job.extras:
-        mhr["source"] = job.extras
+        mhr["parameters"] = {"identity": [float(x) for x in rig.identity[0]],
+                             "pose": [float(x) for x in rig.parameters[0]],
+                             "expression": [float(x) for x in rig.expression[0]]}
+    if rig.bake_identity:
+        mhr["bakedIdentity"] = [float(x) for x in rig.identity[0]]
+    if rig.provenance:
+        mhr["source"] = rig.provenance
     return mhr
 
 
 # -- encoding -------------------------------------------------------------------------------
 
-def encode(scene: RigScene, generator: str) -> GltfBuilder:
-    """The glTF document and binary buffer of a :class:`RigScene`."""
+def encode(scene: GltfScene, generator: str) -> GltfBuilder:
+    """The glTF document and binary buffer of a :class:`GltfScene`."""
     b = GltfBuilder(generator)
     b.doc["asset"]["extras"] = {"mhr": scene.extras}
     J = len(scene.joint_names)
@@ -376,28 +296,22 @@ def _fl(a: np.ndarray) -> list[float]:
     return [float(x) for x in np.asarray(a, dtype=np.float32).ravel()]
 
 
-def _generator() -> str:
-    from mhr_cli import __version__
-
-    return f"mhr {__version__}"
-
-
 # -- writers (registry entry points) ----------------------------------------------------
 
-def write_glb(path: Path, job: ExportJob) -> list[Path]:
+def write_glb(path: Path, rig: RigPose, progress: Progress | None = None) -> list[Path]:
     """Write a rigged binary glTF (``.glb``) for one LOD."""
-    data = encode(rig_scene(job), _generator()).glb()
+    data = encode(gltf_scene(rig), GENERATOR).glb()
     write_bytes_atomic(path, data)
     return [Path(path)]
 
 
-def write_gltf(path: Path, job: ExportJob) -> list[Path]:
+def write_gltf(path: Path, rig: RigPose, progress: Progress | None = None) -> list[Path]:
     """Write a rigged ``.gltf`` with its buffer in ``<stem>.bin`` beside it, for one LOD."""
     path = Path(path)
     bin_path = path.with_suffix(".bin")
     if bin_path == path:
         raise InvalidOutput(f"{path}: a .gltf output needs the .gltf extension (its buffer goes in a .bin)")
-    text, binary = encode(rig_scene(job), _generator()).gltf(bin_path.name)
+    text, binary = encode(gltf_scene(rig), GENERATOR).gltf(bin_path.name)
     try:
         # the .bin is renamed into place first, so a .gltf never points at a missing buffer
         with atomic_path(path) as tmp_gltf, atomic_path(bin_path) as tmp_bin:

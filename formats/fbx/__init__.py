@@ -1,0 +1,1 @@
+"""Binary FBX: the node layer (``binary``), the asset reader (``reader``) and the writers (``writer``)."""

@@ -1,0 +1,1 @@
+"""glTF 2.0: a deterministic document builder (``buffers``) and the rigged writer (``writer``)."""

@@ -1,0 +1,214 @@
+"""Finding and loading an MHR assets folder: the official release's layout, or the embedded default.
+
+``load_model(assets, lod)`` resolves the folder (``--assets``, ``MHR_ASSETS`` or the embedded
+default model), reads the LOD's FBX through the formats registry (cached by content), the
+``.model`` definition and the pose correctives, and returns a :class:`~mhr_cli.model.Model`.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from mhr_cli.cache import cached_arrays, file_digest
+from mhr_cli.constants import LODS, NUM_IDENTITY
+from mhr_cli.correctives import Correctives
+from mhr_cli.definition import load_model_definition
+from mhr_cli.errors import InvalidAsset, note_once
+from mhr_cli.formats import format_for
+from mhr_cli.formats.correctives import read_first_layer, read_second_layer
+from mhr_cli.model import LodMesh, Model, Skeleton
+
+CACHE_VERSION = 2
+MODEL_FILE = "compact_v6_1.model"
+
+
+def default_assets_dir() -> Path:
+    """Folder of the embedded default model (``sample_assets`` shipped with the package)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("mhr_cli.sample_assets")
+    if spec is not None and spec.submodule_search_locations:
+        return Path(list(spec.submodule_search_locations)[0])
+    return Path(__file__).resolve().parents[1] / "sample_assets"
+
+
+def available_lods(folder: str | Path) -> list[int]:
+    """LODs with an ``lod{N}.fbx`` in the folder."""
+    folder = Path(folder)
+    return [n for n in LODS if (folder / f"lod{n}.fbx").is_file()]
+
+
+def resolve_assets(assets: str | Path | None) -> Path:
+    """``--assets`` / ``MHR_ASSETS`` / the embedded default, checked to be a folder with LODs."""
+    if assets is None:
+        env = os.environ.get("MHR_ASSETS")
+        assets = Path(env).expanduser() if env else None
+        origin = "MHR_ASSETS"
+    else:
+        origin = "--assets"
+    if assets is None:
+        folder = default_assets_dir()
+        if not available_lods(folder):
+            raise InvalidAsset("no embedded default model is available in this installation "
+                               f"({folder} has no lod*.fbx); pass --assets DIR or set MHR_ASSETS")
+        return folder
+    folder = Path(assets)
+    if not folder.is_dir():
+        raise InvalidAsset(f"{folder}: assets folder ({origin}) does not exist or is not a folder")
+    if not available_lods(folder):
+        raise InvalidAsset(f"{folder}: no lod{{N}}.fbx files in the assets folder ({origin})")
+    return folder
+
+
+def find_definition(folder: Path) -> Path:
+    """The folder's Momentum ``.model`` (``compact_v6_1.model`` preferred)."""
+    preferred = folder / MODEL_FILE
+    if preferred.is_file():
+        return preferred
+    found = sorted(folder.glob("*.model"))
+    if len(found) == 1:
+        return found[0]
+    if not found:
+        raise InvalidAsset(f"{folder}: no model definition (.model) in the assets folder")
+    raise InvalidAsset(f"{folder}: several .model files ({', '.join(p.name for p in found)}); keep one")
+
+
+def import_rig(path: Path) -> dict[str, np.ndarray]:
+    """A rig file (FBX) → arrays, read by its format's reader through the content-keyed import cache."""
+    reader = format_for(path, role="reader").load("reader")
+
+    def build() -> dict[str, np.ndarray]:
+        rig = reader(path)
+        S = 0 if rig.blendshapes is None else len(rig.blendshapes)
+        V = rig.vertices.shape[0]
+        return {
+            "joint_names": np.array(rig.joint_names),
+            "parents": rig.parents, "offsets": rig.offsets, "pre_rotations": rig.pre_rotations,
+            "rest_scales": rig.rest_scales, "vertices": rig.vertices, "faces": rig.faces,
+            "uvs": rig.uvs if rig.uvs is not None else np.zeros((0, 2), np.float32),
+            "uv_faces": rig.uv_faces if rig.uv_faces is not None else np.zeros((0, 3), np.int32),
+            "skin_indices": rig.skin_indices, "skin_weights": rig.skin_weights, "bind_world": rig.bind_world,
+            "blendshape_names": np.array(rig.blendshape_names, dtype="U64").reshape(S),
+            "blendshapes": rig.blendshapes if S else np.zeros((0, V, 3), np.float32),
+        }
+
+    try:
+        key = f"fbx-{file_digest(path)}-v{CACHE_VERSION}"
+    except OSError as e:
+        raise InvalidAsset(f"{path}: cannot read ({e.strerror})") from None
+    return cached_arrays(key, build)
+
+
+def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int) -> tuple[Correctives | None, str | None]:
+    """Read ``corrective_activation.npz`` + ``corrective_blendshapes_lod{N}.npz``; (None, reason) if absent."""
+    act = folder / "corrective_activation.npz"
+    blend = folder / f"corrective_blendshapes_lod{lod}.npz"
+    if not act.is_file() and not blend.is_file():
+        return None, f"{folder}: no pose correctives (corrective_activation.npz, {blend.name}); evaluating without them"
+    if not blend.is_file():
+        return None, f"{blend}: not found; evaluating LOD{lod} without pose correctives"
+    if not act.is_file():
+        return None, f"{act}: not found; evaluating LOD{lod} without pose correctives"
+
+    def build() -> dict[str, np.ndarray]:
+        first = read_first_layer(act, 6 * (num_joints - 2))
+        second = read_second_layer(blend, first.shape[0], num_vertices)
+        return {"data1": first.data, "indices1": first.indices, "indptr1": first.indptr,
+                "shape1": np.array(first.shape), "data2": second.data, "indices2": second.indices,
+                "indptr2": second.indptr, "shape2": np.array(second.shape)}
+
+    try:
+        key = f"corr-{file_digest(act)[:24]}-{file_digest(blend)[:24]}-v{CACHE_VERSION}"
+    except OSError as e:
+        raise InvalidAsset(f"{blend}: cannot read ({e.strerror})") from None
+    c = cached_arrays(key, build)
+    first = sp.csr_matrix((c["data1"], c["indices1"], c["indptr1"]), shape=tuple(c["shape1"]))
+    second = sp.csr_matrix((c["data2"], c["indices2"], c["indptr2"]), shape=tuple(c["shape2"]))
+    return Correctives(first, second), None
+
+
+def _bind_note(fbx: Path, names: list[str], links: np.ndarray, bind: np.ndarray) -> str | None:
+    """A note when the file's skin TransformLinks disagree with the rest skeleton."""
+    have = ~np.isnan(links[:, 0, 0])
+    if not have.any():
+        return None
+    diff = np.abs(links[have] - bind[have]).reshape(int(have.sum()), -1).max(1)
+    if diff.max() <= 1e-3:
+        return None
+    worst = names[int(np.flatnonzero(have)[np.argmax(diff)])]
+    return f"{fbx}: skin cluster TransformLink differs from the rest skeleton by {diff.max():.3g} (joint '{worst}')"
+
+
+def load_model(assets: str | Path | None = None, lod: int = 1, correctives: bool = True) -> Model:
+    """Load one LOD of an MHR assets folder (``None``: ``MHR_ASSETS`` or the embedded default)."""
+    folder = resolve_assets(assets)
+    if not isinstance(lod, (int, np.integer)) or lod not in LODS:
+        raise InvalidAsset(f"LOD must be 0..6, got {lod!r}")
+    fbx = folder / f"lod{lod}.fbx"
+    if not fbx.is_file():
+        raise InvalidAsset(f"{fbx}: LOD{lod} is not in the assets folder (available: "
+                           f"{', '.join(f'LOD{n}' for n in available_lods(folder))})")
+    a = import_rig(fbx)
+    names = [str(n) for n in a["joint_names"]]
+    skel = Skeleton(names, a["parents"].astype(np.int32), a["offsets"], a["pre_rotations"], a["rest_scales"])
+    model_path = find_definition(folder)
+    definition = load_model_definition(model_path, names)
+    S = a["blendshapes"].shape[0]
+    if S < NUM_IDENTITY:
+        raise InvalidAsset(f"{fbx}: {S} blendshape channels; MHR needs {NUM_IDENTITY} identity (+ expression) channels")
+    bs_names = [str(n) for n in a["blendshape_names"]]
+    mesh = LodMesh(lod=lod, vertices=a["vertices"], faces=a["faces"], skin_indices=a["skin_indices"],
+                   skin_weights=a["skin_weights"], identity_shapes=a["blendshapes"][:NUM_IDENTITY],
+                   expression_shapes=a["blendshapes"][NUM_IDENTITY:], identity_names=bs_names[:NUM_IDENTITY],
+                   expression_names=bs_names[NUM_IDENTITY:],
+                   uvs=a["uvs"] if len(a["uvs"]) else None, uv_faces=a["uv_faces"] if len(a["uv_faces"]) else None)
+    bind = skel.bind()  # MHR's bind: world transforms at zero parameters
+    notes = [n for n in [_bind_note(fbx, names, a["bind_world"], bind)] if n]
+    corr = None
+    if correctives:
+        corr, why = load_correctives(folder, lod, skel.num_joints, mesh.num_vertices)
+        if why:
+            notes.append(why)
+    sources = {"assets": str(folder), "fbx": str(fbx), "model": str(model_path)}
+    if corr is not None:
+        sources["correctives"] = str(folder / f"corrective_blendshapes_lod{lod}.npz")
+    for n in notes:
+        note_once(n)
+    return Model(definition, skel, mesh, bind, corr, sources, notes)
+
+
+def describe_assets(assets: str | Path | None, lod: int | None = None) -> dict[str, Any]:
+    """What an assets folder holds (``mhr info``): LODs, skeleton, parameters, shapes, sources; JSON-able."""
+    folder = resolve_assets(assets)
+    lods = available_lods(folder) if lod is None else [lod]
+    out: dict[str, Any] = {"assets": str(folder), "lods": {}}
+    model = None
+    for n in lods:
+        model = load_model(folder, n)
+        m = model.mesh
+        out["lods"][str(n)] = {
+            "vertices": m.num_vertices, "faces": int(m.faces.shape[0]),
+            "max_influences": m.max_influences, "uvs": m.uvs is not None,
+            "correctives": model.correctives is not None,
+            "corrective_hidden_units": model.correctives.num_hidden if model.correctives else 0,
+            "fbx": model.sources["fbx"],
+        }
+    assert model is not None
+    d = model.definition
+    scale = d.scale_mask()
+    s = model.skeleton
+    out.update({
+        "joints": s.num_joints, "root": s.names[0],
+        "parameters": {"total": d.num_parameters, "pose": int((~scale).sum()), "scale": int(scale.sum()),
+                       "sets": {k: len(v) for k, v in sorted(d.parameter_sets.items())},
+                       "limits": len(d.limits), "pose_constraints": sorted(d.pose_constraints)},
+        "identity_blendshapes": int(model.mesh.identity_shapes.shape[0]),
+        "expression_blendshapes": int(model.mesh.expression_shapes.shape[0]),
+        "model_definition": model.sources["model"],
+        "notes": model.notes,
+    })
+    return out

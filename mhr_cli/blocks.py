@@ -1,0 +1,79 @@
+"""Validation of the three parameter blocks (identity, pose, expression) as arrays.
+
+A block is given as numbers ``(n,)`` or ``(F, n)``, or by name (a dict, or a list of dicts,
+one per frame). Errors name the source, the block and the index. Used by the model's
+evaluation and by the parameter-file reader alike.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+from typing import Any
+
+import numpy as np
+
+from mhr_cli.errors import InvalidParameters
+
+BLOCKS = ("identity", "pose", "expression")
+
+
+def as_block(value: Any, block: str, n: int, src: str, names: list[str]) -> np.ndarray:
+    """A block's value → ``(F, n)`` float64, with errors naming ``src``, the block and the index."""
+    where = f"{src}: {block}" if src else block
+    if isinstance(value, dict):
+        value = [value]
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        arr = _named_frames(value, where, n, names)
+    else:
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InvalidParameters(f"{where}: expected numbers, got {type(value).__name__}") from None
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != n or arr.shape[0] == 0:
+        raise InvalidParameters(f"{where}: shape {tuple(np.shape(value)) if not isinstance(value, np.ndarray) else value.shape}"
+                                f" is not ({n},) or (F, {n})")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        f, i = (int(x) for x in np.argwhere(bad)[0])
+        what = "NaN" if math.isnan(arr[f, i]) else "infinite"
+        label = f" ({names[i]})" if i < len(names) else ""
+        raise InvalidParameters(f"{where}[{f}, {i}]{label} is {what} ({int(bad.sum())} non-finite value(s) in all)")
+    return arr
+
+
+def _named_frames(frames: list[dict], where: str, n: int, names: list[str]) -> np.ndarray:
+    """``[{name: value, …}, …]`` (one dict per frame) → ``(F, n)``, unnamed values zero."""
+    out = np.zeros((len(frames), n))
+    index = {nm: i for i, nm in enumerate(names)}
+    for f, frame in enumerate(frames):
+        for key, v in frame.items():
+            if key not in index:
+                close = difflib.get_close_matches(str(key), names, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise InvalidParameters(f"{where}[{f}]: unknown name '{key}'{hint}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InvalidParameters(f"{where}[{f}]['{key}']: expected a number, got {type(v).__name__}")
+            out[f, index[key]] = float(v)
+    return out
+
+
+def common_frames(blocks: dict[str, np.ndarray], src: str = "") -> int:
+    """The frame count F shared by blocks of 1 or F rows (error naming the block that disagrees)."""
+    F = max(b.shape[0] for b in blocks.values())
+    for name, b in blocks.items():
+        if b.shape[0] not in (1, F):
+            where = f"{src}: " if src else ""
+            raise InvalidParameters(f"{where}{name} has {b.shape[0]} frames but another block has {F}")
+    return F
+
+
+def broadcast_blocks(sizes: dict[str, int], names: dict[str, list[str]], identity: Any = None, pose: Any = None,
+                     expression: Any = None, source: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate the three blocks (missing = zeros) and broadcast them to a common frame count F."""
+    given = {"identity": identity, "pose": pose, "expression": expression}
+    blocks = {b: (np.zeros((1, sizes[b])) if given[b] is None else as_block(given[b], b, sizes[b], source, names[b]))
+              for b in BLOCKS}
+    F = common_frames(blocks, source)
+    return tuple(np.broadcast_to(blocks[b], (F, sizes[b])) for b in BLOCKS)  # type: ignore[return-value]

@@ -1,0 +1,74 @@
+"""The import cache: converted assets stored by the SHA-256 of their source files.
+
+Importing an FBX or sparsifying a corrective layer takes a while; the result is kept in
+``$MHR_CACHE_DIR`` (else ``$XDG_CACHE_HOME/mhr``, else ``~/.cache/mhr``), keyed by content,
+written atomically (parallel processes are safe). The cache is an optimisation only: an
+unreadable or unwritable cache falls back to building.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import zipfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from mhr_cli.errors import InvalidOutput
+from mhr_cli.files import npz_bytes, sha256_file, write_bytes_atomic
+
+
+def cache_dir() -> Path:
+    """The user's cache folder for imported assets (``MHR_CACHE_DIR`` overrides)."""
+    env = os.environ.get("MHR_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "mhr"
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's content, memoised by (path, size, mtime, inode) in the cache folder."""
+    p = Path(path).resolve()
+    st = p.stat()
+    stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
+    memo = cache_dir() / "digests" / (hashlib.sha1(str(p).encode()).hexdigest() + ".json")
+    with contextlib.suppress(OSError, ValueError, KeyError):
+        rec = json.loads(memo.read_text())
+        if rec["stamp"] == stamp:
+            return rec["sha256"]
+    digest = sha256_file(p)
+    with contextlib.suppress(OSError):
+        memo.parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(memo, json.dumps({"path": str(p), "stamp": stamp, "sha256": digest}).encode())
+    return digest
+
+
+def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Load arrays cached under ``key``, or build, store (atomically) and return them."""
+    path = cache_dir() / f"{key}.npz"
+    with contextlib.suppress(OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    arrays = build()
+    with contextlib.suppress(OSError, InvalidOutput):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(path, npz_bytes(arrays))
+    return arrays
+
+
+def source_records(sources: dict[str, str]) -> dict[str, dict[str, str]]:
+    """Provenance of input files: ``{key: {"file": name, "sha256": digest}}`` (no digest for folders
+    or unreadable files), in key order. Files record names, never absolute paths."""
+    out: dict[str, dict[str, str]] = {}
+    for key, value in sorted(sources.items()):
+        p = Path(value)
+        entry = {"file": p.name}
+        if p.is_file():
+            with contextlib.suppress(OSError):
+                entry["sha256"] = file_digest(p)
+        out[key] = entry
+    return out

@@ -1,0 +1,76 @@
+"""What the commands share, defined once: ``--assets``, ``--lod``, ``--params``, ``-o``, the error type."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+import click
+
+from mhr_cli.constants import DEFAULT_LOD, LODS
+
+LOD_CHOICES = [str(n) for n in LODS]
+
+
+def assets_option(f: Callable) -> Callable:
+    """``--assets DIR`` (or ``MHR_ASSETS``): an MHR assets folder; default: the embedded model."""
+    return click.option("--assets", type=click.Path(file_okay=False, path_type=Path), default=None,
+                        envvar="MHR_ASSETS", show_envvar=True,
+                        help="MHR assets folder (lod{N}.fbx, *.model, correctives). Default: the embedded model.")(f)
+
+
+def lod_option(default: str | None = str(DEFAULT_LOD), allow_all: bool = False,
+               help: str | None = None) -> Callable:  # noqa: A002 (click's name)
+    """``--lod N`` (``all`` where a command takes every LOD of the folder)."""
+    choices = LOD_CHOICES + (["all"] if allow_all else [])
+    text = help or ("Level of detail" + (" ('all': every LOD in the assets folder)." if allow_all else "."))
+    return click.option("--lod", type=click.Choice(choices), default=default, show_default=default is not None,
+                        help=text)
+
+
+def params_option(help: str = "Parameter file (.json/.npz, or a SAM 3D Body .npz). "  # noqa: A002
+                  "Default: the neutral rest pose.", dir_okay: bool = False) -> Callable:
+    """``--params FILE``."""
+    return click.option("--params", "params_path", type=click.Path(dir_okay=dir_okay, path_type=Path),
+                        default=None, help=help)
+
+
+def output_option(help: str, required: bool = True, dir_okay: bool = False) -> Callable:  # noqa: A002
+    """``-o/--output PATH``."""
+    return click.option("-o", "--output", type=click.Path(dir_okay=dir_okay, path_type=Path), required=required,
+                        help=help)
+
+
+def fit_options(f: Callable) -> Callable:
+    """``--robust`` and ``--no-correctives`` of the fitting commands."""
+    f = click.option("--no-correctives", is_flag=True,
+                     help="Fit without the model's pose correctives (faster; they are included by default).")(f)
+    return click.option("--robust", type=click.Choice(["gm", "huber", "none"]), default="gm", show_default=True,
+                        help="Robust loss on vertex distances (Geman-McClure, Huber, plain least squares).")(f)
+
+
+class CliError(click.ClickException):
+    """A library error shown as one line, with the error class's exit code."""
+
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.exit_code = code
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"error: {self.format_message()}", err=True)
+
+
+def progress_bar(total: int, label: str) -> tuple[Any, Callable[[int], None]]:
+    """A progress bar on stderr over ``total`` frames, and the callback that advances it by one."""
+    bar = click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True)
+    return bar, (lambda _f: bar.update(1))
+
+
+def fit_summary(errors_mm: Any, seconds: float, what: str = "vertex error") -> str:
+    """One line about a fit: frames, speed, mean/median/worst error."""
+    import numpy as np
+
+    e = np.asarray(errors_mm, np.float64)
+    return (f"{len(e)} frame(s) in {seconds:.2f} s ({len(e) / max(seconds, 1e-9):.1f} frames/s); {what} "
+            f"mean {e.mean():.2f} mm, median {np.median(e):.2f} mm, worst frame {e.max():.2f} mm "
+            f"(frame {int(e.argmax())})")

@@ -1,0 +1,183 @@
+"""Where export jobs come from: one parameter file, a folder of them, or a JSON/YAML manifest.
+
+Options come in layers: the command line is the base, a manifest's ``defaults:`` override it,
+each job's own fields override those (:meth:`Options.over`).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from mhr_cli.errors import InvalidOutput, InvalidParameters
+from mhr_cli.formats import format_for
+
+PARAM_SUFFIXES = (".json", ".npz")
+MANIFEST_SUFFIXES = (".yaml", ".yml")
+DEFAULT_FORMAT = "glb"
+
+
+@dataclass(frozen=True)
+class Options:
+    """Per-job options; ``None`` = not set here (a later layer or the built-in default decides)."""
+
+    lod: str | None = None            # "0".."6" or "all"
+    format: str | None = None
+    fps: float | None = None
+    bake_identity: bool | None = None
+    bake_correctives: bool | None = None
+    correctives: bool | None = None
+    clamp: bool | None = None
+
+    def over(self, base: "Options") -> "Options":
+        """These options where set, else ``base``'s."""
+        return Options(**{f.name: getattr(self, f.name) if getattr(self, f.name) is not None
+                          else getattr(base, f.name) for f in fields(self)})
+
+
+OPTION_NAMES = tuple(f.name for f in fields(Options))
+ENTRY_KEYS = ("params", "output") + OPTION_NAMES
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One job as written by the user, before validation."""
+
+    label: str                 # where the job came from, for messages
+    params: Path | None        # None: the neutral rest pose
+    output: Path | None
+    options: Options
+
+
+def job_entries(params: Path | None, output: Path | None, options: Options) -> list[Entry]:
+    """The jobs of one ``mhr export`` call, as written (a file, a folder of files, or a manifest)."""
+    if params is None:
+        return [Entry("neutral rest pose", None, output, options)]
+    params = Path(params)
+    if params.is_dir():
+        files = sorted(p for p in params.iterdir() if p.is_file() and p.suffix.lower() in PARAM_SUFFIXES)
+        if not files:
+            raise InvalidParameters(f"{params}: no parameter files ({', '.join(PARAM_SUFFIXES)}) in the folder")
+        out_dir = output_folder(output, f"--params {params} is a folder")
+        ext = format_for(name=options.format or DEFAULT_FORMAT, where="--format").extensions[0]
+        return [Entry(str(p), p, out_dir / f"{p.stem}{ext}", options) for p in files]
+    if is_manifest(params):
+        return manifest_entries(params, output, options)
+    return [Entry(str(params), params, output, options)]
+
+
+def output_folder(output: Path | None, why: str) -> Path:
+    """``-o`` as an existing output folder."""
+    if output is None:
+        raise InvalidOutput(f"{why}: give the output folder with -o")
+    if not output.is_dir():
+        what = "is a file" if output.exists() else "does not exist (create it first)"
+        raise InvalidOutput(f"{output}: output folder {what} ({why})")
+    return output
+
+
+def is_manifest(path: Path) -> bool:
+    """A ``.yaml``/``.yml`` file, or a ``.json`` holding a list or a ``jobs`` mapping."""
+    suffix = path.suffix.lower()
+    if suffix in MANIFEST_SUFFIXES:
+        return True
+    if suffix != ".json" or not path.is_file():
+        return False
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, OSError):
+        return False  # the parameter reader reports it properly
+    return isinstance(data, list) or (isinstance(data, dict) and "jobs" in data)
+
+
+def read_manifest(path: Path) -> Any:
+    """The manifest's data (JSON, or YAML when PyYAML is installed)."""
+    if not path.is_file():
+        raise InvalidParameters(f"{path}: manifest not found")
+    text = path.read_text(encoding="utf-8")
+    if path.suffix.lower() in MANIFEST_SUFFIXES:
+        try:
+            import yaml  # optional: only YAML manifests need it
+        except ImportError:
+            raise InvalidParameters(f"{path}: reading a YAML manifest needs PyYAML (pip install pyyaml), "
+                                    "or write the manifest as JSON") from None
+        try:
+            return yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            raise InvalidParameters(f"{path}: invalid YAML{where}: {getattr(e, 'problem', e)}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InvalidParameters(f"{path}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+
+
+def manifest_entries(path: Path, output: Path | None, options: Options) -> list[Entry]:
+    """A manifest's jobs: ``jobs:`` (a list of mappings or parameter paths) and optional ``defaults:``."""
+    data = read_manifest(path)
+    defaults: dict[str, Any] = {}
+    if isinstance(data, dict):
+        unknown = sorted(set(data) - {"jobs", "defaults", "format_version"})
+        if unknown:
+            raise InvalidParameters(f"{path}: unknown top-level field(s) {unknown} (expected jobs, defaults)")
+        defaults = data.get("defaults") or {}
+        if not isinstance(defaults, dict):
+            raise InvalidParameters(f"{path}: defaults must be a mapping of options")
+        data = data.get("jobs")
+    if not isinstance(data, list) or not data:
+        raise InvalidParameters(f"{path}: jobs must be a non-empty list")
+    base_dir = path.parent
+    out_dir = output_folder(output, f"manifest {path}") if output is not None else base_dir
+    default_opts = entry_options(defaults, f"{path}: defaults", allow_paths=False).over(options)
+    return [_manifest_entry(item, f"{path}: jobs[{i}]", base_dir, out_dir, default_opts)
+            for i, item in enumerate(data)]
+
+
+def _manifest_entry(item: Any, where: str, base_dir: Path, out_dir: Path, defaults: Options) -> Entry:
+    if isinstance(item, str):
+        item = {"params": item}
+    if not isinstance(item, dict):
+        raise InvalidParameters(f"{where}: expected a mapping (params, output, lod, format, …)")
+    opts = entry_options(item, where, allow_paths=True).over(defaults)
+    p = item.get("params")
+    if p is not None and not isinstance(p, str):
+        raise InvalidParameters(f"{where}: params must be a path (string) or null")
+    params = (base_dir / p) if p else None
+    out = item.get("output")
+    if out is not None and not isinstance(out, str):
+        raise InvalidParameters(f"{where}: output must be a path (string)")
+    if out is None:
+        stem = params.stem if params else "neutral"
+        out = f"{stem}{format_for(name=opts.format or DEFAULT_FORMAT, where=where + ': format').extensions[0]}"
+    return Entry(where, params, out_dir / out, opts)
+
+
+def entry_options(item: dict[str, Any], where: str, allow_paths: bool) -> Options:
+    """A manifest mapping's options, type-checked (dashes or underscores in keys)."""
+    norm = {str(k).replace("-", "_"): v for k, v in item.items()}
+    allowed = ENTRY_KEYS if allow_paths else OPTION_NAMES
+    unknown = sorted(set(norm) - set(allowed))
+    if unknown:
+        raise InvalidParameters(f"{where}: unknown field(s) {unknown} (allowed: {', '.join(allowed)})")
+    kw: dict[str, Any] = {}
+    for name in OPTION_NAMES:
+        if name not in norm or norm[name] is None:
+            continue
+        v = norm[name]
+        if name == "lod":
+            if isinstance(v, bool) or not isinstance(v, (int, str)):
+                raise InvalidParameters(f"{where}: lod must be 0..6 or 'all', got {v!r}")
+            v = str(v)
+        elif name == "format":
+            if not isinstance(v, str):
+                raise InvalidParameters(f"{where}: format must be a name, got {v!r}")
+        elif name == "fps":
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise InvalidParameters(f"{where}: fps must be a number, got {v!r}")
+            v = float(v)
+        elif not isinstance(v, bool):
+            raise InvalidParameters(f"{where}: {name} must be true or false, got {v!r}")
+        kw[name] = v
+    return Options(**kw)

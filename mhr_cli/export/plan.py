@@ -1,0 +1,186 @@
+"""Planning an export: every job validated (format, LODs, options, paths, collisions) before any work.
+
+A *job* is one parameter source (a file, or none for the neutral rest pose) written in one
+format at one or more LODs; a *unit* is one writer call of a job (one file per LOD, except
+for formats that hold every LOD in one file).
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from mhr_cli.assets import available_lods, resolve_assets
+from mhr_cli.constants import DEFAULT_LOD
+from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError
+from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
+from mhr_cli.formats import Format, format_for, writable
+
+STEPS = 100  # progress steps per writer call (writers of frame sequences report fractions)
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One writer call: the LODs it gets and the path of its main file."""
+
+    lods: tuple[int, ...]
+    path: Path
+
+
+@dataclass
+class PlannedJob:
+    index: int
+    label: str                 # where the job came from, for messages
+    params: Path | None
+    output: Path
+    format: str
+    lods: tuple[int, ...]
+    units: list[Unit]
+    fps: float | None
+    bake_identity: bool
+    bake_correctives: bool
+    correctives: bool
+    clamp: bool
+
+
+@dataclass
+class Plan:
+    assets: Path
+    jobs: list[PlannedJob]
+
+    @property
+    def num_units(self) -> int:
+        return sum(len(j.units) for j in self.jobs)
+
+    @property
+    def num_steps(self) -> int:
+        """Length of a progress bar: :data:`STEPS` per writer call."""
+        return STEPS * self.num_units
+
+
+def plan_export(params: Path | None, output: Path | None, assets: Path | None = None,
+                options: Options = Options()) -> Plan:
+    """Every job of one ``mhr export`` call, validated; raises on the first kind of problem found.
+
+    ``params``: a parameter file, a folder of them, a manifest (``.yaml``/``.yml``, or a ``.json``
+    with a top-level list or ``jobs``), or None (the neutral model). ``output``: the file for a
+    single job; the folder for a folder or a manifest (for a manifest, optional: outputs are then
+    relative to the manifest's folder).
+    """
+    folder = resolve_assets(assets)
+    lods_here = available_lods(folder)
+    problems: list[MhrError] = []
+    jobs: list[PlannedJob] = []
+    for i, entry in enumerate(job_entries(params, output, options)):
+        try:
+            jobs.append(plan_job(i, entry, lods_here, folder))
+        except MhrError as e:
+            problems.append(e)
+    if not problems:
+        problems += _collisions(jobs)
+    if problems:
+        first = problems[0]
+        msg = str(first) if len(problems) == 1 else \
+            f"{len(problems)} problems, nothing was written:\n  " + "\n  ".join(str(p) for p in problems)
+        raise type(first)(msg)
+    return Plan(folder, jobs)
+
+
+def plan_job(index: int, entry: Entry, lods_here: list[int], assets: Path) -> PlannedJob:
+    """One entry checked and resolved: its format, LODs, writer units and options."""
+    if entry.output is None:
+        raise InvalidOutput(f"{entry.label}: no output path (-o)")
+    opts, label = entry.options, entry.label
+    fmt, output = _format(Path(entry.output), opts, label)
+    lod = opts.lod if opts.lod is not None else str(DEFAULT_LOD)
+    lods = _lods(lod, lods_here, label, assets)
+    correctives = _check_options(fmt, output, opts, label)
+    _check_paths(entry.params, output)
+    if len(lods) > 1 and not fmt.multi_lod:
+        units = [Unit((n,), output.with_name(f"{output.stem}_lod{n}{output.suffix}")) for n in lods]
+    elif lod == "all" and not fmt.multi_lod:
+        units = [Unit(lods, output.with_name(f"{output.stem}_lod{lods[0]}{output.suffix}"))]
+    else:
+        units = [Unit(lods, output)]
+    for u in units:
+        for p in [u.path] + fmt.side_paths(u.path):
+            if p.is_dir():
+                raise InvalidOutput(f"{p}: is a folder, not a file")
+    return PlannedJob(index, label, entry.params, output, fmt.name, lods, units, opts.fps, bool(opts.bake_identity),
+                      bool(opts.bake_correctives), correctives, bool(opts.clamp))
+
+
+def _format(output: Path, opts: Options, label: str) -> tuple[Format, Path]:
+    """The named format (filling in a missing extension), or the one of the output's extension."""
+    if opts.format is not None:
+        fmt = format_for(name=opts.format, where=f"{label}: format")
+        if not output.suffix:
+            output = output.with_name(output.name + fmt.extensions[0])
+        elif output.suffix.lower() not in fmt.extensions:
+            raise InvalidOutput(f"{output}: format '{fmt.name}' writes {'/'.join(fmt.extensions)} files, "
+                                f"not '{output.suffix}'")
+    else:
+        fmt = format_for(output)
+    module = fmt.writer.partition(":")[0]
+    if importlib.util.find_spec(module) is None:
+        raise InvalidOutput(f"{output}: the '{fmt.name}' writer ({module}) is not available in this installation")
+    return fmt, output
+
+
+def _lods(lod: str, lods_here: list[int], label: str, assets: Path) -> tuple[int, ...]:
+    if lod == "all":
+        return tuple(lods_here)
+    try:
+        n = int(lod)
+    except ValueError:
+        raise InvalidOutput(f"{label}: lod must be 0..6 or 'all', got {lod!r}") from None
+    if n not in lods_here:
+        raise InvalidAsset(f"{label}: LOD{n} is not in the assets folder {assets} (available: "
+                           f"{', '.join(str(x) for x in lods_here)})")
+    return (n,)
+
+
+def _check_options(fmt: Format, output: Path, opts: Options, label: str) -> bool:
+    """Options the format cannot honour are errors; returns whether correctives apply."""
+    rigged = ", ".join(sorted(f.name for f in writable() if f.animated))
+    for flag, value in (("--bake-identity", opts.bake_identity), ("--bake-correctives", opts.bake_correctives),
+                        ("--fps", opts.fps)):
+        if value and not fmt.animated:
+            raise InvalidOutput(f"{output}: {flag} applies to the rigged formats ({rigged}), not '{fmt.name}'")
+    correctives = opts.correctives if opts.correctives is not None else True
+    if opts.bake_correctives and not correctives:
+        raise InvalidOutput(f"{label}: --bake-correctives contradicts --no-correctives")
+    if opts.fps is not None and (not math.isfinite(opts.fps) or opts.fps <= 0):
+        raise InvalidOutput(f"{label}: fps must be a positive number, got {opts.fps}")
+    return correctives
+
+
+def _check_paths(params: Path | None, output: Path) -> None:
+    if params is not None:
+        if not params.is_file():
+            raise InvalidParameters(f"{params}: parameter file not found" if not params.exists()
+                                    else f"{params}: is not a file")
+        if params.suffix.lower() not in PARAM_SUFFIXES:
+            raise InvalidParameters(f"{params}: unsupported parameter file type '{params.suffix}' "
+                                    f"(use {', '.join(PARAM_SUFFIXES)})")
+    folder = output.parent if str(output.parent) else Path(".")
+    if not folder.is_dir():
+        raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InvalidOutput(f"{output}: output folder '{folder}' is not writable")
+
+
+def _collisions(jobs: list[PlannedJob]) -> list[MhrError]:
+    seen: dict[Path, str] = {}
+    problems: list[MhrError] = []
+    for j in jobs:
+        fmt = format_for(name=j.format)
+        for u in j.units:
+            for p in [u.path] + fmt.side_paths(u.path):
+                key = Path(os.path.abspath(p))
+                if key in seen:
+                    problems.append(InvalidOutput(f"{p}: written by both {seen[key]} and {j.label}"))
+                seen[key] = j.label
+    return problems

@@ -1,0 +1,56 @@
+"""The ``--report`` of an export: inputs and their SHA-256, outputs (sizes, SHA-256), timings,
+warnings and errors, as JSON."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from mhr_cli.constants import GENERATOR
+from mhr_cli.errors import InvalidOutput
+from mhr_cli.export.plan import Plan
+from mhr_cli.export.run import JobResult
+from mhr_cli.files import write_bytes_atomic
+
+
+def build_report(plan: Plan, results: list[JobResult], seconds: float) -> dict[str, Any]:
+    """The ``--report`` JSON: inputs, outputs (size, SHA-256), timings, warnings, errors."""
+    jobs = []
+    for j, r in zip(plan.jobs, results):
+        entry: dict[str, Any] = {
+            "index": j.index, "source": j.label, "params": str(j.params) if j.params else None,
+            "params_sha256": r.params_sha256, "model": r.model, "format": j.format, "lods": list(j.lods),
+            "output": str(j.output),
+            "options": {"fps": j.fps, "bake_identity": j.bake_identity, "bake_correctives": j.bake_correctives,
+                        "correctives": j.correctives, "clamp": j.clamp},
+            "status": r.status, "outputs": r.outputs, "seconds": round(r.seconds, 4), "warnings": r.warnings,
+        }
+        if not r.ok:
+            entry["error"] = r.error
+            entry["exit_code"] = r.exit_code
+            if r.traceback:
+                entry["traceback"] = r.traceback
+        jobs.append(entry)
+    failed = sum(not r.ok for r in results)
+    return {"format": "mhr-export-report/1", "generator": GENERATOR, "ok": failed == 0,
+            "assets": str(plan.assets), "jobs": jobs,
+            "summary": {"jobs": len(results), "succeeded": len(results) - failed, "failed": failed,
+                        "files": sum(len(r.outputs) for r in results),
+                        "bytes": sum(o["bytes"] for r in results for o in r.outputs),
+                        "seconds": round(seconds, 4)}}
+
+
+def write_report(path: Path, report: dict[str, Any]) -> None:
+    """Write the report as indented JSON, atomically."""
+    write_bytes_atomic(path, (json.dumps(report, indent=2) + "\n").encode("utf-8"))
+
+
+def check_report_path(path: Path | None) -> None:
+    """Fail before any work if the report cannot be written."""
+    if path is None:
+        return
+    folder = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise InvalidOutput(f"{path}: --report is a folder, not a file")
+    if not folder.is_dir():
+        raise InvalidOutput(f"{path}: report folder '{folder}' does not exist")

@@ -1,0 +1,77 @@
+"""The inputs of a fit: target vertices and per-vertex weights (masks), checked against the model."""
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from mhr_cli.constants import LOD1_VERTICES
+from mhr_cli.errors import FitError
+
+
+def _load_array_file(path: Path, key: str, what: str) -> np.ndarray:
+    """``.npy`` as-is, or one array of an ``.npz`` (``key``, or its only array)."""
+    if not path.is_file():
+        raise FitError(f"{path}: {what} file not found")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".npy":
+            return np.load(path, allow_pickle=False)
+        if suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                if key in z.files:
+                    return z[key]
+                if len(z.files) == 1:
+                    return z[z.files[0]]
+                raise FitError(f"{path}: no '{key}' array (has {z.files})")
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise FitError(f"{path}: not a readable {suffix} file ({e})") from None
+    except ValueError as e:
+        raise FitError(f"{path}: cannot read arrays ({e})") from None
+    raise FitError(f"{path}: unsupported {what} file type '{path.suffix}' (use .npy or .npz)")
+
+
+def load_targets(path: str | Path, num_vertices: int, lod: int) -> np.ndarray:
+    """Target vertices ``(F, V, 3)`` float64 cm from ``.npy`` or ``.npz`` (key ``vertices``)."""
+    p = Path(path)
+    a = _load_array_file(p, "vertices", "target vertices")
+    if not np.issubdtype(a.dtype, np.number):
+        raise FitError(f"{p}: vertices are not numbers (dtype {a.dtype})")
+    if a.ndim == 2:
+        a = a[None]
+    if a.ndim != 3 or a.shape[2] != 3 or a.shape[0] == 0:
+        raise FitError(f"{p}: vertices have shape {a.shape}, expected (F, V, 3) or (V, 3)")
+    if a.shape[1] != num_vertices:
+        raise FitError(f"{p}: vertices have {a.shape[1]} vertices per frame, the LOD{lod} model has "
+                       f"{num_vertices} (map them to this LOD first, or pick the matching --lod)")
+    a = a.astype(np.float64)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        f, v, _ = (int(i) for i in np.argwhere(bad)[0])
+        raise FitError(f"{p}: vertices[{f}, {v}] is not finite ({int(bad.any(2).sum())} vertex value(s) in all)")
+    return a
+
+
+def load_weights(path: str | Path, num_vertices: int, key: str = "weights",
+                 from_lod1: "Callable[[np.ndarray], np.ndarray] | None" = None) -> np.ndarray:
+    """Per-vertex weights ``(V,)`` (e.g. a head/hand mask) from ``.npy``/``.npz``.
+
+    ``from_lod1`` maps LOD1 values to the model's LOD: MHR's masks (``head_hand_mask.npz``)
+    are given for LOD1 and are transferred when fitting another LOD.
+    """
+    p = Path(path)
+    a = _load_array_file(p, key, "vertex weights")
+    a = np.asarray(a, dtype=np.float64).reshape(-1)
+    if a.shape != (num_vertices,) and from_lod1 is not None and a.size == LOD1_VERTICES:
+        a = from_lod1(a[:, None])[:, 0]
+    # float32 masks carry rounding noise around 0 (MHR's body_mask has -1.2e-7): not an error
+    a = np.where((a < 0) & (a > -1e-5), 0.0, a)
+    if a.shape != (num_vertices,):
+        raise FitError(f"{p}: {a.size} vertex weights, the model has {num_vertices} vertices")
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise FitError(f"{p}: vertex weights must be finite and non-negative")
+    if a.sum() <= 0:
+        raise FitError(f"{p}: vertex weights are all zero")
+    return a

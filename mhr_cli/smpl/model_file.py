@@ -1,0 +1,231 @@
+"""SMPL-family model files as distributed: ``.npz`` (SMPL-X, SMPL+H from AMASS) or ``.pkl``.
+
+The ``.pkl`` files were written with chumpy and scipy objects inside; they are read with a
+restricted unpickler that turns chumpy ``Ch`` objects into their arrays and scipy sparse
+matrices into dense arrays, and refuses every other import, so neither chumpy nor arbitrary
+code is ever loaded.
+"""
+from __future__ import annotations
+
+import io
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from mhr_cli.errors import InvalidAsset
+from mhr_cli.files import read_npz
+from mhr_cli.smpl.body import KINDS, NUM_HAND_JOINTS, SMPLX_SHAPE_SPACE, SmplModel
+
+REQUIRED = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f")
+
+
+class _Refused(pickle.UnpicklingError):
+    """The pickle asked for something a model file never contains."""
+
+
+class _Stand:
+    """Placeholder for a chumpy/scipy object: keeps its pickled state, runs none of its code."""
+
+    module = ""
+    name = ""
+
+    def __init__(self, *args: Any) -> None:
+        self.args = args
+        self.state: Any = None
+
+    def __setstate__(self, state: Any) -> None:
+        self.state = state
+
+
+def _stand_class(module: str, name: str) -> type:
+    return type(f"Stand_{name}", (_Stand,), {"module": module, "name": name})
+
+
+def _reconstructor(cls: type, base: type, state: Any) -> Any:
+    """``copyreg._reconstructor`` restricted to our stand-ins (old pickle protocols use it)."""
+    if not (isinstance(cls, type) and issubclass(cls, _Stand)) or base is not object:
+        raise _Refused(f"refusing to reconstruct {cls!r}")
+    return cls()
+
+
+class _SafeUnpickler(pickle.Unpickler):
+    """Allows numpy arrays, a few builtins, chumpy ``Ch`` and scipy sparse matrices (as stand-ins)."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if module in ("numpy.core.multiarray", "numpy._core.multiarray") and name in ("_reconstruct", "scalar"):
+            from numpy._core import multiarray
+
+            return getattr(multiarray, name)
+        if module == "numpy" and name in ("ndarray", "dtype"):
+            return getattr(np, name)
+        if module in ("numpy.core.numeric", "numpy._core.numeric") and name == "_frombuffer":
+            from numpy._core import numeric
+
+            return numeric._frombuffer
+        if module in ("copy_reg", "copyreg") and name == "_reconstructor":
+            return _reconstructor
+        if module in ("__builtin__", "builtins") and name in ("object", "set", "frozenset", "list", "dict",
+                                                              "tuple", "bytearray"):
+            import builtins
+
+            return getattr(builtins, name)
+        if module == "_codecs" and name == "encode":
+            import codecs
+
+            return codecs.encode
+        if module.split(".")[0] == "chumpy" or (module.startswith("scipy.sparse")
+                                                 and name.lstrip("_") in ("csc_matrix", "csr_matrix", "coo_matrix")):
+            return _stand_class(module, name)
+        raise _Refused(f"the pickle wants to import {module}.{name}, which a model file never needs")
+
+
+def _plain(value: Any, key: str, path: Path) -> Any:
+    """Turn stand-ins into arrays: chumpy ``Ch`` → its ``x``; scipy sparse → dense."""
+    if not isinstance(value, _Stand):
+        return value
+    st = value.state if isinstance(value.state, dict) else {}
+    if value.module.split(".")[0] == "chumpy":
+        if "x" in st and not isinstance(st["x"], _Stand):
+            return np.asarray(st["x"])
+        raise InvalidAsset(f"{path}: {key} is a derived chumpy expression ({value.module}.{value.name}); "
+                           "only plain chumpy arrays can be read without chumpy")
+    try:
+        shape = tuple(int(s) for s in st.get("_shape", st.get("shape")))
+        fmt = value.name.lstrip("_")[:3]
+        if fmt == "coo":
+            m = sp.coo_matrix((st["data"], (st["row"], st["col"])), shape=shape)
+        else:
+            cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
+            m = cls((np.asarray(st["data"]), np.asarray(st["indices"]), np.asarray(st["indptr"])), shape=shape)
+        return np.asarray(m.todense())
+    except (KeyError, TypeError, ValueError) as e:
+        raise InvalidAsset(f"{path}: {key} is a malformed sparse matrix ({e})") from None
+
+
+def read_pickle_arrays(path: str | Path) -> dict[str, Any]:
+    """A model ``.pkl`` as a dict of plain numpy arrays (and strings), never importing chumpy."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise InvalidAsset(f"{p}: cannot read ({e.strerror})") from None
+    try:
+        obj = _SafeUnpickler(io.BytesIO(data), encoding="latin1").load()
+    except _Refused as e:
+        raise InvalidAsset(f"{p}: not a safe SMPL model pickle ({e})") from None
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, MemoryError,
+            UnicodeDecodeError) as e:
+        raise InvalidAsset(f"{p}: truncated or corrupted pickle ({type(e).__name__}: {e})") from None
+    if not isinstance(obj, dict):
+        raise InvalidAsset(f"{p}: the pickle holds a {type(obj).__name__}, expected a dict of model arrays")
+    return {str(k): _plain(v, str(k), p) for k, v in obj.items()}
+
+
+def read_model_arrays(path: str | Path) -> dict[str, Any]:
+    """Raw arrays of an SMPL-family model file (``.npz`` or ``.pkl``)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidAsset(f"{p}: SMPL model file not found")
+    suffix = p.suffix.lower()
+    if suffix == ".pkl":
+        return read_pickle_arrays(p)
+    if suffix == ".npz":
+        return read_npz(p, InvalidAsset)  # object arrays (joint2num, part2num …) are skipped
+    raise InvalidAsset(f"{p}: unsupported SMPL model file type '{p.suffix}' (use the .npz or .pkl as distributed)")
+
+
+def _array(raw: dict[str, Any], key: str, path: Path, ndim: int, dtype: type = np.float64) -> np.ndarray:
+    if key not in raw:
+        raise InvalidAsset(f"{path}: missing '{key}' (an SMPL-family model needs {', '.join(REQUIRED)})")
+    try:
+        a = np.asarray(raw[key], dtype=dtype)
+    except (TypeError, ValueError):
+        raise InvalidAsset(f"{path}: '{key}' is not a numeric array") from None
+    if a.ndim != ndim:
+        raise InvalidAsset(f"{path}: '{key}' has shape {a.shape}, expected {ndim} dimensions")
+    if dtype is np.float64 and not np.all(np.isfinite(a)):
+        raise InvalidAsset(f"{path}: '{key}' has non-finite values")
+    return a
+
+
+def model_from_arrays(raw: dict[str, Any], path: str | Path = "<model>", gender: str | None = None) -> SmplModel:
+    """Validate raw arrays (as in the distributed files) into an :class:`SmplModel`."""
+    p = Path(path)
+    v = _array(raw, "v_template", p, 2)
+    V = v.shape[0]
+    if v.shape[1] != 3 or V == 0:
+        raise InvalidAsset(f"{p}: 'v_template' has shape {v.shape}, expected (V, 3)")
+    w = _array(raw, "weights", p, 2)
+    if w.shape[0] != V:
+        raise InvalidAsset(f"{p}: 'weights' has shape {w.shape}, expected ({V}, J)")
+    J = w.shape[1]
+    if J not in KINDS:
+        raise InvalidAsset(f"{p}: {J} joints; supported are SMPL (24), SMPL+H (52) and SMPL-X (55)")
+    kind = KINDS[J]
+    kt = _array(raw, "kintree_table", p, 2, np.int64)
+    if kt.shape != (2, J):
+        raise InvalidAsset(f"{p}: 'kintree_table' has shape {kt.shape}, expected (2, {J})")
+    parents = kt[0].copy()
+    parents[0] = -1
+    if np.any(parents[1:] < 0) or np.any(parents[1:] >= np.arange(1, J)):
+        raise InvalidAsset(f"{p}: 'kintree_table' parents must precede their children")
+    sd = _array(raw, "shapedirs", p, 3)
+    if sd.shape[:2] != (V, 3):
+        raise InvalidAsset(f"{p}: 'shapedirs' has shape {sd.shape}, expected ({V}, 3, B)")
+    pd = _array(raw, "posedirs", p, 3)
+    if pd.shape != (V, 3, 9 * (J - 1)):
+        raise InvalidAsset(f"{p}: 'posedirs' has shape {pd.shape}, expected ({V}, 3, {9 * (J - 1)})")
+    jr = _array(raw, "J_regressor", p, 2)
+    if jr.shape != (J, V):
+        raise InvalidAsset(f"{p}: 'J_regressor' has shape {jr.shape}, expected ({J}, {V})")
+    f = _array(raw, "f", p, 2, np.int64)
+    if f.shape[1:] != (3,) or f.size == 0 or f.min() < 0 or f.max() >= V:
+        raise InvalidAsset(f"{p}: 'f' must be (T, 3) vertex indices below {V}")
+    exprdirs = None
+    if kind == "smplx":
+        split = SMPLX_SHAPE_SPACE if sd.shape[2] > SMPLX_SHAPE_SPACE else min(10, sd.shape[2])
+        exprdirs = sd[:, :, split:] if sd.shape[2] > split else None
+        sd = sd[:, :, :split]
+    hc = hm = None
+    if kind != "smpl":
+        parts = []
+        for key in ("hands_componentsl", "hands_componentsr", "hands_meanl", "hands_meanr"):
+            nd = 2 if "components" in key else 1
+            parts.append(_array(raw, key, p, nd) if key in raw else None)
+        if all(x is not None for x in parts):
+            for key, a in zip(("hands_componentsl", "hands_componentsr"), parts[:2]):
+                if a.shape[1] != 3 * NUM_HAND_JOINTS:
+                    raise InvalidAsset(f"{p}: '{key}' has shape {a.shape}, expected (n, 45)")
+            for key, a in zip(("hands_meanl", "hands_meanr"), parts[2:]):
+                if a.shape != (3 * NUM_HAND_JOINTS,):
+                    raise InvalidAsset(f"{p}: '{key}' has shape {a.shape}, expected (45,)")
+            hc, hm = (parts[0], parts[1]), (parts[2], parts[3])
+        elif any(x is not None for x in parts):
+            raise InvalidAsset(f"{p}: incomplete hand PCA (needs hands_componentsl/r and hands_meanl/r)")
+    g = gender or _gender_from(raw, p)
+    return SmplModel(kind, v, sd, pd.reshape(V * 3, -1).T.copy(), jr, w, parents, f, exprdirs, hc, hm, g, str(p))
+
+
+def _gender_from(raw: dict[str, Any], path: Path) -> str:
+    """The file's ``gender`` field, else the gender in its name (SMPLX_FEMALE.npz …), else neutral."""
+    if "gender" in raw:
+        try:
+            g = np.asarray(raw["gender"]).reshape(-1)[0]
+            g = (g.decode() if isinstance(g, bytes) else str(g)).lower()
+            if g in ("male", "female", "neutral"):
+                return g
+        except (IndexError, TypeError, UnicodeDecodeError):
+            pass
+    name = path.name.lower()
+    for g in ("female", "male", "neutral"):
+        if g in name:
+            return g
+    return "neutral"
+
+
+def load_smpl_model(path: str | Path, gender: str | None = None) -> SmplModel:
+    """Read an SMPL, SMPL+H or SMPL-X model file (``.npz``/``.pkl``, any gender)."""
+    return model_from_arrays(read_model_arrays(path), path, gender)

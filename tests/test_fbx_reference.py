@@ -340,3 +340,20 @@ def test_sample_fbx_with_both_fixes_skins_correctly(tmp_path: Path) -> None:
     sc = read_fbx(corrected_sample(SAMPLE_LODS[6], tmp_path / "lod6_fixed.fbx"))
     assert sc.id_types == {"L"}
     np.testing.assert_allclose(sc.skinned_vertices(), sc.mesh().vertices, atol=1e-9)
+
+
+def test_blendshape_inbetweens_are_piecewise_linear() -> None:
+    """A channel with in-between shapes at 50 % and 100 %: base → first → second, extrapolated past
+    the ends (the single-shape rule p / FullWeight · δ, signed, is the one-segment case)."""
+    from tests.fbx_reference import BlendShapeChannel, _inbetween
+
+    idx = np.array([0])
+    d50, d100 = np.array([[1.0, 0.0, 0.0]]), np.array([[3.0, 0.0, 0.0]])
+    ch = BlendShapeChannel(1, "c", 0.0, np.array([50.0, 100.0]), [("a", idx, d50), ("b", idx, d100)])
+
+    def delta(p: float) -> float:
+        return sum(f * d[0, 0] for (_, d), f in _inbetween(ch, p))
+
+    assert [delta(p) for p in (0.0, 25.0, 50.0, 75.0, 100.0, 150.0, -50.0)] == [0.0, 0.5, 1.0, 2.0, 3.0, 5.0, -1.0]
+    single = BlendShapeChannel(2, "s", 0.0, np.array([100.0]), [("a", idx, d100)])
+    assert [sum(f * d[0, 0] for (_, d), f in _inbetween(single, p)) for p in (-50.0, 150.0)] == [-1.5, 4.5]

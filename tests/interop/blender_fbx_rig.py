@@ -24,7 +24,7 @@ import sys
 import bpy  # type: ignore[import-not-found]  # first: bmesh and mathutils come with it
 import bmesh  # type: ignore[import-not-found]
 import numpy as np
-from mathutils import Euler, Matrix, Quaternion, Vector  # type: ignore[import-not-found]
+from mathutils import Euler, Quaternion, Vector  # type: ignore[import-not-found]
 
 BONES = {  # name: (head, tail, parent, roll in degrees)
     "root": ((0.0, 0.0, 0.0), (0.0, 0.0, 0.6), None, 0.0),

@@ -10,7 +10,7 @@ import numpy as np
 import pygltflib
 
 from formats import ExportJob
-from formats.gltf import write_glb
+from formats.gltf import write_glb, write_gltf
 from mhr_cli.model import Model
 from mhr_cli.params import Params, load_params
 from tests.gltf_reader import GltfFile
@@ -23,6 +23,7 @@ class GlbCase:
     params: Params
     options: dict = field(default_factory=dict)
     path: Path | None = None
+    suffix: str = ".glb"    # ".gltf": JSON + external .bin
 
     @property
     def fps(self) -> float:
@@ -51,11 +52,11 @@ class GlbCase:
             return self.model.evaluate(p.identity, p.pose, p.expression, correctives=correctives).vertices
 
     def write(self, folder: Path) -> Path:
-        self.path = folder / f"{self.name}.glb"
+        self.path = folder / f"{self.name}{self.suffix}"
         job = ExportJob({self.model.lod: self.model}, self.params, fps=self.fps, **self.options)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            write_glb(self.path, job)
+            (write_gltf if self.suffix == ".gltf" else write_glb)(self.path, job)
         return self.path
 
     def mhr_vertex(self) -> np.ndarray:

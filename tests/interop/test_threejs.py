@@ -37,6 +37,7 @@ def _cases(default: Model, lod6: Model, outputs: dict) -> list[GlbCase]:
                 {"bake_identity": True}),
         GlbCase("lod6-sam3d-pose", lod6, sam3d(outputs)),
         GlbCase("lod6-animation", lod6, random_params(lod6, frames=5, seed=1, fps=24.0)),
+        GlbCase("lod6-animation-gltf", lod6, random_params(lod6, frames=3, seed=2, fps=30.0), suffix=".gltf"),
     ]
 
 
@@ -51,7 +52,7 @@ def posed(three_available, default_model, lod6_model, sam3d_outputs, tmp_path_fa
 
 
 CASE_NAMES = ["default-rest", "default-sam3d-pose", "default-animation", "default-bake-identity-animation",
-              "lod6-sam3d-pose", "lod6-animation"]
+              "lod6-sam3d-pose", "lod6-animation", "lod6-animation-gltf"]
 
 
 @pytest.mark.parametrize("name", CASE_NAMES)

@@ -13,6 +13,7 @@
 // could not parse is reported as {"error": ...}), 2 when the tool itself could not run.
 import fs from "node:fs";
 import path from "node:path";
+import { fileURLToPath, pathToFileURL } from "node:url";
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 
@@ -20,8 +21,8 @@ function parseGlb(file) {
   const bytes = fs.readFileSync(file);
   const buffer = bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength);
   const loader = new GLTFLoader();
-  // .gltf + .bin: resolve external buffers beside the file through a file:// base path
-  const base = path.dirname(path.resolve(file)) + "/";
+  // .gltf + .bin: external buffers resolve beside the file through a file:// base URL
+  const base = pathToFileURL(path.dirname(path.resolve(file))).href + "/";
   return new Promise((resolve, reject) => loader.parse(buffer, base, resolve, reject));
 }
 
@@ -29,13 +30,21 @@ function parseGlb(file) {
 const realFetch = globalThis.fetch;
 globalThis.fetch = async (url, opts) => {
   const u = typeof url === "string" ? url : url.url;
-  if (u.startsWith("/") || u.startsWith("file:")) {
-    const p = u.startsWith("file:") ? new URL(u).pathname : u;
-    const data = fs.readFileSync(decodeURIComponent(p));
-    return new Response(data, { status: 200 });
-  }
+  if (u.startsWith("file:")) return new Response(fs.readFileSync(fileURLToPath(u)), { status: 200 });
   return realFetch(url, opts);
 };
+
+// FileLoader reports download progress with the DOM's ProgressEvent, which Node lacks.
+if (typeof globalThis.ProgressEvent === "undefined") {
+  globalThis.ProgressEvent = class ProgressEvent extends Event {
+    constructor(type, init = {}) {
+      super(type);
+      this.lengthComputable = !!init.lengthComputable;
+      this.loaded = init.loaded || 0;
+      this.total = init.total || 0;
+    }
+  };
+}
 
 class Blob64 {
   constructor() { this.chunks = []; this.size = 0; }

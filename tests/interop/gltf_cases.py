@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pygltflib
 
-from formats import ExportJob
-from formats.gltf import write_glb, write_gltf
+from mhr_cli.formats.gltf.writer import write_glb, write_gltf
 from mhr_cli.model import Model
 from mhr_cli.params import Params, load_params
+from tests.export_helpers import rig
 from tests.gltf_reader import GltfFile
 
 
@@ -53,7 +53,7 @@ class GlbCase:
 
     def write(self, folder: Path) -> Path:
         self.path = folder / f"{self.name}{self.suffix}"
-        job = ExportJob({self.model.lod: self.model}, self.params, fps=self.fps, **self.options)
+        job = rig({self.model.lod: self.model}, self.params, fps=self.fps, **self.options)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             (write_gltf if self.suffix == ".gltf" else write_glb)(self.path, job)

@@ -42,8 +42,3 @@ class Correctives:
         return np.maximum(h, 0.0, out=h)
 
 
-def corrective_offsets(correctives: Correctives, joint_params: np.ndarray) -> np.ndarray:
-    """Reference corrective vertex offsets ``(F, V, 3)`` for joint parameters ``(F, J, 7)``."""
-    h = correctives.hidden(pose_features(joint_params))
-    out = np.asarray((correctives.second.T @ h.T).T)
-    return out.reshape(joint_params.shape[0], -1, 3)

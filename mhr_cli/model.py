@@ -178,12 +178,6 @@ class Model:
             x += np.tensordot(np.asarray(expression, np.float64), m.expression_shapes, axes=(0, 0))
         return x
 
-    def corrective_activations(self, joint_params: np.ndarray) -> np.ndarray | None:
-        """Hidden activations ``(F, H)`` of the pose correctives (None without correctives)."""
-        if self.correctives is None:
-            return None
-        return self.correctives.hidden(pose_features(joint_params))
-
     def _shared_rest(self, identity: np.ndarray | None, expression: np.ndarray | None) -> np.ndarray:
         """``rest_shape`` memoised for the last (identity, expression): sequences reuse one identity."""
         key = (None if identity is None else identity.tobytes(), None if expression is None else expression.tobytes())

@@ -1,8 +1,7 @@
-"""Blendshapes and linear blend skinning.
+"""Linear blend skinning with blendshapes and pose correctives, evaluated fast.
 
-The reference functions (``blend_shapes``, ``linear_blend_skinning``) read like
-the equations and are what the tests compare against. ``SkinningPlan`` evaluates the same thing
-fast: vertices are grouped by their main joint, so each group depends on a
+``SkinningPlan`` evaluates ``v = Σ_k w_k A_k (x0 + d)`` (the plain form is in the tests'
+``tests/reference.py``) fast: vertices are grouped by their main joint, so each group depends on a
 handful of joints and skinning becomes a few small dense matrix products
 (BLAS) per group instead of per-vertex gathers; the per-frame rest offsets
 (varying blendshapes, correctives) enter through the blended rotation only,
@@ -16,27 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-
-
-def blend_shapes(base: np.ndarray, shapes: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
-    """``base (V,3) + Σ_s coeffs[f,s] · shapes[s]`` → ``(F, V, 3)``."""
-    S, V, _ = shapes.shape
-    return base[None] + (coeffs @ shapes.reshape(S, V * 3)).reshape(-1, V, 3)
-
-
-def linear_blend_skinning(rest: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray,
-                          transforms: np.ndarray) -> np.ndarray:
-    """Reference LBS: ``v' = Σ_k w_k · T[j_k] · v`` with ``transforms (F, J, 4, 4)``, rest ``(F|1, V, 3)``."""
-    rest = np.asarray(rest, dtype=np.float64)
-    if rest.ndim == 2:
-        rest = rest[None]
-    F = transforms.shape[0]
-    out = np.zeros((F, rest.shape[1], 3))
-    for k in range(skin_indices.shape[1]):
-        T = transforms[:, skin_indices[:, k]]  # (F, V, 4, 4)
-        moved = np.einsum("fvab,fvb->fva", T[..., :3, :3], rest) + T[..., :3, 3]
-        out += skin_weights[None, :, k, None] * moved
-    return out
 
 
 @dataclass

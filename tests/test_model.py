@@ -11,8 +11,7 @@ import pytest
 from mhr_cli.errors import InvalidAsset, InvalidParameters
 from mhr_cli.errors import MhrWarning
 from mhr_cli.assets import load_model
-from mhr_cli.correctives import corrective_offsets
-from mhr_cli.skinning import linear_blend_skinning
+from tests.reference import corrective_offsets, linear_blend_skinning
 from tests.fbx_factory import TinyRig, write_assets
 
 
@@ -47,12 +46,24 @@ def test_rest_pose_is_the_fbx_mesh(tiny) -> None:
     np.testing.assert_allclose(m.bind_world, TinyRig().world_matrices(), atol=1e-9)
 
 
-def test_second_load_comes_from_the_cache(tiny) -> None:
-    load_model(tiny, lod=3)
+def test_second_load_comes_from_the_cache(tiny, monkeypatch) -> None:  # noqa: ANN001
+    import mhr_cli.formats.fbx.reader as reader
+
+    first = load_model(tiny, lod=3)
     cached = [p for p in os.listdir(os.environ["MHR_CACHE_DIR"]) if p.startswith("fbx-")]
     assert cached
-    a = load_model(tiny, lod=3)
-    assert a.mesh.num_vertices == len(TinyRig().vertices)
+
+    def no_parse(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise AssertionError("the FBX was parsed again: the cache was not used")
+
+    monkeypatch.setattr(reader, "read_fbx_asset", no_parse)
+    again = load_model(tiny, lod=3)
+    assert np.array_equal(again.mesh.vertices, first.mesh.vertices)
+    assert np.array_equal(again.mesh.skin_weights, first.mesh.skin_weights)
+    # and the patch would have been hit without the cache
+    monkeypatch.setenv("MHR_CACHE_DIR", os.environ["MHR_CACHE_DIR"] + "-empty")
+    with pytest.raises(AssertionError, match="parsed again"):
+        load_model(tiny, lod=3)
 
 
 def test_missing_correctives_say_so_once(tmp_path) -> None:

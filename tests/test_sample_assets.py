@@ -8,7 +8,8 @@ import pytest
 
 from mhr_cli.constants import LOD_VERTEX_COUNTS
 from mhr_cli.assets import load_model
-from mhr_cli.sample.topology import face_areas, is_closed_sphere, is_edge_manifold_oriented, signed_volume
+from mhr_cli.sample.topology import face_areas, is_closed_sphere, is_edge_manifold_oriented
+from tests.reference import signed_volume
 from mhr_cli.sample.shapes import expression_names
 from mhr_cli.formats.meshdata import vertex_normals
 
@@ -51,7 +52,7 @@ def test_twist_joints_share_the_limb(default_model):
     for limb in ("l_uparm_twist", "r_lowarm_twist", "l_upleg_twist", "r_lowleg_twist"):
         cols = [i for i, n in enumerate(names) if n.startswith(limb)]
         used = [c for c in cols if (w[idx == c] > 0.2).sum() > 20]
-        assert len(used) >= 3, limb
+        assert len(cols) in (4, 5) and used == cols, limb  # every twist joint of the limb carries skin
 
 
 def test_adult_size_and_mhr_structure(default_model):

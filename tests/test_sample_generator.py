@@ -31,23 +31,23 @@ def test_meshing_is_deterministic_and_closed(hand_prims):
 
 
 def test_hand_has_five_separate_fingers():
-    # Cut the left hand across the fingers: five separate loops (four fingers and the thumb).
+    """The middle of each digit's middle segment is inside the body, and between any two digits
+    the straight line leaves the body: five separate fingers (thumb included), on both hands."""
+    from itertools import combinations
+
     from mhr_cli.sample.implicit import field
 
     S = build_skeleton()
     prims = body_primitives(S)
-    W = S.frame("l_wrist")
-    base = S.position("l_wrist")
-    # Points on a plane perpendicular to the hand through the middle phalanges.
-    u = np.linspace(-6, 6, 241)
-    w = np.linspace(-3, 3, 121)
-    U, Wg = np.meshgrid(u, w, indexing="ij")
-    pts = base + W @ np.array([11.5, 0.0, 0.0]) + U.reshape(-1, 1) * W[:, 2] + Wg.reshape(-1, 1) * W[:, 1]
-    inside = (field(pts, prims) < 0).reshape(U.shape)
-    from scipy.ndimage import label
-
-    _, count = label(inside)
-    assert count >= 4  # index, middle, ring and little finger are separate at this section
+    for side in ("l", "r"):
+        mids = {d: 0.5 * (S.position(f"{side}_{d}2") + S.position(f"{side}_{d}3"))
+                for d in ("thumb", "index", "middle", "ring", "pinky")}
+        inside = field(np.stack(list(mids.values())), prims)
+        assert np.all(inside < 0), dict(zip(mids, inside))
+        t = np.linspace(0.0, 1.0, 401)[:, None]
+        separated = {(a, b) for a, b in combinations(mids, 2)
+                     if field(mids[a] + t * (mids[b] - mids[a]), prims).max() > 0}
+        assert separated == set(combinations(mids, 2)), set(combinations(mids, 2)) - separated
 
 
 @pytest.mark.slow

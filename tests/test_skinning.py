@@ -6,8 +6,9 @@ import pytest
 import scipy.sparse as sp
 
 from mhr_cli.rotations import euler_xyz_to_matrix
-from mhr_cli.correctives import Correctives, corrective_offsets, pose_features
-from mhr_cli.skinning import SkinningPlan, blend_shapes, build_chunks, linear_blend_skinning
+from mhr_cli.correctives import Correctives, pose_features
+from mhr_cli.skinning import SkinningPlan, build_chunks
+from tests.reference import blend_shapes, corrective_offsets, linear_blend_skinning
 
 
 def random_rig(V=300, J=12, K=4, seed=0):

@@ -71,7 +71,8 @@ def validation_issues(path: Path, variant: str | None = None) -> list[str]:
     if variant is not None:
         stage.GetPrimAtPath("/MHR").GetVariantSets().GetVariantSet("lod").SetVariantSelection(variant)
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    assert len(validators) >= 20  # the whole registry, usdSkel/usdGeom/usdz validators included
+    plugins = {v.GetMetadata().name.split(":")[0] for v in validators}
+    assert {"usdSkelValidators", "usdGeomValidators", "usdShadeValidators", "usdUtilsValidators"} <= plugins
     errors = UsdValidation.ValidationContext(validators).Validate(stage)
     return [f"{e.GetType().displayName}: {e.GetName()}: {e.GetMessage()}" for e in errors]
 

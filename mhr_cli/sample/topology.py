@@ -66,12 +66,6 @@ def is_closed_sphere(faces: np.ndarray) -> bool:
     return ncomp == 1 and vertex_manifold(f)
 
 
-def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Enclosed volume (positive when the faces wind outwards)."""
-    v = np.asarray(vertices, np.float64)[np.asarray(faces)]
-    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
-
-
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Triangle areas."""
     v = np.asarray(vertices, np.float64)[np.asarray(faces)]

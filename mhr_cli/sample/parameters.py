@@ -124,11 +124,23 @@ def _limb_length(skel: SkeletonDesign, s: str, upper: str, lower: str, end: str,
 def parameter_terms(skel: SkeletonDesign) -> Terms:
     """What every model parameter drives, with coefficients computed from the skeleton."""
     T: Terms = defaultdict(list)
+    _trunk_terms(T, skel)
+    for s in SIDES:
+        _limb_terms(T, skel, s)
+        _twist_terms(T, skel, s)
+        _finger_terms(T, s)
+    _proportion_terms(T, skel)
+    missing = [n for n in PARAMETER_NAMES if not T.get(n)]
+    assert not missing, missing
+    return dict(T)
+
+
+def _trunk_terms(T: Terms, skel: SkeletonDesign) -> None:
+    """Root placement, the spine (per-vertebra flexible channels and two overlapping groups), neck, head."""
     for k, ch in enumerate(("tx", "ty", "tz")):
         T[f"root_{ch}"].append(("root", ch, 10.0))
     for ch in ("rx", "ry", "rz"):
         T[f"root_{ch}"].append(("root", ch, 1.0))
-    # Spine: per-vertebra "flexible" channels, and two overlapping groups.
     for k in range(4):
         for ch in ("rx", "ry", "rz"):
             T[f"spine{k}_{ch}_flexible"].append((f"c_spine{k}", ch, 1.0))
@@ -144,53 +156,64 @@ def parameter_terms(skel: SkeletonDesign) -> Terms:
         j = f"c_neck_twist{k}_proc"
         T["neck_twist"].append((j, "rx", -(1.0 - _twist_fraction(skel, j, "c_neck", "c_head"))))
 
-    for s in SIDES:
-        for ch in ("rx", "ry", "rz"):
-            T[f"{s}_clavicle_{ch}"].append((f"{s}_clavicle", ch, 1.0))
-        T[f"{s}_uparm_twist"].append((f"{s}_uparm", "rx", 1.0))
-        T[f"{s}_uparm_ry"].append((f"{s}_uparm", "ry", 1.0))
-        T[f"{s}_uparm_rz"].append((f"{s}_uparm", "rz", 1.0))
-        T[f"{s}_elbow_bend"].append((f"{s}_lowarm", "rz", 1.0))
-        T[f"{s}_lowarm_twist"].append((f"{s}_wrist_twist", "rx", 1.0))
-        T[f"{s}_wrist_ry"].append((f"{s}_wrist", "ry", 1.0))
-        T[f"{s}_wrist_rz"].append((f"{s}_wrist", "rz", 1.0))
-        T[f"{s}_upleg_twist"].append((f"{s}_upleg", "rx", 1.0))
-        T[f"{s}_upleg_ry"].append((f"{s}_upleg", "ry", 1.0))
-        T[f"{s}_upleg_rz"].append((f"{s}_upleg", "rz", 1.0))
-        T[f"{s}_knee_bend"].append((f"{s}_lowleg", "rz", 1.0))
-        T[f"{s}_lowleg_twist"].append((f"{s}_foot", "rx", 1.0))
-        T[f"{s}_foot_bend"].append((f"{s}_talocrural", "rz", 1.0))
-        T[f"{s}_foot_lean0"].append((f"{s}_subtalar", "rx", 1.0))
-        T[f"{s}_foot_lean1"].append((f"{s}_transversetarsal", "rx", 1.0))
-        T[f"{s}_ball_bend"].append((f"{s}_ball", "rz", 1.0))
-        # Twist joints: the candy-wrapper fix.
-        for limb, start, end, param, counter in (("uparm", "uparm", "lowarm", "uparm_twist", True),
-                                                 ("lowarm", "lowarm", "wrist", "lowarm_twist", False),
-                                                 ("upleg", "upleg", "lowleg", "upleg_twist", True),
-                                                 ("lowleg", "lowleg", "foot", "lowleg_twist", False)):
-            for k in range(0 if counter else 1, 5):
-                j = f"{s}_{limb}_twist{k}_proc"
-                t = _twist_fraction(skel, j, f"{s}_{start}", f"{s}_{end}")
-                coef = -(1.0 - t) if counter else t
-                if abs(coef) > 1e-6:
-                    T[f"{s}_{param}"].append((j, "rx", coef))
-        # Fingers.
-        T[f"{s}_thumb0_ry"].append((f"{s}_thumb0", "ry", 1.0))
-        T[f"{s}_thumb0_rz"].append((f"{s}_thumb0", "rz", 1.0))
-        for ch in ("rx", "ry", "rz"):
-            T[f"{s}_thumb1_{ch}"].append((f"{s}_thumb1", ch, 1.0))
-        T[f"{s}_thumb2_rz"].append((f"{s}_thumb2", "rz", 1.0))
-        T[f"{s}_thumb3_rz"].append((f"{s}_thumb3", "rz", 1.0))
-        for f in ("index", "middle", "ring", "pinky"):
-            T[f"{s}_{f}1_rx"].append((f"{s}_{f}1", "rx", 1.0))
-            T[f"{s}_{f}1_ry"].append((f"{s}_{f}1", "ry", 1.0))
-            for k in (1, 2, 3):
-                T[f"{s}_{f}{k}_rz"].append((f"{s}_{f}{k}", "rz", 1.0))
-        T[f"{s}_foot_ry_flexible"].append((f"{s}_foot", "ry", 1.0))
-        T[f"{s}_subtalar_rz_flexible"].append((f"{s}_subtalar", "rz", 1.0))
-        T[f"{s}_talocrural_rx_flexible"].append((f"{s}_talocrural", "rx", 1.0))
-        T[f"{s}_ball_rx_flexible"].append((f"{s}_ball", "rx", 1.0))
 
+def _limb_terms(T: Terms, skel: SkeletonDesign, s: str) -> None:
+    """One side's clavicle, arm, leg and foot rotations."""
+    for ch in ("rx", "ry", "rz"):
+        T[f"{s}_clavicle_{ch}"].append((f"{s}_clavicle", ch, 1.0))
+    T[f"{s}_uparm_twist"].append((f"{s}_uparm", "rx", 1.0))
+    T[f"{s}_uparm_ry"].append((f"{s}_uparm", "ry", 1.0))
+    T[f"{s}_uparm_rz"].append((f"{s}_uparm", "rz", 1.0))
+    T[f"{s}_elbow_bend"].append((f"{s}_lowarm", "rz", 1.0))
+    T[f"{s}_lowarm_twist"].append((f"{s}_wrist_twist", "rx", 1.0))
+    T[f"{s}_wrist_ry"].append((f"{s}_wrist", "ry", 1.0))
+    T[f"{s}_wrist_rz"].append((f"{s}_wrist", "rz", 1.0))
+    T[f"{s}_upleg_twist"].append((f"{s}_upleg", "rx", 1.0))
+    T[f"{s}_upleg_ry"].append((f"{s}_upleg", "ry", 1.0))
+    T[f"{s}_upleg_rz"].append((f"{s}_upleg", "rz", 1.0))
+    T[f"{s}_knee_bend"].append((f"{s}_lowleg", "rz", 1.0))
+    T[f"{s}_lowleg_twist"].append((f"{s}_foot", "rx", 1.0))
+    T[f"{s}_foot_bend"].append((f"{s}_talocrural", "rz", 1.0))
+    T[f"{s}_foot_lean0"].append((f"{s}_subtalar", "rx", 1.0))
+    T[f"{s}_foot_lean1"].append((f"{s}_transversetarsal", "rx", 1.0))
+    T[f"{s}_ball_bend"].append((f"{s}_ball", "rz", 1.0))
+
+
+def _twist_terms(T: Terms, skel: SkeletonDesign, s: str) -> None:
+    """Twist joints share their limb's twist (the candy-wrapper fix)."""
+    for limb, start, end, param, counter in (("uparm", "uparm", "lowarm", "uparm_twist", True),
+                                             ("lowarm", "lowarm", "wrist", "lowarm_twist", False),
+                                             ("upleg", "upleg", "lowleg", "upleg_twist", True),
+                                             ("lowleg", "lowleg", "foot", "lowleg_twist", False)):
+        for k in range(0 if counter else 1, 5):
+            j = f"{s}_{limb}_twist{k}_proc"
+            t = _twist_fraction(skel, j, f"{s}_{start}", f"{s}_{end}")
+            coef = -(1.0 - t) if counter else t
+            if abs(coef) > 1e-6:
+                T[f"{s}_{param}"].append((j, "rx", coef))
+
+
+def _finger_terms(T: Terms, s: str) -> None:
+    """One side's thumb and finger rotations, and the flexible foot channels."""
+    T[f"{s}_thumb0_ry"].append((f"{s}_thumb0", "ry", 1.0))
+    T[f"{s}_thumb0_rz"].append((f"{s}_thumb0", "rz", 1.0))
+    for ch in ("rx", "ry", "rz"):
+        T[f"{s}_thumb1_{ch}"].append((f"{s}_thumb1", ch, 1.0))
+    T[f"{s}_thumb2_rz"].append((f"{s}_thumb2", "rz", 1.0))
+    T[f"{s}_thumb3_rz"].append((f"{s}_thumb3", "rz", 1.0))
+    for f in ("index", "middle", "ring", "pinky"):
+        T[f"{s}_{f}1_rx"].append((f"{s}_{f}1", "rx", 1.0))
+        T[f"{s}_{f}1_ry"].append((f"{s}_{f}1", "ry", 1.0))
+        for k in (1, 2, 3):
+            T[f"{s}_{f}{k}_rz"].append((f"{s}_{f}{k}", "rz", 1.0))
+    T[f"{s}_foot_ry_flexible"].append((f"{s}_foot", "ry", 1.0))
+    T[f"{s}_subtalar_rz_flexible"].append((f"{s}_subtalar", "rz", 1.0))
+    T[f"{s}_talocrural_rx_flexible"].append((f"{s}_talocrural", "rx", 1.0))
+    T[f"{s}_ball_rx_flexible"].append((f"{s}_ball", "rx", 1.0))
+
+
+def _proportion_terms(T: Terms, skel: SkeletonDesign) -> None:
+    """The skeleton's proportions: flexible lengths and the 68 scale parameters' offsets."""
     spine_bones = ["c_spine1", "c_spine2", "c_spine3", "c_neck"]
     neck = _along(skel, ["c_head"], 10.0) + _lengthen(
         skel, "c_neck_twist1_proc", 10.0 * _twist_fraction(skel, "c_neck_twist1_proc", "c_neck", "c_head"))
@@ -229,9 +252,6 @@ def parameter_terms(skel: SkeletonDesign) -> Terms:
             T[f"scale_{s}_{f}2_length"] += _lengthen(skel, f"{s}_{f}2", 1.0)
             T[f"scale_{s}_{f}3_length"] += _lengthen(skel, f"{s}_{f}3", 1.0)
             T[f"scale_{s}_{f}_null_tx"] += _lengthen(skel, f"{s}_{f}_null", 1.0)
-    missing = [n for n in PARAMETER_NAMES if not T.get(n)]
-    assert not missing, missing
-    return dict(T)
 
 
 # -- limits (radians for rotations, model units for the rest) -------------------------

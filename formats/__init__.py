@@ -29,6 +29,7 @@ class Format:
     takes: str = RIG                # RIG: a RigPose; FRAMES: PosedFrames (one file per frame)
     multi_lod: bool = False         # can hold every LOD in one file (USD variant set)
     side_suffixes: tuple[str, ...] = ()  # files written beside the main one (same stem)
+    units: tuple[str, ...] = ("cm",)     # length units it can write, the default first
 
     @property
     def animated(self) -> bool:
@@ -52,9 +53,10 @@ FORMATS: dict[str, Format] = {}
 
 
 def register_format(name: str, extensions: tuple[str, ...], writer: str | None = None, reader: str | None = None,
-                    takes: str = RIG, multi_lod: bool = False, side_suffixes: tuple[str, ...] = ()) -> Format:
+                    takes: str = RIG, multi_lod: bool = False, side_suffixes: tuple[str, ...] = (),
+                    units: tuple[str, ...] = ("cm",)) -> Format:
     """Add a format to the registry (later registrations replace earlier ones)."""
-    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, takes, multi_lod, side_suffixes)
+    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, takes, multi_lod, side_suffixes, units)
     FORMATS[name] = fmt
     return fmt
 
@@ -84,12 +86,14 @@ def format_for(path: str | Path | None = None, name: str | None = None, where: s
                         f"(known: {', '.join(known)}; or pass --format)")
 
 
-register_format("fbx", (".fbx",), reader="mhr_cli.formats.fbx.reader:read_fbx_asset")
 # Rigged formats first: a bare .glb means the rigged glTF; the static one is "mesh-glb".
-register_format("glb", (".glb",), writer="mhr_cli.formats.gltf.writer:write_glb")
-register_format("gltf", (".gltf",), writer="mhr_cli.formats.gltf.writer:write_gltf", side_suffixes=(".bin",))
+register_format("glb", (".glb",), writer="mhr_cli.formats.gltf.writer:write_glb", units=("m",))
+register_format("gltf", (".gltf",), writer="mhr_cli.formats.gltf.writer:write_gltf", side_suffixes=(".bin",),
+                units=("m",))
+register_format("fbx", (".fbx",), writer="mhr_cli.formats.fbx.writer:write_fbx",
+                reader="mhr_cli.formats.fbx.reader:read_fbx_asset", units=("cm", "m"))
 register_format("usd", (".usda", ".usdc", ".usdz"), writer="mhr_cli.formats.usd:write_usd", multi_lod=True)
 register_format("obj", (".obj",), writer="mhr_cli.formats.mesh:write_obj", takes=FRAMES, side_suffixes=(".mtl",))
 register_format("ply", (".ply",), writer="mhr_cli.formats.mesh:write_ply", takes=FRAMES)
 register_format("stl", (".stl",), writer="mhr_cli.formats.mesh:write_stl", takes=FRAMES)
-register_format("mesh-glb", (".glb",), writer="mhr_cli.formats.mesh:write_mesh_glb", takes=FRAMES)
+register_format("mesh-glb", (".glb",), writer="mhr_cli.formats.mesh:write_mesh_glb", takes=FRAMES, units=("m",))

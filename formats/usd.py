@@ -30,7 +30,7 @@ from mhr_cli.formats import Progress
 from mhr_cli.constants import GENERATOR
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.files import atomic_path
-from mhr_cli.rigpose import Morph, RigMesh, RigPose
+from mhr_cli.rigpose import Morph, RigMesh, RigPose, morph_records
 
 EXTENSIONS = (".usda", ".usdc", ".usdz")
 ROOT = "/MHR"
@@ -237,6 +237,7 @@ def provenance(rig: RigPose) -> dict[str, Any]:
         "expressionNames": list(rig.expression_names),
         "bakeIdentity": bool(rig.bake_identity),
         "correctives": CORRECTIVE_LABELS[rig.correctives],
+        "morphs": {f"lod{n}": morph_records(rig.meshes[n]) for n in rig.lods},
         "sources": rig.sources,
     }
     if rig.bake_identity:

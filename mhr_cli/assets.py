@@ -24,6 +24,7 @@ from mhr_cli.model import LodMesh, Model, Skeleton
 
 CACHE_VERSION = 2
 MODEL_FILE = "compact_v6_1.model"
+EXPRESSION_NAMES_FILE = "face_expression_names.tsv"   # MHR's official expression names (release layout)
 
 
 def default_assets_dir() -> Path:
@@ -131,6 +132,36 @@ def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int)
     return Correctives(first, second), None
 
 
+def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
+    """The official names of the expressions from ``face_expression_names.tsv``.
+
+    Columns ``index`` (the expression's column), ``name`` and ``fbx_shape`` (its FBX channel);
+    every row must name the FBX channel at its index, so a file for another release is refused.
+    """
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InvalidAsset(f"{path}: cannot read the expression names ({e})") from None
+    header = lines[0].split("\t") if lines else []
+    if header[:3] != ["index", "name", "fbx_shape"]:
+        raise InvalidAsset(f"{path}:1: expected the columns index, name, fbx_shape")
+    names = [""] * len(fbx_names)
+    for n, line in enumerate(lines[1:], 2):
+        if not line.strip():
+            continue
+        cols = line.split("\t")
+        if len(cols) < 3 or not cols[0].strip().isdigit() or not cols[1].strip():
+            raise InvalidAsset(f"{path}:{n}: expected 'index<TAB>name<TAB>fbx_shape'")
+        k, name, shape = int(cols[0]), cols[1].strip(), cols[2].strip()
+        if k >= len(fbx_names) or fbx_names[k] != shape or names[k]:
+            raise InvalidAsset(f"{path}:{n}: expression {k} ({shape}) does not match the FBX's channel "
+                               f"{fbx_names[k] if k < len(fbx_names) else '(none)'}")
+        names[k] = name
+    if not all(names) or len(set(names)) != len(names):
+        raise InvalidAsset(f"{path}: needs one distinct name for each of the {len(fbx_names)} expressions")
+    return names
+
+
 def _bind_note(fbx: Path, names: list[str], links: np.ndarray, bind: np.ndarray) -> str | None:
     """A note when the file's skin TransformLinks disagree with the rest skeleton."""
     have = ~np.isnan(links[:, 0, 0])
@@ -161,11 +192,15 @@ def load_model(assets: str | Path | None = None, lod: int = 1, correctives: bool
     if S < NUM_IDENTITY:
         raise InvalidAsset(f"{fbx}: {S} blendshape channels; MHR needs {NUM_IDENTITY} identity (+ expression) channels")
     bs_names = [str(n) for n in a["blendshape_names"]]
+    fbx_expressions = bs_names[NUM_IDENTITY:]
+    names_file = folder / EXPRESSION_NAMES_FILE
+    expressions = read_expression_names(names_file, fbx_expressions) if names_file.is_file() else fbx_expressions
     mesh = LodMesh(lod=lod, vertices=a["vertices"], faces=a["faces"], skin_indices=a["skin_indices"],
                    skin_weights=a["skin_weights"], identity_shapes=a["blendshapes"][:NUM_IDENTITY],
                    expression_shapes=a["blendshapes"][NUM_IDENTITY:], identity_names=bs_names[:NUM_IDENTITY],
-                   expression_names=bs_names[NUM_IDENTITY:],
-                   uvs=a["uvs"] if len(a["uvs"]) else None, uv_faces=a["uv_faces"] if len(a["uv_faces"]) else None)
+                   expression_names=expressions,
+                   uvs=a["uvs"] if len(a["uvs"]) else None, uv_faces=a["uv_faces"] if len(a["uv_faces"]) else None,
+                   expression_sources=fbx_expressions if expressions != fbx_expressions else [])
     bind = skel.bind()  # MHR's bind: world transforms at zero parameters
     notes = [n for n in [_bind_note(fbx, names, a["bind_world"], bind)] if n]
     corr = None
@@ -174,6 +209,8 @@ def load_model(assets: str | Path | None = None, lod: int = 1, correctives: bool
         if why:
             notes.append(why)
     sources = {"assets": str(folder), "fbx": str(fbx), "model": str(model_path)}
+    if names_file.is_file():
+        sources["expression_names"] = str(names_file)
     if corr is not None:
         sources["correctives"] = str(folder / f"corrective_blendshapes_lod{lod}.npz")
     for n in notes:

@@ -17,13 +17,17 @@ from mhr_cli.errors import InvalidParameters
 BLOCKS = ("identity", "pose", "expression")
 
 
-def as_block(value: Any, block: str, n: int, src: str, names: list[str]) -> np.ndarray:
-    """A block's value → ``(F, n)`` float64, with errors naming ``src``, the block and the index."""
+def as_block(value: Any, block: str, n: int, src: str, names: list[str],
+             aliases: dict[str, int] | None = None) -> np.ndarray:
+    """A block's value → ``(F, n)`` float64, with errors naming ``src``, the block and the index.
+
+    By-name values may use ``names`` or the ``aliases`` (other names of the same entries).
+    """
     where = f"{src}: {block}" if src else block
     if isinstance(value, dict):
         value = [value]
     if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-        arr = _named_frames(value, where, n, names)
+        arr = _named_frames(value, where, n, names, aliases or {})
     else:
         try:
             arr = np.asarray(value, dtype=np.float64)
@@ -43,10 +47,10 @@ def as_block(value: Any, block: str, n: int, src: str, names: list[str]) -> np.n
     return arr
 
 
-def _named_frames(frames: list[dict], where: str, n: int, names: list[str]) -> np.ndarray:
+def _named_frames(frames: list[dict], where: str, n: int, names: list[str], aliases: dict[str, int]) -> np.ndarray:
     """``[{name: value, …}, …]`` (one dict per frame) → ``(F, n)``, unnamed values zero."""
     out = np.zeros((len(frames), n))
-    index = {nm: i for i, nm in enumerate(names)}
+    index = {**aliases, **{nm: i for i, nm in enumerate(names)}}
     for f, frame in enumerate(frames):
         for key, v in frame.items():
             if key not in index:
@@ -70,10 +74,13 @@ def common_frames(blocks: dict[str, np.ndarray], src: str = "") -> int:
 
 
 def broadcast_blocks(sizes: dict[str, int], names: dict[str, list[str]], identity: Any = None, pose: Any = None,
-                     expression: Any = None, source: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                     expression: Any = None, source: str = "",
+                     aliases: dict[str, dict[str, int]] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate the three blocks (missing = zeros) and broadcast them to a common frame count F."""
     given = {"identity": identity, "pose": pose, "expression": expression}
-    blocks = {b: (np.zeros((1, sizes[b])) if given[b] is None else as_block(given[b], b, sizes[b], source, names[b]))
+    aliases = aliases or {}
+    blocks = {b: (np.zeros((1, sizes[b])) if given[b] is None
+                  else as_block(given[b], b, sizes[b], source, names[b], aliases.get(b)))
               for b in BLOCKS}
     F = common_frames(blocks, source)
     return tuple(np.broadcast_to(blocks[b], (F, sizes[b])) for b in BLOCKS)  # type: ignore[return-value]

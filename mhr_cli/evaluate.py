@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -25,6 +25,8 @@ from mhr_cli.rigpose import (CORRECTIVES_BAKED, CORRECTIVES_DROPPED, CORRECTIVES
 from mhr_cli.rotations import continuous_quaternions, matrix_to_quaternion
 
 DEFAULT_FPS = 30.0
+MORPH_RANGE_UNIT, MORPH_RANGE_SIGNED = "unit", "signed"
+UNITS = ("cm", "m")
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,9 @@ class RigOptions:
     bake_identity: bool = False     # identity + skeleton scale baked in; expressions stay live
     bake_correctives: bool = False  # animations: the pose correctives as morphs driven per frame
     correctives: bool = True        # apply the pose correctives at all
+    morph_range: str = MORPH_RANGE_UNIT  # "unit": every morph weight in [0, 1]; "signed": MHR's coefficients
+    max_influences: int | None = None    # prune the skin to this many influences per vertex (None: as the model)
+    units: str = "cm"               # the file's length unit where the format lets one choose (FBX, BVH)
 
 
 def scale_only(model: Model, pose: np.ndarray) -> np.ndarray:
@@ -85,12 +90,12 @@ def corrective_plan(models: list[Model], joint_params: np.ndarray, options: RigO
     return mode, corr.hidden(pose_features(joint_params))
 
 
-def _shape_morphs(names: list[str], shapes: np.ndarray, kind: str) -> list[Morph]:
+def _shape_morphs(names: list[str], shapes: np.ndarray, kind: str, sources: list[str] | None = None) -> list[Morph]:
     out = []
-    for name, shape in zip(names, shapes):
+    for k, (name, shape) in enumerate(zip(names, shapes)):
         shape = np.asarray(shape, dtype=np.float32)
         idx = np.flatnonzero(np.any(shape != 0, axis=1))
-        out.append(Morph(name, kind, idx, shape[idx]))
+        out.append(Morph(name, kind, idx, shape[idx], sources[k] if sources and k < len(sources) else name))
     return out
 
 
@@ -123,7 +128,7 @@ def rig_mesh(model: Model, ident: np.ndarray, expr: np.ndarray, corrective_mode:
     else:
         morphs += _shape_morphs(names["identity"], m.identity_shapes, "identity")
         weights.append(ident)
-    morphs += _shape_morphs(names["expression"], m.expression_shapes, "expression")
+    morphs += _shape_morphs(names["expression"], m.expression_shapes, "expression", m.expression_sources)
     weights.append(expr)
     if hidden is not None and model.correctives is not None:
         second = model.correctives.second
@@ -136,6 +141,72 @@ def rig_mesh(model: Model, ident: np.ndarray, expr: np.ndarray, corrective_mode:
     W = np.concatenate(weights, axis=1)
     return RigMesh(model.lod, points, m.faces, m.uvs, m.uv_faces, m.skin_indices, m.skin_weights,
                    tuple(morphs), W)
+
+
+def unit_range(mesh: RigMesh) -> RigMesh:
+    """Every morph's weights in [0, 1]: a morph whose weights leave that range becomes a positive
+    and a negative morph (``name_pos``/``name_neg``), each scaled by the largest weight it takes.
+
+    Exact by construction (``w·δ = (w/h)·(h·δ)``); engines that clamp or drop weights outside
+    [0, 1] then show the same surface. The scale is kept on the morph (``Morph.scale``).
+    """
+    morphs: list[Morph] = []
+    columns: list[np.ndarray] = []
+    for k, m in enumerate(mesh.morphs):
+        w = mesh.weights[:, k]
+        hi, lo = float(max(w.max(), 0.0)), float(max((-w).max(), 0.0))
+        if lo == 0.0 and hi <= 1.0:
+            morphs.append(m)
+            columns.append(w)
+            continue
+        for part, peak, sign in (("pos", hi, 1.0), ("neg", lo, -1.0)):
+            if peak > 0.0:
+                morphs.append(replace(m, name=f"{m.name}_{part}", deltas=(m.deltas * (sign * peak)).astype(np.float32),
+                                      scale=m.scale * sign * peak))
+                columns.append(np.maximum(sign * w, 0.0) / peak)
+    W = np.stack(columns, axis=1) if columns else np.zeros((mesh.weights.shape[0], 0))
+    return replace(mesh, morphs=tuple(morphs), weights=W)
+
+
+def prune_influences(indices: np.ndarray, weights: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's ``k`` heaviest influences, renormalised to sum 1 (``(V, k)`` int32 and float32)."""
+    order = np.argsort(-weights, axis=1, kind="stable")[:, :k]
+    idx = np.take_along_axis(indices, order, axis=1).astype(np.int32)
+    w = np.take_along_axis(weights, order, axis=1).astype(np.float64)
+    w /= w.sum(axis=1, keepdims=True)
+    return idx, w.astype(np.float32)
+
+
+def influence_error(model: Model, idx: np.ndarray, w: np.ndarray, ident: np.ndarray, pose: np.ndarray,
+                    expr: np.ndarray, correctives: bool) -> tuple[float, int, int]:
+    """Largest distance (cm) between the model's skinning and the pruned one over the frames:
+    (distance, frame, vertex)."""
+    pruned = Model(model.definition, model.skeleton, replace(model.mesh, skin_indices=idx, skin_weights=w),
+                   model.bind_world, model.correctives, model.sources)
+    params = Params(ident, pose, expr)
+    worst = (0.0, 0, 0)
+    f0 = 0
+    for a, b in zip(posed_frames(model, params, correctives).blocks(),
+                    posed_frames(pruned, params, correctives).blocks()):
+        d = np.linalg.norm(a.astype(np.float64) - b, axis=-1)
+        f, v = np.unravel_index(int(np.argmax(d)), d.shape)
+        if d[f, v] > worst[0]:
+            worst = (float(d[f, v]), f0 + int(f), int(v))
+        f0 += len(a)
+    return worst
+
+
+def _limit_influences(model: Model, mesh: RigMesh, k: int, ident: np.ndarray, pose: np.ndarray,
+                      expr: np.ndarray, correctives: bool) -> tuple[RigMesh, str | None]:
+    """The mesh with at most ``k`` influences per vertex, and a note of what it costs."""
+    K = int((mesh.skin_weights > 0).sum(axis=1).max())
+    if k >= K:
+        return mesh, None
+    idx, w = prune_influences(mesh.skin_indices, mesh.skin_weights, k)
+    err, f, v = influence_error(model, idx, w, ident, pose, expr, correctives)
+    note = (f"LOD{mesh.lod}: skin pruned to {k} of {K} influences per vertex; largest vertex error against "
+            f"{K}-influence skinning {err * 10:.3f} mm (frame {f}, vertex {v})")
+    return replace(mesh, skin_indices=idx, skin_weights=w), note
 
 
 def pose_rig(models: Model | dict[int, Model], params: Params, options: RigOptions = RigOptions(),
@@ -162,16 +233,30 @@ def pose_rig(models: Model | dict[int, Model], params: Params, options: RigOptio
     mode, hidden = corrective_plan([models[n] for n in lods], jp, options, src)
     rest_pose = scale_only(first, pose[:1]) if options.bake_identity else np.zeros((1, first.num_parameters))
     s = first.skeleton
+    meshes = {n: rig_mesh(models[n], ident, expr, mode, hidden, options.bake_identity) for n in lods}
+    notes: list[str] = []
+    if options.max_influences is not None:
+        for n in lods:
+            meshes[n], note = _limit_influences(models[n], meshes[n], options.max_influences, ident, pose, expr,
+                                                mode in (CORRECTIVES_BAKED, CORRECTIVES_MORPHS))
+            notes += [note] if note else []
+    if options.morph_range == MORPH_RANGE_UNIT:
+        meshes = {n: unit_range(m) for n, m in meshes.items()}
+    elif options.morph_range != MORPH_RANGE_SIGNED:
+        raise InvalidParameters(f"morph range must be '{MORPH_RANGE_UNIT}' or '{MORPH_RANGE_SIGNED}', "
+                                f"got {options.morph_range!r}")
+    if options.units not in UNITS:
+        raise InvalidParameters(f"units must be one of {', '.join(UNITS)}, got {options.units!r}")
     return RigPose(
         name=Path(params.source).stem if params.source else "mhr", source=src, fps=float(options.fps),
-        joint_names=list(s.names), parents=s.parents, bind_world=first.bind_world,
+        joint_names=list(s.names), parents=s.parents, pre_rotations=s.pre_rotations, bind_world=first.bind_world,
         inverse_bind=first.inverse_bind, rest=joint_tracks(s, first.joint_parameters(rest_pose)),
         pose=joint_tracks(s, jp),
-        meshes={n: rig_mesh(models[n], ident, expr, mode, hidden, options.bake_identity) for n in lods},
-        correctives=mode, bake_identity=bool(options.bake_identity), identity=ident, parameters=pose,
+        meshes=meshes, correctives=mode, bake_identity=bool(options.bake_identity), identity=ident, parameters=pose,
         expression=expr, parameter_names=list(first.parameter_names), identity_names=list(first.mesh.identity_names),
         expression_names=list(first.mesh.expression_names), scale_mask=first.definition.scale_mask(),
-        sources=source_records(first.sources), provenance=dict(provenance or {}))
+        sources=source_records(first.sources), provenance=dict(provenance or {}), units=options.units,
+        notes=notes)
 
 
 def posed_frames(model: Model, params: Params, correctives: bool = True, block: int = 64) -> PosedFrames:

@@ -70,6 +70,7 @@ class LodMesh:
     expression_names: list[str] = field(default_factory=list)
     uvs: np.ndarray | None = None      # (U, 2) float32, v up (FBX/OpenGL convention)
     uv_faces: np.ndarray | None = None  # (T, 3) int32
+    expression_sources: list[str] = field(default_factory=list)  # the FBX's channel names, when renamed
 
     @property
     def num_vertices(self) -> int:
@@ -149,10 +150,19 @@ class Model:
                 "pose": self.parameter_names,
                 "expression": m.expression_names or [f"expression_{i}" for i in range(m.expression_shapes.shape[0])]}
 
+    @property
+    def block_aliases(self) -> dict[str, dict[str, int]]:
+        """Other names accepted for a block's entries: the FBX channel names of renamed expressions."""
+        m = self.mesh
+        aliases = {n: i for i, n in enumerate(m.expression_sources) if i < len(m.expression_names)
+                   and n != m.expression_names[i]}
+        return {"expression": aliases} if aliases else {}
+
     def broadcast(self, identity: np.ndarray | None = None, pose: np.ndarray | None = None,
                   expression: np.ndarray | None = None, source: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The three blocks validated against this model and broadcast to one frame count."""
-        return broadcast_blocks(self.block_sizes, self.block_names, identity, pose, expression, source)
+        return broadcast_blocks(self.block_sizes, self.block_names, identity, pose, expression, source,
+                                self.block_aliases)
 
     # -- pieces of the forward pass -------------------------------------------------
     def joint_parameters(self, pose: np.ndarray) -> np.ndarray:

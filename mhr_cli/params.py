@@ -119,8 +119,8 @@ def load_params(path: str | Path | None, model: Model, clamp: bool = False) -> P
         return Params(ident[:1].copy(), pose.copy(), expr[:1].copy())
     raw = read_params_file(path)
     src = str(path)
-    sizes, names = model.block_sizes, model.block_names
-    blocks = {name: (as_block(raw[name], name, sizes[name], src, names[name]) if name in raw
+    sizes, names, aliases = model.block_sizes, model.block_names, model.block_aliases
+    blocks = {name: (as_block(raw[name], name, sizes[name], src, names[name], aliases.get(name)) if name in raw
                      else np.zeros((1, sizes[name]))) for name in OWN_KEYS}
     F = common_frames(blocks, src)
     pose = np.broadcast_to(blocks["pose"], (F, sizes["pose"])).copy()

@@ -45,6 +45,12 @@ class Morph:
     kind: str            # "identity" | "expression" | "corrective"
     indices: np.ndarray  # (n,) sorted vertex indices
     deltas: np.ndarray   # (n, 3) float32, cm
+    source: str = ""     # the asset's own name for it (an FBX channel name), when it differs
+    scale: float = 1.0   # MHR's coefficient = weight × scale (unit-range morphs are rescaled)
+
+    def __post_init__(self) -> None:
+        if not self.source:
+            object.__setattr__(self, "source", self.name)
 
     def dense(self, num_vertices: int) -> np.ndarray:
         """The offsets of every vertex ``(V, 3)`` float32."""
@@ -72,6 +78,11 @@ class RigMesh:
         return self.points.shape[0]
 
 
+def morph_records(mesh: RigMesh) -> list[dict[str, Any]]:
+    """What files record about their morphs (name, kind, the asset's name, scale to MHR's coefficient)."""
+    return [{"name": m.name, "kind": m.kind, "source": m.source, "scale": float(m.scale)} for m in mesh.morphs]
+
+
 @dataclass(frozen=True)
 class RigPose:
     """Everything a rigged file needs for every frame, evaluated once by ``pose_rig``."""
@@ -81,6 +92,7 @@ class RigPose:
     fps: float
     joint_names: list[str]
     parents: np.ndarray           # (J,) int32, -1 = root
+    pre_rotations: np.ndarray     # (J, 3, 3) each joint's fixed pre-rotation (Rpre)
     bind_world: np.ndarray        # (J, 4, 4) world transforms at zero parameters (the skin's bind)
     inverse_bind: np.ndarray      # (J, 4, 4)
     rest: JointTracks             # one frame: zero parameters, or the personal skeleton with bake_identity
@@ -97,6 +109,8 @@ class RigPose:
     scale_mask: np.ndarray        # (P,) bool, the skeleton-scale parameters
     sources: dict[str, dict[str, str]] = field(default_factory=dict)  # model files: name and SHA-256, by key
     provenance: dict[str, Any] = field(default_factory=dict)          # what the caller records about inputs
+    units: str = "cm"             # the length unit the file should use where its format lets one choose
+    notes: list[str] = field(default_factory=list)                    # what the evaluation wants said (once)
 
     @property
     def num_frames(self) -> int:

@@ -92,6 +92,16 @@ def frames(model: Model, params: Params, correctives: bool = True) -> PosedFrame
     return posed_frames(model, params, correctives)
 
 
+def coefficients(weights: np.ndarray, morphs: list[dict]) -> dict[str, np.ndarray]:
+    """MHR's coefficients back from a file's morph weights (``(..., M)``) and its morph records
+    (name, source, scale): a unit-range pair ``x_pos``/``x_neg`` adds up to ``x``'s coefficient."""
+    weights = np.asarray(weights, np.float64)
+    out: dict[str, np.ndarray] = {}
+    for k, m in enumerate(morphs):
+        out[m["source"]] = out.get(m["source"], 0.0) + weights[..., k] * m["scale"]
+    return out
+
+
 def validator_available() -> bool:
     return shutil.which("node") is not None and (TOOLS / "node_modules" / "gltf-validator").is_dir()
 

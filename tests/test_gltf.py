@@ -11,7 +11,7 @@ import pytest
 
 from mhr_cli.formats.gltf.writer import write_glb, write_gltf
 from mhr_cli.params import Params, load_params
-from tests.export_helpers import random_params, rig, validate, with_correctives, with_eight_influences
+from tests.export_helpers import coefficients, random_params, rig, validate, with_correctives, with_eight_influences
 from tests.gltf_reader import GltfFile
 
 TOL_M = 1e-4  # the issue's bound: 1e-4 m
@@ -140,15 +140,18 @@ def test_structure_skin_and_morph_targets(exported, lod6_model) -> None:  # noqa
     mesh = g.meshes[0]
     prim = mesh.primitives[0]
     names = mesh.extras["targetNames"]
-    assert len(prim.targets) == len(names) == 117
-    assert names == lod6_model.mesh.identity_names + lod6_model.mesh.expression_names
+    morphs = g.asset.extras["mhr"]["morphs"]
+    assert len(prim.targets) == len(names) == len(morphs) and names == [m["name"] for m in morphs]
+    sources = list(dict.fromkeys(m["source"] for m in morphs))
+    assert sources == lod6_model.mesh.identity_names + lod6_model.mesh.expression_sources
     for t in prim.targets:
         for attr in ("POSITION", "NORMAL"):
             acc = g.accessors[t[attr]]
-            assert acc.bufferView is None, "morph targets are stored sparse only"
-            assert acc.sparse is not None or attr == "NORMAL"
+            assert acc.bufferView is None and acc.sparse is not None, "morph targets are stored sparse only"
     s = exported["sam3d_pose"].params
-    np.testing.assert_allclose(mesh.weights, np.r_[s.identity[0], s.expression[0]], atol=1e-6)
+    assert min(mesh.weights) >= 0.0 and max(mesh.weights) <= 1.0  # --morph-range unit (the default)
+    got = coefficients(mesh.weights, morphs)
+    np.testing.assert_allclose([got[n] for n in sources], np.r_[s.identity[0], s.expression[0]], atol=1e-6)
     # skin weights: normalised, unused slots are zero (index and weight)
     W = f.attribute("WEIGHTS_0")
     Jx = f.attribute("JOINTS_0")
@@ -173,8 +176,9 @@ def test_eight_influences_use_joints_1(exported) -> None:  # noqa: ANN001
 
 def test_bake_identity_drops_identity_targets_and_keeps_zero_bind(exported, lod6_model) -> None:  # noqa: ANN001
     f = GltfFile(exported["bake_identity_animation"].path)
-    names = f.gltf.meshes[0].extras["targetNames"]
-    assert names == lod6_model.mesh.expression_names
+    morphs = f.gltf.asset.extras["mhr"]["morphs"]
+    assert list(dict.fromkeys(m["source"] for m in morphs)) == lod6_model.mesh.expression_sources
+    assert {m["kind"] for m in morphs} == {"expression"}
     ibm = f.accessor(f.gltf.skins[0].inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)
     expected = lod6_model.inverse_bind.copy()
     expected[:, :3, 3] *= 0.01
@@ -338,7 +342,9 @@ def test_all_zero_blendshape_is_a_valid_empty_target(lod6_model, tmp_path) -> No
     _export(case, tmp_path)
     g = GltfFile(case.path).gltf
     acc = g.accessors[g.meshes[0].primitives[0].targets[0]["POSITION"]]
-    assert acc.bufferView is None and acc.sparse is None and acc.min == [0, 0, 0] == acc.max
+    # one explicit zero entry: assimp 5.2 refuses accessors that have neither bufferView nor sparse
+    assert acc.bufferView is None and acc.sparse.count == 1 and acc.min == [0, 0, 0] == acc.max
+    assert np.all(GltfFile(case.path).accessor(g.meshes[0].primitives[0].targets[0]["POSITION"]) == 0)
     assert round_trip_error(case) < TOL_M
     issues = validate([case.path])[str(case.path)]["issues"]
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"][:5]

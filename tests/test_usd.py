@@ -7,6 +7,7 @@ animations), then compared with ``Model.evaluate`` within 1e-2 cm.
 from __future__ import annotations
 
 import hashlib
+import json
 import warnings
 import zipfile
 from pathlib import Path
@@ -22,7 +23,7 @@ from mhr_cli.errors import InvalidOutput, InvalidParameters  # noqa: E402
 from mhr_cli.model import LodMesh, Model  # noqa: E402
 from mhr_cli.params import Params  # noqa: E402
 from mhr_cli.correctives import Correctives  # noqa: E402
-from tests.export_helpers import rig  # noqa: E402
+from tests.export_helpers import coefficients, rig  # noqa: E402
 
 TOL_CM = 1e-2
 EXTS = ("usda", "usdc", "usdz")
@@ -184,7 +185,12 @@ def test_posed_single_frame_with_live_identity_and_expression(tmp_path: Path, lo
         stage = Usd.Stage.Open(str(path))
         anim = UsdSkel.Animation(stage.GetPrimAtPath("/MHR/Skeleton/Animation"))
         w = np.array(anim.GetBlendShapeWeightsAttr().Get(0))
-        np.testing.assert_allclose(w, np.concatenate([params.identity[0], params.expression[0]]), atol=1e-6)
+        assert w.min() >= 0.0 and w.max() <= 1.0  # --morph-range unit (the default)
+        morphs = json.loads(stage.GetDefaultPrim().GetCustomDataByKey("mhr")["morphs"]["lod6"])
+        got = coefficients(w, morphs)
+        names = lod6_model.mesh.identity_names + lod6_model.mesh.expression_sources
+        np.testing.assert_allclose([got[n] for n in names], np.concatenate([params.identity[0], params.expression[0]]),
+                                   atol=1e-6)
         assert_close(skinned_points(stage, "/MHR/Body", 0), reference(lod6_model, params)[0], name)
 
 
@@ -274,7 +280,10 @@ def test_animation_correctives_as_blendshapes(tmp_path: Path, corrective_model: 
     from mhr_cli.correctives import pose_features
     h = corrective_model.correctives.hidden(pose_features(corrective_model.joint_parameters(params.pose)))
     active = np.flatnonzero(h.max(0) > 0)
-    assert names[117:] == [f"corrective_{k:04d}" for k in active] and 0 < len(active) < h.shape[1]
+    morphs = json.loads(stage.GetDefaultPrim().GetCustomDataByKey("mhr")["morphs"]["lod6"])
+    sources = list(dict.fromkeys(m["source"] for m in morphs if m["kind"] == "corrective"))
+    assert sources == [f"corrective_{k:04d}" for k in active] and 0 < len(active) < h.shape[1]
+    assert len(names) == len(morphs)
     want = reference(corrective_model, params, True)
     assert np.abs(want - reference(corrective_model, params, False)).max() > 0.1
     got = baked_points(path, "/MHR/Body", 4)

@@ -193,7 +193,17 @@ _FOOT_ID = bytes.fromhex("fabcab09d0c8d466b176fb831cf7267e")
 _FOOT_MAGIC = bytes.fromhex("f85a8c6adef5d97eece90ce3758f290b")
 
 
+class Int64(int):
+    """An integer written as FBX type ``L`` whatever its size: object ids, ``KTime`` values.
+
+    Readers (Blender's, assimp's, the FBX SDK) require 64-bit ids; plain ints are written as the
+    smallest fitting type (``I`` when they fit 32 bits).
+    """
+
+
 def _encode_prop(v: Any) -> bytes:
+    if isinstance(v, Int64):
+        return b"L" + struct.pack("<q", v)
     if isinstance(v, bool):
         return b"C" + struct.pack("?", v)
     if isinstance(v, int):

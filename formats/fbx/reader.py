@@ -141,6 +141,7 @@ class _Scene:
                 self.byid[o.props[0]] = o
         self.children: dict[int, list[int]] = {}
         self.parents: dict[int, list[int]] = {}
+        self.property_of: dict[tuple[int, int], str] = {}  # (child, parent) → property of an OP connection
         seen = set()
         conns = root.find("Connections")
         for c in (conns.find_all("C") if conns is not None else []):
@@ -152,6 +153,8 @@ class _Scene:
             seen.add(key)
             self.children.setdefault(c.props[2], []).append(c.props[1])
             self.parents.setdefault(c.props[1], []).append(c.props[2])
+            if c.props[0] == "OP" and len(c.props) > 3 and isinstance(c.props[3], str):
+                self.property_of[key] = c.props[3]
 
     def kind(self, oid: int) -> tuple[str, str]:
         """(node name, object class) of an object, e.g. ("Deformer", "Skin")."""
@@ -399,6 +402,101 @@ def _blendshapes(scene: _Scene, gid: int, V: int, unit: float) -> tuple[list[str
                 bs_list.append(delta)
                 bs_names.append(chname if len(shapes) == 1 else f"{chname}_{k}")
     return bs_names, (np.stack(bs_list) if bs_list else None)
+
+
+# -- animation ------------------------------------------------------------------------------
+
+KTIME_PER_SECOND = 46_186_158_000
+_TIME_MODE_FPS = {1: 120.0, 2: 100.0, 3: 60.0, 4: 50.0, 5: 48.0, 6: 30.0, 7: 30.0, 8: 29.97, 9: 29.97, 10: 25.0,
+                  11: 24.0, 12: 1000.0, 13: 23.976, 15: 96.0, 16: 72.0, 17: 59.94, 18: 119.88}
+
+
+@dataclass
+class FbxAnimation:
+    """A take's joint and blendshape-channel curves, sampled at their keys."""
+
+    fps: float
+    times: np.ndarray          # (F,) seconds, every key time of the take
+    joint_names: list[str]     # in the order of :func:`read_fbx_asset`
+    pre_rotation: np.ndarray   # (J, 3, 3) PreRotation (the local transform is T · Rpre · R(Lcl Rotation) · S)
+    translation: np.ndarray    # (F, J, 3) Lcl Translation, cm
+    rotation: np.ndarray       # (F, J, 3) Lcl Rotation, degrees (XYZ order)
+    scaling: np.ndarray        # (F, J, 3) Lcl Scaling
+    channel_names: list[str]
+    deform_percent: np.ndarray  # (F, S) DeformPercent of each blendshape channel
+
+
+def read_fbx_animation(path: str | Path, data: bytes | None = None) -> FbxAnimation:
+    """The first take of a rig's FBX, sampled (linearly) at every key time of its curves.
+
+    Properties without a curve keep their value in the file; a file without a take gives one
+    sample at time 0 (its static pose).
+    """
+    path = str(path)
+    _, root = parse_fbx_bytes(data, path) if data is not None else parse_fbx(path)
+    scene = _Scene(root, path)
+    _, unit = _global_settings(root, path)
+    order, names, _ = _joint_order(scene)
+    curves = _curves_by_target(scene)
+    times = np.unique(np.concatenate([t for tv in curves.values() for t, _ in tv.values()] or [np.zeros(1)]))
+    F, J = len(times), len(order)
+    out = {prop: np.zeros((F, J, 3)) for prop in ("Lcl Translation", "Lcl Rotation", "Lcl Scaling")}
+    pre = np.zeros((J, 3, 3))
+    for j, oid in enumerate(order):
+        props = _props70(scene.byid[oid])
+        pre[j] = euler_xyz_degrees(_vec3(props, "PreRotation", 0.0, path, names[j]))
+        for prop, default in (("Lcl Translation", 0.0), ("Lcl Rotation", 0.0), ("Lcl Scaling", 1.0)):
+            out[prop][:, j] = _vec3(props, prop, default, path, names[j])
+            for c, axis in enumerate("XYZ"):
+                key = curves.get((oid, prop), {}).get(f"d|{axis}")
+                if key is not None:
+                    out[prop][:, j, c] = np.interp(times, *key)
+    channels = [ch for d in scene.byid if scene.kind(d) == ("Deformer", "BlendShape")
+                for ch in scene.children_of(d, ("Deformer", "BlendShapeChannel"))]
+    percent = np.zeros((F, len(channels)))
+    for k, ch in enumerate(channels):
+        node = scene.byid[ch].find("DeformPercent")
+        percent[:, k] = float(node.props[0]) if node is not None and node.props else 0.0
+        key = curves.get((ch, "DeformPercent"), {}).get("d|DeformPercent")
+        if key is not None:
+            percent[:, k] = np.interp(times, *key)
+    return FbxAnimation(_frame_rate(root), times, names, pre, out["Lcl Translation"] * unit, out["Lcl Rotation"],
+                        out["Lcl Scaling"], [_name(scene.byid[c]) for c in channels], percent)
+
+
+def _curves_by_target(scene: _Scene) -> dict[tuple[int, str], dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """(animated object, property) → channel (``d|X`` …) → (key times in seconds, values)."""
+    out: dict[tuple[int, str], dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+    for node_id in scene.byid:
+        if scene.kind(node_id)[0] != "AnimationCurveNode":
+            continue
+        targets = [(p, scene.property_of.get((node_id, p))) for p in scene.parents.get(node_id, [])]
+        for target, prop in targets:
+            if prop is None:
+                continue
+            for curve_id in scene.children.get(node_id, []):
+                channel = scene.property_of.get((curve_id, node_id))
+                curve = scene.byid.get(curve_id)
+                if channel is None or curve is None or curve.name != "AnimationCurve":
+                    continue
+                t = _array(curve, "KeyTime", scene.path, "AnimationCurve")
+                v = _array(curve, "KeyValueFloat", scene.path, "AnimationCurve")
+                if t is None or v is None or t.size != v.size:
+                    raise InvalidAsset(f"{scene.path}: AnimationCurve {curve_id} KeyTime/KeyValueFloat sizes disagree")
+                out.setdefault((target, prop), {})[channel] = (t.astype(np.float64) / KTIME_PER_SECOND,
+                                                               v.astype(np.float64))
+    return out
+
+
+def _frame_rate(root: FbxNode) -> float:
+    """GlobalSettings' TimeMode (or CustomFrameRate), 30 when absent."""
+    gs = root.find("GlobalSettings")
+    g = _props70(gs) if gs is not None else {}
+    mode = int(g.get("timemode", [0])[0]) if g.get("timemode") else 0
+    custom = float(g.get("customframerate", [-1.0])[0]) if g.get("customframerate") else -1.0
+    if mode == 14 and custom > 0:
+        return custom
+    return _TIME_MODE_FPS.get(mode, custom if custom > 0 else 30.0)
 
 
 def _pack_influences(vi: np.ndarray, ji: np.ndarray, w: np.ndarray, V: int, path: str, mesh: str

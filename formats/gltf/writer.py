@@ -33,7 +33,7 @@ from mhr_cli.formats.meshdata import NormalDeltas, SplitTopology, split_uv_seams
 from mhr_cli.constants import GENERATOR
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.files import atomic_path, write_bytes_atomic
-from mhr_cli.rigpose import JointTracks, RigPose
+from mhr_cli.rigpose import JointTracks, RigPose, morph_records
 
 UNIT = 0.01               # model centimetres → glTF metres
 NORMAL_EPS = 5e-3         # unit-normal deltas below this (0.3°) are left out of the sparse targets
@@ -143,7 +143,14 @@ def _target(name: str, shape: np.ndarray, support: np.ndarray, normals: NormalDe
     idx_p, sel_p = topo.copies(support)
     idx_n, sel_n = topo.copies(nv[keep])
     positions = (np.asarray(shape[support], np.float32) * np.float32(UNIT))[sel_p]
-    return Target(name, idx_p, positions, idx_n, nd[keep].astype(np.float32)[sel_n])
+    normals_ = nd[keep].astype(np.float32)[sel_n]
+    # A target that moves nothing (or no normal) still gets one explicit zero entry: an accessor
+    # without bufferView or sparse part is legal glTF, but assimp 5.2 refuses the whole file.
+    if not len(idx_p):
+        idx_p, positions = np.zeros(1, np.int64), np.zeros((1, 3), np.float32)
+    if not len(idx_n):
+        idx_n, normals_ = np.zeros(1, np.int64), np.zeros((1, 3), np.float32)
+    return Target(name, idx_p, positions, idx_n, normals_)
 
 
 def _animation(tracks: JointTracks, W: np.ndarray, fps: float, t0: np.ndarray, q0: np.ndarray,
@@ -206,7 +213,8 @@ def _extras(rig: RigPose, targets: list[Target]) -> dict[str, Any]:
         "format": "mhr-gltf/1", "lod": rig.mesh.lod, "units": "m", "modelUnits": "cm", "upAxis": "Y",
         "jointNames": list(rig.joint_names), "parameterNames": list(rig.parameter_names),
         "identityNames": list(rig.identity_names), "expressionNames": list(rig.expression_names),
-        "targetNames": [t.name for t in targets], "bakeIdentity": bool(rig.bake_identity),
+        "targetNames": [t.name for t in targets], "morphs": morph_records(rig.mesh),
+        "bakeIdentity": bool(rig.bake_identity),
         "correctives": CORRECTIVE_LABELS[rig.correctives], "frames": int(rig.num_frames),
         "vertexAttribute": "_MHR_VERTEX",
     }
@@ -229,9 +237,27 @@ def encode(scene: GltfScene, generator: str) -> GltfBuilder:
     """The glTF document and binary buffer of a :class:`GltfScene`."""
     b = GltfBuilder(generator)
     b.doc["asset"]["extras"] = {"mhr": scene.extras}
-    J = len(scene.joint_names)
-    V = len(scene.positions)
     b.doc["scene"] = 0
+    roots = _joint_nodes(b, scene)
+    mesh_node = b.add("nodes", {"name": "mhr_body", "mesh": 0, "skin": 0})
+    b.doc["scenes"] = [{"name": "mhr", "nodes": roots + [mesh_node]}]
+    J = len(scene.joint_names)
+    ibm = np.ascontiguousarray(np.swapaxes(scene.inverse_bind, 1, 2)).reshape(J, 16)  # column-major
+    b.add("skins", {"name": "mhr_skeleton", "inverseBindMatrices": b.accessor(ibm.reshape(J, 4, 4)),
+                    "joints": list(range(J)), "skeleton": roots[0]})
+    mesh: dict[str, Any] = {"name": "mhr_body", "primitives": [_primitive(b, scene)]}
+    if scene.targets:
+        mesh["weights"] = _fl(scene.target_weights)
+        mesh["extras"] = {"targetNames": [t.name for t in scene.targets]}
+    b.add("meshes", mesh)
+    if scene.animation is not None:
+        _animation_channels(b, scene.animation, mesh_node, scene.name)
+    return b
+
+
+def _joint_nodes(b: GltfBuilder, scene: GltfScene) -> list[int]:
+    """One node per joint with its rest TRS (node index = joint index); returns the roots."""
+    J = len(scene.joint_names)
     children: list[list[int]] = [[] for _ in range(J)]
     roots = []
     for j, p in enumerate(scene.parents):
@@ -243,13 +269,12 @@ def encode(scene: GltfScene, generator: str) -> GltfBuilder:
         if children[j]:
             node["children"] = children[j]
         b.add("nodes", node)
-    mesh_node = b.add("nodes", {"name": "mhr_body", "mesh": 0, "skin": 0})
-    b.doc["scenes"] = [{"name": "mhr", "nodes": roots + [mesh_node]}]
+    return roots
 
-    ibm = np.ascontiguousarray(np.swapaxes(scene.inverse_bind, 1, 2)).reshape(J, 16)  # column-major
-    b.add("skins", {"name": "mhr_skeleton", "inverseBindMatrices": b.accessor(ibm.reshape(J, 4, 4)),
-                    "joints": list(range(J)), "skeleton": roots[0]})
 
+def _primitive(b: GltfBuilder, scene: GltfScene) -> dict[str, Any]:
+    """The skinned triangle primitive: attributes, indices, material and morph targets."""
+    V = len(scene.positions)
     attrs = {"POSITION": b.accessor(scene.positions, ARRAY_BUFFER, bounds=True),
              "NORMAL": b.accessor(scene.normals, ARRAY_BUFFER)}
     if scene.uvs is not None:
@@ -271,25 +296,21 @@ def encode(scene: GltfScene, generator: str) -> GltfBuilder:
             pos = b.sparse_accessor(V, b.sparse_indices(V, t.indices), t.positions, bounds=True)
             nrm = b.sparse_accessor(V, b.sparse_indices(V, t.normal_indices), t.normals)
             prim["targets"].append({"POSITION": pos, "NORMAL": nrm})
-    mesh: dict[str, Any] = {"name": "mhr_body", "primitives": [prim]}
-    if scene.targets:
-        mesh["weights"] = _fl(scene.target_weights)
-        mesh["extras"] = {"targetNames": [t.name for t in scene.targets]}
-    b.add("meshes", mesh)
+    return prim
 
-    if scene.animation is not None:
-        a = scene.animation
-        time = b.accessor(a.times, bounds=True)
-        samplers, channels = [], []
-        for j, path, values in a.channels:
-            channels.append({"sampler": len(samplers), "target": {"node": j, "path": path}})
-            samplers.append({"input": time, "interpolation": "LINEAR", "output": b.accessor(values)})
-        if a.weights is not None:
-            channels.append({"sampler": len(samplers), "target": {"node": mesh_node, "path": "weights"}})
-            samplers.append({"input": time, "interpolation": "LINEAR",
-                             "output": b.accessor(np.ascontiguousarray(a.weights).reshape(-1))})
-        b.add("animations", {"name": scene.name, "samplers": samplers, "channels": channels})
-    return b
+
+def _animation_channels(b: GltfBuilder, a: Animation, mesh_node: int, name: str) -> None:
+    """One LINEAR sampler per animated joint property, and one for the morph weights."""
+    time = b.accessor(a.times, bounds=True)
+    samplers, channels = [], []
+    for j, path, values in a.channels:
+        channels.append({"sampler": len(samplers), "target": {"node": j, "path": path}})
+        samplers.append({"input": time, "interpolation": "LINEAR", "output": b.accessor(values)})
+    if a.weights is not None:
+        channels.append({"sampler": len(samplers), "target": {"node": mesh_node, "path": "weights"}})
+        samplers.append({"input": time, "interpolation": "LINEAR",
+                         "output": b.accessor(np.ascontiguousarray(a.weights).reshape(-1))})
+    b.add("animations", {"name": name, "samplers": samplers, "channels": channels})
 
 
 def _fl(a: np.ndarray) -> list[float]:

@@ -33,6 +33,14 @@ def _format_help() -> str:
               "morph targets driven per frame (exact). Without it they are dropped from animations.")
 @click.option("--no-correctives", is_flag=True, help="Skip the pose correctives entirely.")
 @click.option("--clamp", is_flag=True, help="Clamp pose values to the model's [Limits].")
+@click.option("--morph-range", type=click.Choice(["unit", "signed"]), default=None,
+              help="Morph weights kept in [0, 1] by splitting signed shapes into _pos/_neg pairs (what engines "
+                   "and Blender expect), or MHR's signed coefficients as they are. [default: unit]")
+@click.option("--max-influences", type=click.Choice(["4", "8"]), default=None,
+              help="Skin influences per vertex (LOD0 has 8; three.js reads 4): prunes to the heaviest and "
+                   "reports the largest vertex error. [default: as the model]")
+@click.option("--units", type=click.Choice(["cm", "m"]), default=None,
+              help="Length unit of formats that let one choose (fbx). [default: cm]")
 @click.option("--report", type=click.Path(path_type=Path), default=None,
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
 @click.option("--jobs", "jobs", type=click.IntRange(min=1), default=1, show_default=True,
@@ -40,8 +48,9 @@ def _format_help() -> str:
 @output_option("Output file; for a folder of parameters or a manifest, the output folder.", required=False,
                dir_okay=True)
 def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str | None, fps: float | None,
-           bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, report: Path | None,
-           jobs: int, output: Path | None) -> None:
+           bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, morph_range: str | None,
+           max_influences: str | None, units: str | None, report: Path | None, jobs: int,
+           output: Path | None) -> None:
     """Export posed meshes (OBJ/PLY/STL/static GLB), rigged glTF 2.0 or USD, per LOD.
 
     \b
@@ -58,7 +67,8 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     # command-line options are the base layer; a manifest's defaults and entries override them
     options = Options(lod=lod, format=fmt, fps=fps, bake_identity=bake_identity or None,
                       bake_correctives=bake_correctives or None, correctives=False if no_correctives else None,
-                      clamp=clamp or None)
+                      clamp=clamp or None, morph_range=morph_range,
+                      max_influences=int(max_influences) if max_influences else None, units=units)
     check_report_path(report)
     plan = plan_export(params, output, assets, options)
 
@@ -70,6 +80,8 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
             if w not in shown:
                 shown.add(w)
                 click.echo(f"warning: {w}", err=True)
+        for note in r.notes:
+            click.echo(f"note: {note}", err=True)
         for o in r.outputs:
             click.echo(f"wrote {o['path']} ({o['bytes']:,} bytes)")
         if not r.ok and batch:

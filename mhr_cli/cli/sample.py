@@ -1,6 +1,7 @@
 """``mhr sample``: regenerate the embedded default model (sample_assets/)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -11,18 +12,20 @@ import click
               help="Output folder (default: the package's sample_assets/).")
 @click.option("-q", "--quiet", is_flag=True, help="Do not print progress.")
 def sample(output: Path | None, quiet: bool) -> None:
-    """Regenerate the procedural default model from scratch (deterministic; a few minutes)."""
+    """Regenerate the procedural default model from scratch (the same bytes on every run and machine)."""
     from mhr_cli.assets import default_assets_dir
     from mhr_cli.errors import InvalidOutput
-    from mhr_cli.sample.generate import main
+    from mhr_cli.sample.generate import run_pinned
 
     out = output or default_assets_dir()
     if out.exists() and not out.is_dir():
         raise InvalidOutput(f"{out}: exists and is not a folder")
-    try:
-        main(out, log=(lambda s: None) if quiet else click.echo)
-    except PermissionError as e:
-        raise InvalidOutput(f"{out}: cannot write ({e.strerror})") from None
+    out.mkdir(parents=True, exist_ok=True)
+    if not os.access(out, os.W_OK):
+        raise InvalidOutput(f"{out}: cannot write (permission denied)")
+    code = run_pinned(out, quiet)
+    if code:
+        raise InvalidOutput(f"{out}: the generator failed (exit {code})")
 
 
 COMMANDS = [sample]

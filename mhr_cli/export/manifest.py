@@ -29,6 +29,9 @@ class Options:
     bake_correctives: bool | None = None
     correctives: bool | None = None
     clamp: bool | None = None
+    morph_range: str | None = None    # "unit" | "signed"
+    max_influences: int | None = None
+    units: str | None = None          # "cm" | "m", for formats that let one choose
 
     def over(self, base: "Options") -> "Options":
         """These options where set, else ``base``'s."""
@@ -177,6 +180,12 @@ def entry_options(item: dict[str, Any], where: str, allow_paths: bool) -> Option
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise InvalidParameters(f"{where}: fps must be a number, got {v!r}")
             v = float(v)
+        elif name in ("morph_range", "units"):
+            if not isinstance(v, str):
+                raise InvalidParameters(f"{where}: {name} must be a name, got {v!r}")
+        elif name == "max_influences":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise InvalidParameters(f"{where}: max_influences must be 4 or 8, got {v!r}")
         elif not isinstance(v, bool):
             raise InvalidParameters(f"{where}: {name} must be true or false, got {v!r}")
         kw[name] = v

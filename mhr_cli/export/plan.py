@@ -43,6 +43,9 @@ class PlannedJob:
     bake_correctives: bool
     correctives: bool
     clamp: bool
+    morph_range: str = "unit"
+    max_influences: int | None = None
+    length_unit: str = "cm"    # for formats that let one choose
 
 
 @dataclass
@@ -109,7 +112,8 @@ def plan_job(index: int, entry: Entry, lods_here: list[int], assets: Path) -> Pl
             if p.is_dir():
                 raise InvalidOutput(f"{p}: is a folder, not a file")
     return PlannedJob(index, label, entry.params, output, fmt.name, lods, units, opts.fps, bool(opts.bake_identity),
-                      bool(opts.bake_correctives), correctives, bool(opts.clamp))
+                      bool(opts.bake_correctives), correctives, bool(opts.clamp), opts.morph_range or "unit",
+                      opts.max_influences, opts.units or fmt.units[0])
 
 
 def _format(output: Path, opts: Options, label: str) -> tuple[Format, Path]:
@@ -146,9 +150,17 @@ def _check_options(fmt: Format, output: Path, opts: Options, label: str) -> bool
     """Options the format cannot honour are errors; returns whether correctives apply."""
     rigged = ", ".join(sorted(f.name for f in writable() if f.animated))
     for flag, value in (("--bake-identity", opts.bake_identity), ("--bake-correctives", opts.bake_correctives),
-                        ("--fps", opts.fps)):
+                        ("--fps", opts.fps), ("--morph-range", opts.morph_range),
+                        ("--max-influences", opts.max_influences)):
         if value and not fmt.animated:
             raise InvalidOutput(f"{output}: {flag} applies to the rigged formats ({rigged}), not '{fmt.name}'")
+    if opts.morph_range is not None and opts.morph_range not in ("unit", "signed"):
+        raise InvalidOutput(f"{label}: morph_range must be 'unit' or 'signed', got {opts.morph_range!r}")
+    if opts.max_influences is not None and opts.max_influences not in (4, 8):
+        raise InvalidOutput(f"{label}: max_influences must be 4 or 8, got {opts.max_influences!r}")
+    if opts.units is not None and opts.units not in fmt.units:
+        fixed = f"always writes {fmt.units[0]}" if len(fmt.units) == 1 else f"writes {'/'.join(fmt.units)}"
+        raise InvalidOutput(f"{output}: --units {opts.units}: format '{fmt.name}' {fixed}")
     correctives = opts.correctives if opts.correctives is not None else True
     if opts.bake_correctives and not correctives:
         raise InvalidOutput(f"{label}: --bake-correctives contradicts --no-correctives")

@@ -22,8 +22,10 @@ def build_report(plan: Plan, results: list[JobResult], seconds: float) -> dict[s
             "params_sha256": r.params_sha256, "model": r.model, "format": j.format, "lods": list(j.lods),
             "output": str(j.output),
             "options": {"fps": j.fps, "bake_identity": j.bake_identity, "bake_correctives": j.bake_correctives,
-                        "correctives": j.correctives, "clamp": j.clamp},
+                        "correctives": j.correctives, "clamp": j.clamp, "morph_range": j.morph_range,
+                        "max_influences": j.max_influences, "units": j.length_unit},
             "status": r.status, "outputs": r.outputs, "seconds": round(r.seconds, 4), "warnings": r.warnings,
+            "notes": r.notes,
         }
         if not r.ok:
             entry["error"] = r.error

@@ -42,6 +42,7 @@ class JobResult:
     traceback: str | None = None
     params_sha256: str | None = None
     model: dict[str, Any] = field(default_factory=dict)  # model files used, by LOD: name and SHA-256
+    notes: list[str] = field(default_factory=list)        # what the evaluation reported (e.g. pruned skins)
 
     @property
     def ok(self) -> bool:
@@ -62,12 +63,17 @@ def writer_input(fmt: Format, models: dict[int, Model], params: Params, options:
 
 def write_export(path: str | Path, models: Model | dict[int, Model], params: Params, fmt: Format | None = None,
                  options: RigOptions = RigOptions(), provenance: dict[str, Any] | None = None,
-                 progress: Progress | None = None) -> list[Path]:
-    """Evaluate and write one file (and its side files) of ``fmt`` (default: from the extension)."""
+                 progress: Progress | None = None, notes: list[str] | None = None) -> list[Path]:
+    """Evaluate and write one file (and its side files) of ``fmt`` (default: from the extension).
+
+    ``notes`` (if given) receives what the evaluation reports, e.g. the error of a pruned skin.
+    """
     if isinstance(models, Model):
         models = {models.lod: models}
     fmt = fmt or format_for(path)
     data = writer_input(fmt, models, params, options, provenance)
+    if notes is not None and isinstance(data, RigPose):
+        notes += data.notes
     return [Path(p) for p in fmt.load("writer")(Path(path), data, progress)]
 
 
@@ -96,7 +102,8 @@ def provenance(job: PlannedJob, models: dict[int, Model], params_sha: str | None
     return {"generator": GENERATOR, "model": model_records(models),
             "params": ({"file": job.params.name, "sha256": params_sha} if job.params else None),
             "options": {"bake_identity": job.bake_identity, "bake_correctives": job.bake_correctives,
-                        "correctives": job.correctives, "clamp": job.clamp}}
+                        "correctives": job.correctives, "clamp": job.clamp, "morph_range": job.morph_range,
+                        "max_influences": job.max_influences, "units": job.length_unit}}
 
 
 def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = None) -> JobResult:
@@ -109,7 +116,8 @@ def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            result.outputs, result.params_sha256, result.model = _run(job, assets, tick or (lambda n: None))
+            result.outputs, result.params_sha256, result.model = _run(job, assets, tick or (lambda n: None),
+                                                                      result.notes)
         except MhrError as e:
             result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
         except OSError as e:  # disk full, permissions, a vanished folder: the output could not be written
@@ -129,13 +137,14 @@ def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = 
     return result
 
 
-def _run(job: PlannedJob, assets: Path,
-         tick: Callable[[int], None]) -> tuple[list[dict[str, Any]], str | None, dict[str, Any]]:
+def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None],
+         notes: list[str]) -> tuple[list[dict[str, Any]], str | None, dict[str, Any]]:
     models = {n: _model(assets, n) for n in job.lods}
     params = load_params(job.params, models[job.lods[0]], clamp=job.clamp)
     params_sha = sha256_file(job.params) if job.params else None
     options = RigOptions(fps=job.fps or params.fps or DEFAULT_FPS, bake_identity=job.bake_identity,
-                         bake_correctives=job.bake_correctives, correctives=job.correctives)
+                         bake_correctives=job.bake_correctives, correctives=job.correctives,
+                         morph_range=job.morph_range, max_influences=job.max_influences, units=job.length_unit)
     fmt = format_for(name=job.format)
     folder = job.output.parent if str(job.output.parent) else Path(".")
     # a prefix unique to this run, so the clean-up finds the folder even if a signal lands
@@ -148,7 +157,7 @@ def _run(job: PlannedJob, assets: Path,
             unit_models = {n: models[n] for n in unit.lods}
             advance = _unit_progress(tick)
             for f in write_export(staging / unit.path.name, unit_models, params, fmt, options,
-                                  provenance(job, unit_models, params_sha), advance):
+                                  provenance(job, unit_models, params_sha), advance, notes):
                 written.append((f, unit))
             advance(1.0)
         # every file of the job exists: move them into place

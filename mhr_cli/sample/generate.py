@@ -10,6 +10,10 @@ transferred → files in MHR's release layout.
 """
 from __future__ import annotations
 
+import os
+import platform
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,10 +25,11 @@ import scipy.sparse as sp
 from mhr_cli.definition import parse_model_definition
 from mhr_cli.files import npz_bytes, write_bytes_atomic
 from mhr_cli.formats.correctives import compact_second_layer
-from mhr_cli.formats.fbx.reader import FbxAsset
-from mhr_cli.formats.fbx.writer import write_fbx_asset
+from mhr_cli.evaluate import RigOptions, pose_rig
+from mhr_cli.formats.fbx.writer import FbxOptions, write_fbx
 from mhr_cli.formats.mapping import build_mapping
 from mhr_cli.model import LodMesh, Model, Skeleton
+from mhr_cli.params import load_params
 from mhr_cli.sample.body import body_primitives
 from mhr_cli.sample.correctives import fit_correctives
 from mhr_cli.sample.implicit import mesh_field
@@ -141,22 +146,27 @@ def generate(log: Callable[[str], None] = print) -> SampleData:
 
 
 def write_sample(data: SampleData, out: str | Path) -> list[Path]:
-    """Write the generated model in MHR's release layout (atomic, deterministic files)."""
+    """Write the generated model in MHR's release layout (atomic, deterministic files).
+
+    Each ``lod{N}.fbx`` is the export writer's FBX of that LOD at rest, with every shape a
+    blendshape channel (float32 geometry and no normals keep the embedded model small).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     skel = data.skeleton
     J = len(skel.names)
-    bind = Skeleton(list(skel.names), skel.parents, skel.offsets, skel.pre_rotations, np.ones(J)).bind()
+    sk = Skeleton(list(skel.names), skel.parents, skel.offsets, skel.pre_rotations, np.ones(J))
+    definition = parse_model_definition(data.model_text, list(skel.names))
+    fbx_options = FbxOptions(creator="mhr sample generator", normals=False, mesh_dtype=np.float32)
     written = []
     for n, lod in sorted(data.lods.items()):
-        rig = FbxAsset(joint_names=list(skel.names), parents=skel.parents, offsets=skel.offsets,
-                     pre_rotations=skel.pre_rotations, rest_scales=np.ones(J), vertices=lod["vertices"],
-                     faces=lod["faces"], uvs=lod["uvs"], uv_faces=lod["uv_faces"], skin_indices=lod["skin_indices"],
-                     skin_weights=lod["skin_weights"], bind_world=bind,
-                     blendshape_names=data.identity_names + data.expression_names,
-                     blendshapes=np.concatenate([lod["identity"], lod["expression"]]), mesh_name="body_mesh")
+        mesh = LodMesh(n, lod["vertices"], lod["faces"], lod["skin_indices"], lod["skin_weights"], lod["identity"],
+                       lod["expression"], list(data.identity_names), list(data.expression_names), lod["uvs"],
+                       lod["uv_faces"])
+        model = Model(definition, sk, mesh, sk.bind())
+        rig = pose_rig(model, load_params(None, model), RigOptions(morph_range="signed"))
         path = out / f"lod{n}.fbx"
-        write_fbx_asset(rig, path, creator="mhr sample generator")
+        write_fbx(path, rig, options=fbx_options)
         written.append(path)
         arrays = compact_second_layer(data.second_layers[n], len(lod["vertices"]), CORRECTIVE_QUANTUM)
         path = out / f"corrective_blendshapes_lod{n}.npz"
@@ -177,8 +187,39 @@ def write_sample(data: SampleData, out: str | Path) -> list[Path]:
     return written
 
 
+# The generator must give the same bytes on every machine. numpy's SIMD kernels above the x86-64-v2
+# baseline and OpenBLAS's CPU-specific kernels (and its threads) change the last bits of sin, exp
+# and dot products from one CPU to the next, and simplification and relaxation amplify such bits
+# into a different mesh. So it runs with those kernels pinned (read when numpy starts).
+PINNED_ENVIRONMENT = {
+    "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR",
+    "OPENBLAS_CORETYPE": "Haswell",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MHR_SAMPLE_PINNED": "1",
+}
+
+
+def pinned_environment() -> dict[str, str]:
+    """The current environment with the numeric kernels pinned (x86-64 only; elsewhere unchanged)."""
+    env = dict(os.environ)
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        env.update(PINNED_ENVIRONMENT)
+    return env
+
+
+def is_pinned() -> bool:
+    """Whether this process runs with :data:`PINNED_ENVIRONMENT` (or is not on x86-64)."""
+    return os.environ.get("MHR_SAMPLE_PINNED") == "1" or platform.machine().lower() not in ("x86_64", "amd64")
+
+
+def run_pinned(out: str | Path, quiet: bool = False) -> int:
+    """Generate into ``out`` in a child process with the pinned environment; its exit code."""
+    cmd = [sys.executable, "-m", "mhr_cli.sample", "-o", str(out)] + (["-q"] if quiet else [])
+    return subprocess.run(cmd, env=pinned_environment()).returncode
+
+
 def main(out: str | Path = "sample_assets", log: Callable[[str], None] = print) -> list[Path]:
-    """Generate and write; returns the files written."""
+    """Generate and write; returns the files written (reproducible only when :func:`is_pinned`)."""
     data = generate(log)
     files = write_sample(data, out)
     log(f"wrote {len(files)} files to {out} in {data.report['generation_seconds']:.0f} s")

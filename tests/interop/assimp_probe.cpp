@@ -11,6 +11,7 @@
 // When assimp refuses the file, its error message is printed verbatim on stderr as
 // "ASSIMP_ERROR: <message>" and also stored in OUT_PREFIX.json as {"error": ...}; exit code 2.
 #include <assimp/Importer.hpp>
+#include <assimp/config.h>
 #include <assimp/postprocess.h>
 #include <assimp/scene.h>
 #include <assimp/version.h>
@@ -228,15 +229,21 @@ std::string animation(Blob &blob, const aiAnimation *a) {
 
 int main(int argc, char **argv) {
     if (argc < 3) {
-        std::fprintf(stderr, "usage: %s INPUT OUT_PREFIX [--flags N]\n", argv[0]);
+        std::fprintf(stderr, "usage: %s INPUT OUT_PREFIX [--flags N] [--no-pivots]\n", argv[0]);
         return 64;
     }
     unsigned flags = aiProcess_Triangulate;
-    for (int i = 3; i + 1 < argc; ++i)
-        if (std::strcmp(argv[i], "--flags") == 0) flags = unsigned(std::strtoul(argv[i + 1], nullptr, 0));
+    bool pivots = true;
+    for (int i = 3; i < argc; ++i) {
+        if (std::strcmp(argv[i], "--flags") == 0 && i + 1 < argc) flags = unsigned(std::strtoul(argv[i + 1], nullptr, 0));
+        if (std::strcmp(argv[i], "--no-pivots") == 0) pivots = false;
+    }
     const std::string prefix = argv[2];
 
     Assimp::Importer importer;
+    // engines built on assimp (e.g. Godot's former importer) turn this off: with it on, assimp 5.2
+    // adds $AssimpFbx$ helper nodes for PreRotation but animates the joint with the full local TRS
+    importer.SetPropertyBool(AI_CONFIG_IMPORT_FBX_PRESERVE_PIVOTS, pivots);
     const aiScene *scene = importer.ReadFile(argv[1], flags);
     std::ofstream json(prefix + ".json");
     if (!scene) {

@@ -356,10 +356,12 @@ def _sample_slerp(times: np.ndarray, values: np.ndarray, t: float) -> np.ndarray
 
 # -- loading -------------------------------------------------------------------------------------
 
-def assimp_scene(path: str | Path, flags: int | None = None, workdir: str | Path | None = None) -> AssimpScene:
+def assimp_scene(path: str | Path, flags: int | None = None, workdir: str | Path | None = None,
+                 preserve_pivots: bool = True) -> AssimpScene:
     """Import ``path`` with assimp and return the scene; raises ``AssimpImportError`` with assimp's message.
 
-    ``flags`` is a raw ``aiPostProcessSteps`` mask (default: ``aiProcess_Triangulate`` only).
+    ``flags`` is a raw ``aiPostProcessSteps`` mask (default: ``aiProcess_Triangulate`` only);
+    ``preserve_pivots`` is ``AI_CONFIG_IMPORT_FBX_PRESERVE_PIVOTS`` (assimp's default: on).
     """
     path = Path(path)
     probe = build_probe()
@@ -368,6 +370,8 @@ def assimp_scene(path: str | Path, flags: int | None = None, workdir: str | Path
         cmd = [str(probe), str(path), str(prefix)]
         if flags is not None:
             cmd += ["--flags", str(int(flags))]
+        if not preserve_pivots:
+            cmd.append("--no-pivots")
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if done.returncode == 2:
             msg = json.loads((prefix.with_suffix(".json")).read_text())["error"]

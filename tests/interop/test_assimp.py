@@ -2,20 +2,24 @@
 engine pipeline would: what loads, what it refuses and with which message, and whether what it
 draws (``AssimpScene.pose``) is what ``mhr eval`` says.
 
-Cases where today's exports fail in assimp for known product reasons are strict xfails whose
-reason names the issue; the tool itself is proven on files assimp does read (the same exports with
-the offending parts made explicit, Blender's FBX, the real MHR FBX).
+Every GLB and FBX the product exports loads with the right counts and poses within 0.01 mm;
+the assimp quirks the exporters work around are pinned by tests of their own (negative animated
+morph weights read as 0, accessors without bufferView or sparse refused, PreRotation helper
+nodes double-applied by animations unless ``AI_CONFIG_IMPORT_FBX_PRESERVE_PIVOTS`` is off).
 """
 from __future__ import annotations
 
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pygltflib
 import pytest
 
+from mhr_cli.evaluate import RigOptions
+from mhr_cli.export import write_export
 from mhr_cli.model import Model
 from tests.export_helpers import random_params, with_eight_influences
 from tests.fbx_reference import read_fbx
@@ -66,7 +70,10 @@ def glb_cases(default_model: Model, lod6_model: Model, sam3d_outputs: dict, tmp_
         GlbCase("default-bake-identity-animation", default_model,
                 animation(default_model, sam3d(sam3d_outputs, "img_subj01"), 4), {"bake_identity": True}),
         GlbCase("default-animation", default_model, animation(default_model, sam3d(sam3d_outputs, "img_subj01"), 4)),
+        GlbCase("default-animation-signed", default_model,
+                animation(default_model, sam3d(sam3d_outputs, "img_subj01"), 4), {"morph_range": "signed"}),
         GlbCase("lod6-sam3d-pose", lod6_model, sam3d(sam3d_outputs)),
+        GlbCase("lod6-animation", lod6_model, animation(lod6_model, sam3d(sam3d_outputs), 3)),
         GlbCase("lod6-bake-identity-animation", lod6_model, animation(lod6_model, sam3d(sam3d_outputs), 3),
                 {"bake_identity": True}),
     ]
@@ -78,36 +85,28 @@ def glb_cases(default_model: Model, lod6_model: Model, sam3d_outputs: dict, tmp_
 # -- our GLB exports -------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", ["default-rest", "default-sam3d-pose", "default-bake-identity-animation",
+                                  "default-animation", "lod6-sam3d-pose", "lod6-animation",
                                   "lod6-bake-identity-animation"])
 def test_assimp_poses_glb_like_mhr_eval(glb_cases: dict, probe: Path, name: str) -> None:
     case = glb_cases[name]
-    assert null_accessors(case.path) == []  # no all-zero morph target here (LOD6's are identity ones)
+    assert null_accessors(case.path) == []  # every morph target accessor holds data
     errors = compare_glb(case, probe)
     assert max(errors) < TOL_CM, f"{name}: assimp is {10 * max(errors):.4g} mm from mhr eval"
     scene = assimp_scene(case.path)
-    live = 72 if case.options.get("bake_identity") else 117
-    assert scene.num_morph_targets == live
+    g = pygltflib.GLTF2().load(str(case.path))
+    assert scene.num_morph_targets == len(g.meshes[0].primitives[0].targets)
     if case.animated:
-        g = pygltflib.GLTF2().load(str(case.path))
         trs = {c.target.node for c in g.animations[0].channels if c.target.path != "weights"}
         assert scene.num_channels == len(trs) and scene.num_morph_channels == 1
         assert scene.animations[0].ticks_per_second == 1000.0  # assimp's glTF keys are in milliseconds
     print({"case": name, "max_error_mm": round(10 * max(errors), 6)})
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="product issue: glTF animations drive the identity morph targets with signed weights; "
-                   "assimp 5.2's glTF2 importer reads every negative animated morph weight as 0 "
-                   "(static mesh.weights are read signed)")
-def test_assimp_poses_animated_identity(glb_cases: dict, probe: Path) -> None:
-    errors = compare_glb(glb_cases["default-animation"], probe)
-    assert max(errors) < TOL_CM, f"assimp is {10 * max(errors):.4g} mm from mhr eval"
-
-
 def test_assimp_clamps_negative_animated_morph_weights_to_zero(glb_cases: dict, probe: Path) -> None:
-    """The finding behind the xfail above, exactly: assimp's morph channel = max(file weight, 0);
-    weights above 1 are kept."""
-    case = glb_cases["default-animation"]
+    """Why ``--morph-range unit`` is the default: with signed weights (``--morph-range signed``)
+    assimp's morph channel is max(file weight, 0) (weights above 1 are kept), so signed identity
+    animations come out wrong."""
+    case = glb_cases["default-animation-signed"]
     scene = assimp_scene(case.path)
     gf = GltfFile(case.path)
     node = gf.skinned_mesh_node()
@@ -118,33 +117,26 @@ def test_assimp_clamps_negative_animated_morph_weights_to_zero(glb_cases: dict, 
         seen_negative |= bool((file_w < 0).any())
         seen_large |= bool((file_w > 1).any())
     assert seen_negative and seen_large
+    assert max(compare_glb(case, probe)) > 1.0  # centimetres off
 
 
-@pytest.mark.xfail(strict=True, raises=AssimpImportError,
-                   reason="product issue: the glTF writer leaves all-zero morph-target NORMAL accessors with "
-                   "neither bufferView nor sparse (valid glTF); assimp 5.2 refuses the whole file: "
-                   "'GLTF2: data is null when extracting data from accessors[N]'")
-@pytest.mark.parametrize("name", ["lod6-sam3d-pose"])
-def test_assimp_reads_real_lod6_glb(glb_cases: dict, probe: Path, name: str) -> None:
-    assert max(compare_glb(glb_cases[name], probe)) < TOL_CM
-
-
-@pytest.mark.parametrize("name", ["lod6-sam3d-pose"])
-def test_assimp_real_lod6_glb_refusal_and_workaround(glb_cases: dict, probe: Path, tmp_path: Path, name: str) -> None:
-    """The exact refusal, naming one of the file's bufferView-less accessors; the same file with those
-    accessors given explicit zero bytes loads and poses like mhr eval."""
-    case = glb_cases[name]
-    nulls = null_accessors(case.path)
-    assert nulls
+def test_assimp_refuses_an_accessor_without_data(glb_cases: dict, probe: Path, tmp_path: Path) -> None:
+    """Why every morph target accessor holds data: legal glTF that leaves an accessor without
+    bufferView and sparse (all zeros) makes assimp 5.2 refuse the whole file, naming it."""
+    case = glb_cases["lod6-sam3d-pose"]
+    g = pygltflib.GLTF2().load(str(case.path))
+    index = g.meshes[0].primitives[0].targets[0]["NORMAL"]
+    g.accessors[index].sparse = None
+    broken = tmp_path / "no-data.glb"
+    g.save(str(broken))
+    assert null_accessors(broken) == [index]
     with pytest.raises(AssimpImportError) as err:
-        assimp_scene(case.path)
+        assimp_scene(broken)
     match = re.fullmatch(NULL_ACCESSOR, err.value.message)
-    assert match and int(match.group(1)) in nulls, err.value.message
-    fixed = GlbCase(case.name, case.model, case.params, case.options, tmp_path / f"{name}.glb")
-    assert fill_null_accessors(case.path, fixed.path) == len(nulls)
-    errors = compare_glb(fixed, probe)
-    assert max(errors) < TOL_CM
-    print({"case": f"{name} (null accessors filled)", "max_error_mm": round(10 * max(errors), 6)})
+    assert match and int(match.group(1)) == index, err.value.message
+    fixed = GlbCase(case.name, case.model, case.params, case.options, tmp_path / "filled.glb")
+    assert fill_null_accessors(broken, fixed.path) == 1
+    assert max(compare_glb(fixed, probe)) < TOL_CM
 
 
 def test_assimp_reads_second_influence_set(lod6_model: Model, probe: Path, tmp_path: Path) -> None:
@@ -152,9 +144,7 @@ def test_assimp_reads_second_influence_set(lod6_model: Model, probe: Path, tmp_p
     eight = with_eight_influences(lod6_model)
     p = random_params(eight, frames=1, seed=3)
     case = GlbCase("eight", eight, type(p)(np.zeros_like(p.identity), p.pose, p.expression, None), {"bake_identity": True})
-    raw = case.write(tmp_path)
-    case.path = tmp_path / "eight-filled.glb"
-    fill_null_accessors(raw, case.path)
+    case.write(tmp_path)
     scene = assimp_scene(case.path)
     assert scene.meshes[0].influences().max() == 8
     assert max(compare_glb(case, probe)) < TOL_CM
@@ -181,43 +171,69 @@ def test_probe_build_fails_loudly_naming_the_package(monkeypatch, tmp_path: Path
 
 # -- FBX -------------------------------------------------------------------------------------------
 
-@pytest.mark.xfail(strict=True, raises=AssimpImportError,
-                   reason="product issue: the FBX writer uses 32-bit ('I') object ids (and KTime values); "
-                   "FBX 7.x ids are int64 and assimp 5.2 refuses: 'FBX-DOM (TOK_KEY, offset 0x…) failed to "
-                   "parse ID, unexpected data type, expected L(ong) (binary)'")
 @pytest.mark.parametrize("lod", range(7))
 def test_assimp_reads_sample_fbx(probe: Path, lod: int) -> None:
+    """The embedded model's own FBX files load (64-bit ids, bone-space cluster Transforms) and,
+    every weight 0, skin to their mesh."""
     path = ROOT / "sample_assets" / f"lod{lod}.fbx"
     scene = assimp_scene(path)
     ref = read_fbx(path)
     (mesh,) = scene.meshes
-    rest = scene.pose(None, weights={mesh.name: np.zeros(len(mesh.anim_meshes))})[mesh.name]
+    assert scene.num_morph_targets == 117
+    rest = scene.pose(None, normalize=True, weights={mesh.name: np.zeros(len(mesh.anim_meshes))})[mesh.name]
     np.testing.assert_allclose(rest, ref.mesh().vertices[ref.mesh().polygon_vertices], atol=TOL_CM)
 
 
-def test_assimp_sample_fbx_refusal_message(probe: Path) -> None:
-    with pytest.raises(AssimpImportError) as err:
-        assimp_scene(ROOT / "sample_assets" / "lod6.fbx")
-    assert re.fullmatch(ID_REFUSAL, err.value.message), err.value.message
+def fbx_cases(default_model: Model, lod6_model: Model, folder: Path) -> list[tuple[str, Model, object, Path]]:
+    out = []
+    for name, model in (("default", default_model), ("lod6", lod6_model)):
+        for frames in (1, 4):
+            params = random_params(model, frames, seed=20 + frames, fps=24.0 if frames > 1 else None)
+            path = folder / f"{name}-{frames}.fbx"
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                write_export(path, model, params, options=RigOptions(fps=params.fps or 30.0))
+            out.append((f"{name}-{frames}", model, params, path))
+    return out
 
 
-def test_assimp_sample_fbx_after_the_two_fixes(probe: Path, tmp_path: Path) -> None:
-    """With 64-bit ids/times alone assimp loads the file but skins it up to 1.8 m off (the world-space
-    cluster Transform); with bone-space Transforms as well it reproduces the mesh."""
-    from tests.fbx_reference import parse_fbx, widen_ids, write_fbx_document
-    from tests.test_fbx_reference import corrected_sample
+def test_assimp_poses_fbx_like_mhr_eval(default_model: Model, lod6_model: Model, probe: Path, tmp_path: Path) -> None:
+    """Our FBX exports: counts, and the skinned + morphed mesh within 0.01 mm at every frame (with
+    ``AI_CONFIG_IMPORT_FBX_PRESERVE_PIVOTS`` off for animations: see the next test)."""
+    from scipy.spatial import cKDTree
 
-    src = ROOT / "sample_assets" / "lod6.fbx"
-    doc = parse_fbx(src)
-    widen_ids(doc)
-    write_fbx_document(doc, tmp_path / "ids.fbx")
-    ref = read_fbx(src).mesh()
-    for path, ok in ((tmp_path / "ids.fbx", False), (corrected_sample(src, tmp_path / "fixed.fbx"), True)):
-        scene = assimp_scene(path)
+    for name, model, params, path in fbx_cases(default_model, lod6_model, tmp_path):
+        F = params.num_frames
+        scene = assimp_scene(path, preserve_pivots=F == 1)
         (mesh,) = scene.meshes
-        rest = scene.pose(None, weights={mesh.name: np.zeros(len(mesh.anim_meshes))})[mesh.name]
-        err = float(np.linalg.norm(rest - ref.vertices[ref.polygon_vertices], axis=1).max())
-        assert (err < TOL_CM) if ok else (err > 100.0), (path.name, err)
+        ref = read_fbx(path)
+        assert scene.num_meshes == 1 and scene.num_bones == ref.count("Deformer", "Cluster")
+        assert scene.num_morph_targets == ref.count("Deformer", "BlendShapeChannel")
+        assert scene.num_morph_channels == 1  # the take's DeformPercent curves
+        joint_nodes = {c.parent for c in ref.connections if c.prop in ("Lcl Translation", "Lcl Rotation",
+                                                                         "Lcl Scaling")}
+        assert scene.num_channels == (len(joint_nodes) if F > 1 else 0), name
+        want = model.evaluate(params.identity, params.pose, params.expression, correctives=F == 1).vertices
+        for f in range(F):
+            got = scene.pose(f / (params.fps or 30.0), normalize=True)[mesh.name]
+            err = max(cKDTree(want[f]).query(got)[0].max(), cKDTree(got).query(want[f])[0].max())
+            assert err < TOL_CM, (name, f, err)
+
+
+def test_assimp_pivot_helpers_break_fbx_animation(default_model: Model, lod6_model: Model, probe: Path,
+                                                  tmp_path: Path) -> None:
+    """assimp 5.2's default keeps FBX pivots: a joint with a PreRotation gets "$AssimpFbx$_Translation"
+    and "_PreRotation" helper nodes, yet its animation channel holds the full local transform, so an
+    engine playing it applies the offset and pre-rotation twice (MHR's own FBX files have the same
+    PreRotations). Engines built on assimp turn the option off, which the test above does."""
+    from scipy.spatial import cKDTree
+
+    (name, model, params, path) = fbx_cases(default_model, lod6_model, tmp_path)[3]  # lod6, 4 frames
+    scene = assimp_scene(path)
+    assert any(n.name.endswith("$AssimpFbx$_PreRotation") for n in scene.nodes)
+    want = model.evaluate(params.identity, params.pose, params.expression, correctives=False).vertices
+    got = scene.pose(1 / params.fps, normalize=True)[scene.meshes[0].name]
+    assert cKDTree(want[1]).query(got)[0].max() > 10.0
 
 
 def test_assimp_reads_real_mhr_fbx(reference_dir: Path, probe: Path) -> None:

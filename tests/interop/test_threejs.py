@@ -7,12 +7,15 @@ vertices is compared with the MHR vertex it names.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pygltflib
 import pytest
 
+from mhr_cli.evaluate import influence_error, prune_influences
 from mhr_cli.model import Model
-from tests.export_helpers import random_params, with_eight_influences
+from tests.export_helpers import coefficients, random_params, rig, with_eight_influences
 from tests.gltf_reader import GltfFile
 from tests.interop.gltf_cases import GlbCase, animation, rest, sam3d
 from tests.threejs import ThreeUnavailable, node_binary, three_pose, three_pose_batch
@@ -38,6 +41,8 @@ def _cases(default: Model, lod6: Model, outputs: dict) -> list[GlbCase]:
         GlbCase("lod6-sam3d-pose", lod6, sam3d(outputs)),
         GlbCase("lod6-animation", lod6, random_params(lod6, frames=5, seed=1, fps=24.0)),
         GlbCase("lod6-animation-gltf", lod6, random_params(lod6, frames=3, seed=2, fps=30.0), suffix=".gltf"),
+        GlbCase("default-sam3d-signed", default, sam3d(outputs), {"morph_range": "signed"}),
+        GlbCase("lod6-eight-pruned-to-four", with_eight_influences(lod6), sam3d(outputs), {"max_influences": 4}),
     ]
 
 
@@ -52,7 +57,7 @@ def posed(three_available, default_model, lod6_model, sam3d_outputs, tmp_path_fa
 
 
 CASE_NAMES = ["default-rest", "default-sam3d-pose", "default-animation", "default-bake-identity-animation",
-              "lod6-sam3d-pose", "lod6-animation", "lod6-animation-gltf"]
+              "lod6-sam3d-pose", "lod6-animation", "lod6-animation-gltf", "default-sam3d-signed"]
 
 
 @pytest.mark.parametrize("name", CASE_NAMES)
@@ -65,9 +70,7 @@ def test_three_poses_like_mhr_eval(posed: dict, name: str) -> None:
     assert vid is not None, "three did not expose _MHR_VERTEX"
     np.testing.assert_array_equal(vid, case.mhr_vertex())
     assert mesh["bones"] == 127
-    live = case.model.mesh.expression_shapes.shape[0] + (0 if case.options.get("bake_identity")
-                                                         else case.model.mesh.identity_shapes.shape[0])
-    assert mesh["morph_targets"] == live
+    assert mesh["morph_targets"] == len(GltfFile(case.path).gltf.asset.extras["mhr"]["morphs"])
     assert mesh["morph_targets_relative"] is True
     want = case.expected_cm()
     frames = run.frames()
@@ -83,13 +86,46 @@ def test_three_poses_like_mhr_eval(posed: dict, name: str) -> None:
     print({"case": name, "vertices": mesh["vertices"], "max_error_mm": round(10 * max(errors), 6)})
 
 
-def test_three_reads_signed_and_large_morph_weights(posed: dict) -> None:
-    """three applies mesh.weights as given: negative and > 1 influences are used unclamped."""
-    case, run = posed["default-sam3d-pose"]
+@pytest.mark.parametrize("name", ["default-sam3d-pose", "default-sam3d-signed"])
+def test_three_reads_the_files_morph_weights(posed: dict, name: str) -> None:
+    """three applies mesh.weights as given. The default (unit range) file has every weight in
+    [0, 1] and they add back to MHR's coefficients; ``--morph-range signed`` writes MHR's own
+    coefficients, negative and > 1, which three also uses unclamped."""
+    case, run = posed[name]
     infl = run.morph_influences[0][run.skinned["name"]]
+    morphs = GltfFile(case.path).gltf.asset.extras["mhr"]["morphs"]
+    got = coefficients(infl, morphs)
+    names = list(dict.fromkeys(m["source"] for m in morphs))
+    assert len(names) == len(case.params.identity[0]) + len(case.params.expression[0])
     want = np.r_[case.params.identity[0], case.params.expression[0]]
-    np.testing.assert_allclose(infl, want, atol=1e-6)
-    assert (want < 0).sum() > 0 and (want > 1).sum() > 0
+    np.testing.assert_allclose([got[n] for n in names], want, atol=1e-5)
+    if name.endswith("signed"):
+        assert (infl < 0).sum() > 0 and (infl > 1).sum() > 0
+    else:
+        assert infl.min() >= 0.0 and infl.max() <= 1.0 and (want < 0).sum() > 0 and (want > 1).sum() > 0
+
+
+def test_three_draws_a_four_influence_export_like_its_pruned_skin(posed: dict) -> None:
+    """``--max-influences 4`` (for three and other 4-influence engines) on an 8-influence skin:
+    three draws the file's pruned, renormalised skin within 0.01 mm, and its distance to MHR's
+    8-influence pose is the one the export's note reports."""
+    case, run = posed["lod6-eight-pruned-to-four"]
+    assert run.error is None
+    assert "joints_1" not in run.skinned["attributes"]
+    vid = run.mhr_vertex()
+    got = run.frames()[0] * 100.0
+    m = case.model
+    idx, w = prune_influences(m.mesh.skin_indices, m.mesh.skin_weights, 4)
+    pruned = Model(m.definition, m.skeleton, replace(m.mesh, skin_indices=idx, skin_weights=w), m.bind_world,
+                   m.correctives, m.sources)
+    p = case.params
+    want_pruned = pruned.evaluate(p.identity, p.pose, p.expression).vertices[0][vid]
+    assert np.linalg.norm(got - want_pruned, axis=1).max() < TOL_CM
+    reported = rig({m.lod: m}, p, max_influences=4).notes[0]
+    err, _, _ = influence_error(m, idx, w, p.identity, p.pose, p.expression, True)
+    assert f"{err * 10:.3f} mm" in reported
+    drawn = np.linalg.norm(got - case.expected_cm()[0][vid], axis=1).max()
+    assert abs(drawn - err) < TOL_CM and err > 0.1
 
 
 def _skin_with(gf: GltfFile, joints: np.ndarray, weights: np.ndarray) -> np.ndarray:

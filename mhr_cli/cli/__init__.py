@@ -12,7 +12,7 @@ from typing import Any
 import click
 
 from mhr_cli.cli import eval as eval_cmd
-from mhr_cli.cli import convert, export, fit, info, mapping, preview, sample
+from mhr_cli.cli import convert, export, fit, info, mapping, preview, report, sample
 from mhr_cli.cli.shared import CliError
 from mhr_cli.errors import MhrError, reset_notes
 
@@ -48,7 +48,7 @@ def main() -> None:
     """MHR (Momentum Human Rig) assets: evaluate the model and export meshes, glTF and USD."""
 
 
-for _module in (info, eval_cmd, export, preview, fit, convert, mapping, sample):
+for _module in (info, eval_cmd, export, preview, fit, convert, mapping, sample, report):
     for _command in _module.COMMANDS:
         main.add_command(_command)
 

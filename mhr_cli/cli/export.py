@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from mhr_cli.cli.batch import batch_options, batch_setup, batch_summary
 from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option
 from mhr_cli.formats import writable
 
@@ -35,13 +36,13 @@ def _format_help() -> str:
 @click.option("--clamp", is_flag=True, help="Clamp pose values to the model's [Limits].")
 @click.option("--report", type=click.Path(path_type=Path), default=None,
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
-@click.option("--jobs", "jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Worker processes for a batch.")
+@batch_options
 @output_option("Output file; for a folder of parameters or a manifest, the output folder.", required=False,
                dir_okay=True)
 def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str | None, fps: float | None,
            bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, report: Path | None,
-           jobs: int, output: Path | None) -> None:
+           jobs: int, scheduler: str | None, shard: str | None, resume: bool, journal: Path | None,
+           output: Path | None) -> None:
     """Export posed meshes (OBJ/PLY/STL/static GLB), rigged glTF 2.0 or USD, per LOD.
 
     \b
@@ -51,8 +52,12 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
       mhr export --params anim.npz --fps 30 --bake-correctives -o anim.glb
       mhr export --params frames.npz --format obj -o out/frame.obj   # frame_0000.obj …
       mhr export --params jobs.yaml --jobs 2 --report report.json
+      mhr export --params jobs.yaml --scheduler local:2 --resume --report report.json
     """
+    from mhr_cli.distributed import batch_section
     from mhr_cli.export import Options, build_report, check_report_path, plan_export, run_plan, write_report
+    from mhr_cli.export.plan import shard_plan
+    from mhr_cli.export.run import export_jobs
     from mhr_cli.formats import format_for
 
     # command-line options are the base layer; a manifest's defaults and entries override them
@@ -60,10 +65,13 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
                       bake_correctives=bake_correctives or None, correctives=False if no_correctives else None,
                       clamp=clamp or None)
     check_report_path(report)
+    setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
     plan = plan_export(params, output, assets, options)
+    batch_info = batch_section("export", export_jobs(plan), setup.shard, setup.engine.describe())
+    plan = shard_plan(plan, setup.shard)
 
     shown: set[str] = set()
-    batch = len(plan.jobs) > 1
+    batch = batch_info["jobs"] > 1
 
     def show(job, r) -> None:  # noqa: ANN001
         for w in r.warnings:
@@ -71,7 +79,8 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
                 shown.add(w)
                 click.echo(f"warning: {w}", err=True)
         for o in r.outputs:
-            click.echo(f"wrote {o['path']} ({o['bytes']:,} bytes)")
+            verb = "kept" if r.skipped else "wrote"
+            click.echo(f"{verb} {o['path']} ({o['bytes']:,} bytes)" + (" (finished earlier)" if r.skipped else ""))
         if not r.ok and batch:
             click.echo(f"error: {job.label}: {r.error}", err=True)
         if r.traceback:
@@ -82,30 +91,30 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     # SIGTERM → SystemExit so that interrupted jobs remove their staging folders
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
-        long_work = plan.num_units > 1 or not format_for(name=plan.jobs[0].format).animated
+        setup.open(batch_info)
+        long_work = plan.num_units > 1 or (plan.jobs and not format_for(name=plan.jobs[0].format).animated)
         if long_work and sys.stderr.isatty():
             # a live bar on the terminal: the per-job lines follow it
             with click.progressbar(length=plan.num_steps, label="exporting", file=sys.stderr) as bar:
-                results = run_plan(plan, jobs, bar.update)
+                results = run_plan(plan, progress=bar.update, engine=setup.engine, journal=setup.journal,
+                                   resume=resume)
             for job, r in zip(plan.jobs, results):
                 show(job, r)
         else:  # lines as jobs finish (logs, CI)
-            results = run_plan(plan, jobs, on_result=show)
+            results = run_plan(plan, on_result=show, engine=setup.engine, journal=setup.journal, resume=resume)
     finally:
+        setup.close()
         signal.signal(signal.SIGTERM, old_term)
     seconds = time.perf_counter() - t0
 
     if report is not None:
-        write_report(report, build_report(plan, results, seconds))
+        write_report(report, build_report(plan, results, seconds, batch_info))
     failed = [r for r in results if not r.ok]
-    if len(plan.jobs) > 1:
-        files = sum(len(r.outputs) for r in results)
-        size = sum(o["bytes"] for r in results for o in r.outputs)
-        click.echo(f"{len(results)} jobs: {len(results) - len(failed)} ok, {len(failed)} failed; "
-                   f"{files} files, {size / 1e6:.1f} MB in {seconds:.1f} s", err=bool(failed))
+    if batch:
+        click.echo(batch_summary(results, seconds), err=bool(failed))
     if failed:
         first = failed[0]
-        if len(plan.jobs) == 1:
+        if not batch:
             raise CliError(first.error or "export failed", first.exit_code or 1)
         raise CliError(f"{len(failed)} of {len(results)} jobs failed", first.exit_code or 1)
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from mhr_cli.assets import available_lods, resolve_assets
 from mhr_cli.constants import DEFAULT_LOD
+from mhr_cli.distributed.job import job_keys, shard_of
 from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError
 from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
 from mhr_cli.formats import Format, format_for, writable
@@ -43,6 +44,7 @@ class PlannedJob:
     bake_correctives: bool
     correctives: bool
     clamp: bool
+    key: str = ""              # identity in the batch: the output relative to the batch's output root
 
 
 @dataclass
@@ -80,12 +82,22 @@ def plan_export(params: Path | None, output: Path | None, assets: Path | None = 
             problems.append(e)
     if not problems:
         problems += _collisions(jobs)
+    if not problems:
+        for j, key in zip(jobs, job_keys([j.output for j in jobs])[1]):
+            j.key = key
     if problems:
         first = problems[0]
         msg = str(first) if len(problems) == 1 else \
             f"{len(problems)} problems, nothing was written:\n  " + "\n  ".join(str(p) for p in problems)
         raise type(first)(msg)
     return Plan(folder, jobs)
+
+
+def shard_plan(plan: Plan, shard: tuple[int, int] | None) -> Plan:
+    """The jobs of shard ``(I, N)`` of the plan (by a stable hash of each job's key)."""
+    if shard is None:
+        return plan
+    return Plan(plan.assets, [j for j in plan.jobs if shard_of(j.key, shard[1]) == shard[0]])
 
 
 def plan_job(index: int, entry: Entry, lods_here: list[int], assets: Path) -> PlannedJob:

@@ -9,17 +9,21 @@ from typing import Any
 from mhr_cli.constants import GENERATOR
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.export.plan import Plan
-from mhr_cli.export.run import JobResult
+from mhr_cli.distributed.report import batch_section, job_record, summary
+from mhr_cli.distributed.job import JobResult
+from mhr_cli.export.run import export_jobs
 from mhr_cli.files import write_bytes_atomic
 
 
-def build_report(plan: Plan, results: list[JobResult], seconds: float) -> dict[str, Any]:
-    """The ``--report`` JSON: inputs, outputs (size, SHA-256), timings, warnings, errors."""
+def build_report(plan: Plan, results: list[JobResult], seconds: float,
+                 batch: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``--report`` JSON: inputs, outputs (size, SHA-256), timings, warnings, errors; ``batch``
+    (:func:`mhr_cli.distributed.batch_section`) says which batch and shard it is."""
     jobs = []
-    for j, r in zip(plan.jobs, results):
+    for j, r, job in zip(plan.jobs, results, export_jobs(plan)):
         entry: dict[str, Any] = {
             "index": j.index, "source": j.label, "params": str(j.params) if j.params else None,
-            "params_sha256": r.params_sha256, "model": r.model, "format": j.format, "lods": list(j.lods),
+            "params_sha256": r.details.get("params_sha256"), "model": r.details.get("model", {}), "format": j.format, "lods": list(j.lods),
             "output": str(j.output),
             "options": {"fps": j.fps, "bake_identity": j.bake_identity, "bake_correctives": j.bake_correctives,
                         "correctives": j.correctives, "clamp": j.clamp},
@@ -30,14 +34,12 @@ def build_report(plan: Plan, results: list[JobResult], seconds: float) -> dict[s
             entry["exit_code"] = r.exit_code
             if r.traceback:
                 entry["traceback"] = r.traceback
+        entry.update(job_record(job, r))
         jobs.append(entry)
-    failed = sum(not r.ok for r in results)
-    return {"format": "mhr-export-report/1", "generator": GENERATOR, "ok": failed == 0,
-            "assets": str(plan.assets), "jobs": jobs,
-            "summary": {"jobs": len(results), "succeeded": len(results) - failed, "failed": failed,
-                        "files": sum(len(r.outputs) for r in results),
-                        "bytes": sum(o["bytes"] for r in results for o in r.outputs),
-                        "seconds": round(seconds, 4)}}
+    s = summary(results, seconds)
+    return {"format": "mhr-export-report/1", "generator": GENERATOR, "ok": s["failed"] == 0,
+            "assets": str(plan.assets), "batch": batch or batch_section("export", export_jobs(plan), None),
+            "jobs": jobs, "summary": s}
 
 
 def write_report(path: Path, report: dict[str, Any]) -> None:

@@ -6,20 +6,24 @@ One failing job never stops the others; a batch runs serially or in worker proce
 """
 from __future__ import annotations
 
-import itertools
 import os
 import shutil
 import tempfile
+import threading
 import time
 import traceback
 import warnings
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from mhr_cli.assets import load_model
+from mhr_cli.assets import find_definition, load_model
 from mhr_cli.cache import source_records
 from mhr_cli.constants import GENERATOR
+from mhr_cli.distributed.engine import Engine, engine_for, run_jobs
+from mhr_cli.distributed.job import Job
+from mhr_cli.distributed.job import JobResult as BaseResult
+from mhr_cli.distributed.journal import Journal
+from mhr_cli.distributed.staging import staging_prefix
 from mhr_cli.errors import InvalidOutput, MhrError
 from mhr_cli.evaluate import DEFAULT_FPS, RigOptions, posed_frames, pose_rig
 from mhr_cli.export.plan import STEPS, Plan, PlannedJob, Unit
@@ -30,22 +34,25 @@ from mhr_cli.params import Params, load_params
 from mhr_cli.rigpose import PosedFrames, RigPose
 
 
-@dataclass
-class JobResult:
-    index: int
-    status: str                       # "ok" | "failed"
-    outputs: list[dict[str, Any]] = field(default_factory=list)
-    seconds: float = 0.0
-    warnings: list[str] = field(default_factory=list)
-    error: str | None = None
-    exit_code: int = 0
-    traceback: str | None = None
-    params_sha256: str | None = None
-    model: dict[str, Any] = field(default_factory=dict)  # model files used, by LOD: name and SHA-256
+class JobResult(BaseResult):
+    """An export job's result: the generic :class:`mhr_cli.distributed.JobResult`, whose details
+    hold the parameter file's SHA-256 and the model files used."""
 
     @property
-    def ok(self) -> bool:
-        return self.status == "ok"
+    def params_sha256(self) -> str | None:
+        return self.details.get("params_sha256")
+
+    @params_sha256.setter
+    def params_sha256(self, value: str | None) -> None:
+        self.details["params_sha256"] = value
+
+    @property
+    def model(self) -> dict[str, Any]:
+        return self.details.get("model", {})
+
+    @model.setter
+    def model(self, value: dict[str, Any]) -> None:
+        self.details["model"] = value
 
 
 # -- one writer call ----------------------------------------------------------------------
@@ -74,15 +81,17 @@ def write_export(path: str | Path, models: Model | dict[int, Model], params: Par
 # -- jobs ---------------------------------------------------------------------------------
 
 _MODELS: dict[tuple[str, int], Model] = {}
-_STAGING = itertools.count()
+_MODELS_LOCK = threading.Lock()
 
 
 def _model(assets: Path, lod: int) -> Model:
-    """Models are loaded once per process (a batch reuses them across jobs)."""
+    """Models are loaded once per process and kept (a batch's jobs on a worker reuse them; a Dask
+    worker with several threads loads each once)."""
     key = (str(assets), lod)
-    if key not in _MODELS:
-        _MODELS[key] = load_model(assets, lod)
-    return _MODELS[key]
+    with _MODELS_LOCK:
+        if key not in _MODELS:
+            _MODELS[key] = load_model(assets, lod)
+        return _MODELS[key]
 
 
 def model_records(models: dict[int, Model]) -> dict[str, Any]:
@@ -140,7 +149,7 @@ def _run(job: PlannedJob, assets: Path,
     folder = job.output.parent if str(job.output.parent) else Path(".")
     # a prefix unique to this run, so the clean-up finds the folder even if a signal lands
     # between its creation and the ``try``
-    prefix = f".{job.output.name}.mhr-{os.getpid()}-{next(_STAGING)}-"
+    prefix = staging_prefix(job.output.name)
     try:
         staging = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
         written: list[tuple[Path, Unit]] = []
@@ -177,61 +186,50 @@ def _unit_progress(tick: Callable[[int], None]) -> Progress:
     return advance
 
 
-def _exit_on_sigterm(signum: int, frame: Any) -> None:  # noqa: ARG001
-    raise SystemExit(128 + signum)
+def export_job(payload: tuple[PlannedJob, Path], tick: Callable[[int], None]) -> JobResult:
+    """The worker side of an export :class:`~mhr_cli.distributed.Job`."""
+    job, assets = payload
+    return run_job(job, assets, tick)
 
 
-def _worker_init() -> None:
-    import signal
+def model_files(assets: Path, lods: tuple[int, ...]) -> list[Path]:
+    """The files of ``assets`` a job at ``lods`` reads (FBX, definition, correctives if present)."""
+    files = [assets / f"lod{n}.fbx" for n in lods]
+    try:
+        files.append(find_definition(assets))
+    except MhrError:
+        pass  # the job reports it
+    files += [p for n in lods if (p := assets / f"corrective_blendshapes_lod{n}.npz").is_file()]
+    return files
 
-    # SIGTERM → SystemExit, so a killed batch still removes its staging folders
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+
+def export_jobs(plan: Plan) -> list[Job]:
+    """The plan's jobs as engine jobs (key: the output relative to the batch's output root)."""
+    out = []
+    for j in plan.jobs:
+        options = {"format": j.format, "lods": list(j.lods), "fps": j.fps, "bake_identity": j.bake_identity,
+                   "bake_correctives": j.bake_correctives, "correctives": j.correctives, "clamp": j.clamp,
+                   "units": [u.path.name for u in j.units]}
+        inputs = ([j.params] if j.params else []) + model_files(plan.assets, j.lods)
+        folder = j.output.parent if str(j.output.parent) else Path(".")
+        out.append(Job(j.key or j.output.name, j.index, j.label, export_job, (j, plan.assets), tuple(inputs),
+                       options, STEPS * len(j.units), kind="export", folders=(folder,),
+                       stage_names=(j.output.name,)))
+    return out
 
 
 def run_plan(plan: Plan, jobs: int = 1, progress: Callable[[int], None] | None = None,
-             on_result: Callable[[PlannedJob, JobResult], None] | None = None) -> list[JobResult]:
-    """Run every job (``jobs`` > 1: in that many worker processes); results in job order.
+             on_result: Callable[[PlannedJob, JobResult], None] | None = None, engine: Engine | None = None,
+             journal: Journal | None = None, resume: bool = False) -> list[JobResult]:
+    """Run every job on ``engine`` (default: ``jobs`` local worker processes, serial for 1); results
+    in job order.
 
     ``progress(n)`` advances by ``n`` of :attr:`Plan.num_steps` steps; ``on_result`` sees each job's
-    result as it ends.
+    result as it ends. ``journal`` records each finished job; with ``resume`` the jobs it shows
+    finished (same inputs, options and version, outputs present) are skipped.
     """
-    tick = progress or (lambda n: None)
+    by_index = {j.index: j for j in plan.jobs}
     done_cb = on_result or (lambda j, r: None)
-    if jobs <= 1 or len(plan.jobs) <= 1:
-        results = []
-        for j in plan.jobs:
-            done = [0]
-
-            def step(n: int) -> None:
-                done[0] += n
-                tick(n)
-
-            results.append(run_job(j, plan.assets, step))
-            if STEPS * len(j.units) > done[0]:
-                tick(STEPS * len(j.units) - done[0])  # a failed job's remaining steps
-            done_cb(j, results[-1])
-        return results
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
-
-    by_index: dict[int, JobResult] = {}
-    ctx = multiprocessing.get_context("spawn")  # no fork: BLAS threads and caches stay sane
-    with ProcessPoolExecutor(max_workers=min(jobs, len(plan.jobs)), mp_context=ctx,
-                             initializer=_worker_init) as pool:
-        futures = {pool.submit(run_job, j, plan.assets): j for j in plan.jobs}
-        try:
-            for fut in as_completed(futures):
-                j = futures[fut]
-                try:
-                    by_index[j.index] = fut.result()
-                except BrokenProcessPool as e:
-                    by_index[j.index] = JobResult(j.index, "failed", error=f"worker process died: {e}",
-                                                  exit_code=1)
-                tick(STEPS * len(j.units))
-                done_cb(j, by_index[j.index])
-        except BaseException:
-            # interrupted: jobs not started yet are dropped; running ones finish (atomically)
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
-    return [by_index[j.index] for j in plan.jobs]
+    engine = engine or engine_for(jobs if len(plan.jobs) > 1 else 1)
+    return run_jobs(export_jobs(plan), engine, progress, lambda job, r: done_cb(by_index[job.index], r),
+                    journal, resume)

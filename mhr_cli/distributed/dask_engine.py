@@ -1,0 +1,93 @@
+"""Dask distributed as the engine: one task per job, on a scheduler by address or a LocalCluster.
+
+``local:N`` starts a :class:`distributed.LocalCluster` of N worker processes with one thread
+each (the jobs hold the GIL; processes run them in parallel) for a try on one machine. Any
+other address is an existing scheduler (``tcp://host:8786``, or a SLURM/PBS/Kubernetes
+cluster's), whose workers must see the batch's inputs and outputs at the same paths.
+
+A worker that dies while it runs a job (killed, out of memory, a lost node) is replaced by its
+nanny; the scheduler runs the job again on another worker, up to ``allowed-failures`` deaths
+(set here for ``local:N``; a real cluster's scheduler has its own setting, 3 by default), and
+then reports ``KilledWorker``, which fails that job only.
+
+dask and distributed are an optional extra: ``pip install "mhr[distributed]"``.
+"""
+from __future__ import annotations
+
+import hashlib
+import itertools
+from typing import Any
+
+from mhr_cli.distributed.job import Job, JobResult, call_job
+from mhr_cli.errors import InvalidOutput
+
+IN_FLIGHT = 10000       # jobs handed to the scheduler at once; the rest wait on the client
+_TOKENS = itertools.count()
+
+
+def _distributed() -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise InvalidOutput("--scheduler needs Dask distributed: pip install \"mhr[distributed]\" "
+                            "(dask and distributed)") from None
+    return distributed
+
+
+def start_local_cluster(workers: int, retries: int) -> Any:
+    """A LocalCluster of ``workers`` single-threaded processes (no dashboard)."""
+    import dask
+
+    dist = _distributed()
+    with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+        return dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                 dashboard_address=None, silence_logs=40)
+
+
+class DaskBackend:
+    """Submits jobs to a Dask scheduler and yields their results as they complete."""
+
+    ticks_inside = False
+    capacity = IN_FLIGHT
+
+    def __init__(self, address: str, retries: int):
+        dist = _distributed()
+        self.cluster = None
+        try:
+            if address.startswith("local:"):
+                self.cluster = start_local_cluster(int(address[6:]), retries)
+                self.client = dist.Client(self.cluster, set_as_default=False)
+            else:
+                self.client = dist.Client(address, timeout="60s", set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            self.close()
+            raise InvalidOutput(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None
+        self.done = dist.as_completed(loop=self.client.loop)
+        self.jobs: dict[str, Job] = {}
+        self.killed = dist.KilledWorker
+
+    def submit(self, job: Job) -> None:
+        digest = hashlib.sha1(job.key.encode("utf-8")).hexdigest()[:12]
+        key = f"mhr-{job.kind}-{digest}-{next(_TOKENS)}"
+        fut = self.client.submit(call_job, job.fn, job.payload, key=key, pure=False, retries=0)
+        self.jobs[fut.key] = job
+        self.done.add(fut)
+
+    def next_done(self) -> tuple[Job, JobResult]:
+        fut = next(self.done)
+        job = self.jobs.pop(fut.key)
+        try:
+            return job, fut.result()
+        except self.killed as e:
+            return job, job.failed(f"worker process died while running this job, too often: {e}")
+        except Exception as e:  # the task could not run (pickling, a lost scheduler, a cancelled task)
+            return job, job.failed(f"internal error on the Dask worker: {type(e).__name__}: {e}")
+        finally:
+            fut.release()
+
+    def close(self) -> None:
+        client = getattr(self, "client", None)
+        if client is not None:
+            client.close()
+        if self.cluster is not None:
+            self.cluster.close()

@@ -1,0 +1,285 @@
+"""Where a batch's jobs run: here (serial), in local worker processes, or on a Dask cluster.
+
+:func:`run_jobs` is the one entry point of every batch command. It cleans the staging
+folders a killed run left, skips the jobs a previous run finished (``resume``), runs the rest
+in dependency order on the chosen :class:`Engine`, journals each result as it arrives and
+calls ``progress``/``on_result`` exactly as the local pool always did, so bars, logs and
+reports look the same whatever ran the jobs.
+
+Failures stay isolated: a job's own error is in its result; a worker process that dies is
+replaced and its job run again elsewhere, at most ``retries`` more times (Dask: the
+scheduler's ``allowed-failures``), after which the job fails with that reason.
+"""
+from __future__ import annotations
+
+import collections
+import signal
+import time
+import traceback
+import warnings
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+from mhr_cli.distributed.dask_engine import DaskBackend
+from mhr_cli.distributed.job import Job, JobResult, Tick, call_job, fingerprint
+from mhr_cli.distributed.journal import Journal, finished
+from mhr_cli.distributed.staging import clean_staging
+from mhr_cli.errors import InvalidOutput, MhrError
+
+DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still be run again
+
+
+@dataclass(frozen=True)
+class Engine:
+    """``serial``, ``processes`` (``workers`` local processes) or ``dask`` (``address``: a scheduler
+    such as ``tcp://host:8786``, or ``local:N`` for a LocalCluster of N processes started here)."""
+
+    kind: str = "serial"
+    workers: int = 1
+    address: str | None = None
+    retries: int = DEFAULT_RETRIES
+
+    def describe(self) -> str:
+        if self.kind == "dask":
+            return f"dask ({self.address})"
+        return f"{self.workers} local processes" if self.kind == "processes" else "serial"
+
+
+def engine_for(jobs: int = 1, scheduler: str | None = None, retries: int = DEFAULT_RETRIES) -> Engine:
+    """The engine of ``--jobs N`` / ``--scheduler ADDRESS`` (``local:N`` starts a LocalCluster)."""
+    if scheduler:
+        scheduler = scheduler.strip()
+        if scheduler.startswith("local:"):
+            n = scheduler.partition(":")[2]
+            if not n.isdigit() or int(n) < 1:
+                raise InvalidOutput(f"--scheduler local:N needs a worker count N >= 1, got {scheduler!r}")
+        return Engine("dask", int(scheduler[6:]) if scheduler.startswith("local:") else 0, scheduler, retries)
+    return Engine("processes" if jobs > 1 else "serial", max(1, jobs), None, retries)
+
+
+def guarded(index: int, body: Callable[[], tuple[list[dict], dict]]) -> JobResult:
+    """Run ``body`` (→ outputs, details) as job ``index``: errors and warnings go into the result.
+
+    For job functions of any kind: an ``MhrError`` is the job's failure with its exit code, an
+    ``OSError`` a write failure (exit code 5), anything else an internal error with its traceback.
+    """
+    t0 = time.perf_counter()
+    result = JobResult(index, "ok")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            result.outputs, result.details = body()
+        except MhrError as e:
+            result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
+        except OSError as e:
+            result.status, result.exit_code = "failed", InvalidOutput.exit_code
+            result.error = f"{e.filename or 'output'}: cannot write ({e.strerror or e})"
+        except Exception as e:  # a bug in one job must not stop the batch; keep its traceback
+            result.status, result.exit_code = "failed", 1
+            result.error = f"internal error: {type(e).__name__}: {e}"
+            result.traceback = traceback.format_exc()
+    result.warnings = list(dict.fromkeys(str(w.message) for w in caught))
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+# -- the scheduling loop --------------------------------------------------------------------
+
+def run_jobs(jobs: Sequence[Job], engine: Engine = Engine(), progress: Tick | None = None,
+             on_result: Callable[[Job, JobResult], None] | None = None, journal: Journal | None = None,
+             resume: bool = False) -> list[JobResult]:
+    """Run ``jobs`` on ``engine``; their results in job order (see the module docstring).
+
+    ``progress(n)`` advances by ``n`` of ``sum(job.steps)``; ``on_result(job, result)`` sees each
+    result as it ends (skipped ones first). With ``resume``, a job that ``journal``'s previous
+    records show finished is not run (its result has ``skipped``).
+    """
+    tick = progress or (lambda n: None)
+    done_cb = on_result or (lambda j, r: None)
+    jobs = list(jobs)
+    keys = {j.key for j in jobs}
+    _clean(jobs)
+    results: dict[str, JobResult] = {}
+    fingers: dict[str, dict[str, Any]] = {}
+
+    def finish(job: Job, result: JobResult) -> None:
+        results[job.key] = result
+        if journal is not None and not result.skipped:
+            journal.append(job, result, fingers.get(job.key))
+        done_cb(job, result)
+
+    if resume and journal is not None:
+        for j, r in _resumable(jobs, journal, fingers):
+            tick(j.steps)
+            finish(j, r)
+
+    todo = [j for j in jobs if j.key not in results]
+    waiting = {j.key: sum(1 for k in j.after if k in keys and k not in results) for j in todo}
+    dependents: dict[str, list[Job]] = collections.defaultdict(list)
+    for j in todo:
+        for k in j.after:
+            if k in keys and k not in results:
+                dependents[k].append(j)
+    ready = collections.deque(j for j in todo if waiting[j.key] == 0)
+    if not todo:
+        return [results[j.key] for j in jobs]
+
+    backend = _backend(engine, tick, len(todo))
+    in_flight = 0
+    try:
+        while ready or in_flight:
+            while ready and in_flight < backend.capacity:
+                job = ready.popleft()
+                bad = [k for k in job.after if k in results and not results[k].ok]
+                if bad:
+                    _settle(job, job.failed(f"not run: {bad[0]} failed"), tick, finish, dependents, waiting, ready)
+                    continue
+                backend.submit(job)
+                in_flight += 1
+            if not in_flight:
+                break
+            job, result = backend.next_done()
+            in_flight -= 1
+            _settle(job, result, tick, finish, dependents, waiting, ready, ticked=backend.ticks_inside)
+    finally:
+        backend.close()
+    _clean(jobs)
+    missing = [j for j in jobs if j.key not in results]   # a dependency cycle cannot be planned
+    for j in missing:
+        finish(j, j.failed("not run: its dependencies never finished"))
+    return [results[j.key] for j in jobs]
+
+
+def _settle(job: Job, result: JobResult, tick: Tick, finish, dependents, waiting, ready,  # noqa: ANN001
+            ticked: bool = False) -> None:
+    if not ticked:
+        tick(job.steps)
+    finish(job, result)
+    for d in dependents.pop(job.key, []):
+        waiting[d.key] -= 1
+        if waiting[d.key] == 0:
+            ready.append(d)
+
+
+def _clean(jobs: Sequence[Job]) -> None:
+    clean_staging((folder, name) for j in jobs for folder in j.folders for name in j.stage_names)
+
+
+def _resumable(jobs: list[Job], journal: Journal, fingers: dict[str, dict[str, Any]]) -> list[tuple[Job, JobResult]]:
+    """Jobs a previous run finished. A job every dependent of which is finished counts as finished
+    too (a long fit's chunk files are gone once its stitched output is written)."""
+    out: dict[str, JobResult] = {}
+    for j in jobs:
+        fingers[j.key] = fingerprint(j)
+        r = finished(journal.record_for(j), fingers[j.key])
+        if r is not None:
+            r.index = j.index
+            out[j.key] = r
+    needed_by: dict[str, list[str]] = collections.defaultdict(list)
+    for j in jobs:
+        for k in j.after:
+            needed_by[k].append(j.key)
+    for j in reversed(jobs):
+        users = needed_by.get(j.key)
+        if j.key not in out and users and all(u in out for u in users):
+            rec = (journal.record_for(j) or {}).get("result", {})
+            out[j.key] = JobResult(j.index, "ok", details=rec.get("details", {}), skipped=True)
+    return [(j, out[j.key]) for j in jobs if j.key in out]
+
+
+# -- backends --------------------------------------------------------------------------------
+
+class _Serial:
+    capacity = 1
+    ticks_inside = True
+
+    def __init__(self, tick: Tick):
+        self.tick = tick
+        self.queue: collections.deque[Job] = collections.deque()
+
+    def submit(self, job: Job) -> None:
+        self.queue.append(job)
+
+    def next_done(self) -> tuple[Job, JobResult]:
+        job = self.queue.popleft()
+        done = [0]
+
+        def step(n: int) -> None:
+            done[0] += n
+            self.tick(n)
+
+        result = call_job(job.fn, job.payload, step)
+        if job.steps > done[0]:
+            self.tick(job.steps - done[0])   # a failed job's remaining steps
+        return job, result
+
+    def close(self) -> None:
+        pass
+
+
+def _exit_on_sigterm(signum: int, frame: Any) -> None:  # noqa: ARG001
+    raise SystemExit(128 + signum)
+
+
+def worker_init() -> None:
+    """Local pool workers: SIGTERM → SystemExit, so a terminated batch still removes its staging folders."""
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+
+
+class _Processes:
+    """A local process pool; a dead worker breaks the pool, which is replaced, and the jobs that
+    were running are submitted again (at most ``retries`` times each). At most ``workers`` jobs
+    are in flight, so every job a broken pool takes down was running."""
+
+    ticks_inside = False
+
+    def __init__(self, workers: int, retries: int):
+        self.capacity = workers
+        self.retries = retries
+        self.pool = self._pool()
+        self.futures: dict[Any, Job] = {}
+        self.deaths: collections.Counter[str] = collections.Counter()
+
+    def _pool(self):  # noqa: ANN202
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context("spawn")  # no fork: BLAS threads and caches stay sane
+        return ProcessPoolExecutor(max_workers=self.capacity, mp_context=ctx, initializer=worker_init)
+
+    def submit(self, job: Job) -> None:
+        self.futures[self.pool.submit(call_job, job.fn, job.payload)] = job
+
+    def next_done(self) -> tuple[Job, JobResult]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        while True:
+            done, _ = wait(list(self.futures), return_when=FIRST_COMPLETED)
+            for fut in done:
+                job = self.futures.pop(fut)
+                try:
+                    return job, fut.result()
+                except BrokenProcessPool as e:
+                    self.deaths[job.key] += 1
+                    if self.deaths[job.key] > self.retries:
+                        return job, job.failed(f"worker process died {self.deaths[job.key]} times running "
+                                               f"this job: {e}")
+                    if getattr(self.pool, "_broken", False):
+                        self.pool.shutdown(wait=False, cancel_futures=True)
+                        self.pool = self._pool()
+                    self.submit(job)
+                except Exception as e:  # the job could not be sent or returned (pickling)
+                    return job, job.failed(f"internal error: {type(e).__name__}: {e}")
+
+    def close(self) -> None:
+        # interrupted: queued jobs are dropped; running ones finish (atomically)
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _backend(engine: Engine, tick: Tick, count: int):  # noqa: ANN202
+    if engine.kind == "dask":
+        return DaskBackend(engine.address or "", engine.retries)
+    if engine.kind == "processes" and engine.workers > 1 and count > 1:
+        return _Processes(min(engine.workers, count), engine.retries)
+    return _Serial(tick)

@@ -1,0 +1,74 @@
+"""Outputs written atomically by whichever worker runs a job: a private staging folder beside
+the outputs, moved into place with ``os.replace`` only when every file is complete.
+
+A worker killed mid-job (SIGKILL, a lost node) cannot clean up; its staging folder is hidden
+(``.NAME.mhr-…``) and removed by :func:`clean_staging` at the start and the end of the next
+run that owns NAME (the batch's client knows every job's output names, and no job of its
+batch is running at those moments).
+"""
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import shutil
+import socket
+import tempfile
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from mhr_cli.files import sha256_file
+
+_COUNTER = itertools.count()
+MARK = ".mhr-"
+
+
+def staging_prefix(name: str) -> str:
+    """The hidden prefix of a staging folder for the output ``name`` (host and pid make it unique
+    across a cluster's workers; the counter across a process's jobs)."""
+    host = socket.gethostname().split(".")[0].replace("-", "_") or "host"
+    return f".{name}{MARK}{host}-{os.getpid()}-{next(_COUNTER)}-"
+
+
+@contextlib.contextmanager
+def staged(folder: Path, name: str) -> Iterator[Path]:
+    """A fresh staging folder in ``folder`` for the output ``name``; removed when the block ends
+    (whatever it did not move into place goes with it)."""
+    prefix = staging_prefix(name)
+    try:
+        yield Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+    finally:
+        # by prefix, so the clean-up finds the folder even if a signal lands between its creation
+        # and the assignment
+        for leftover in folder.glob(prefix + "*"):
+            shutil.rmtree(leftover, ignore_errors=True)
+
+
+def publish(staging: Path, folder: Path, files: Iterable[Path]) -> list[dict]:
+    """Move the complete ``files`` (inside ``staging``) into ``folder``; their records."""
+    out = []
+    for f in files:
+        final = folder / Path(f).relative_to(staging)
+        os.replace(f, final)
+        out.append({"path": str(final), "bytes": final.stat().st_size, "sha256": sha256_file(final)})
+    return out
+
+
+def clean_staging(folders_and_names: Iterable[tuple[Path, str]]) -> int:
+    """Remove the staging folders (``.NAME.mhr-*``) of these outputs; how many were removed."""
+    removed = 0
+    seen: set[tuple[Path, str]] = set()
+    for folder, name in folders_and_names:
+        if (folder, name) in seen or not folder.is_dir():
+            continue
+        seen.add((folder, name))
+        for leftover in folder.glob(f".{glob_escape(name)}{MARK}*"):
+            if leftover.is_dir():
+                shutil.rmtree(leftover, ignore_errors=True)
+                removed += 1
+    return removed
+
+
+def glob_escape(name: str) -> str:
+    """``name`` with glob metacharacters escaped."""
+    return "".join(f"[{c}]" if c in "*?[" else c for c in name)

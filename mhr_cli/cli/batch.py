@@ -79,3 +79,68 @@ def batch_summary(results: list, seconds: float) -> str:  # noqa: ANN001
     extra = f", {skipped} finished earlier (--resume)" if skipped else ""
     return (f"{len(results)} jobs: {len(results) - failed} ok, {failed} failed{extra}; "
             f"{len(outs)} files, {sum(o['bytes'] for o in outs) / 1e6:.1f} MB in {seconds:.1f} s")
+
+
+def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None = None) -> None:  # noqa: ANN001
+    """Run a batch command's jobs (shard, journal, resume, engine), print a line per job as it
+    ends and a summary, write ``--report``; raise a CliError when any job failed."""
+    import signal
+    import sys
+    import time
+
+    from mhr_cli.cli.shared import CliError
+    from mhr_cli.distributed import batch_report, batch_section, run_jobs, select_shard
+    from mhr_cli.export import write_report
+
+    info = batch_section(command, jobs, setup.shard, setup.engine.describe())
+    selected = select_shard(jobs, setup.shard)
+    shown: set[str] = set()
+
+    def show(job, r) -> None:  # noqa: ANN001
+        for w in r.warnings:
+            if w not in shown:
+                shown.add(w)
+                click.echo(f"warning: {w}", err=True)
+        for o in r.outputs:
+            if o.get("intermediate"):
+                continue
+            if r.skipped:
+                click.echo(f"kept {o['path']} (finished earlier)")
+            else:
+                click.echo(f"wrote {o['path']}" + (f": {describe(r)}" if describe else f" ({o['bytes']:,} bytes)"))
+        if not r.ok:
+            click.echo(f"error: {job.label}: {r.error}", err=True)
+        if r.traceback:
+            click.echo(r.traceback, err=True)
+
+    t0 = time.perf_counter()
+    old_term = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        setup.open(info)
+        if sys.stderr.isatty() and selected:
+            with click.progressbar(length=max(1, sum(j.steps for j in selected)), label=command,
+                                   file=sys.stderr) as bar:
+                results = run_jobs(selected, setup.engine, bar.update, None, setup.journal, setup.resume)
+            for j, r in zip(selected, results):
+                show(j, r)
+        else:
+            results = run_jobs(selected, setup.engine, None, show, setup.journal, setup.resume)
+    finally:
+        setup.close()
+        signal.signal(signal.SIGTERM, old_term)
+    seconds = time.perf_counter() - t0
+    if setup.report is not None:
+        write_report(setup.report, batch_report(command, info, selected, results, seconds))
+    failed = [r for r in results if not r.ok]
+    click.echo(batch_summary(results, seconds), err=bool(failed))
+    if failed:
+        raise CliError(f"{len(failed)} of {len(results)} jobs failed", failed[0].exit_code or 1)
+
+
+def fit_description(r) -> str:  # noqa: ANN001
+    """``F frame(s); vertex error mean X mm, worst frame Y mm``."""
+    d = r.details
+    e = d.get("vertex_error_mm", {})
+    return (f"{d.get('frames', '?')} frame(s) in {r.seconds:.2f} s; vertex error mean {e.get('mean', 0):.2f} mm, "
+            f"worst frame {e.get('max', 0):.2f} mm")

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
 from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_option, output_option, progress_bar
 
 
@@ -17,8 +18,9 @@ def convert_group() -> None:
 @convert_group.command("smpl2mhr")
 @click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
-@click.option("--motion", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="AMASS .npz (poses, betas, trans) or per-part .npz/.pkl/.json (global_orient, body_pose, ...).")
+@click.option("--motion", type=click.Path(path_type=Path), required=True,
+              help="AMASS .npz (poses, betas, trans) or per-part .npz/.pkl/.json (global_orient, body_pose, ...); "
+                   "a folder: every motion file in it is a job (-o is then a folder).")
 @click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="SMPL(-X)→MHR mapping .npz (default: the assets folder's smpl_mappings/).")
 @assets_option
@@ -29,11 +31,31 @@ def convert_group() -> None:
               help="Hand poses are absolute (flat) or relative to the model's hand mean. Default: AMASS and "
                    "45-value hand poses flat, PCA hand poses relative to the mean (smplx's defaults).")
 @fit_options
-@output_option("OUT.npz or OUT.json MHR parameter file (+ vertex_error_mm per frame).")
+@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).")
+@batch_options
+@output_option("OUT.npz or OUT.json MHR parameter file (+ vertex_error_mm per frame); a folder for a folder "
+               "of motions.", dir_okay=True)
 def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: Path | None, lod: str,
                  single_identity: bool | None, flat_hand_mean: bool | None, robust: str, no_correctives: bool,
-                 output: Path) -> None:
-    """SMPL-family parameters → MHR parameters (SMPL mesh → mapped MHR targets → fit)."""
+                 report: Path | None, jobs: int, scheduler: str | None, shard: str | None, resume: bool,
+                 journal: Path | None, output: Path) -> None:
+    """SMPL-family parameters → MHR parameters (SMPL mesh → mapped MHR targets → fit).
+
+    \b
+    A folder of motions, --jobs, --scheduler, --shard, --resume or --report make it a batch
+    (one job per motion file; see docs/scale.md).
+    """
+    if motion.is_dir() or jobs > 1 or scheduler or shard or resume or report or journal:
+        from mhr_cli.distributed.fitjobs import ConvertSpec, plan_convert
+        from mhr_cli.export import check_report_path
+
+        check_report_path(report)
+        setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
+        spec = ConvertSpec(smpl_model, motion, output, assets, int(lod), mapping, single_identity, flat_hand_mean,
+                           robust, not no_correctives)
+        run_batch("convert", plan_convert(motion, output, spec), setup, fit_description)
+        return
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output
     from mhr_cli.fit import FitOptions

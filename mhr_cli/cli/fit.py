@@ -5,12 +5,14 @@ import time
 from pathlib import Path
 import click
 
+from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
 from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_option, output_option, progress_bar
 
 
 @click.command("fit")
-@click.option("--vertices", "vertices", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="Target vertices in MHR topology at --lod: .npy (F,V,3)|(V,3) or .npz key 'vertices'; cm, model frame.")
+@click.option("--vertices", "vertices", type=click.Path(path_type=Path), required=True,
+              help="Target vertices in MHR topology at --lod: .npy (F,V,3)|(V,3) or .npz key 'vertices'; cm, "
+                   "model frame. A folder: every .npy/.npz in it is a job (-o is then a folder).")
 @assets_option
 @lod_option()
 @click.option("--single-identity", is_flag=True, help="Share identity and skeleton scale across all frames.")
@@ -19,10 +21,35 @@ from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_opti
 @click.option("--weights-key", default="weights", show_default=True, help="Array name inside a --weights .npz.")
 @fit_options
 @click.option("--fps", type=float, default=None, help="Frame rate written to the output.")
-@output_option("OUT.npz or OUT.json: identity, pose, expression (+ vertex_error_mm per frame).")
+@click.option("--chunk", type=click.IntRange(min=1), default=None, metavar="FRAMES",
+              help="Split long sequences into jobs of this many frames (stitched into one output).")
+@click.option("--overlap", type=click.IntRange(min=0), default=8, show_default=True, metavar="FRAMES",
+              help="Lead-in frames fitted before each chunk (warm start), then discarded.")
+@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).")
+@batch_options
+@output_option("OUT.npz or OUT.json: identity, pose, expression (+ vertex_error_mm per frame); a folder for a "
+               "folder of targets.", dir_okay=True)
 def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool, weights: Path | None,
-            weights_key: str, robust: str, no_correctives: bool, fps: float | None, output: Path) -> None:
-    """Fit MHR parameters to target meshes (Levenberg-Marquardt, analytic Jacobians)."""
+            weights_key: str, robust: str, no_correctives: bool, fps: float | None, chunk: int | None, overlap: int,
+            report: Path | None, jobs: int, scheduler: str | None, shard: str | None, resume: bool,
+            journal: Path | None, output: Path) -> None:
+    """Fit MHR parameters to target meshes (Levenberg-Marquardt, analytic Jacobians).
+
+    \b
+    A folder of targets, --chunk, --jobs, --scheduler, --shard, --resume or --report make it a
+    batch (one job per file or chunk; see docs/scale.md).
+    """
+    if vertices.is_dir() or chunk or jobs > 1 or scheduler or shard or resume or report or journal:
+        from mhr_cli.distributed.fitjobs import FitSpec, plan_fit
+        from mhr_cli.export import check_report_path
+
+        check_report_path(report)
+        setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
+        spec = FitSpec(vertices, output, assets, int(lod), robust, not no_correctives, single_identity, weights,
+                       weights_key, fps)
+        run_batch("fit", plan_fit(vertices, output, spec, chunk, overlap), setup, fit_description)
+        return
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output
     from mhr_cli.fit import FitOptions, Fitter, load_targets, load_weights

@@ -39,7 +39,13 @@ def start_local_cluster(workers: int, retries: int) -> Any:
     import dask
 
     dist = _distributed()
-    with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+    # Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536 for their workers: glibc then returns memory
+    # to the system after every large free, which makes the fitter (many mid-sized temporaries)
+    # about 2x slower. Keep glibc's adaptive default.
+    environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.scheduler.allowed-failures": retries,
+                          "distributed.nanny.pre-spawn-environ": environ}):
         return dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                  dashboard_address=None, silence_logs=40)
 

@@ -103,6 +103,7 @@ def run_jobs(jobs: Sequence[Job], engine: Engine = Engine(), progress: Tick | No
     fingers: dict[str, dict[str, Any]] = {}
 
     def finish(job: Job, result: JobResult) -> None:
+        result.index = job.index
         results[job.key] = result
         if journal is not None and not result.skipped:
             journal.append(job, result, fingers.get(job.key))

@@ -1,0 +1,197 @@
+"""The Dask engine on a real LocalCluster (2 worker processes): a mixed batch of exports at several
+LODs, a conversion and fits (one in chunks) gives the local run's bytes; a worker SIGKILLed in the
+middle of a job costs nothing but a retry; the CLI's --scheduler (an address, local:N, MHR_SCHEDULER)."""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+distributed = pytest.importorskip("distributed", reason="the Dask engine needs mhr[distributed]")
+
+from mhr_cli.cli import main  # noqa: E402
+from mhr_cli.distributed import Engine, run_jobs  # noqa: E402
+from mhr_cli.distributed.dask_engine import start_local_cluster  # noqa: E402
+from mhr_cli.distributed.fitjobs import ConvertSpec, FitSpec, plan_convert, plan_fit  # noqa: E402
+from mhr_cli.export import plan_export  # noqa: E402
+from mhr_cli.export.run import export_jobs  # noqa: E402
+from tests.distributed_helpers import (combine, export_manifest, hidden, outputs_of, smpl_inputs,  # noqa: E402
+                                       target_vertices)
+
+STAGING = re.compile(r"\.mhr-[^-/]+-(\d+)-\d+-")
+
+
+@pytest.fixture(scope="module")
+def cluster():  # noqa: ANN201
+    """A real LocalCluster: 2 single-threaded worker processes, 2 worker deaths allowed per task."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c = start_local_cluster(2, retries=2)
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory, default_model, lod6_model, reference_dir):  # noqa: ANN001, ANN201
+    """Inputs of the mixed batch: 16 export jobs (manifest), two target sequences on the real LOD6
+    (one long enough for 3 chunks), a SMPL-X motion."""
+    folder = tmp_path_factory.mktemp("inputs")
+    manifest = export_manifest(default_model, folder, 16)
+    (folder / "targets").mkdir()
+    np.save(folder / "targets" / "long.npy", target_vertices(lod6_model, 24, seed=1))
+    np.save(folder / "targets" / "short.npy", target_vertices(lod6_model, 3, seed=2))
+    smpl, mapping, motion = smpl_inputs(lod6_model, folder)
+    return {"manifest": manifest, "targets": folder / "targets", "smpl": smpl, "mapping": mapping,
+            "motion": motion, "assets": reference_dir}
+
+
+def mixed_batch(inputs: dict, out: Path) -> list:
+    """16 exports (LOD4/5/6: glb, usdc, ply, a 12-frame OBJ sequence), a conversion, two fits (one
+    in 3 chunks + its stitch): 22 jobs."""
+    for sub in ("exports", "fits", "convert"):
+        (out / sub).mkdir(parents=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        exports = export_jobs(plan_export(inputs["manifest"], out / "exports"))
+        fits = plan_fit(inputs["targets"], out / "fits", FitSpec(inputs["targets"], out / "fits", inputs["assets"], 6),
+                        chunk=10, overlap=4)
+        conv = plan_convert(inputs["motion"].parent, out / "convert",
+                            ConvertSpec(inputs["smpl"], inputs["motion"], out / "convert", inputs["assets"], 6,
+                                        inputs["mapping"]))
+    return combine(("export", exports), ("fit", fits), ("convert", conv))
+
+
+@pytest.fixture(scope="module")
+def local_run(inputs, tmp_path_factory):  # noqa: ANN001, ANN201
+    """The mixed batch run serially, here: the reference bytes."""
+    out = tmp_path_factory.mktemp("local")
+    jobs = mixed_batch(inputs, out)
+    results = run_jobs(jobs, Engine("serial"))
+    assert [r.error for r in results if not r.ok] == []
+    return out, jobs, outputs_of(out)
+
+
+def test_mixed_batch_on_the_cluster_is_byte_identical(cluster, inputs, local_run, tmp_path) -> None:  # noqa: ANN001
+    ref_folder, ref_jobs, reference = local_run
+    jobs = mixed_batch(inputs, tmp_path)
+    assert len(jobs) == 22 >= 20
+    assert {j.kind for j in jobs} == {"export", "fit", "convert"}
+    assert len({lod for j in jobs if j.kind == "export" for lod in j.options["lods"]}) == 3
+    seen = []
+    results = run_jobs(jobs, Engine("dask", address=cluster.scheduler_address), on_result=lambda j, r: seen.append(j.key))
+    assert [r.error for r in results if not r.ok] == []
+    assert sorted(seen) == sorted(j.key for j in jobs)          # every job reported once
+    got = outputs_of(tmp_path)
+    assert sorted(got) == sorted(reference) and len(got) == 16 + 11 + 2 + 1  # 12 OBJ frames + .mtl
+    assert [k for k in reference if got[k] != reference[k]] == []
+    assert hidden(tmp_path) == []                                # no staging folders, no chunk files
+
+
+def test_a_worker_killed_mid_job_is_retried_elsewhere(cluster, inputs, local_run, tmp_path) -> None:  # noqa: ANN001
+    _, _, reference = local_run
+    jobs = mixed_batch(inputs, tmp_path)
+    with distributed.Client(cluster, set_as_default=False) as client:
+        workers = set(client.run(os.getpid).values())
+    assert len(workers) == 2
+    killed: dict = {}
+    stop = threading.Event()
+
+    def kill_a_worker_in_a_job() -> None:
+        # a job's staging folder names the worker process that writes it: kill that process
+        deadline = time.monotonic() + 600
+        while not stop.is_set() and time.monotonic() < deadline:
+            for p in tmp_path.rglob(".*.mhr-*"):
+                m = STAGING.search(p.name)
+                if m and int(m.group(1)) in workers:
+                    os.kill(int(m.group(1)), signal.SIGKILL)
+                    killed.update(pid=int(m.group(1)), staging=p, mid_job=p.exists())
+                    return
+            time.sleep(0.002)
+
+    watcher = threading.Thread(target=kill_a_worker_in_a_job, daemon=True)
+    watcher.start()
+    try:
+        results = run_jobs(jobs, Engine("dask", address=cluster.scheduler_address))
+    finally:
+        stop.set()
+        watcher.join(30)
+    assert killed, "no job was seen running on a worker"
+    assert killed["mid_job"], "the worker was killed while its job's staging folder existed"
+    assert [r.error for r in results if not r.ok] == []
+    got = outputs_of(tmp_path)
+    assert sorted(got) == sorted(reference)
+    assert [k for k in reference if got[k] != reference[k]] == []
+    assert hidden(tmp_path) == []            # the dead worker's staging folder was cleaned at the end
+    with distributed.Client(cluster, set_as_default=False) as client:
+        client.wait_for_workers(2, timeout=120)
+        now = set(client.run(os.getpid).values())
+    assert killed["pid"] not in now and len(now) == 2   # the nanny replaced the killed process
+
+
+def test_a_job_that_kills_its_worker_once_is_run_again(cluster, tmp_path) -> None:  # noqa: ANN001
+    from mhr_cli.distributed import Job
+    from tests.distributed_helpers import die_once, fine
+
+    jobs = [Job("dies-once", 0, "dies once", die_once, tmp_path / "marker")] + \
+           [Job(f"fine-{i}", i + 1, "fine", fine, i) for i in range(4)]
+    results = run_jobs(jobs, Engine("dask", address=cluster.scheduler_address))
+    assert [r.status for r in results] == ["ok"] * 5
+    first_pid = int((tmp_path / "marker").read_text())
+    assert results[0].details["pid"] != first_pid         # it ran again in another process
+    assert [r.details["n"] for r in results[1:]] == [0, 1, 2, 3]
+
+
+def _cli(*args: object, env: dict | None = None):  # noqa: ANN202
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return CliRunner(env=env).invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_cli_export_on_a_scheduler_address_and_env(cluster, inputs, local_run, tmp_path) -> None:  # noqa: ANN001
+    _, _, reference = local_run
+    expected = {k[len("exports/"):]: v for k, v in reference.items() if k.startswith("exports/")}
+    for name, args, env in (("by-option", ("--scheduler", cluster.scheduler_address), None),
+                            ("by-env", (), {"MHR_SCHEDULER": cluster.scheduler_address})):
+        out = tmp_path / name
+        out.mkdir()
+        r = _cli("export", "--params", inputs["manifest"], "-o", out, "--report", tmp_path / f"{name}.json", *args,
+                 env=env)
+        assert r.exit_code == 0, r.output
+        assert "16 jobs: 16 ok, 0 failed" in r.output
+        import json
+
+        report = json.loads((tmp_path / f"{name}.json").read_text())
+        assert report["batch"]["engine"] == f"dask ({cluster.scheduler_address})"
+        assert report["summary"]["jobs"] == 16 and report["ok"]
+        got = outputs_of(out)
+        assert got == expected
+
+
+def test_cli_fit_in_chunks_on_local_cluster(inputs, local_run, tmp_path) -> None:  # noqa: ANN001
+    """``--scheduler local:2`` starts its own LocalCluster; the chunked fits equal the local run's."""
+    _, _, reference = local_run
+    r = _cli("fit", "--vertices", inputs["targets"], "--assets", inputs["assets"], "--lod", 6, "--chunk", 10,
+             "--overlap", 4, "--scheduler", "local:2", "-o", tmp_path)
+    assert r.exit_code == 0, r.output
+    assert "5 jobs: 5 ok, 0 failed; 2 files" in r.output
+    for name in ("long.npz", "short.npz"):
+        assert (tmp_path / name).read_bytes() == reference[f"fits/{name}"]
+    assert hidden(tmp_path) == []
+
+
+def test_cli_scheduler_errors(tmp_path) -> None:  # noqa: ANN001
+    r = _cli("export", "-o", tmp_path / "a.glb", "--scheduler", "local:0")
+    assert r.exit_code == 5 and "local:N needs a worker count" in r.output
+    r = _cli("export", "-o", tmp_path / "a.glb", "--scheduler", "local:2", "--jobs", "2")
+    assert r.exit_code == 5 and "not both" in r.output
+    assert list(tmp_path.iterdir()) == []

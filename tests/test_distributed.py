@@ -92,7 +92,7 @@ def test_mixed_batch_on_the_cluster_is_byte_identical(cluster, inputs, local_run
     assert [r.error for r in results if not r.ok] == []
     assert sorted(seen) == sorted(j.key for j in jobs)          # every job reported once
     got = outputs_of(tmp_path)
-    assert sorted(got) == sorted(reference) and len(got) == 16 + 11 + 2 + 1  # 12 OBJ frames + .mtl
+    assert sorted(got) == sorted(reference) and len(got) == 15 + 12 + 1 + 2 + 1  # 12 OBJ frames + .mtl
     assert [k for k in reference if got[k] != reference[k]] == []
     assert hidden(tmp_path) == []                                # no staging folders, no chunk files
 

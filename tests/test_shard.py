@@ -96,8 +96,13 @@ def test_three_shards_are_the_whole_batch(tmp_path: Path, default_model) -> None
     assert r.exit_code == 0 and json.loads((tmp_path / "part.json").read_text())["batch"]["complete"] is False
     with pytest.raises(InvalidParameters, match="shard 1/3 is also"):
         merge_reports([reports[0], reports[0]])
-    with pytest.raises(InvalidParameters, match="another batch"):
+    with pytest.raises(InvalidParameters, match="is one of 3 shards"):
         merge_reports([reports[0], tmp_path / "whole.json"])
+    other = json.loads(reports[1].read_text())
+    other["batch"]["id"] = "0" * 32
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    with pytest.raises(InvalidParameters, match="another batch"):
+        merge_reports([reports[0], tmp_path / "other.json"])
     dup = json.loads(reports[1].read_text())
     dup["batch"]["shard"] = [3, 3]
     dup["jobs"].append(json.loads(reports[0].read_text())["jobs"][0])

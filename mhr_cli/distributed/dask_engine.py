@@ -50,13 +50,34 @@ def start_local_cluster(workers: int, retries: int) -> Any:
                                  dashboard_address=None, silence_logs=40)
 
 
+def preload_plugin(modules: list[str]) -> Any:
+    """A worker plugin that imports the jobs' modules on every worker (also restarted ones) before
+    it runs a task. Without it a worker's event loop, unpickling a task, and its task thread,
+    importing a writer lazily, can deadlock on the import locks of a shared extension module."""
+    dist = _distributed()
+
+    class MhrPreload(dist.WorkerPlugin):
+        name = "mhr-preload-" + hashlib.sha1(" ".join(modules).encode()).hexdigest()[:12]
+
+        def __init__(self, names: list[str]):
+            self.names = names
+
+        def setup(self, worker: Any) -> None:  # noqa: ARG002
+            import importlib
+
+            for n in self.names:
+                importlib.import_module(n)
+
+    return MhrPreload(modules)
+
+
 class DaskBackend:
     """Submits jobs to a Dask scheduler and yields their results as they complete."""
 
     ticks_inside = False
     capacity = IN_FLIGHT
 
-    def __init__(self, address: str, retries: int):
+    def __init__(self, address: str, retries: int, modules: list[str] | None = None):
         dist = _distributed()
         self.cluster = None
         try:
@@ -68,6 +89,8 @@ class DaskBackend:
         except (OSError, TimeoutError) as e:
             self.close()
             raise InvalidOutput(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None
+        if modules:
+            self.client.register_plugin(preload_plugin(sorted(set(modules))))
         self.done = dist.as_completed(loop=self.client.loop)
         self.jobs: dict[str, Job] = {}
         self.killed = dist.KilledWorker

@@ -125,7 +125,8 @@ def run_jobs(jobs: Sequence[Job], engine: Engine = Engine(), progress: Tick | No
     if not todo:
         return [results[j.key] for j in jobs]
 
-    backend = _backend(engine, tick, len(todo))
+    modules = sorted({j.fn.__module__ for j in todo} | {m for j in todo for m in j.modules})
+    backend = _backend(engine, tick, len(todo), modules)
     in_flight = 0
     try:
         while ready or in_flight:
@@ -278,9 +279,9 @@ class _Processes:
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _backend(engine: Engine, tick: Tick, count: int):  # noqa: ANN202
+def _backend(engine: Engine, tick: Tick, count: int, modules: list[str]):  # noqa: ANN202
     if engine.kind == "dask":
-        return DaskBackend(engine.address or "", engine.retries)
+        return DaskBackend(engine.address or "", engine.retries, modules)
     if engine.kind == "processes" and engine.workers > 1 and count > 1:
         return _Processes(min(engine.workers, count), engine.retries)
     return _Serial(tick)

@@ -69,6 +69,7 @@ class Job:
     kind: str = "job"
     folders: tuple[Path, ...] = ()    # where the job writes (its staging folders are cleaned there)
     stage_names: tuple[str, ...] = () # names of its outputs whose staging folders it may leave
+    modules: tuple[str, ...] = ()     # modules it imports lazily (a Dask worker imports them first)
 
     def failed(self, error: str, exit_code: int = 1) -> JobResult:
         """A failed result for this job (e.g. its worker died too often)."""

@@ -214,7 +214,8 @@ def export_jobs(plan: Plan) -> list[Job]:
         folder = j.output.parent if str(j.output.parent) else Path(".")
         out.append(Job(j.key or j.output.name, j.index, j.label, export_job, (j, plan.assets), tuple(inputs),
                        options, STEPS * len(j.units), kind="export", folders=(folder,),
-                       stage_names=(j.output.name,)))
+                       stage_names=(j.output.name,),
+                       modules=(format_for(name=j.format).writer.partition(":")[0],)))
     return out
 
 

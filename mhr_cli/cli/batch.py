@@ -142,5 +142,8 @@ def fit_description(r) -> str:  # noqa: ANN001
     """``F frame(s); vertex error mean X mm, worst frame Y mm``."""
     d = r.details
     e = d.get("vertex_error_mm", {})
+    if "chunks" in d:
+        return (f"{d.get('frames', '?')} frame(s) stitched from {d['chunks']} chunks; vertex error mean "
+                f"{e.get('mean', 0):.2f} mm, worst frame {e.get('max', 0):.2f} mm")
     return (f"{d.get('frames', '?')} frame(s) in {r.seconds:.2f} s; vertex error mean {e.get('mean', 0):.2f} mm, "
             f"worst frame {e.get('max', 0):.2f} mm")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import warnings
 from typing import Any
 
 from mhr_cli.distributed.job import Job, JobResult, call_job
@@ -46,8 +47,10 @@ def start_local_cluster(workers: int, retries: int) -> Any:
                if k != "MALLOC_TRIM_THRESHOLD_"}
     with dask.config.set({"distributed.scheduler.allowed-failures": retries,
                           "distributed.nanny.pre-spawn-environ": environ}):
-        return dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                 dashboard_address=None, silence_logs=40)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # its sockets and ports are its own business
+            return dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                     dashboard_address=":0", silence_logs=40)
 
 
 def preload_plugin(modules: list[str]) -> Any:
@@ -115,8 +118,10 @@ class DaskBackend:
             fut.release()
 
     def close(self) -> None:
-        client = getattr(self, "client", None)
-        if client is not None:
-            client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            client = getattr(self, "client", None)
+            if client is not None:
+                client.close()
+            if self.cluster is not None:
+                self.cluster.close()

@@ -92,7 +92,8 @@ register_format("gltf", (".gltf",), writer="mhr_cli.formats.gltf.writer:write_gl
                 units=("m",))
 register_format("fbx", (".fbx",), writer="mhr_cli.formats.fbx.writer:write_fbx",
                 reader="mhr_cli.formats.fbx.reader:read_fbx_asset", units=("cm", "m"))
-register_format("usd", (".usda", ".usdc", ".usdz"), writer="mhr_cli.formats.usd:write_usd", multi_lod=True)
+register_format("usd", (".usda", ".usdc", ".usdz"), writer="mhr_cli.formats.usd:write_usd", multi_lod=True,
+                units=("cm", "m"))
 register_format("obj", (".obj",), writer="mhr_cli.formats.mesh:write_obj", takes=FRAMES, side_suffixes=(".mtl",))
 register_format("ply", (".ply",), writer="mhr_cli.formats.mesh:write_ply", takes=FRAMES)
 register_format("stl", (".stl",), writer="mhr_cli.formats.mesh:write_stl", takes=FRAMES)

@@ -9,7 +9,9 @@ Layout (one ``Body`` mesh, or one child mesh per LOD under ``Body`` with a ``lod
       Body                    Mesh (single LOD), or Xform + LODRootAPI with Mesh children lod0 …
         <shape>               BlendShape: sparse offsets + pointIndices (identity, expression, corrective)
 
-Units: centimetres (``metersPerUnit`` 0.01), ``upAxis`` Y, time codes = frames at the rig's fps.
+Units: centimetres (``metersPerUnit`` 0.01) or, with ``units="m"``, metres (``metersPerUnit`` 1:
+what Blender's importer, which ignores ``metersPerUnit``, shows at true size and full precision);
+``upAxis`` Y, time codes = frames at the rig's fps.
 Momentum's local joint transform ``T(offset + t) · Rpre · R(euler) · S`` is exactly UsdSkel's
 translate · rotate · scale, so the animation needs no approximation except that UsdSkel stores
 scales as half floats; :func:`quantise_scales` rounds them along the hierarchy and compensates the
@@ -138,20 +140,28 @@ class SkelData:
     scales: np.ndarray        # (F, J) float16
 
 
+def unit_factor(rig: RigPose) -> float:
+    """File units per centimetre."""
+    return 0.01 if rig.units == "m" else 1.0
+
+
 def skeleton_data(rig: RigPose) -> SkelData:
-    """Joint tokens, bind/rest matrices and the per-frame local TRS of the animation.
+    """Joint tokens, bind/rest matrices and the per-frame local TRS of the animation, in file units.
 
     The bind stays the zero-parameter world transforms, also when identity is baked: the
     personalised skeleton lives in restTransforms / the animation, the bind in the points.
     """
+    u = unit_factor(rig)
     half, t = quantise_scales(rig.parents, rig.pose.translation, rig.pose.scale)
     rest_trs = rig.rest
     rest = np.zeros((len(rig.joint_names), 4, 4))
     rest[:, :3, :3] = rest_trs.rotation[0] * rest_trs.scale[0][:, None, None]
-    rest[:, :3, 3] = rest_trs.translation[0]
+    rest[:, :3, 3] = rest_trs.translation[0] * u
     rest[:, 3, 3] = 1.0
-    return SkelData(joint_paths(rig.joint_names, rig.parents), rig.bind_world, rest,
-                    t.astype(np.float32), rig.pose.quaternion.astype(np.float32), half)
+    bind = rig.bind_world.copy()
+    bind[:, :3, 3] *= u
+    return SkelData(joint_paths(rig.joint_names, rig.parents), bind, rest,
+                    (t * u).astype(np.float32), rig.pose.quaternion.astype(np.float32), half)
 
 
 @dataclass
@@ -163,19 +173,21 @@ class MeshData:
     weights: np.ndarray              # (F, S) weights of ``shapes`` per frame
 
 
-def mesh_data(mesh: RigMesh) -> MeshData:
-    """A LOD's points and BlendShapes with valid, unique prim names."""
+def mesh_data(mesh: RigMesh, unit: float = 1.0) -> MeshData:
+    """A LOD's points and BlendShapes (``unit``: file units per cm) with valid, unique prim names."""
     prim_names = unique_identifiers([m.name for m in mesh.morphs])
-    shapes = [(n, *_point_offsets(m)) for n, m in zip(prim_names, mesh.morphs)]
-    return MeshData(mesh.points.astype(np.float32), shapes, mesh.weights.astype(np.float32))
+    shapes = [(n, *_point_offsets(m, unit)) for n, m in zip(prim_names, mesh.morphs)]
+    points = mesh.points if unit == 1.0 else mesh.points * unit
+    return MeshData(points.astype(np.float32), shapes, mesh.weights.astype(np.float32))
 
 
-def _point_offsets(morph: Morph) -> tuple[np.ndarray, np.ndarray]:
+def _point_offsets(morph: Morph, unit: float) -> tuple[np.ndarray, np.ndarray]:
     """A morph as UsdSkel point indices and offsets; an empty one keeps one zero row
     (UsdSkel reads an empty ``pointIndices`` as invalid)."""
     if morph.indices.size == 0:
         return np.zeros(1, np.int32), np.zeros((1, 3), np.float32)
-    return morph.indices.astype(np.int32), np.ascontiguousarray(morph.deltas, dtype=np.float32)
+    deltas = morph.deltas if unit == 1.0 else np.asarray(morph.deltas, np.float64) * unit
+    return morph.indices.astype(np.int32), np.ascontiguousarray(deltas, dtype=np.float32)
 
 
 # -- authoring ---------------------------------------------------------------------------
@@ -189,7 +201,7 @@ def build_layer(rig: RigPose, file_format: str = "usda"):  # noqa: ANN201 (pxr t
     F = rig.num_frames
     layer = Sdf.Layer.CreateAnonymous(f"mhr.{file_format}")
     stage = Usd.Stage.Open(layer)
-    stage.SetMetadata("metersPerUnit", 0.01)
+    stage.SetMetadata("metersPerUnit", 0.01 / unit_factor(rig))
     stage.SetMetadata("upAxis", UsdGeom.Tokens.y)
     stage.SetTimeCodesPerSecond(float(rig.fps))
     stage.SetFramesPerSecond(float(rig.fps))
@@ -204,7 +216,7 @@ def build_layer(rig: RigPose, file_format: str = "usda"):  # noqa: ANN201 (pxr t
 
     skeleton = author_skeleton(stage, rig, skel)
     anim_shapes: list[str] = []
-    meshes = [mesh_data(rig.meshes[n]) for n in lods]
+    meshes = [mesh_data(rig.meshes[n], unit_factor(rig)) for n in lods]
     for md in meshes:
         for name, _, _ in md.shapes:
             if name not in anim_shapes:
@@ -230,6 +242,7 @@ def provenance(rig: RigPose) -> dict[str, Any]:
         "generator": GENERATOR,
         "lods": rig.lods,
         "frames": rig.num_frames,
+        "units": rig.units,
         "fps": float(rig.fps),
         "jointNames": list(rig.joint_names),
         "parameterNames": list(rig.parameter_names),

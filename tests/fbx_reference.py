@@ -193,7 +193,7 @@ def write_fbx_document(doc: FbxDocument, path: str | Path, version: int | None =
                        compress: bool | None = None) -> None:
     """Serialise a node tree back to binary FBX (record headers of ``version``, default the
     document's; arrays zlib-compressed when ``compress``, default: those of 128+ bytes). Lets tests
-    rewrite a file (say, widen its ids) and see what third-party readers make of the result."""
+    rewrite a file (say, change its ids) and see what third-party readers make of the result."""
     version = doc.version if version is None else version
     wide = version >= 7500
     head = "<QQQ" if wide else "<III"
@@ -231,37 +231,6 @@ def write_fbx_document(doc: FbxDocument, path: str | Path, version: int | None =
     out.extend(struct.pack("<I", version) + bytes(120)
                + bytes.fromhex("f8 5a 8c 6a de f5 d9 7e ec e9 0c e3 75 8f 29 0b"))
     Path(path).write_bytes(bytes(out))
-
-
-def widen_ids(doc: FbxDocument) -> int:
-    """Make 32-bit (``I``) ids and times 64-bit (``L``), in place: object ids, connection ends,
-    pose node and document/root-node references, and ``KTime`` property values. Returns how many
-    properties changed."""
-    changed = 0
-
-    def fix(n: FbxNode, index: int) -> None:
-        nonlocal changed
-        if index < len(n.types) and n.types[index] == "I":
-            n.types = n.types[:index] + "L" + n.types[index + 1:]
-            changed += 1
-
-    objects, conns, docs = doc.root.find("Objects"), doc.root.find("Connections"), doc.root.find("Documents")
-    for o in (objects.children if objects else []):
-        fix(o, 0)
-        for pn in o.find_all("PoseNode"):
-            if pn.find("Node") is not None:
-                fix(pn.find("Node"), 0)
-    for c in (conns.find_all("C") if conns else []):
-        fix(c, 1)
-        fix(c, 2)
-    for d in (docs.find_all("Document") if docs else []):
-        fix(d, 0)
-        if d.find("RootNode") is not None:
-            fix(d.find("RootNode"), 0)
-    for n in doc.root.walk():
-        if n.name == "P" and len(n.props) > 4 and n.props[1] == "KTime":
-            fix(n, 4)
-    return changed
 
 
 # -- objects and properties ------------------------------------------------------------------------

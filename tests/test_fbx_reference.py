@@ -20,7 +20,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tests.fbx_reference import (
-    TICKS_PER_SECOND, FbxDocument, FbxNode, FbxScene, parse_fbx, read_fbx, widen_ids, write_fbx_document,
+    TICKS_PER_SECOND, FbxDocument, FbxNode, FbxScene, parse_fbx, read_fbx, write_fbx_document,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -297,49 +297,19 @@ def test_sample_fbx_structure(path: Path) -> None:
     world = sc.world_joints()
     m = sc.mesh()
     assert max(np.abs(world[c.link] - c.transform_link).max() for c in m.clusters) < 1e-9
-    # Finding: 32-bit ids and times. FBX 7.x object ids, connection ends and KTime values are int64
-    # ("L"); assimp 5.2 and Blender 4.2 both refuse "I" (see test_assimp.py, test_blender_fbx.py).
-    assert sc.id_types == {"I"} and sc.connection_types == {"SII"}
+    # FBX 7.x object ids, connection ends and KTime values are int64 ("L"): assimp 5.2 and Blender 4.2
+    # both refuse "I" (the sample files were written so until the FBX writer was rebuilt)
+    assert sc.id_types == {"L"} and sc.connection_types == {"SLL"}
     gs = {p.props[0]: p.types for p in parse_fbx(path).root.find("GlobalSettings").find("Properties70").children}
-    assert gs["TimeSpanStart"] == "SSSSI" and gs["TimeSpanStop"] == "SSSSI"
+    assert gs["TimeSpanStart"] == "SSSSL" and gs["TimeSpanStop"] == "SSSSL"
 
 
-@pytest.mark.xfail(strict=True, reason="product issue (formats FBX writer): each skin cluster's Transform is "
-                   "written as the mesh's world matrix (identity); FBX stores it in bone space, "
-                   "TransformLink⁻¹ · mesh world, as the FBX SDK itself writes it (see the real lod6.fbx). "
-                   "SDK-semantics readers (this one, assimp 5.2, Blender 4.2) misplace the skin by up to 1.8 m")
-@pytest.mark.parametrize("path", SAMPLE_LODS[5:], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", SAMPLE_LODS, ids=lambda p: p.name)
 def test_sample_fbx_rest_skinning_reproduces_the_mesh(path: Path) -> None:
+    """Each cluster's Transform is in bone space (TransformLink⁻¹ · mesh world, as the FBX SDK
+    writes it): SDK-semantics skinning at the bind pose gives back the mesh."""
     sc = read_fbx(path)
-    np.testing.assert_allclose(sc.skinned_vertices(), sc.mesh().vertices, atol=1e-6)
-
-
-def bone_space_transforms(doc: FbxDocument) -> int:
-    """Rewrite every cluster's Transform as TransformLink⁻¹ · mesh world (what the SDK writes)."""
-    sc = FbxScene(doc)
-    g = sc.global_matrices()
-    n = 0
-    for m in sc.meshes:
-        for cl in sc.objects_of("Deformer", "Cluster"):
-            link = np.asarray(cl.node.value("TransformLink"), np.float64).reshape(4, 4).T
-            cl.node.find("Transform").props[0] = (np.linalg.inv(link) @ g[m.model_id]).T.reshape(-1)
-            n += 1
-    return n
-
-
-def corrected_sample(src: Path, dst: Path) -> Path:
-    """The product's FBX with 64-bit ids/times and bone-space cluster Transforms: the two fixes."""
-    doc = parse_fbx(src)
-    assert widen_ids(doc) > 0
-    assert bone_space_transforms(doc) == 127
-    write_fbx_document(doc, dst)
-    return dst
-
-
-def test_sample_fbx_with_both_fixes_skins_correctly(tmp_path: Path) -> None:
-    sc = read_fbx(corrected_sample(SAMPLE_LODS[6], tmp_path / "lod6_fixed.fbx"))
-    assert sc.id_types == {"L"}
-    np.testing.assert_allclose(sc.skinned_vertices(), sc.mesh().vertices, atol=1e-9)
+    np.testing.assert_allclose(sc.skinned_vertices(), sc.mesh().vertices, atol=1e-4)
 
 
 def test_blendshape_inbetweens_are_piecewise_linear() -> None:

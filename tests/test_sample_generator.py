@@ -52,11 +52,17 @@ def test_hand_has_five_separate_fingers():
 
 @pytest.mark.slow
 def test_full_regeneration_matches_the_committed_files(tmp_path):
-    """Regenerates everything (3–8 minutes) and compares bytes with sample_assets/."""
+    """``python -m mhr_cli.sample`` (numeric kernels pinned, 5–12 minutes) writes exactly the bytes of
+    sample_assets/."""
     from mhr_cli.assets import default_assets_dir
-    from mhr_cli.sample.generate import main
+    from mhr_cli.sample.generate import run_pinned
 
-    files = main(tmp_path, log=lambda s: None)
-    for f in files:
-        committed = default_assets_dir() / f.name
+    assert run_pinned(tmp_path, quiet=True) == 0
+    written = sorted(p.name for p in tmp_path.iterdir())
+    committed = sorted(p.name for p in default_assets_dir().iterdir() if p.suffix in (".model", ".npz", ".fbx"))
+    assert written == committed
+    for name in written:
+        got = hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
+        want = hashlib.sha256((default_assets_dir() / name).read_bytes()).hexdigest()
+        assert got == want, name
         assert hashlib.sha256(f.read_bytes()).hexdigest() == hashlib.sha256(committed.read_bytes()).hexdigest(), f.name

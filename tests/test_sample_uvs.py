@@ -61,7 +61,11 @@ def test_lod1_charts_are_disks_without_overlap_or_strong_stretch(meshes):
         edges = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
         assert len(np.unique(f)) - len(edges) + len(f) == 1  # Euler characteristic of a disk
     area = signed_areas(m.uvs.astype(np.float64), uv_faces)
-    assert (area > -1e-6 * np.median(area)).all()  # flip-free up to float32 rounding of tiny triangles
+    # flip-free up to float32 rounding: moving a corner by one float32 step (≤ 2⁻²⁴ in [0, 1]) changes
+    # a triangle's area by at most that step times its longest edge
+    q = m.uvs.astype(np.float64)[uv_faces]
+    longest = np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2).max(axis=1)
+    assert (area > -2.0 ** -24 * 3 * longest).all()
     covered, double = _coverage(m.uvs, uv_faces)
     assert double < 2e-4 * covered
     p = m.vertices[m.faces]

@@ -209,6 +209,20 @@ def test_animation_every_time_code(tmp_path: Path, any_model: Model, sam3d_outpu
     assert_close(baked_points(path, "/MHR/Body", 4), want, "UsdSkel.BakeSkinning")
 
 
+def test_metres(tmp_path: Path, any_model: Model, sam3d_outputs: dict) -> None:
+    """``--units m``: metersPerUnit 1 and every length in metres; UsdSkel skins it to mhr eval / 100."""
+    params = animation(any_model, sam3d_params(sam3d_outputs["img_subj00"]), frames=3)
+    path = write(tmp_path, "anim_m.usdc", {any_model.lod: any_model}, params, fps=24.0, units="m")
+    stage = Usd.Stage.Open(str(path))
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetPrimAtPath("/MHR").GetCustomDataByKey("mhr")["units"] == "m"
+    want = reference(any_model, params) / 100.0
+    for f in range(3):
+        assert_close(skinned_points(stage, "/MHR/Body", f) * 100.0, want[f] * 100.0, f"frame {f}")
+    assert_close(baked_points(path, "/MHR/Body", 3) * 100.0, want * 100.0, "UsdSkel.BakeSkinning")
+    assert validation_issues(path) == []
+
+
 def test_varying_identity_is_animated_too(tmp_path: Path, lod6_model: Model) -> None:
     rng = np.random.default_rng(3)
     params = Params(rng.normal(0, 1, (3, 45)), np.zeros((3, 204)), rng.uniform(0, 1, (3, 72)))

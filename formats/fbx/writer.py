@@ -348,8 +348,9 @@ def _blendshape_objects(doc: _Document, mesh: RigMesh, geometry: Int64, options:
             indices = union
         children += [FbxNode("Indexes", [indices.astype(np.int32)]),
                      FbxNode("Vertices", [np.asarray(deltas * unit, options.mesh_dtype).reshape(-1)])]
-        if normals is not None:
-            children.append(FbxNode("Normals", [full.reshape(-1)]))
+        # assimp requires one normal delta per listed vertex: without normals, zeros (they compress away)
+        children.append(FbxNode("Normals", [full.reshape(-1) if normals is not None else
+                                            np.zeros(3 * len(indices), options.mesh_dtype)]))
         shape = doc.add("Geometry", m.name, "Geometry", "Shape", children)
         props = [_p("DeformPercent", "Number", "", "A", float(100.0 * mesh.weights[0, k]))]
         if m.source != m.name:

@@ -41,7 +41,8 @@ def _format_help() -> str:
               help="Skin influences per vertex (LOD0 has 8; three.js reads 4): prunes to the heaviest and "
                    "reports the largest vertex error. [default: as the model]")
 @click.option("--units", type=click.Choice(["cm", "m"]), default=None,
-              help="Length unit of formats that let one choose (fbx). [default: cm]")
+              help="Length unit of formats that let one choose (fbx, usd; glTF is always metres). Blender reads "
+                   "both best in m (docs/clients.md). [default: cm]")
 @click.option("--report", type=click.Path(path_type=Path), default=None,
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
 @batch_options

@@ -2,9 +2,9 @@
 
     python blender_import.py INPUT OUTPUT.npz --frames 1,5,10
 
-``.fbx`` goes through ``import_scene.fbx`` and ``.bvh`` through ``import_anim.bvh``, both with
-their DEFAULT options (no slider widening, no fps override: what a user sees after File > Import).
-Other suffixes are handed to ``blender_eval.py``'s importers (USD, glTF). For every requested
+``.fbx`` goes through ``import_scene.fbx``, ``.bvh`` through ``import_anim.bvh``, ``.usd[a|c|z]``
+through ``wm.usd_import`` and ``.glb``/``.gltf`` through ``import_scene.gltf``, all with their
+DEFAULT options (no slider widening, no fps override: what a user sees after File > Import). For every requested
 frame ``f`` the output holds:
 
 * ``mesh:{object}@{f}``: the depsgraph-evaluated vertices of each mesh object, world space;

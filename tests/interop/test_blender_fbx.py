@@ -5,8 +5,7 @@ Run: ``python -m pytest -m blender tests/interop`` (first run creates the bpy ve
 * ``blender_fbx_rig.py`` remakes the animated rig of tests/interop/data and checks that the
   committed fixture is still what Blender makes, and that the independent FBX evaluator
   (tests/fbx_reference.py) matches Blender's evaluation of the freshly made file;
-* ``blender_import.py`` imports that FBX, the real MHR ``lod6.fbx``, our ``sample_assets`` FBX (a
-  strict xfail today) and a hand-written BVH, and dumps evaluated meshes, bone heads/tails, shape
+* ``blender_import.py`` imports that FBX, the real MHR ``lod6.fbx``, our ``sample_assets`` FBX and a hand-written BVH, and dumps evaluated meshes, bone heads/tails, shape
   keys, fps and actions.
 
 Blender's FBX importer turns the file's Y-up cm into Z-up metres on the objects' matrices:
@@ -24,7 +23,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tests.fbx_reference import read_fbx
-from tests.test_fbx_reference import BLENDER_FBX, BLENDER_NPZ, corrected_sample, fbx_to_blender
+from tests.test_fbx_reference import BLENDER_FBX, BLENDER_NPZ, fbx_to_blender
 
 pytestmark = pytest.mark.blender
 
@@ -132,27 +131,19 @@ def test_blender_imports_real_mhr_fbx(blender_python: Path, reference_dir: Path,
     print({"case": "Blender imports real lod6.fbx", "max_error_um": round(1e6 * err, 4)})
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="product issue: the FBX writer uses 32-bit ('I') object ids; Blender 4.2's importer "
-                   "asserts `fbx_obj.props_type[:3] == b'LSS'` and the import fails")
-def test_blender_imports_sample_fbx(blender_python: Path, tmp_path: Path) -> None:
-    path = ROOT / "sample_assets" / "lod6.fbx"
-    arrays, _ = blender_import(blender_python, path, [1], tmp_path / "s.npz")
-    np.testing.assert_allclose(arrays["mesh:body_mesh@1"], fbx_to_blender(read_fbx(path).mesh().vertices), atol=TOL_M)
-
-
-def test_blender_sample_fbx_refusal_and_fixes(blender_python: Path, tmp_path: Path) -> None:
-    """The refusal's exact cause, and that with 64-bit ids plus bone-space cluster Transforms
-    (the two product fixes) Blender shows the mesh where it belongs."""
-    src = ROOT / "sample_assets" / "lod6.fbx"
-    done = run(blender_python, "blender_import.py", src, tmp_path / "s.npz")
-    assert done.returncode != 0 and "assert(fbx_obj.props_type[:3] == b'LSS')" in done.stdout + done.stderr
-    fixed = corrected_sample(src, tmp_path / "fixed.fbx")
-    arrays, meta = blender_import(blender_python, fixed, [1], tmp_path / "f.npz")
-    want = fbx_to_blender(read_fbx(src).mesh().vertices)
-    err = float(np.linalg.norm(arrays["mesh:body_mesh@1"] - want, axis=1).max())
+@pytest.mark.parametrize("lod", range(7))
+def test_blender_imports_sample_fbx(blender_python: Path, tmp_path: Path, lod: int) -> None:
+    """The embedded model's own FBX files (64-bit ids, bone-space cluster Transforms) open in
+    Blender with every shape key and joint, the mesh where the file puts it."""
+    path = ROOT / "sample_assets" / f"lod{lod}.fbx"
+    arrays, meta = blender_import(blender_python, path, [1], tmp_path / "s.npz")
+    (name,) = meta["meshes"]
+    want = fbx_to_blender(read_fbx(path).mesh().vertices)
+    err = float(np.linalg.norm(arrays[f"mesh:{name}@1"] - want, axis=1).max())
     assert err < TOL_M, err
-    assert len(meta["meshes"]["body_mesh"]["shape_keys"]) == 117
+    assert len(meta["meshes"][name]["shape_keys"]) == 117
+    (arm,) = meta["armatures"].values()
+    assert len(arm["bones"]) in (126, 127)
 
 
 BVH = """HIERARCHY

@@ -1,5 +1,5 @@
-"""Benchmark ``mhr export``: rigged GLB with 117 morph targets, USD, ``--lod all``, a 1000-frame
-animation, against writing the same static mesh with trimesh's own GLB exporter.
+"""Benchmark ``mhr export``: rigged GLB with 117 morph targets, FBX with 117 blendshape channels, USD,
+``--lod all``, a 1000-frame animation (GLB and FBX), against writing the same static mesh with trimesh's own GLB exporter.
 
     python benchmarks/bench_export.py                      # embedded default model, LOD1
     python benchmarks/bench_export.py --assets DIR --lod 6
@@ -118,12 +118,18 @@ def main() -> None:
         rows.append((f"mhr glb, rig + {ntargets} sparse morph targets", t, p.stat().st_size / 1e6,
                      "<= 1.0 s, <= 15 MB", t / t_peer))
 
+        t, p = timed(lambda: export(tmp / "full.fbx", model, neutral), args.runs)
+        rows.append((f"mhr fbx, rig + {ntargets} blendshape channels", t, p.stat().st_size / 1e6, "<= 1.0 s",
+                     t / t_peer))
+
         t, p = timed(lambda: export(tmp / "full.usdc", model, neutral), args.runs)
         rows.append(("mhr usd (.usdc), rig + morph targets", t, p.stat().st_size / 1e6, "<= 2 s", t / t_peer))
 
         anim = animation_params(model, args.frames)
         t, p = timed(lambda: export(tmp / "anim.glb", model, anim, fps=30.0), max(1, args.runs // 2))
         rows.append((f"mhr glb, {args.frames}-frame animation", t, p.stat().st_size / 1e6, "<= 5 s", t / t_peer))
+        t, p = timed(lambda: export(tmp / "anim.fbx", model, anim, fps=30.0), max(1, args.runs // 2))
+        rows.append((f"mhr fbx, {args.frames}-frame animation", t, p.stat().st_size / 1e6, "<= 5 s", t / t_peer))
         if model.correctives is not None:
             from mhr_cli.correctives import pose_features
 

@@ -65,4 +65,3 @@ def test_full_regeneration_matches_the_committed_files(tmp_path):
         got = hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
         want = hashlib.sha256((default_assets_dir() / name).read_bytes()).hexdigest()
         assert got == want, name
-        assert hashlib.sha256(f.read_bytes()).hexdigest() == hashlib.sha256(committed.read_bytes()).hexdigest(), f.name

@@ -16,11 +16,13 @@ import path from "node:path";
 import { fileURLToPath, pathToFileURL } from "node:url";
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
+import { MeshoptDecoder } from "three/addons/libs/meshopt_decoder.module.js";
 
 function parseGlb(file) {
   const bytes = fs.readFileSync(file);
   const buffer = bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength);
   const loader = new GLTFLoader();
+  loader.setMeshoptDecoder(MeshoptDecoder); // what a web viewer sets up for EXT_meshopt_compression
   // .gltf + .bin: external buffers resolve beside the file through a file:// base URL
   const base = pathToFileURL(path.dirname(path.resolve(file))).href + "/";
   return new Promise((resolve, reject) => loader.parse(buffer, base, resolve, reject));

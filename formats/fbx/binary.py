@@ -12,8 +12,10 @@ Every read is bounds-checked so a truncated or corrupted file raises
 """
 from __future__ import annotations
 
+import os
 import struct
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -201,7 +203,25 @@ class Int64(int):
     """
 
 
-def _encode_prop(v: Any) -> bytes:
+_ARRAY_CODES = {np.dtype("<f4"): b"f", np.dtype("<f8"): b"d", np.dtype("<i8"): b"l", np.dtype("<i4"): b"i",
+                np.dtype("?"): b"b"}
+
+
+def _encode_array(v: np.ndarray, level: int) -> bytes:
+    """An array property: type code, count, encoding, byte length, data (zlib above 128 bytes)."""
+    dtype = v.dtype.newbyteorder("<") if v.dtype.byteorder == ">" else v.dtype
+    code = _ARRAY_CODES.get(dtype)
+    if code is None:
+        raise TypeError(f"unsupported FBX array dtype {v.dtype}")
+    raw = np.ascontiguousarray(v.ravel()).astype(v.dtype.newbyteorder("<")).tobytes()
+    if len(raw) > 128 and level > 0:
+        # Fixed compression level and no timestamps: deterministic output.
+        comp = zlib.compress(raw, level)
+        return code + struct.pack("<III", v.size, 1, len(comp)) + comp
+    return code + struct.pack("<III", v.size, 0, len(raw)) + raw
+
+
+def _encode_prop(v: Any, arrays: dict[int, bytes]) -> bytes:
     if isinstance(v, Int64):
         return b"L" + struct.pack("<q", v)
     if isinstance(v, bool):
@@ -218,27 +238,18 @@ def _encode_prop(v: Any) -> bytes:
     if isinstance(v, (bytes, bytearray)):
         return b"R" + struct.pack("<I", len(v)) + bytes(v)
     if isinstance(v, np.ndarray):
-        code = {np.dtype("<f4"): b"f", np.dtype("<f8"): b"d", np.dtype("<i8"): b"l",
-                np.dtype("<i4"): b"i", np.dtype("?"): b"b"}.get(v.dtype.newbyteorder("<") if v.dtype.byteorder == ">" else v.dtype)
-        if code is None:
-            raise TypeError(f"unsupported FBX array dtype {v.dtype}")
-        raw = np.ascontiguousarray(v.ravel()).astype(v.dtype.newbyteorder("<")).tobytes()
-        if len(raw) > 128:
-            # Fixed compression level and no timestamps: deterministic output.
-            comp = zlib.compress(raw, 6)
-            return code + struct.pack("<III", v.size, 1, len(comp)) + comp
-        return code + struct.pack("<III", v.size, 0, len(raw)) + raw
+        return arrays[id(v)]
     if isinstance(v, (np.floating,)):
-        return _encode_prop(float(v))
+        return _encode_prop(float(v), arrays)
     if isinstance(v, (np.integer,)):
-        return _encode_prop(int(v))
+        return _encode_prop(int(v), arrays)
     raise TypeError(f"unsupported FBX property type {type(v).__name__}")
 
 
-def _encode_node(node: FbxNode, offset: int, wide: bool) -> bytes:
+def _encode_node(node: FbxNode, offset: int, wide: bool, arrays: dict[int, bytes]) -> bytes:
     hdr = 25 if wide else 13
     name = node.name.encode("latin-1")
-    props = b"".join(_encode_prop(p) for p in node.props)
+    props = b"".join(_encode_prop(p, arrays) for p in node.props)
     body_start = offset + hdr + len(name) + len(props)
     children = b""
     # Like the FBX SDK (and Blender), a node with children or without properties ends with a null record.
@@ -246,7 +257,7 @@ def _encode_node(node: FbxNode, offset: int, wide: bool) -> bytes:
         pos = body_start
         parts = []
         for c in node.children:
-            enc = _encode_node(c, pos, wide)
+            enc = _encode_node(c, pos, wide, arrays)
             parts.append(enc)
             pos += len(enc)
         parts.append(b"\x00" * hdr)
@@ -256,12 +267,29 @@ def _encode_node(node: FbxNode, offset: int, wide: bool) -> bytes:
     return struct.pack(fmt, end, len(node.props), len(props), len(name)) + name + props + children
 
 
-def write_fbx_bytes(nodes: list[FbxNode], version: int = 7400) -> bytes:
-    """Encode top-level FBX nodes as a binary FBX document (with the standard footer)."""
+def _encode_arrays(nodes: list[FbxNode], level: int) -> dict[int, bytes]:
+    """Every array property encoded (and compressed) up front, on all cores: zlib releases the GIL."""
+    arrays: dict[int, np.ndarray] = {}
+    stack = list(nodes)
+    while stack:
+        n = stack.pop()
+        arrays.update((id(p), p) for p in n.props if isinstance(p, np.ndarray))
+        stack.extend(n.children)
+    workers = min(8, os.cpu_count() or 1)
+    if workers == 1 or len(arrays) < 2:
+        return {k: _encode_array(a, level) for k, a in arrays.items()}
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return dict(zip(arrays, pool.map(lambda a: _encode_array(a, level), arrays.values())))
+
+
+def write_fbx_bytes(nodes: list[FbxNode], version: int = 7400, compress_level: int = 6) -> bytes:
+    """Encode top-level FBX nodes as a binary FBX document (with the standard footer); arrays over
+    128 bytes are zlib-compressed at ``compress_level`` (1 fastest … 9 smallest; 0 stores them as they are)."""
     wide = version >= 7500
+    arrays = _encode_arrays(nodes, compress_level)
     out = bytearray(MAGIC + b"\x1a\x00" + struct.pack("<I", version))
     for n in nodes:
-        out += _encode_node(n, len(out), wide)
+        out += _encode_node(n, len(out), wide, arrays)
     out += b"\x00" * (25 if wide else 13)
     out += _FOOT_ID + b"\x00" * 4
     out += b"\x00" * ((16 - len(out) % 16) % 16 or 16)

@@ -55,12 +55,13 @@ class FbxOptions:
     creator: str = GENERATOR
     normals: bool = True             # write smooth vertex normals of the base shape
     mesh_dtype: type = np.float64    # vertices and shape deltas (float32 keeps assets small)
+    compress_level: int = 1          # zlib level of the arrays: 1 is 4× faster than 6 for ~10 % more bytes
 
 
 def write_fbx(path: Path, rig: RigPose, progress: Progress | None = None,
               options: FbxOptions = FbxOptions()) -> list[Path]:
     """Write ``rig`` (one LOD) as binary FBX 7.4, atomically; returns ``[path]``."""
-    data = write_fbx_bytes(fbx_nodes(rig, options), FBX_VERSION)
+    data = write_fbx_bytes(fbx_nodes(rig, options), FBX_VERSION, options.compress_level)
     write_bytes_atomic(path, data)
     if progress is not None:
         progress(1.0)
@@ -302,14 +303,19 @@ def _skin_objects(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int6
     skin = doc.add("Deformer", "mhr_skin", "Deformer", "Skin", [
         FbxNode("Version", [101]), FbxNode("Link_DeformAcuracy", [50.0]), FbxNode("SkinningType", ["Linear"])])
     doc.link(skin, geometry)
-    si, sw = np.asarray(mesh.skin_indices), np.asarray(mesh.skin_weights, np.float64)
+    si, sw = np.asarray(mesh.skin_indices, np.int64), np.asarray(mesh.skin_weights, np.float64)
+    V = len(si)
     live = sw > 0
+    # (joint, vertex) pairs in joint-then-vertex order, a vertex's weights on one joint summed
+    pair, slot = np.unique(si[live] * V + np.nonzero(live)[0], return_inverse=True)
+    pair_w = np.bincount(slot, weights=sw[live], minlength=len(pair))
+    pair_j, pair_v = np.divmod(pair, V)
+    bounds = np.searchsorted(pair_j, np.arange(len(rig.joint_names) + 1))
     for j, name in enumerate(rig.joint_names):
-        sel = (si == j) & live
-        verts = np.flatnonzero(sel.any(1))
-        if not len(verts):
+        a, b = bounds[j], bounds[j + 1]
+        if a == b:
             continue
-        weights = (sw * sel).sum(1)[verts]
+        verts, weights = pair_v[a:b], pair_w[a:b]
         cluster = doc.add("Deformer", f"skin_{name}", "SubDeformer", "Cluster", [
             FbxNode("Version", [100]), FbxNode("UserData", ["", ""]),
             FbxNode("Indexes", [verts.astype(np.int32)]), FbxNode("Weights", [weights]),

@@ -157,7 +157,8 @@ def write_sample(data: SampleData, out: str | Path) -> list[Path]:
     J = len(skel.names)
     sk = Skeleton(list(skel.names), skel.parents, skel.offsets, skel.pre_rotations, np.ones(J))
     definition = parse_model_definition(data.model_text, list(skel.names))
-    fbx_options = FbxOptions(creator="mhr sample generator", normals=False, mesh_dtype=np.float32)
+    # committed files: small (float32, zlib level 6) rather than fast to write
+    fbx_options = FbxOptions(creator="mhr sample generator", normals=False, mesh_dtype=np.float32, compress_level=6)
     written = []
     for n, lod in sorted(data.lods.items()):
         mesh = LodMesh(n, lod["vertices"], lod["faces"], lod["skin_indices"], lod["skin_weights"], lod["identity"],

@@ -90,6 +90,53 @@ def test_round_trip_through_both_readers(models, name, frames, tmp_path) -> None
         assert np.abs(got - expected[f]).max() < TOL_CM, f
 
 
+@pytest.mark.parametrize("option", ["bake_identity", "bake_correctives"])
+def test_shared_rig_options(models, option, tmp_path) -> None:  # noqa: ANN001
+    """``--bake-identity`` (identity in the rest shape and skeleton) and ``--bake-correctives`` (pose
+    correctives as channels driven per frame), every frame through the independent reader."""
+    model = models["default"]
+    assert model.correctives is not None
+    params = random_params(model, 4, seed=11, fps=24.0)
+    if option == "bake_identity":
+        params = Params(params.identity[:1], params.pose, params.expression, params.fps)
+        mask = model.definition.scale_mask()
+        params.pose[:, mask] = params.pose[:1, mask]
+    path = export(model, params, tmp_path / f"{option}.fbx", **{option: True})
+    expected = model.evaluate(params.identity, params.pose, params.expression,
+                              correctives=option == "bake_correctives").vertices
+    scene = read_fbx(path)
+    errors = [np.abs(_arr(scene.skinned_vertices(f / 24.0)) - expected[f]).max() for f in range(4)]
+    assert max(errors) < TOL_CM, errors
+    assert np.abs(own_reader_vertices(path) - expected).max() < TOL_CM
+    channels = read_fbx_animation(path).channel_names
+    if option == "bake_identity":
+        assert not any(c.startswith("id_") for c in channels)
+    else:
+        assert any(c.startswith("corrective_") for c in channels)
+
+
+def test_pruned_influences(models, tmp_path) -> None:  # noqa: ANN001
+    """``--max-influences 4`` on an 8-influence skin: at most 4 clusters per vertex, and the file
+    is the pruned skin exactly."""
+    from dataclasses import replace
+
+    from mhr_cli.evaluate import prune_influences
+    from tests.export_helpers import with_eight_influences
+
+    model = with_eight_influences(models["real6"])
+    params = random_params(model, 2, seed=12, fps=24.0)
+    path = export(model, params, tmp_path / "four.fbx", max_influences=4)
+    rig = read_fbx_asset(path)
+    assert int((rig.skin_weights > 0).sum(1).max()) == 4
+    idx, w = prune_influences(model.mesh.skin_indices, model.mesh.skin_weights, 4)
+    pruned = Model(model.definition, model.skeleton, replace(model.mesh, skin_indices=idx, skin_weights=w),
+                   model.bind_world, model.correctives, model.sources)
+    expected = pruned.evaluate(params.identity, params.pose, params.expression, correctives=False).vertices
+    scene = read_fbx(path)
+    for f in range(2):
+        assert np.abs(_arr(scene.skinned_vertices(f / 24.0)) - expected[f]).max() < TOL_CM
+
+
 def test_metres_keep_the_numbers(models, tmp_path) -> None:  # noqa: ANN001
     model = models["real6"]
     params = random_params(model, 3, seed=5, fps=30.0)

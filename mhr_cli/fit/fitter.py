@@ -210,19 +210,21 @@ class Fitter:
 
     def fit_frame(self, target: np.ndarray, init: np.ndarray | None = None,
                   fixed: np.ndarray | None = None) -> tuple[np.ndarray, dict, int]:
-        """Fit one frame. ``init`` warm-starts (skipping the rigid/body stages when it is close);
-        ``fixed`` lists variables held at their ``init`` values (e.g. a shared identity)."""
+        """Fit one frame. ``init`` warm-starts (skipping the rigid/body stages when it is close): one
+        parameter vector, or several candidates ``(K, N)`` of which the one closest to the target is
+        used; ``fixed`` lists variables held at their ``init`` values (e.g. a shared identity)."""
         rig, opts = self.rig, self.opts
         prob = self.problem(target)
         keep = (lambda f: f) if fixed is None else (lambda f: np.setdiff1d(f, fixed))
         total = 0
         if init is not None:
-            x = init.astype(np.float64).copy()
-            c = rig.forward(x)
-            if np.median(prob.errors(c)) <= opts.restage_error:
+            x, c, median = self._closest(prob, np.atleast_2d(init))
+            if median <= opts.restage_error:
                 self._set_sigma(prob, c)
                 prob.rest_offset = self.corrective_offsets(x)
-                x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations,
+                if prob.rest_offset is not None:
+                    c = prob.forward(x)
+                x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations, c,
                                                tolerance=opts.warm_tolerance)
                 return self._with_correctives(prob, x, c, it, keep, rounds=opts.warm_corrective_rounds)
         else:
@@ -244,6 +246,17 @@ class Fitter:
         self._set_sigma(prob, c)
         x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), n_all, c)
         return self._with_correctives(prob, x, c, total + it, keep)
+
+    def _closest(self, prob: Problem, candidates: np.ndarray) -> tuple[np.ndarray, dict, float]:
+        """The candidate start with the smallest median vertex error (the first on ties), its evaluation
+        (without correctives) and that median."""
+        best = None
+        for x in candidates:
+            c = self.rig.forward(np.asarray(x, np.float64))
+            median = float(np.median(prob.errors(c)))
+            if best is None or median < best[2]:
+                best = (c["x"].copy(), c, median)
+        return best
 
     def corrective_offsets(self, x: np.ndarray, full: bool = False) -> np.ndarray | None:
         """Pose-corrective rest offsets at ``x`` on the fitted vertices (all of them if ``full``)."""
@@ -313,13 +326,11 @@ class Fitter:
             notes.append(f"identity and skeleton scale shared, estimated on frames {keys.tolist()}")
         for f in range(F):
             if f >= 2 and init is not None:
-                # constant-velocity prediction from the two previous frames, if it predicts better
+                # also try a constant-velocity prediction from the two previous frames
                 pred = xs[f - 1] + (xs[f - 1] - xs[f - 2])
                 if fixed is not None:
                     pred[fixed] = xs[f - 1][fixed]
-                prob = self.problem(targets[f])
-                if np.median(prob.errors(self.rig.forward(pred))) < np.median(prob.errors(self.rig.forward(init))):
-                    init = pred
+                init = np.stack([init, pred])
             x, c, it = self.fit_frame(targets[f], init, fixed)
             xs[f], its[f] = x, it
             init = x

@@ -23,7 +23,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.sparse as sp
 
+from mhr_cli.fit.normal import BlockLayout
+from mhr_cli.kinematics import SkeletonState, local_transforms
 from mhr_cli.model import Model
 from mhr_cli.rotations import euler_xyz_to_matrix
 
@@ -39,6 +42,32 @@ def ancestors(parents: np.ndarray) -> np.ndarray:
         if parents[j] >= 0:
             anc[j] |= anc[parents[j]]
     return anc
+
+
+def doubling_rounds(parents: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The rounds of :func:`compose_by_doubling`: (joints, the joint 2^k levels above each) per round k."""
+    up = np.asarray(parents, np.int64).copy()
+    rounds = []
+    while (up >= 0).any():
+        has = np.flatnonzero(up >= 0)
+        rounds.append((has, up[has]))
+        up[has] = up[up[has]]
+    return rounds
+
+
+def compose_by_doubling(rounds: list, R: np.ndarray, t: np.ndarray, s: np.ndarray) -> tuple:
+    """World transforms (R, t, s) from local ones by pointer doubling: ``world = parent · local`` down the tree.
+
+    After round k each joint holds the product of itself and the 2^k − 1 joints above it, so a tree of
+    depth D takes ⌈log₂ D⌉ batched compositions (t ← t_a + s_a R_a t, R ← R_a R, s ← s_a s) instead of D.
+    """
+    R, t, s = R.copy(), t.copy(), s.copy()
+    for has, a in rounds:
+        Ra = R[a]
+        t[has] = t[a] + s[a, None] * np.matmul(Ra, t[has, :, None])[..., 0]
+        R[has] = np.matmul(Ra, R[has])
+        s[has] = s[a] * s[has]
+    return R, t, s
 
 
 class FitForward:
@@ -68,10 +97,12 @@ class FitForward:
         w = np.where(w > 0, w, 0.0)
         self.skin_idx, self.skin_w = idx, w
         self.parents = sk.parents
+        self.rounds = doubling_rounds(sk.parents)
         self._pairs_built = False  # the Jacobian's (vertex, joint) structure is built on first use
         lo, hi, lw = d.limit_arrays()
         self.lo, self.hi, self.lw = lo, hi, lw
         self._term_cache: dict[bytes, tuple] = {}
+        self._layouts: dict[bytes, BlockLayout] = {}
         self.expr_rows = np.flatnonzero(np.abs(self.ex_shapes3).sum((0, 2)) > 0)  # vertices expressions move
 
     def _ensure_pairs(self) -> None:
@@ -102,6 +133,15 @@ class FitForward:
         self.t_pair = np.repeat(np.arange(len(self.pj)), reps)
         self.t_c, self.t_p, self.t_coef = cc[t], pp[t], coef[t]
         self.t_vert = self.pv[self.t_pair]
+        self._pair_sum = self._pair_sum_matrix()
+
+    def _pair_sum_matrix(self) -> sp.csr_matrix:
+        """Sparse ``(pairs, V·K)``: row (i, j) sums vertex i's skinning slots at or below joint j (weights pw)."""
+        n, K = self.pw.shape
+        m = sp.csr_matrix((self.pw.ravel(), (np.repeat(np.arange(n), K), (self.pv[:, None] * K + np.arange(K)).ravel())),
+                          shape=(n, self.V * K))
+        m.eliminate_zeros()
+        return m
 
     def restrict(self, rows: np.ndarray) -> "FitForward":
         """The same rig on a subset of its vertices (``rows`` index this rig's vertices), by slicing."""
@@ -126,11 +166,20 @@ class FitForward:
         out.t_pair = pair_index[self.t_pair[kt]]
         out.t_c, out.t_p, out.t_coef = self.t_c[kt], self.t_p[kt], self.t_coef[kt]
         out.t_vert = out.pv[out.t_pair]
+        out._pair_sum = out._pair_sum_matrix()
         out._term_cache = {}
+        out._layouts = {}
         out.expr_rows = np.flatnonzero(np.abs(out.ex_shapes3).sum((0, 2)) > 0)
         return out
 
     # -- forward -------------------------------------------------------------------
+    def skeleton_state(self, jp: np.ndarray) -> SkeletonState:
+        """World transforms of one frame's joint parameters ``(J, 7)`` (the model's FK, composed by doubling)."""
+        sk = self.model.skeleton
+        local = local_transforms(sk.offsets, sk.pre_rotations, jp[None], sk.rest_scales)
+        R, t, s = compose_by_doubling(self.rounds, local.rotation[0], local.translation[0], local.scale[0])
+        return SkeletonState(R[None], t[None], s[None])
+
     def forward(self, x: np.ndarray, rest_offset: np.ndarray | None = None) -> dict:
         """Evaluate one frame (``x`` = pose ‖ identity ‖ expression); returns vertices and the cache.
 
@@ -139,7 +188,7 @@ class FitForward:
         P, NI = self.P, self.NI
         pose, ident, expr = x[:P], x[P:P + NI], x[P + NI:]
         jp = (self.transform @ pose + self.offsets).reshape(1, self.J, 7)
-        state = self.model.skeleton_state(jp)
+        state = self.skeleton_state(jp[0])
         A = self.model.skinning_transforms(state)[0, :, :3, :]          # (J, 3, 4)
         rest = self.base + (ident @ self.id_shapes + expr @ self.ex_shapes).reshape(self.V, 3)
         if rest_offset is not None:
@@ -164,30 +213,62 @@ class FitForward:
         rot = np.stack([(Mz @ Ry)[:, :, 0], Mz[:, :, 1], M[:, :, 2]], axis=1)  # u_x, u_y, u_z
         return trans, rot
 
-    def channel_jacobian(self, c: dict) -> np.ndarray:
-        """∂v/∂(joint channel) for every (vertex, joint) pair: ``(Npairs, 7, 3)``."""
+    def pair_subset(self, pairs: np.ndarray) -> tuple:
+        """What :meth:`channel_jacobian` needs for some of the (vertex, joint) pairs (slice once, reuse)."""
+        self._ensure_pairs()
+        return self.pj[pairs], self.pW[pairs], self._pair_sum[pairs]
+
+    def channel_jacobian(self, c: dict, subset: tuple | None = None) -> np.ndarray:
+        """∂v/∂(joint channel) for every (vertex, joint) pair, or a :meth:`pair_subset`: ``(pairs, 7, 3)``."""
         self._ensure_pairs()
         trans, rot = self._axes(c)
-        pj = self.pj
-        Ppair = np.einsum("nk,nka->na", self.pw, c["p_slot"][self.pv])
-        d = Ppair - self.pW[:, None] * c["t"][pj]
+        pj, pW, psum = (self.pj, self.pW, self._pair_sum) if subset is None else subset
+        d = psum @ c["p_slot"].reshape(-1, 3) - pW[:, None] * c["t"][pj]   # P_ij − W_ij t_j
         out = np.empty((len(pj), 7, 3))
-        out[:, 0:3] = self.pW[:, None, None] * trans[pj]
-        out[:, 3:6] = np.cross(rot[pj], d[:, None, :])
+        out[:, 0:3] = pW[:, None, None] * trans[pj]
+        u = rot[pj]
+        d0, d1, d2 = d[:, None, 0], d[:, None, 1], d[:, None, 2]
+        out[:, 3:6, 0] = u[..., 1] * d2 - u[..., 2] * d1                  # u × d, per rotation channel
+        out[:, 3:6, 1] = u[..., 2] * d0 - u[..., 0] * d2
+        out[:, 3:6, 2] = u[..., 0] * d1 - u[..., 1] * d0
         out[:, 6] = LN2 * d
         return out
 
-    def _terms(self, free_pose: np.ndarray, n: int) -> tuple:
+    def pose_terms(self, col: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The terms of ∂v/∂θ in the parameters with a column ``col[p] ≥ 0``: pair, channel, coefficient,
+        vertex and column of each (∂v_i/∂θ_p = Σ coefficient · ∂v_i/∂(channel of the pair's joint))."""
         self._ensure_pairs()
+        keep = col[self.t_p] >= 0
+        return self.t_pair[keep], self.t_c[keep], self.t_coef[keep], self.t_vert[keep], col[self.t_p[keep]]
+
+    def _terms(self, free_pose: np.ndarray, n: int) -> tuple:
         key = free_pose.tobytes() + n.to_bytes(4, "little")
         if key not in self._term_cache:
             col = np.full(self.P, -1)
             col[free_pose] = np.arange(len(free_pose))
-            keep = col[self.t_p] >= 0
-            base = (self.t_vert[keep] * 3) * n + col[self.t_p[keep]]   # row (vertex, x) of a column
-            self._term_cache[key] = (self.t_pair[keep], self.t_c[keep], self.t_coef[keep],
-                                     np.concatenate([base, base + n, base + 2 * n]))
+            pair, chan, coef, vert, tcol = self.pose_terms(col)
+            base = (vert * 3) * n + tcol   # row (vertex, x) of a column
+            self._term_cache[key] = (pair, chan, coef, np.concatenate([base, base + n, base + 2 * n]))
         return self._term_cache[key]
+
+    def blended_linear(self, c: dict) -> np.ndarray:
+        """``L_i = Σ_k w_ik A_k[:3, :3]`` (V, 3, 3): how a rest-surface offset of vertex i moves it."""
+        return np.einsum("vk,vkab->vab", self.skin_w, c["Ak"][..., :3])
+
+    def layout(self, free: np.ndarray) -> BlockLayout:
+        """The block-sparse layout of ``∂v/∂x[free]`` (built once per free set)."""
+        free = np.asarray(free, np.int64)
+        key = free.tobytes()
+        if key not in self._layouts:
+            self._layouts[key] = BlockLayout(self, free)
+        return self._layouts[key]
+
+    def normal_products(self, c: dict, free: np.ndarray, w: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``JᵀWJ`` and ``JᵀWr`` for ``J = ∂v/∂x[free]``, per-vertex weights ``w`` and residuals ``r`` (V, 3),
+        block by block (:mod:`mhr_cli.fit.normal`); equal to the dense products of :meth:`jacobian`."""
+        layout = self.layout(free)
+        sw = np.sqrt(w)
+        return layout.products(layout.fill(self, c, sw), (r * sw[:, None]).ravel())
 
     def jacobian(self, c: dict, free: np.ndarray) -> np.ndarray:
         """``∂vertices/∂x[free]`` as a dense ``(V·3, n)`` matrix (rows vertex-major, xyz; columns in ``free``'s order)."""
@@ -211,7 +292,7 @@ class FitForward:
         else:
             J = np.zeros((self.V, 3, n))
         if len(fi) or len(fe):
-            L = np.einsum("vk,vkab->vab", self.skin_w, c["Ak"][..., :3])  # blended linear part
+            L = self.blended_linear(c)
             if len(fi):
                 J[:, :, len(fp):len(fp) + len(fi)] = np.einsum("vab,svb->vas", L, self.id_shapes3[fi])
             if len(fe):

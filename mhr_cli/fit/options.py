@@ -24,9 +24,10 @@ class FitOptions:
     max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
     hands_in_levels: bool = True  # fingers join the coarse-to-fine levels (else only the last stage)
     lm_decrease: float = 1 / 3   # smallest factor λ shrinks by after a good step (Nielsen: 1/3)
-    lm_floor: float = 1e-6       # damping on every variable, relative to the largest curvature: tames
-    #                              near-singular directions (e.g. finger scale vs finger pose) that would
-    #                              otherwise make the first Gauss-Newton steps of a stage overshoot
+    lm_floor: float = 1e-6       # damping on every variable at a stage's first step, relative to the largest
+    #                              curvature (it shrinks with λ): tames near-singular directions (e.g. finger
+    #                              scale vs finger pose) that would otherwise make the first Gauss-Newton
+    #                              steps of a stage overshoot
     correctives: bool = True      # include the model's pose correctives (when it has them)
     corrective_rounds: int = 2
     corrective_iterations: int = 6   # LM iterations per corrective round

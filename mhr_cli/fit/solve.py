@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from mhr_cli.fit.forward import FitForward
 from mhr_cli.fit.options import FitOptions
@@ -31,23 +32,6 @@ def robust_cost(e: np.ndarray, kind: str, sigma: float) -> np.ndarray:
     if kind == "huber":
         return np.where(e <= sigma, e * e, 2 * sigma * e - sigma * sigma)
     return e * e
-
-
-def gram(Jw: np.ndarray, sparse_cols: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """``JwᵀJw`` using that the trailing ``sparse_cols`` (expressions) are zero outside vertex ``rows``."""
-    k = int(sparse_cols.sum())
-    if k == 0 or len(rows) * 3 > 0.6 * Jw.shape[0] or not np.all(sparse_cols[len(sparse_cols) - k:]):
-        return Jw.T @ Jw
-    n = Jw.shape[1] - k
-    r3 = (3 * rows[:, None] + np.arange(3)).ravel()
-    H = np.empty((Jw.shape[1],) * 2)
-    Ja = Jw[:, :n]
-    Je = Jw[r3, n:]
-    H[:n, :n] = Ja.T @ Ja
-    H[:n, n:] = Ja[r3].T @ Je
-    H[n:, :n] = H[:n, n:].T
-    H[n:, n:] = Je.T @ Je
-    return H
 
 
 class Problem:
@@ -97,11 +81,7 @@ class Problem:
         r = c["verts"] - self.target
         e = np.linalg.norm(r, axis=1)
         w = self.vw * robust_weights(e, self.kind, self.sigma)
-        Jw = rig.jacobian(c, free)
-        sw = np.repeat(np.sqrt(w), 3)
-        Jw *= sw[:, None]
-        g = Jw.T @ (r.reshape(-1) * sw)
-        H = gram(Jw, free >= rig.P + rig.NI, rig.expr_rows)
+        H, g = rig.normal_products(c, free, w, r)
         x = c["x"]
         k = np.flatnonzero(free < rig.P)   # positions of the pose parameters among the free ones
         if len(k):
@@ -117,27 +97,39 @@ class Problem:
         return H, g
 
 
+LAMBDA0 = 1e-3  # initial damping of every stage
+
+
+def solve_damped(H: np.ndarray, damping: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """``(H + diag(damping))⁻¹ b`` by Cholesky, or None when that matrix is not positive definite."""
+    A = H.copy()
+    A[np.diag_indices_from(A)] += damping
+    _, x, info = dposv(A, b, lower=False, overwrite_a=True, overwrite_b=False)
+    return x if info == 0 else None
+
+
 def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, iterations: int,
                         c: dict | None = None, tolerance: float | None = None) -> tuple[np.ndarray, dict, int]:
     """Minimise the problem over ``x[free]``; returns x, its evaluation and the iterations used.
 
-    Marquardt's scaled damping with Nielsen's update of λ from the gain ratio.
+    Each step solves ``(H + λ·(diag H + μ·max diag H)) δ = −g`` by Cholesky: Marquardt's scaled
+    damping plus a floor on every variable (μ = ``lm_floor`` / λ₀) that shrinks with λ, so it tames
+    near-singular directions in a stage's first steps and fades once the model is trusted. λ follows
+    Nielsen's update from the gain ratio.
     """
     opts = problem.opts
     c = problem.forward(x) if c is None else c
     cost = problem.cost(c)
-    lam, nu = 1e-3, 2.0
+    lam, nu = LAMBDA0, 2.0
     it = 0
     for it in range(1, iterations + 1):
         H, g = problem.normal_equations(c, free)
         diag = np.diag(H).copy()
-        floor = opts.lm_floor * max(diag.max(), 1.0)
+        diag += opts.lm_floor / LAMBDA0 * max(diag.max(), 1.0)
         rel = 0.0
         for _ in range(10):
-            A = H + np.diag(lam * diag + floor)
-            try:
-                step = np.linalg.solve(A, -g)
-            except np.linalg.LinAlgError:
+            step = solve_damped(H, lam * diag, -g)
+            if step is None:
                 lam *= nu
                 nu *= 2
                 continue

@@ -1,0 +1,184 @@
+"""Block-sparse normal equations: ``JᵀWJ`` and ``JᵀWr`` without the dense Jacobian.
+
+The rows of ``J = ∂v/∂x[free]`` belonging to vertex i are nonzero only in the
+columns of the parameters that drive the joints i is skinned to and their
+ancestors, the identity coefficients, and (on the face) the expressions: on MHR
+a vertex sees about a fifth of the columns. Vertices are clustered into groups
+g whose column sets C_g are the unions of their members' patterns; each group's
+block J_g (3 n_g × |C_g|) is filled directly from the joint-channel Jacobian,
+and with S_g selecting the group's columns
+
+    H = Σ_g S_gᵀ (J_gᵀ W_g J_g) S_g,      g = Σ_g S_gᵀ J_gᵀ W_g r_g.
+
+This is exact (only structural zeros are left out). The clustering minimises
+an estimate of the work, Σ_g (3 n_g |C_g|² + overhead): patterns are taken
+largest first, each joining the group it enlarges least when that is cheaper
+than starting a new group.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+# Cost of one more group (slicing, products, bookkeeping) in multiply-adds of the products:
+# about 5-10 µs of Python and BLAS call overhead at the products' rate.
+GROUP_OVERHEAD = 2e5
+
+
+def _unique_rows(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of a boolean matrix (in order of first appearance) and each row's index among them."""
+    packed = np.packbits(pattern, axis=1)
+    keys = packed.view(np.dtype((np.void, packed.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")          # deterministic, independent of byte order
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return pattern[first[order]], rank[inverse.ravel()]
+
+
+def cluster_patterns(patterns: np.ndarray, counts: np.ndarray,
+                     overhead: float = GROUP_OVERHEAD) -> tuple[np.ndarray, np.ndarray]:
+    """Group column patterns ``(G, n)`` (with ``counts`` vertices each) to make Σ 3·n_g·|C_g|² + overhead small.
+
+    Returns the groups' column masks ``(K, n)`` and each pattern's group ``(G,)``.
+    """
+    sizes = patterns.sum(1)
+    order = np.argsort(-sizes, kind="stable")
+    masks: list[np.ndarray] = []
+    rows: list[float] = []
+    group = np.empty(len(patterns), np.int64)
+    for i in order:
+        p, m = patterns[i], float(counts[i])
+        alone = 3.0 * m * sizes[i] ** 2 + overhead
+        best, best_cost = -1, alone
+        if masks:
+            M = np.stack(masks)
+            nr = np.array(rows)
+            before = 3.0 * nr * M.sum(1) ** 2
+            after = 3.0 * (nr + m) * (M | p).sum(1) ** 2
+            extra = after - before
+            k = int(np.argmin(extra))
+            if extra[k] < alone:
+                best, best_cost = k, extra[k]
+        if best < 0:
+            masks.append(p.copy())
+            rows.append(m)
+            group[i] = len(masks) - 1
+        else:
+            masks[best] |= p
+            rows[best] += m
+            group[i] = best
+    return np.stack(masks), group
+
+
+@dataclass(frozen=True)
+class _Group:
+    start: int            # the group's block in the packed buffer: [start, start + 3·n·width)
+    width: int            # |C_g|
+    rows3: np.ndarray     # the group's rows of J (vertex-major, xyz), (3 n,)
+
+
+class BlockLayout:
+    """Where each nonzero of ``∂v/∂x[free]`` lives in the packed per-group blocks, for one rig and free set.
+
+    ``fill`` writes the weighted blocks √W·J_g from one evaluation; ``products`` forms H and g.
+    """
+
+    def __init__(self, rig, free: np.ndarray) -> None:  # noqa: ANN001  (a FitForward)
+        free = np.asarray(free, np.int64)
+        n = self.n = len(free)
+        col = np.full(rig.N, -1)
+        col[free] = np.arange(n)
+        # structural pattern of each vertex's rows
+        pat = np.zeros((rig.V, n), bool)
+        tp, tc, tcoef, tvert, tcol = rig.pose_terms(col)
+        pat[tvert, tcol] = True
+        id_cols = col[rig.identity_indices]
+        self.id_shapes = np.flatnonzero(id_cols >= 0)           # which identity shapes are free
+        id_cols = id_cols[self.id_shapes]
+        pat[:, id_cols] = True
+        ex_cols = col[rig.expression_indices]
+        self.ex_shapes = np.flatnonzero(ex_cols >= 0)
+        ex_cols = ex_cols[self.ex_shapes]
+        pat[np.ix_(rig.expr_rows, ex_cols)] = True
+        unique, which = _unique_rows(pat)
+        masks, of_pattern = cluster_patterns(unique, np.bincount(which, minlength=len(unique)))
+        vgroup = of_pattern[which]
+        # packed coordinates: group blocks one after another, each (its vertices × 3, its columns)
+        groups, where, width = [], np.full((rig.V, n), -1, np.int64), np.zeros(rig.V, np.int64)
+        start = 0
+        h_pos, g_pos = [], []
+        for k, mask in enumerate(masks):
+            verts = np.flatnonzero(vgroup == k)
+            cols = np.flatnonzero(mask)
+            w = len(cols)
+            if w == 0:  # vertices no free variable moves
+                continue
+            local = np.arange(len(verts))[:, None] * 3 * w + np.arange(w)[None]
+            where[np.ix_(verts, cols)] = start + local
+            width[verts] = w
+            groups.append(_Group(start, w, (3 * verts[:, None] + np.arange(3)).ravel()))
+            h_pos.append((cols[:, None] * n + cols[None]).ravel())
+            g_pos.append(cols)
+            start += 3 * len(verts) * w
+        self.size = start
+        self.groups = groups
+        self.h_pos = np.concatenate(h_pos)
+        self.g_pos = np.concatenate(g_pos)
+        # pose terms: coef · Jc[pair, channel, xyz] lands at where[vertex, column] + xyz · width, as one
+        # sparse (packed, pairs·7·3) matrix applied to the channel Jacobian
+        base = where[tvert, tcol]
+        self.pairs, tp = np.unique(tp, return_inverse=True)            # only the pairs the terms use
+        self.pose_fill = sp.csr_matrix(
+            (np.tile(tcoef, 3), (np.concatenate([base + a * width[tvert] for a in range(3)]),
+                                 np.concatenate([(tp * 7 + tc) * 3 + a for a in range(3)]))),
+            shape=(self.size, len(self.pairs) * 21)) if len(tp) else None
+        self.pair_vertex = rig.pv[self.pairs]
+        self.pair_subset = None if len(self.pairs) == len(rig.pv) else rig.pair_subset(self.pairs)
+        # identity (every vertex) and expression (the face rows) blocks: (vertex, xyz, shape) positions,
+        # with the shapes laid out (vertex, xyz, shape) for the per-vertex products L_i · B_i
+        self.id_pos = self._dense_positions(where, width, np.arange(rig.V), id_cols)
+        self.id_b = np.ascontiguousarray(rig.id_shapes3[self.id_shapes].transpose(1, 2, 0))
+        self.expr_rows = rig.expr_rows
+        self.ex_pos = self._dense_positions(where, width, rig.expr_rows, ex_cols)
+        self.ex_b = np.ascontiguousarray(rig.ex_shapes3[self.ex_shapes][:, rig.expr_rows].transpose(1, 2, 0))
+
+    @staticmethod
+    def _dense_positions(where: np.ndarray, width: np.ndarray, verts: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Packed positions of a dense (vertex, xyz, column) block, raveled in that order."""
+        base = where[np.ix_(verts, cols)]                               # (v, c)
+        return (base[:, None, :] + np.arange(3)[None, :, None] * width[verts][:, None, None]).ravel()
+
+    @property
+    def flops(self) -> float:
+        """Multiply-adds of the products (for the benchmark; the dense equivalent is 3·V·n²)."""
+        return float(sum(len(g.rows3) * g.width ** 2 for g in self.groups))
+
+    def fill(self, rig, c: dict, sw: np.ndarray) -> np.ndarray:  # noqa: ANN001
+        """The packed blocks of ``√W·J`` at evaluation ``c`` (``sw``: √weight per vertex)."""
+        if self.pose_fill is not None:
+            Jc = rig.channel_jacobian(c, self.pair_subset) * sw[self.pair_vertex][:, None, None]   # (pairs, 7, 3)
+            packed = self.pose_fill @ Jc.ravel()
+        else:
+            packed = np.zeros(self.size)
+        if len(self.id_shapes) or len(self.ex_shapes):
+            L = rig.blended_linear(c) * sw[:, None, None]               # √w_i Σ_k w_ik A_k[:3,:3]
+            if len(self.id_shapes):
+                packed[self.id_pos] = np.matmul(L, self.id_b).ravel()
+            if len(self.ex_shapes):
+                packed[self.ex_pos] = np.matmul(L[self.expr_rows], self.ex_b).ravel()
+        return packed
+
+    def products(self, packed: np.ndarray, rw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``H = Σ_g J_gᵀJ_g`` and ``g = Σ_g J_gᵀ r_g`` from the (weighted) blocks and residuals ``rw`` (3V,)."""
+        Hs, gs = [], []
+        for grp in self.groups:
+            B = packed[grp.start:grp.start + len(grp.rows3) * grp.width].reshape(-1, grp.width)
+            Hs.append((B.T @ B).ravel())
+            gs.append(B.T @ rw[grp.rows3])
+        n = self.n
+        H = np.bincount(self.h_pos, weights=np.concatenate(Hs), minlength=n * n).reshape(n, n)
+        g = np.bincount(self.g_pos, weights=np.concatenate(gs), minlength=n)
+        return H, g

@@ -1,18 +1,27 @@
-"""Benchmark of ``mhr fit``: single frames, warm-started sequences, and an Adam baseline on the same objective.
+"""Benchmark of ``mhr fit``: the current fitter against the frozen one of issue 11 (same run), and Adam.
 
     python benchmarks/bench_fit.py                      # real LOD6 (../shared/reference/mhr)
     python benchmarks/bench_fit.py --assets DIR --lod 1 # any model (e.g. the default one)
 
 Targets: at LOD6 with the reference data, SAM 3D Body's real LOD1 meshes mapped to LOD6; otherwise
 synthetic meshes of the model itself (plausible random parameters, with correctives when the
-model has them). Sequences are a smooth synthetic motion of one person. The baseline is MHR's
-PyTorch-style fit: Adam (lr 0.01, 2500 iterations) on the same objective (squared vertex
-distances + the same soft limits and priors), from the same rigid initialisation, in torch with
-autograd. Reported: medians over ``--runs`` runs.
+model has them). Sequences (30 frames): a smooth synthetic motion of one person (exact meshes of
+the model), and with the reference data a "real" one: img_subj00's person moving from its own
+pose to img_subj01's, carrying img_subj00's real departure from the model (its residual, moved
+by the skinning) plus 1 mm of per-frame noise; each fitted with per-frame and with one shared
+identity.
+
+Speed is measured against ``benchmarks/fit_baseline`` (a frozen copy of the fitter before the
+speed work) in the same process, runs interleaved, so the ratio holds on a shared machine
+whose speed varies from day to day; reported: medians over ``--runs`` runs, wall time, one
+BLAS thread. The Adam baseline is MHR's PyTorch-style fit: Adam (lr 0.01, 2500 iterations) on
+the same objective (squared vertex distances + the same soft limits and priors), from the
+same rigid initialisation, in torch with autograd.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -23,12 +32,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks import fit_baseline  # noqa: E402
 from benchmarks.common import REFERENCE, machine  # noqa: E402
 from mhr_cli.fit import FitOptions, Fitter  # noqa: E402
 from mhr_cli.fit.forward import FitForward as Rig  # noqa: E402
 from mhr_cli.fit.solve import Problem  # noqa: E402
 from mhr_cli.assets import load_model  # noqa: E402
 from mhr_cli.threads import single_blas_thread  # noqa: E402
+
+
+SAM3D = ("img_subj00", "img_subj01")
 
 
 def real_targets(model) -> list[np.ndarray] | None:  # noqa: ANN001
@@ -45,10 +58,45 @@ def real_targets(model) -> list[np.ndarray] | None:  # noqa: ANN001
     faces = load_mesh(REFERENCE / "lod1_rest_face_mask.ply")[1]
     m = load_mapping(lodmap)
     out = []
-    for name in ("img_subj00", "img_subj01"):
+    for name in SAM3D:
         with np.load(REFERENCE / "sam3d_body_outputs" / f"{name}.npz") as z:
             out.append(m.apply(faces, z["pred_vertices"] * np.array([1.0, -1.0, -1.0]) * 100.0))
     return out
+
+
+def sam3d_output(name: str) -> dict[str, np.ndarray]:
+    with np.load(REFERENCE / "sam3d_body_outputs" / f"{name}.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def true_parameters(o: dict[str, np.ndarray]) -> np.ndarray:
+    """SAM 3D Body's own MHR parameters of an output as one fitter vector (pose ‖ identity ‖ expression)."""
+    return np.concatenate([o["mhr_model_params"], o["shape_params"], o["expr_params"]]).astype(np.float64)
+
+
+def real_motion(model, rig: Rig, targets: list[np.ndarray], frames: int, noise_cm: float = 0.1,  # noqa: ANN001
+                seed: int = 0) -> np.ndarray:
+    """One person (img_subj00) moving from its pose to img_subj01's (smoothstep), with its real residual.
+
+    The residual of the real mesh from its own parameters' mesh is taken to the rest pose through each
+    vertex's blended skinning transform L_i and carried along: target_f = M(x_f) + L_i(x_f) L_i(x_0)⁻¹ r_i,
+    plus i.i.d. noise; frame 0 is the real mesh itself (without the noise).
+    """
+    x0, x1 = (true_parameters(sam3d_output(n)) for n in SAM3D)
+    scale = model.definition.scale_mask()
+    pose = np.zeros(rig.N, bool)
+    pose[:rig.P] = ~scale                      # the person (identity, skeleton scale, expression) stays
+    u = np.linspace(0.0, 1.0, frames)
+    u = u * u * (3 - 2 * u)
+    xs = np.repeat(x0[None], frames, 0)
+    xs[:, pose] += u[:, None] * (x1[pose] - x0[pose])
+    c0 = rig.forward(x0)
+    rest_residual = np.linalg.solve(rig.blended_linear(c0), (targets[0] - c0["verts"])[..., None])
+    meshes = np.stack([(lambda c: c["verts"] + (rig.blended_linear(c) @ rest_residual)[..., 0])(rig.forward(x))
+                       for x in xs])
+    noise = np.random.default_rng(seed).normal(0.0, noise_cm, meshes.shape)
+    noise[0] = 0.0
+    return meshes + noise
 
 
 def plausible(rig: Rig, rng: np.random.Generator) -> np.ndarray:
@@ -166,6 +214,54 @@ def adam_baseline(model, fitter: Fitter, target: np.ndarray, iterations: int, lr
     return seconds, curve[-1][2], curve
 
 
+def interleaved(jobs: dict, runs: int) -> dict:
+    """Median wall time and the last result of each job, running them in turn ``runs`` times (so a
+    change in the machine's load hits every job alike)."""
+    times: dict = {name: [] for name in jobs}
+    last: dict = {}
+    for _ in range(runs):
+        for name, fn in jobs.items():
+            t = time.perf_counter()
+            last[name] = fn()
+            times[name].append(time.perf_counter() - t)
+    return {name: (statistics.median(times[name]), last[name]) for name in jobs}
+
+
+def joint_error_cm(model, res, k: int) -> float:  # noqa: ANN001
+    """Mean world-joint distance (cm) of fit ``res`` to SAM 3D Body's own joints of output ``k``."""
+    fitted = model.evaluate(res.identity, res.pose, res.expression).joints[0]
+    truth = sam3d_output(SAM3D[k])["pred_joint_coords"] * np.array([1.0, -1.0, -1.0]) * 100.0
+    return float(np.linalg.norm(fitted - truth, axis=1).mean())
+
+
+def compare_fitters(model, fitters: dict, targets: list[np.ndarray], sequences: dict, runs: int,  # noqa: ANN001
+                    real: bool) -> None:
+    """Tables of the current fitter against the frozen one: single frames, then sequences."""
+    print("| single frame | before (s) | now (s) | speed-up | vertex error before → now (mm) |"
+          + (" joint error before → now (cm) |" if real else ""))
+    print("| --- | ---: | ---: | ---: | --- |" + (" --- |" if real else ""))
+    for k, tgt in enumerate(targets):
+        out = interleaved({n: (lambda f=f: f.fit_sequence(tgt[None])) for n, f in fitters.items()}, runs)
+        (tb, rb), (tn, rn) = out["before"], out["now"]
+        row = (f"| {SAM3D[k] if real else k} | {tb:.3f} | {tn:.3f} | {tb / tn:.2f}× | "
+               f"{rb.vertex_error_mm[0]:.2f} → {rn.vertex_error_mm[0]:.2f} |")
+        if real:
+            row += f" {joint_error_cm(model, rb, k):.2f} → {joint_error_cm(model, rn, k):.2f} |"
+        print(row)
+    print()
+    print("| sequence | before (frames/s) | now (frames/s) | speed-up | mean (max) vertex error before → now (mm) |")
+    print("| --- | ---: | ---: | ---: | --- |")
+    for name, frames in sequences.items():
+        for shared in (False, True):
+            out = interleaved({n: (lambda f=f: f.fit_sequence(frames, single_identity=shared))
+                               for n, f in fitters.items()}, max(1, runs // 2))
+            (tb, rb), (tn, rn) = out["before"], out["now"]
+            F = len(frames)
+            print(f"| {name}, {F} frames{', single identity' if shared else ''} | {F / tb:.1f} | {F / tn:.1f} | "
+                  f"{tb / tn:.2f}× | {rb.vertex_error_mm.mean():.2f} ({rb.vertex_error_mm.max():.2f}) → "
+                  f"{rn.vertex_error_mm.mean():.2f} ({rn.vertex_error_mm.max():.2f}) |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--assets", default=None, help="MHR assets folder (default: ../shared/reference/mhr at LOD6)")
@@ -180,46 +276,39 @@ def main() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = load_model(assets, args.lod)
-    print(f"machine: {machine()}")
+    print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f} at the start")
     print(f"model: {model.sources.get('fbx')} LOD{model.lod}, {model.mesh.num_vertices} vertices, "
           f"correctives {'yes' if model.correctives is not None else 'no'}")
-    t0 = time.perf_counter()
-    fitter = Fitter(model)
-    setup = time.perf_counter() - t0
+    setups, fitters = {}, {}
+    for name, cls in (("before", fit_baseline.Fitter), ("now", Fitter)):
+        t0 = time.perf_counter()
+        fitters[name] = cls(model)
+        setups[name] = time.perf_counter() - t0
+    fitter = fitters["now"]
     rig = fitter.full
     targets = real_targets(model)
+    real = targets is not None
     source = "SAM 3D Body LOD1 meshes mapped to this LOD"
-    if targets is None:
+    if not real:
         rng = np.random.default_rng(1)
         targets = [evaluate(model, plausible(rig, rng))[0] for _ in range(2)]
         source = "synthetic meshes of the model (random plausible parameters)"
-    print(f"targets: {source}; fitter setup {setup:.3f} s (once per model)")
-    rows = []
+    print(f"targets: {source}")
+    sequences = {"synthetic motion": synthetic_motion(model, rig, args.frames)}
+    if real:
+        sequences["SAM 3D Body person in motion"] = real_motion(model, rig, targets, args.frames)
     with single_blas_thread():
-        fitter.fit_sequence(targets[0][None])  # warm caches
-        for k, tgt in enumerate(targets):
-            times, errs = [], []
-            for _ in range(args.runs):
-                t = time.perf_counter()
-                res = fitter.fit_sequence(tgt[None])
-                times.append(time.perf_counter() - t)
-                errs.append(res.vertex_error_mm[0])
-            rows.append((f"ours, single frame {k}", statistics.median(times), float(np.median(errs))))
-        motion = synthetic_motion(model, rig, args.frames)
-        for shared in (False, True):
-            times = []
-            for _ in range(max(1, args.runs // 2)):
-                t = time.perf_counter()
-                res = fitter.fit_sequence(motion, single_identity=shared)
-                times.append(time.perf_counter() - t)
-            sec = statistics.median(times)
-            rows.append((f"ours, {args.frames}-frame sequence{' (single identity)' if shared else ''}",
-                         sec, float(res.vertex_error_mm.mean()), args.frames / sec))
-    print()
-    print("| run | time (s) | mean vertex error (mm) | frames/s |")
-    print("| --- | ---: | ---: | ---: |")
-    for r in rows:
-        print(f"| {r[0]} | {r[1]:.3f} | {r[2]:.2f} | {r[3] if len(r) > 3 else 1 / r[1]:.1f} |")
+        first = {}
+        for name, f in fitters.items():  # the first fit also builds the per-stage caches
+            t0 = time.perf_counter()
+            f.fit_sequence(targets[0][None])
+            first[name] = time.perf_counter() - t0
+        print("setup + first fit (cold caches): " + ", ".join(
+            f"{name} {setups[name]:.3f} + {first[name]:.3f} s" for name in fitters))
+        print(f"before = benchmarks/fit_baseline (the fitter before issue 11's speed work); medians of {args.runs} "
+              "interleaved runs (sequences: half as many), wall time, one BLAS thread")
+        print()
+        compare_fitters(model, fitters, targets, sequences, args.runs, real)
     if args.no_adam:
         return
     print()
@@ -231,17 +320,9 @@ def main() -> None:
     cmp_fitter = fitter if model.correctives is None else Fitter(model, FitOptions(correctives=False))
     for k, tgt in enumerate(targets):
         sec, err, curve = adam_baseline(model, cmp_fitter, tgt, args.adam_iterations, args.adam_lr)
-        if cmp_fitter is fitter:
-            ours_t, ours_e = rows[k][1], rows[k][2]
-        else:
-            with single_blas_thread():
-                times, errs = [], []
-                for _ in range(args.runs):
-                    t = time.perf_counter()
-                    res = cmp_fitter.fit_sequence(tgt[None])
-                    times.append(time.perf_counter() - t)
-                    errs.append(res.vertex_error_mm[0])
-            ours_t, ours_e = statistics.median(times), float(np.median(errs))
+        with single_blas_thread():
+            ours_t, res = interleaved({"now": lambda: cmp_fitter.fit_sequence(tgt[None])}, args.runs)["now"]
+        ours_e = float(res.vertex_error_mm[0])
         reach = next((f"after {it} its, {t:.2f} s" for it, t, e in curve if e <= ours_e), "never")
         print(f"| {k} | {sec:.2f} | {err:.2f} | {ours_t:.3f} | {ours_e:.2f} | {sec / ours_t:.0f}× | {reach} |")
 

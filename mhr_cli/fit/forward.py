@@ -21,6 +21,7 @@ and ∂v/∂θ = ∂v/∂jp · T.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,7 +29,6 @@ import scipy.sparse as sp
 from mhr_cli.fit.normal import BlockLayout
 from mhr_cli.kinematics import SkeletonState, local_transforms
 from mhr_cli.model import Model
-from mhr_cli.rotations import euler_xyz_to_matrix
 
 LN2 = math.log(2.0)
 
@@ -68,6 +68,21 @@ def compose_by_doubling(rounds: list, R: np.ndarray, t: np.ndarray, s: np.ndarra
         R[has] = np.matmul(Ra, R[has])
         s[has] = s[a] * s[has]
     return R, t, s
+
+
+@dataclass(frozen=True)
+class ChannelSet:
+    """(vertex, joint) pair × channel derivatives to evaluate, rows by kind: translations, rotations, scales."""
+
+    trans_row: np.ndarray     # translation rows: 3·joint + axis (a row of the (J·3, 3) directions), W_ij
+    trans_W: np.ndarray
+    d_joint: np.ndarray       # the pairs whose P_ij − W_ij t_j the rotation and scale rows use
+    d_W: np.ndarray
+    d_sum: sp.csr_matrix
+    rot_d: np.ndarray         # rotation rows: which of those pairs, 3·joint + Euler axis
+    rot_row: np.ndarray
+    scale_d: np.ndarray       # scale rows: which of those pairs
+    vertex: np.ndarray        # every row's vertex
 
 
 class FitForward:
@@ -200,38 +215,68 @@ class FitForward:
                 "Ak": Ak, "p_slot": p_slot, "verts": verts}
 
     def _axes(self, c: dict) -> tuple[np.ndarray, np.ndarray]:
-        """World translation directions (J, 3, 3) and rotation axes (J, 3, 3), per channel (rows)."""
+        """World translation directions (J, 3, 3) and rotation axes (J, 3, 3), per channel (rows).
+
+        With M = R_parent · Rpre and local rotation Rz·Ry·Rx: u_z = M e_z, u_y = M Rz e_y,
+        u_x = M Rz Ry e_x (each Euler axis as the rotations before it have moved it).
+        """
         R, s, par = c["R"], c["s"], self.parents
         Rp = np.where((par >= 0)[:, None, None], R[np.maximum(par, 0)], np.eye(3))
         sp_ = np.where(par >= 0, s[np.maximum(par, 0)], 1.0)
         trans = np.swapaxes(Rp * sp_[:, None, None], 1, 2)            # row c = s_p R_p e_c
-        ang = c["jp"][:, 3:6]
-        M = Rp @ self.model.skeleton.pre_rotations                     # R_p · Rpre
-        Rz = euler_xyz_to_matrix(np.stack([0 * ang[:, 0], 0 * ang[:, 0], ang[:, 2]], -1))
-        Ry = euler_xyz_to_matrix(np.stack([0 * ang[:, 0], ang[:, 1], 0 * ang[:, 0]], -1))
-        Mz = M @ Rz
-        rot = np.stack([(Mz @ Ry)[:, :, 0], Mz[:, :, 1], M[:, :, 2]], axis=1)  # u_x, u_y, u_z
+        M = Rp @ self.model.skeleton.pre_rotations
+        ang = c["jp"][:, 4:6]
+        cy, cz = np.cos(ang[:, 0])[:, None], np.cos(ang[:, 1])[:, None]
+        sy, sz = np.sin(ang[:, 0])[:, None], np.sin(ang[:, 1])[:, None]
+        m0, m1, m2 = M[:, :, 0], M[:, :, 1], M[:, :, 2]
+        rot = np.stack([cz * cy * m0 + sz * cy * m1 - sy * m2, cz * m1 - sz * m0, m2], axis=1)
         return trans, rot
 
-    def pair_subset(self, pairs: np.ndarray) -> tuple:
-        """What :meth:`channel_jacobian` needs for some of the (vertex, joint) pairs (slice once, reuse)."""
-        self._ensure_pairs()
-        return self.pj[pairs], self.pW[pairs], self._pair_sum[pairs]
-
-    def channel_jacobian(self, c: dict, subset: tuple | None = None) -> np.ndarray:
-        """∂v/∂(joint channel) for every (vertex, joint) pair, or a :meth:`pair_subset`: ``(pairs, 7, 3)``."""
+    def channel_jacobian(self, c: dict) -> np.ndarray:
+        """∂v/∂(joint channel) for every (vertex, joint) pair: ``(Npairs, 7, 3)`` (the dense reference)."""
         self._ensure_pairs()
         trans, rot = self._axes(c)
-        pj, pW, psum = (self.pj, self.pW, self._pair_sum) if subset is None else subset
-        d = psum @ c["p_slot"].reshape(-1, 3) - pW[:, None] * c["t"][pj]   # P_ij − W_ij t_j
+        pj = self.pj
+        d = self._pair_sum @ c["p_slot"].reshape(-1, 3) - self.pW[:, None] * c["t"][pj]   # P_ij − W_ij t_j
         out = np.empty((len(pj), 7, 3))
-        out[:, 0:3] = pW[:, None, None] * trans[pj]
-        u = rot[pj]
-        d0, d1, d2 = d[:, None, 0], d[:, None, 1], d[:, None, 2]
-        out[:, 3:6, 0] = u[..., 1] * d2 - u[..., 2] * d1                  # u × d, per rotation channel
-        out[:, 3:6, 1] = u[..., 2] * d0 - u[..., 0] * d2
-        out[:, 3:6, 2] = u[..., 0] * d1 - u[..., 1] * d0
+        out[:, 0:3] = self.pW[:, None, None] * trans[pj]
+        out[:, 3:6] = np.cross(rot[pj], d[:, None, :])
         out[:, 6] = LN2 * d
+        return out
+
+    def channel_set(self, pairs: np.ndarray, channels: np.ndarray) -> tuple["ChannelSet", np.ndarray]:
+        """Prepare :meth:`channel_values` for the derivatives of (pair, channel) combinations; returns the
+        set and the row of each combination in its values."""
+        self._ensure_pairs()
+        pairs, channels = np.asarray(pairs, np.int64), np.asarray(channels, np.int64)
+        kind = np.where(channels < 3, 0, np.where(channels < 6, 1, 2))   # translation, rotation, scale
+        order = np.argsort(kind, kind="stable")
+        rows = np.empty(len(pairs), np.int64)
+        rows[order] = np.arange(len(pairs))
+        p, ch, k = pairs[order], channels[order], kind[order]
+        need_d, d_index = np.unique(p[k > 0], return_inverse=True)
+        d_of = np.full(len(self.pv), -1)
+        d_of[need_d] = np.arange(len(need_d))
+        t, r = k == 0, k == 1
+        cs = ChannelSet(trans_row=3 * self.pj[p[t]] + ch[t], trans_W=self.pW[p[t]],
+                        d_joint=self.pj[need_d], d_W=self.pW[need_d], d_sum=self._pair_sum[need_d],
+                        rot_d=d_of[p[r]], rot_row=3 * self.pj[p[r]] + ch[r] - 3, scale_d=d_of[p[k == 2]],
+                        vertex=self.pv[p])
+        return cs, rows
+
+    def channel_values(self, c: dict, cs: "ChannelSet") -> np.ndarray:
+        """The derivatives of a :class:`ChannelSet` at evaluation ``c``, ``(rows, 3)``: only the channels
+        the parameter transform drives (about a third of the 7 per joint)."""
+        trans, rot = self._axes(c)
+        nt, nr = len(cs.trans_row), len(cs.rot_row)
+        out = np.empty((len(cs.vertex), 3))
+        out[:nt] = cs.trans_W[:, None] * np.take(trans.reshape(-1, 3), cs.trans_row, axis=0)
+        d = cs.d_sum @ c["p_slot"].reshape(-1, 3) - cs.d_W[:, None] * np.take(c["t"], cs.d_joint, axis=0)
+        u, dr = np.take(rot.reshape(-1, 3), cs.rot_row, axis=0), np.take(d, cs.rot_d, axis=0)
+        out[nt:nt + nr, 0] = u[:, 1] * dr[:, 2] - u[:, 2] * dr[:, 1]                      # u × d
+        out[nt:nt + nr, 1] = u[:, 2] * dr[:, 0] - u[:, 0] * dr[:, 2]
+        out[nt:nt + nr, 2] = u[:, 0] * dr[:, 1] - u[:, 1] * dr[:, 0]
+        out[nt + nr:] = LN2 * np.take(d, cs.scale_d, axis=0)
         return out
 
     def pose_terms(self, col: np.ndarray) -> tuple[np.ndarray, ...]:

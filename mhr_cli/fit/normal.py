@@ -127,16 +127,16 @@ class BlockLayout:
         self.groups = groups
         self.h_pos = np.concatenate(h_pos)
         self.g_pos = np.concatenate(g_pos)
-        # pose terms: coef · Jc[pair, channel, xyz] lands at where[vertex, column] + xyz · width, as one
-        # sparse (packed, pairs·7·3) matrix applied to the channel Jacobian
+        # pose terms: coef · ∂v/∂(channel of the pair)[xyz] lands at where[vertex, column] + xyz · width; as
+        # one sparse (packed, channel values) matrix applied to the derivatives the terms use
         base = where[tvert, tcol]
-        self.pairs, tp = np.unique(tp, return_inverse=True)            # only the pairs the terms use
+        combos, which = np.unique(tp * 7 + tc, return_inverse=True)
+        self.channels, rows = rig.channel_set(combos // 7, combos % 7)
+        value = rows[which] * 3
         self.pose_fill = sp.csr_matrix(
             (np.tile(tcoef, 3), (np.concatenate([base + a * width[tvert] for a in range(3)]),
-                                 np.concatenate([(tp * 7 + tc) * 3 + a for a in range(3)]))),
-            shape=(self.size, len(self.pairs) * 21)) if len(tp) else None
-        self.pair_vertex = rig.pv[self.pairs]
-        self.pair_subset = None if len(self.pairs) == len(rig.pv) else rig.pair_subset(self.pairs)
+                                 np.concatenate([value + a for a in range(3)]))),
+            shape=(self.size, 3 * len(combos))) if len(tp) else None
         # identity (every vertex) and expression (the face rows) blocks: (vertex, xyz, shape) positions,
         # with the shapes laid out (vertex, xyz, shape) for the per-vertex products L_i · B_i
         self.id_pos = self._dense_positions(where, width, np.arange(rig.V), id_cols)
@@ -159,8 +159,8 @@ class BlockLayout:
     def fill(self, rig, c: dict, sw: np.ndarray) -> np.ndarray:  # noqa: ANN001
         """The packed blocks of ``√W·J`` at evaluation ``c`` (``sw``: √weight per vertex)."""
         if self.pose_fill is not None:
-            Jc = rig.channel_jacobian(c, self.pair_subset) * sw[self.pair_vertex][:, None, None]   # (pairs, 7, 3)
-            packed = self.pose_fill @ Jc.ravel()
+            values = rig.channel_values(c, self.channels) * sw[self.channels.vertex][:, None]
+            packed = self.pose_fill @ values.ravel()
         else:
             packed = np.zeros(self.size)
         if len(self.id_shapes) or len(self.ex_shapes):

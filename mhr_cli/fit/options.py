@@ -19,11 +19,11 @@ class FitOptions:
     max_iterations: tuple[int, int, int] = (6, 2, 25)   # rigid, each body level, all
     warm_iterations: int = 12
     warm_tolerance: float = 1e-4  # a warm start is close: stop once an iteration gains < 0.01 %
-    tolerance: float = 1e-7       # relative decrease of the objective that counts as converged
+    tolerance: float = 1e-4       # relative decrease of the objective that counts as converged
     restage_error: float = 10.0   # cm: a warm start worse than this (median) is re-fitted in stages
     max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
     hands_in_levels: bool = True  # fingers join the coarse-to-fine levels (else only the last stage)
-    lm_decrease: float = 1 / 3   # smallest factor λ shrinks by after a good step (Nielsen: 1/3)
+    lm_decrease: float = 0.1     # smallest factor λ shrinks by after a good step (Nielsen: 1/3; Marquardt: 1/10)
     lm_floor: float = 1e-6       # damping on every variable at a stage's first step, relative to the largest
     #                              curvature (it shrinks with λ): tames near-singular directions (e.g. finger
     #                              scale vs finger pose) that would otherwise make the first Gauss-Newton

@@ -100,6 +100,13 @@ class Problem:
 LAMBDA0 = 1e-3  # initial damping of every stage
 
 
+def damping_diagonal(H: np.ndarray, opts: FitOptions) -> np.ndarray:
+    """``diag H + μ·max diag H`` with μ = lm_floor / λ₀: what λ scales in a damped step."""
+    d = np.diag(H).copy()
+    d += opts.lm_floor / LAMBDA0 * max(d.max(), 1.0)
+    return d
+
+
 def solve_damped(H: np.ndarray, damping: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     """``(H + diag(damping))⁻¹ b`` by Cholesky, or None when that matrix is not positive definite."""
     A = H.copy()
@@ -124,8 +131,7 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
     it = 0
     for it in range(1, iterations + 1):
         H, g = problem.normal_equations(c, free)
-        diag = np.diag(H).copy()
-        diag += opts.lm_floor / LAMBDA0 * max(diag.max(), 1.0)
+        diag = damping_diagonal(H, opts)
         rel = 0.0
         for _ in range(10):
             step = solve_damped(H, lam * diag, -g)
@@ -153,56 +159,68 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
     return x, c, it
 
 
+def _arrow_step(blocks: list, damping: list, lam: float, nl: int) -> list | None:
+    """Damped steps of frames with local (first ``nl``) and shared variables, or None if not positive definite.
+
+    Frame f's normal equations are [[A_f, B_f], [B_fᵀ, C_f]]; with the damping added to A_f and C_f the
+    shared step solves the Schur complement (Σ_f C_f − B_fᵀA_f⁻¹B_f) δs = −Σ_f (g_s,f − B_fᵀA_f⁻¹g_l,f) and
+    each frame's local step is δl_f = −A_f⁻¹(g_l,f + B_f δs) (one Cholesky factorisation of A_f).
+    """
+    ns = blocks[0][0].shape[0] - nl
+    S, b, solved = np.zeros((ns, ns)), np.zeros(ns), []
+    for (H, g), d in zip(blocks, damping):
+        A = H[:nl, :nl].copy()
+        A[np.diag_indices_from(A)] += lam * d[:nl]
+        B = H[:nl, nl:]
+        _, X, info = dposv(A, np.column_stack([B, g[:nl]]), lower=False, overwrite_a=True)
+        if info != 0:
+            return None
+        AB, Ag = X[:, :ns], X[:, ns]
+        S += H[nl:, nl:] - B.T @ AB
+        S[np.diag_indices_from(S)] += lam * d[nl:]
+        b += g[nl:] - B.T @ Ag
+        solved.append((AB, Ag))
+    ds = solve_damped(S, np.zeros(ns), -b)
+    if ds is None:
+        return None
+    return [np.concatenate([-Ag - AB @ ds, ds]) for AB, Ag in solved]
+
+
 def joint_levenberg_marquardt(problems: list, xs: np.ndarray, local: np.ndarray, shared: np.ndarray,
-                              iterations: int, tolerance: float = 1e-7) -> np.ndarray:
-    """LM over frames with per-frame ``local`` and common ``shared`` variables.
+                              iterations: int, tolerance: float | None = None) -> np.ndarray:
+    """LM over frames with per-frame ``local`` and common ``shared`` variables (which start at the frames' mean).
 
     The normal equations have an arrow structure; the shared block is solved on the Schur
-    complement, then each frame's local block by back-substitution.
+    complement, then each frame's local block by back-substitution (:func:`_arrow_step`), with the
+    damping and λ updates of :func:`levenberg_marquardt`.
     """
+    opts = problems[0].opts
+    tolerance = opts.tolerance if tolerance is None else tolerance
     xs = xs.copy()
-    xs[:, shared] = xs[0, shared]
+    xs[:, shared] = xs[:, shared].mean(0)
     cs = [p.forward(x) for p, x in zip(problems, xs)]
     cost = sum(p.cost(c) for p, c in zip(problems, cs))
-    lam, nu = 1e-3, 2.0
-    nl, ns = len(local), len(shared)
+    lam, nu = LAMBDA0, 2.0
     free = np.concatenate([local, shared])
     for _ in range(iterations):
         blocks = [p.normal_equations(c, free) for p, c in zip(problems, cs)]
+        damping = [damping_diagonal(H, opts) for H, _ in blocks]
         rel = None
         for _ in range(10):
-            S = np.zeros((ns, ns))
-            b = np.zeros(ns)
-            facts = []
-            dS = np.zeros(ns)
-            predicted = 0.0
-            for H, g in blocks:
-                A = H[:nl, :nl] + np.diag(lam * np.diag(H[:nl, :nl]) + 1e-9)
-                B = H[:nl, nl:]
-                AB = np.linalg.solve(A, B)
-                Aa = np.linalg.solve(A, g[:nl])
-                S += H[nl:, nl:] - B.T @ AB
-                b += g[nl:] - B.T @ Aa
-                dS += np.diag(H[nl:, nl:])
-                facts.append((AB, Aa))
-            try:
-                ds = np.linalg.solve(S + np.diag(lam * dS + 1e-9), -b)
-            except np.linalg.LinAlgError:
+            steps = _arrow_step(blocks, damping, lam, len(local))
+            if steps is None:
                 lam *= nu
                 nu *= 2
                 continue
-            new_xs = xs.copy()
-            for f, ((AB, Aa), (H, g)) in enumerate(zip(facts, blocks)):
-                step = np.concatenate([-Aa - AB @ ds, ds])
-                predicted += -(2 * g @ step + step @ H @ step)
-                new_xs[f] = problems[f].retract(xs[f], free, step)
+            predicted = sum(-(2 * g @ st + st @ H @ st) for (H, g), st in zip(blocks, steps))
+            new_xs = np.stack([p.retract(x, free, st) for p, x, st in zip(problems, xs, steps)])
             new_cs = [p.forward(x) for p, x in zip(problems, new_xs)]
             new = sum(p.cost(c) for p, c in zip(problems, new_cs))
             gain = (cost - new) / predicted if predicted > 0 else -1.0
             if gain > 0:
                 rel = (cost - new) / max(cost, 1e-12)
                 xs, cs, cost = new_xs, new_cs, new
-                lam *= max(1 / 3, 1 - (2 * gain - 1) ** 3)
+                lam *= max(opts.lm_decrease, 1 - (2 * gain - 1) ** 3)
                 nu = 2.0
                 break
             lam *= nu

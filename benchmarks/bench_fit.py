@@ -74,29 +74,28 @@ def true_parameters(o: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate([o["mhr_model_params"], o["shape_params"], o["expr_params"]]).astype(np.float64)
 
 
-def real_motion(model, rig: Rig, targets: list[np.ndarray], frames: int, noise_cm: float = 0.1,  # noqa: ANN001
+def real_motion(model, rig: Rig, targets: list[np.ndarray], frames: int, jitter: float = 0.003,  # noqa: ANN001
                 seed: int = 0) -> np.ndarray:
-    """One person (img_subj00) moving from its pose to img_subj01's (smoothstep), with its real residual.
+    """One person (img_subj00) moving from its pose to img_subj01's, with its real residual and jitter.
 
-    The residual of the real mesh from its own parameters' mesh is taken to the rest pose through each
-    vertex's blended skinning transform L_i and carried along: target_f = M(x_f) + L_i(x_f) L_i(x_0)⁻¹ r_i,
-    plus i.i.d. noise; frame 0 is the real mesh itself (without the noise).
+    The pose parameters (not the skeleton scale) go from SAM 3D Body's own for img_subj00 to those for
+    img_subj01 (smoothstep), with per-frame Gaussian jitter (``jitter`` rad or cm: an estimate per
+    video frame is noisy). The real mesh's departure from its own parameters' mesh is taken to the
+    rest pose through each vertex's blended skinning transform L_i and carried along:
+    target_f = M(x_f) + L_i(x_f) L_i(x_0)⁻¹ r_i. Frame 0 is the real mesh itself.
     """
     x0, x1 = (true_parameters(sam3d_output(n)) for n in SAM3D)
-    scale = model.definition.scale_mask()
     pose = np.zeros(rig.N, bool)
-    pose[:rig.P] = ~scale                      # the person (identity, skeleton scale, expression) stays
+    pose[:rig.P] = ~model.definition.scale_mask()   # the person (identity, skeleton scale, expression) stays
     u = np.linspace(0.0, 1.0, frames)
     u = u * u * (3 - 2 * u)
     xs = np.repeat(x0[None], frames, 0)
     xs[:, pose] += u[:, None] * (x1[pose] - x0[pose])
+    xs[1:, pose] += np.random.default_rng(seed).normal(0.0, jitter, (frames - 1, int(pose.sum())))
     c0 = rig.forward(x0)
     rest_residual = np.linalg.solve(rig.blended_linear(c0), (targets[0] - c0["verts"])[..., None])
-    meshes = np.stack([(lambda c: c["verts"] + (rig.blended_linear(c) @ rest_residual)[..., 0])(rig.forward(x))
-                       for x in xs])
-    noise = np.random.default_rng(seed).normal(0.0, noise_cm, meshes.shape)
-    noise[0] = 0.0
-    return meshes + noise
+    return np.stack([(lambda c: c["verts"] + (rig.blended_linear(c) @ rest_residual)[..., 0])(rig.forward(x))
+                     for x in xs])
 
 
 def plausible(rig: Rig, rng: np.random.Generator) -> np.ndarray:

@@ -170,14 +170,14 @@ def _arrow_step(blocks: list, damping: list, lam: float, nl: int) -> list | None
     S, b, solved = np.zeros((ns, ns)), np.zeros(ns), []
     for (H, g), d in zip(blocks, damping):
         A = H[:nl, :nl].copy()
-        A[np.diag_indices_from(A)] += lam * d[:nl]
+        A[np.diag_indices_from(A)] += lam * d[:nl] + 1e-9
         B = H[:nl, nl:]
         _, X, info = dposv(A, np.column_stack([B, g[:nl]]), lower=False, overwrite_a=True)
         if info != 0:
             return None
         AB, Ag = X[:, :ns], X[:, ns]
         S += H[nl:, nl:] - B.T @ AB
-        S[np.diag_indices_from(S)] += lam * d[nl:]
+        S[np.diag_indices_from(S)] += lam * d[nl:] + 1e-9
         b += g[nl:] - B.T @ Ag
         solved.append((AB, Ag))
     ds = solve_damped(S, np.zeros(ns), -b)
@@ -191,8 +191,9 @@ def joint_levenberg_marquardt(problems: list, xs: np.ndarray, local: np.ndarray,
     """LM over frames with per-frame ``local`` and common ``shared`` variables (which start at the frames' mean).
 
     The normal equations have an arrow structure; the shared block is solved on the Schur
-    complement, then each frame's local block by back-substitution (:func:`_arrow_step`), with the
-    damping and λ updates of :func:`levenberg_marquardt`.
+    complement, then each frame's local block by back-substitution (:func:`_arrow_step`). The
+    damping is Marquardt's alone (no floor: the frames start from their own fits), λ is updated
+    as in :func:`levenberg_marquardt`.
     """
     opts = problems[0].opts
     tolerance = opts.tolerance if tolerance is None else tolerance
@@ -204,7 +205,7 @@ def joint_levenberg_marquardt(problems: list, xs: np.ndarray, local: np.ndarray,
     free = np.concatenate([local, shared])
     for _ in range(iterations):
         blocks = [p.normal_equations(c, free) for p, c in zip(problems, cs)]
-        damping = [damping_diagonal(H, opts) for H, _ in blocks]
+        damping = [np.diag(H).copy() for H, _ in blocks]
         rel = None
         for _ in range(10):
             steps = _arrow_step(blocks, damping, lam, len(local))

@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mhr_cli.fit.normal import BlockLayout
-from mhr_cli.kinematics import SkeletonState, local_transforms
+from mhr_cli.kinematics import local_transforms
 from mhr_cli.model import Model
 
 LN2 = math.log(2.0)
@@ -55,19 +55,16 @@ def doubling_rounds(parents: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     return rounds
 
 
-def compose_by_doubling(rounds: list, R: np.ndarray, t: np.ndarray, s: np.ndarray) -> tuple:
-    """World transforms (R, t, s) from local ones by pointer doubling: ``world = parent · local`` down the tree.
+def compose_by_doubling(rounds: list, local: np.ndarray) -> np.ndarray:
+    """World transforms from local ones ``(J, 4, 4)`` by pointer doubling: ``world = parent · local`` down the tree.
 
     After round k each joint holds the product of itself and the 2^k − 1 joints above it, so a tree of
-    depth D takes ⌈log₂ D⌉ batched compositions (t ← t_a + s_a R_a t, R ← R_a R, s ← s_a s) instead of D.
+    depth D takes ⌈log₂ D⌉ batched products instead of D.
     """
-    R, t, s = R.copy(), t.copy(), s.copy()
+    W = local.copy()
     for has, a in rounds:
-        Ra = R[a]
-        t[has] = t[a] + s[a, None] * np.matmul(Ra, t[has, :, None])[..., 0]
-        R[has] = np.matmul(Ra, R[has])
-        s[has] = s[a] * s[has]
-    return R, t, s
+        W[has] = np.matmul(np.take(W, a, axis=0), np.take(W, has, axis=0))
+    return W
 
 
 @dataclass(frozen=True)
@@ -111,6 +108,7 @@ class FitForward:
         idx = m.skin_indices[sel].astype(np.int64)
         w = np.where(w > 0, w, 0.0)
         self.skin_idx, self.skin_w = idx, w
+        self._skin = self._skin_matrix()
         self.parents = sk.parents
         self.rounds = doubling_rounds(sk.parents)
         self._pairs_built = False  # the Jacobian's (vertex, joint) structure is built on first use
@@ -119,6 +117,14 @@ class FitForward:
         self._term_cache: dict[bytes, tuple] = {}
         self._layouts: dict[bytes, BlockLayout] = {}
         self.expr_rows = np.flatnonzero(np.abs(self.ex_shapes3).sum((0, 2)) > 0)  # vertices expressions move
+
+    def _skin_matrix(self) -> sp.csr_matrix:
+        """Sparse ``(V, J)`` skinning weights (LBS as one product with the joints' transforms)."""
+        V, K = self.skin_w.shape
+        m = sp.csr_matrix((self.skin_w.ravel(), (np.repeat(np.arange(V), K), self.skin_idx.ravel())),
+                          shape=(V, self.J))
+        m.eliminate_zeros()
+        return m
 
     def _ensure_pairs(self) -> None:
         """(vertex, joint) pairs and the terms of ∂v/∂θ; built once, only for rigs that need Jacobians."""
@@ -171,6 +177,7 @@ class FitForward:
         out.id_shapes = out.id_shapes3.reshape(self.NI, -1)
         out.ex_shapes = out.ex_shapes3.reshape(self.NE, -1)
         out.skin_idx, out.skin_w = self.skin_idx[rows], self.skin_w[rows]
+        out._skin = out._skin_matrix()
         new_index = np.full(self.V, -1)
         new_index[rows] = np.arange(len(rows))
         keep = new_index[self.pv] >= 0
@@ -188,12 +195,20 @@ class FitForward:
         return out
 
     # -- forward -------------------------------------------------------------------
-    def skeleton_state(self, jp: np.ndarray) -> SkeletonState:
-        """World transforms of one frame's joint parameters ``(J, 7)`` (the model's FK, composed by doubling)."""
+    def world_transforms(self, jp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One frame's joint parameters ``(J, 7)`` → world ``[s·R | t]`` ``(J, 4, 4)`` and scales s ``(J,)``
+        (the model's local transforms, composed by doubling)."""
         sk = self.model.skeleton
         local = local_transforms(sk.offsets, sk.pre_rotations, jp[None], sk.rest_scales)
-        R, t, s = compose_by_doubling(self.rounds, local.rotation[0], local.translation[0], local.scale[0])
-        return SkeletonState(R[None], t[None], s[None])
+        L = np.zeros((self.J, 4, 4))
+        L[:, :3, :3] = local.rotation[0] * local.scale[0, :, None, None]
+        L[:, :3, 3] = local.translation[0]
+        L[:, 3, 3] = 1.0
+        W = compose_by_doubling(self.rounds, L)
+        scale = local.scale[0].copy()
+        for has, a in self.rounds:
+            scale[has] = scale[a] * scale[has]
+        return W, scale
 
     def forward(self, x: np.ndarray, rest_offset: np.ndarray | None = None) -> dict:
         """Evaluate one frame (``x`` = pose ‖ identity ‖ expression); returns vertices and the cache.
@@ -202,17 +217,21 @@ class FitForward:
         """
         P, NI = self.P, self.NI
         pose, ident, expr = x[:P], x[P:P + NI], x[P + NI:]
-        jp = (self.transform @ pose + self.offsets).reshape(1, self.J, 7)
-        state = self.skeleton_state(jp[0])
-        A = self.model.skinning_transforms(state)[0, :, :3, :]          # (J, 3, 4)
+        jp = (self.transform @ pose + self.offsets).reshape(self.J, 7)
+        W, scale = self.world_transforms(jp)
+        A = np.matmul(W, self.model.inverse_bind)[:, :3, :]            # (J, 3, 4) skinning transforms
         rest = self.base + (ident @ self.id_shapes + expr @ self.ex_shapes).reshape(self.V, 3)
         if rest_offset is not None:
             rest = rest + rest_offset
-        Ak = A[self.skin_idx]                                          # (V, K, 3, 4)
-        p_slot = np.einsum("vkab,vb->vka", Ak[..., :3], rest) + Ak[..., 3]
-        verts = np.einsum("vk,vka->va", self.skin_w, p_slot)
-        return {"x": x, "jp": jp[0], "R": state.rotation[0], "t": state.translation[0], "s": state.scale[0],
-                "Ak": Ak, "p_slot": p_slot, "verts": verts}
+        blend = (self._skin @ A.reshape(self.J, 12)).reshape(self.V, 3, 4)   # Σ_k w_ik A_k per vertex
+        verts = np.einsum("vab,vb->va", blend[:, :, :3], rest) + blend[:, :, 3]
+        return {"x": x, "jp": jp, "R": W[:, :3, :3] / scale[:, None, None], "t": W[:, :3, 3], "s": scale,
+                "A": A, "rest": rest, "blend": blend, "verts": verts}
+
+    def slot_positions(self, c: dict) -> np.ndarray:
+        """``A_k x_i`` for every skinning slot (vertex i, its k-th joint), ``(V·K, 3)``."""
+        Ak = np.take(c["A"], self.skin_idx, axis=0)                    # (V, K, 3, 4)
+        return (np.matmul(Ak[..., :3], c["rest"][:, None, :, None])[..., 0] + Ak[..., 3]).reshape(-1, 3)
 
     def _axes(self, c: dict) -> tuple[np.ndarray, np.ndarray]:
         """World translation directions (J, 3, 3) and rotation axes (J, 3, 3), per channel (rows).
@@ -237,7 +256,7 @@ class FitForward:
         self._ensure_pairs()
         trans, rot = self._axes(c)
         pj = self.pj
-        d = self._pair_sum @ c["p_slot"].reshape(-1, 3) - self.pW[:, None] * c["t"][pj]   # P_ij − W_ij t_j
+        d = self._pair_sum @ self.slot_positions(c) - self.pW[:, None] * c["t"][pj]   # P_ij − W_ij t_j
         out = np.empty((len(pj), 7, 3))
         out[:, 0:3] = self.pW[:, None, None] * trans[pj]
         out[:, 3:6] = np.cross(rot[pj], d[:, None, :])
@@ -271,7 +290,7 @@ class FitForward:
         nt, nr = len(cs.trans_row), len(cs.rot_row)
         out = np.empty((len(cs.vertex), 3))
         out[:nt] = cs.trans_W[:, None] * np.take(trans.reshape(-1, 3), cs.trans_row, axis=0)
-        d = cs.d_sum @ c["p_slot"].reshape(-1, 3) - cs.d_W[:, None] * np.take(c["t"], cs.d_joint, axis=0)
+        d = cs.d_sum @ self.slot_positions(c) - cs.d_W[:, None] * np.take(c["t"], cs.d_joint, axis=0)
         u, dr = np.take(rot.reshape(-1, 3), cs.rot_row, axis=0), np.take(d, cs.rot_d, axis=0)
         out[nt:nt + nr, 0] = u[:, 1] * dr[:, 2] - u[:, 2] * dr[:, 1]                      # u × d
         out[nt:nt + nr, 1] = u[:, 2] * dr[:, 0] - u[:, 0] * dr[:, 2]
@@ -298,7 +317,7 @@ class FitForward:
 
     def blended_linear(self, c: dict) -> np.ndarray:
         """``L_i = Σ_k w_ik A_k[:3, :3]`` (V, 3, 3): how a rest-surface offset of vertex i moves it."""
-        return np.einsum("vk,vkab->vab", self.skin_w, c["Ak"][..., :3])
+        return c["blend"][:, :, :3]
 
     def layout(self, free: np.ndarray) -> BlockLayout:
         """The block-sparse layout of ``∂v/∂x[free]`` (built once per free set)."""

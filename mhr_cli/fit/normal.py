@@ -78,6 +78,8 @@ class _Group:
     start: int            # the group's block in the packed buffer: [start, start + 3·n·width)
     width: int            # |C_g|
     rows3: np.ndarray     # the group's rows of J (vertex-major, xyz), (3 n,)
+    cols: np.ndarray      # C_g, positions among the free variables (ascending)
+    h_flat: np.ndarray    # where J_gᵀJ_g lands in H, raveled: cols[a]·n + cols[b]
 
 
 class BlockLayout:
@@ -109,7 +111,6 @@ class BlockLayout:
         # packed coordinates: group blocks one after another, each (its vertices × 3, its columns)
         groups, where, width = [], np.full((rig.V, n), -1, np.int64), np.zeros(rig.V, np.int64)
         start = 0
-        h_pos, g_pos = [], []
         for k, mask in enumerate(masks):
             verts = np.flatnonzero(vgroup == k)
             cols = np.flatnonzero(mask)
@@ -119,14 +120,11 @@ class BlockLayout:
             local = np.arange(len(verts))[:, None] * 3 * w + np.arange(w)[None]
             where[np.ix_(verts, cols)] = start + local
             width[verts] = w
-            groups.append(_Group(start, w, (3 * verts[:, None] + np.arange(3)).ravel()))
-            h_pos.append((cols[:, None] * n + cols[None]).ravel())
-            g_pos.append(cols)
+            groups.append(_Group(start, w, (3 * verts[:, None] + np.arange(3)).ravel(), cols,
+                                 (cols[:, None] * n + cols[None]).ravel()))
             start += 3 * len(verts) * w
         self.size = start
         self.groups = groups
-        self.h_pos = np.concatenate(h_pos)
-        self.g_pos = np.concatenate(g_pos)
         # pose terms: coef · ∂v/∂(channel of the pair)[xyz] lands at where[vertex, column] + xyz · width; as
         # one sparse (packed, channel values) matrix applied to the derivatives the terms use
         base = where[tvert, tcol]
@@ -173,12 +171,10 @@ class BlockLayout:
 
     def products(self, packed: np.ndarray, rw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``H = Σ_g J_gᵀJ_g`` and ``g = Σ_g J_gᵀ r_g`` from the (weighted) blocks and residuals ``rw`` (3V,)."""
-        Hs, gs = [], []
-        for grp in self.groups:
-            B = packed[grp.start:grp.start + len(grp.rows3) * grp.width].reshape(-1, grp.width)
-            Hs.append((B.T @ B).ravel())
-            gs.append(B.T @ rw[grp.rows3])
         n = self.n
-        H = np.bincount(self.h_pos, weights=np.concatenate(Hs), minlength=n * n).reshape(n, n)
-        g = np.bincount(self.g_pos, weights=np.concatenate(gs), minlength=n)
-        return H, g
+        H, g = np.zeros(n * n), np.zeros(n)
+        for grp in self.groups:  # a group's columns are distinct, so fancy += accumulates correctly
+            B = packed[grp.start:grp.start + len(grp.rows3) * grp.width].reshape(-1, grp.width)
+            H[grp.h_flat] += (B.T @ B).ravel()
+            g[grp.cols] += B.T @ rw[grp.rows3]
+        return H.reshape(n, n), g

@@ -96,10 +96,15 @@ def sam3d_lod6(reference_dir, sam3d_outputs):
     return out
 
 
+# mean vertex errors (mm) of the fitter before issue 11's speed work: the faster one must not be worse
+ERROR_BEFORE_MM = {"img_subj00": 5.045, "img_subj01": 5.144}
+
+
 @pytest.mark.parametrize("name", SAM3D)
 def test_real_sam3d_meshes(lod6_model, sam3d_lod6, name):
     target, joints, o = sam3d_lod6[name]
     res = fit_vertices(lod6_model, target)
+    assert res.vertex_error_mm[0] <= ERROR_BEFORE_MM[name]
     fitted = lod6_model.evaluate(res.identity, res.pose, res.expression)
     joint_err = np.linalg.norm(fitted.joints[0] - joints, axis=1)
     assert joint_err.mean() <= 1.0  # cm

@@ -16,7 +16,14 @@ P_ij = Σ_{k below j} w_ik A_k x_i:
     ∂v_i/∂sc_j = ln 2 · (P_ij − W_ij t_j)
     ∂v_i/∂β_s  = (Σ_k w_ik A_k[:3,:3]) · B_s,i
 
-and ∂v/∂θ = ∂v/∂jp · T.
+and ∂v/∂θ = ∂v/∂jp · T. :meth:`FitForward.jacobian` assembles the dense ∂v/∂x (the
+reference); the solvers use :meth:`FitForward.normal_products`, which evaluates only the
+channels T drives (:class:`ChannelSet`) and forms JᵀWJ block by block
+(:mod:`mhr_cli.fit.normal`).
+
+For speed the world transforms are composed by pointer doubling (⌈log₂ depth⌉ batched
+4×4 products instead of one per tree level) and LBS is one sparse product: every vertex's
+blended transform Σ_k w_ik A_k applied to its rest position.
 """
 from __future__ import annotations
 
@@ -98,6 +105,7 @@ class FitForward:
         self.NE = m.expression_shapes.shape[0]
         self.N = self.P + self.NI + self.NE
         self.transform = d.transform
+        self._transform = sp.csr_matrix(d.transform)
         self.offsets = d.offsets
         self.base = m.vertices[sel].astype(np.float64)
         self.id_shapes3 = m.identity_shapes[:, sel].astype(np.float64)
@@ -217,7 +225,7 @@ class FitForward:
         """
         P, NI = self.P, self.NI
         pose, ident, expr = x[:P], x[P:P + NI], x[P + NI:]
-        jp = (self.transform @ pose + self.offsets).reshape(self.J, 7)
+        jp = (self._transform @ pose + self.offsets).reshape(self.J, 7)
         W, scale = self.world_transforms(jp)
         A = np.matmul(W, self.model.inverse_bind)[:, :3, :]            # (J, 3, 4) skinning transforms
         rest = self.base + (ident @ self.id_shapes + expr @ self.ex_shapes).reshape(self.V, 3)
@@ -263,7 +271,7 @@ class FitForward:
         out[:, 6] = LN2 * d
         return out
 
-    def channel_set(self, pairs: np.ndarray, channels: np.ndarray) -> tuple["ChannelSet", np.ndarray]:
+    def channel_set(self, pairs: np.ndarray, channels: np.ndarray) -> tuple[ChannelSet, np.ndarray]:
         """Prepare :meth:`channel_values` for the derivatives of (pair, channel) combinations; returns the
         set and the row of each combination in its values."""
         self._ensure_pairs()
@@ -273,7 +281,7 @@ class FitForward:
         rows = np.empty(len(pairs), np.int64)
         rows[order] = np.arange(len(pairs))
         p, ch, k = pairs[order], channels[order], kind[order]
-        need_d, d_index = np.unique(p[k > 0], return_inverse=True)
+        need_d = np.unique(p[k > 0])
         d_of = np.full(len(self.pv), -1)
         d_of[need_d] = np.arange(len(need_d))
         t, r = k == 0, k == 1
@@ -283,7 +291,7 @@ class FitForward:
                         vertex=self.pv[p])
         return cs, rows
 
-    def channel_values(self, c: dict, cs: "ChannelSet") -> np.ndarray:
+    def channel_values(self, c: dict, cs: ChannelSet) -> np.ndarray:
         """The derivatives of a :class:`ChannelSet` at evaluation ``c``, ``(rows, 3)``: only the channels
         the parameter transform drives (about a third of the 7 per joint)."""
         trans, rot = self._axes(c)

@@ -45,31 +45,26 @@ def cluster_patterns(patterns: np.ndarray, counts: np.ndarray,
     Returns the groups' column masks ``(K, n)`` and each pattern's group ``(G,)``.
     """
     sizes = patterns.sum(1)
-    order = np.argsort(-sizes, kind="stable")
     masks: list[np.ndarray] = []
-    rows: list[float] = []
+    members: list[float] = []
     group = np.empty(len(patterns), np.int64)
-    for i in order:
+    for i in np.argsort(-sizes, kind="stable"):
         p, m = patterns[i], float(counts[i])
-        alone = 3.0 * m * sizes[i] ** 2 + overhead
-        best, best_cost = -1, alone
+        k = -1
         if masks:
-            M = np.stack(masks)
-            nr = np.array(rows)
-            before = 3.0 * nr * M.sum(1) ** 2
-            after = 3.0 * (nr + m) * (M | p).sum(1) ** 2
-            extra = after - before
+            M, nm = np.stack(masks), np.array(members)
+            extra = 3.0 * (nm + m) * (M | p).sum(1) ** 2 - 3.0 * nm * M.sum(1) ** 2
             k = int(np.argmin(extra))
-            if extra[k] < alone:
-                best, best_cost = k, extra[k]
-        if best < 0:
+            if extra[k] >= 3.0 * m * sizes[i] ** 2 + overhead:   # cheaper on its own
+                k = -1
+        if k < 0:
             masks.append(p.copy())
-            rows.append(m)
-            group[i] = len(masks) - 1
+            members.append(m)
+            k = len(masks) - 1
         else:
-            masks[best] |= p
-            rows[best] += m
-            group[i] = best
+            masks[k] |= p
+            members[k] += m
+        group[i] = k
     return np.stack(masks), group
 
 
@@ -93,55 +88,57 @@ class BlockLayout:
         n = self.n = len(free)
         col = np.full(rig.N, -1)
         col[free] = np.arange(n)
-        # structural pattern of each vertex's rows
-        pat = np.zeros((rig.V, n), bool)
         tp, tc, tcoef, tvert, tcol = rig.pose_terms(col)
-        pat[tvert, tcol] = True
-        id_cols = col[rig.identity_indices]
-        self.id_shapes = np.flatnonzero(id_cols >= 0)           # which identity shapes are free
-        id_cols = id_cols[self.id_shapes]
-        pat[:, id_cols] = True
-        ex_cols = col[rig.expression_indices]
-        self.ex_shapes = np.flatnonzero(ex_cols >= 0)
-        ex_cols = ex_cols[self.ex_shapes]
-        pat[np.ix_(rig.expr_rows, ex_cols)] = True
-        unique, which = _unique_rows(pat)
-        masks, of_pattern = cluster_patterns(unique, np.bincount(which, minlength=len(unique)))
-        vgroup = of_pattern[which]
-        # packed coordinates: group blocks one after another, each (its vertices × 3, its columns)
-        groups, where, width = [], np.full((rig.V, n), -1, np.int64), np.zeros(rig.V, np.int64)
-        start = 0
-        for k, mask in enumerate(masks):
-            verts = np.flatnonzero(vgroup == k)
-            cols = np.flatnonzero(mask)
-            w = len(cols)
-            if w == 0:  # vertices no free variable moves
-                continue
-            local = np.arange(len(verts))[:, None] * 3 * w + np.arange(w)[None]
-            where[np.ix_(verts, cols)] = start + local
-            width[verts] = w
-            groups.append(_Group(start, w, (3 * verts[:, None] + np.arange(3)).ravel(), cols,
-                                 (cols[:, None] * n + cols[None]).ravel()))
-            start += 3 * len(verts) * w
-        self.size = start
-        self.groups = groups
+        id_cols, ex_cols = col[rig.identity_indices], col[rig.expression_indices]
+        self.id_shapes, self.ex_shapes = np.flatnonzero(id_cols >= 0), np.flatnonzero(ex_cols >= 0)
+        id_cols, ex_cols = id_cols[self.id_shapes], ex_cols[self.ex_shapes]
+        # structural pattern of each vertex's rows: its pose terms, identity everywhere, expressions on the face
+        pattern = np.zeros((rig.V, n), bool)
+        pattern[tvert, tcol] = True
+        pattern[:, id_cols] = True
+        pattern[np.ix_(rig.expr_rows, ex_cols)] = True
+        where, width = self._pack(pattern)
         # pose terms: coef · ∂v/∂(channel of the pair)[xyz] lands at where[vertex, column] + xyz · width; as
         # one sparse (packed, channel values) matrix applied to the derivatives the terms use
         base = where[tvert, tcol]
         combos, which = np.unique(tp * 7 + tc, return_inverse=True)
         self.channels, rows = rig.channel_set(combos // 7, combos % 7)
-        value = rows[which] * 3
         self.pose_fill = sp.csr_matrix(
             (np.tile(tcoef, 3), (np.concatenate([base + a * width[tvert] for a in range(3)]),
-                                 np.concatenate([value + a for a in range(3)]))),
+                                 np.concatenate([3 * rows[which] + a for a in range(3)]))),
             shape=(self.size, 3 * len(combos))) if len(tp) else None
-        # identity (every vertex) and expression (the face rows) blocks: (vertex, xyz, shape) positions,
+        # identity (every vertex) and expression (the face) blocks at their (vertex, xyz, shape) positions,
         # with the shapes laid out (vertex, xyz, shape) for the per-vertex products L_i · B_i
-        self.id_pos = self._dense_positions(where, width, np.arange(rig.V), id_cols)
-        self.id_b = np.ascontiguousarray(rig.id_shapes3[self.id_shapes].transpose(1, 2, 0))
         self.expr_rows = rig.expr_rows
+        self.id_pos = self._dense_positions(where, width, np.arange(rig.V), id_cols)
         self.ex_pos = self._dense_positions(where, width, rig.expr_rows, ex_cols)
+        self.id_b = np.ascontiguousarray(rig.id_shapes3[self.id_shapes].transpose(1, 2, 0))
         self.ex_b = np.ascontiguousarray(rig.ex_shapes3[self.ex_shapes][:, rig.expr_rows].transpose(1, 2, 0))
+
+    def _pack(self, pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cluster the vertices and lay their blocks out one after another, each (vertices × 3, columns).
+
+        Sets ``groups`` and ``size``; returns the packed position of (vertex, column, x) for every
+        structural nonzero (−1 elsewhere; y and z follow at + width, + 2·width) and each vertex's width.
+        """
+        V, n = pattern.shape
+        unique, which = _unique_rows(pattern)
+        masks, of_pattern = cluster_patterns(unique, np.bincount(which, minlength=len(unique)))
+        vgroup = of_pattern[which]
+        where, width = np.full((V, n), -1, np.int64), np.zeros(V, np.int64)
+        self.groups, start = [], 0
+        for k, mask in enumerate(masks):
+            verts, cols = np.flatnonzero(vgroup == k), np.flatnonzero(mask)
+            w = len(cols)
+            if w == 0:  # vertices no free variable moves
+                continue
+            where[np.ix_(verts, cols)] = start + np.arange(len(verts))[:, None] * 3 * w + np.arange(w)[None]
+            width[verts] = w
+            self.groups.append(_Group(start, w, (3 * verts[:, None] + np.arange(3)).ravel(), cols,
+                                      (cols[:, None] * n + cols[None]).ravel()))
+            start += 3 * len(verts) * w
+        self.size = start
+        return where, width
 
     @staticmethod
     def _dense_positions(where: np.ndarray, width: np.ndarray, verts: np.ndarray, cols: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ class FitOptions:
     expression_prior: float = 1e-4
     max_iterations: tuple[int, int, int] = (6, 2, 25)   # rigid, each body level, all
     warm_iterations: int = 12
-    warm_tolerance: float = 1e-4  # a warm start is close: stop once an iteration gains < 0.01 %
+    warm_tolerance: float = 5e-4  # a warm start is close: stop once an iteration gains < 0.05 %
     tolerance: float = 1e-4       # relative decrease of the objective that counts as converged
     restage_error: float = 10.0   # cm: a warm start worse than this (median) is re-fitted in stages
     max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices

@@ -111,8 +111,10 @@ def test_channel_values_are_the_channel_jacobian(lod6_model):
     pairs = rng.integers(0, len(rig.pv), 3000)
     channels = rng.integers(0, 7, 3000)
     cs, rows = rig.channel_set(pairs, channels)
-    values = rig.channel_values(c, cs)
-    assert np.abs(values[rows] - full[pairs, channels]).max() < 1e-12 * np.abs(full).max()
+    sw = rng.uniform(0.5, 1.0, rig.V)
+    values = rig.channel_values(c, cs, sw)
+    expected = full[pairs, channels] * sw[rig.pv[pairs]][:, None]
+    assert np.abs(values[rows] - expected).max() < 1e-12 * np.abs(full).max()
     assert np.array_equal(cs.vertex[rows], rig.pv[pairs])
 
 

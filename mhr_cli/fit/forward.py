@@ -78,11 +78,13 @@ def compose_by_doubling(rounds: list, local: np.ndarray) -> np.ndarray:
 class ChannelSet:
     """(vertex, joint) pair × channel derivatives to evaluate, rows by kind: translations, rotations, scales."""
 
-    trans_row: np.ndarray     # translation rows: 3·joint + axis (a row of the (J·3, 3) directions), W_ij
+    trans_row: np.ndarray     # translation rows: 3·joint + axis (a row of the (J·3, 3) directions), W_ij, i
     trans_W: np.ndarray
-    d_joint: np.ndarray       # the pairs whose P_ij − W_ij t_j the rotation and scale rows use
+    trans_vertex: np.ndarray
+    d_joint: np.ndarray       # the pairs whose P_ij − W_ij t_j the rotation and scale rows use: j, W_ij, i
     d_W: np.ndarray
     d_sum: sp.csr_matrix
+    d_vertex: np.ndarray
     rot_d: np.ndarray         # rotation rows: which of those pairs, 3·joint + Euler axis
     rot_row: np.ndarray
     scale_d: np.ndarray       # scale rows: which of those pairs
@@ -239,7 +241,7 @@ class FitForward:
     def slot_positions(self, c: dict) -> np.ndarray:
         """``A_k x_i`` for every skinning slot (vertex i, its k-th joint), ``(V·K, 3)``."""
         Ak = np.take(c["A"], self.skin_idx, axis=0)                    # (V, K, 3, 4)
-        return (np.matmul(Ak[..., :3], c["rest"][:, None, :, None])[..., 0] + Ak[..., 3]).reshape(-1, 3)
+        return (np.einsum("vkab,vb->vka", Ak[..., :3], c["rest"]) + Ak[..., 3]).reshape(-1, 3)
 
     def _axes(self, c: dict) -> tuple[np.ndarray, np.ndarray]:
         """World translation directions (J, 3, 3) and rotation axes (J, 3, 3), per channel (rows).
@@ -285,20 +287,22 @@ class FitForward:
         d_of = np.full(len(self.pv), -1)
         d_of[need_d] = np.arange(len(need_d))
         t, r = k == 0, k == 1
-        cs = ChannelSet(trans_row=3 * self.pj[p[t]] + ch[t], trans_W=self.pW[p[t]],
+        cs = ChannelSet(trans_row=3 * self.pj[p[t]] + ch[t], trans_W=self.pW[p[t]], trans_vertex=self.pv[p[t]],
                         d_joint=self.pj[need_d], d_W=self.pW[need_d], d_sum=self._pair_sum[need_d],
+                        d_vertex=self.pv[need_d],
                         rot_d=d_of[p[r]], rot_row=3 * self.pj[p[r]] + ch[r] - 3, scale_d=d_of[p[k == 2]],
                         vertex=self.pv[p])
         return cs, rows
 
-    def channel_values(self, c: dict, cs: ChannelSet) -> np.ndarray:
-        """The derivatives of a :class:`ChannelSet` at evaluation ``c``, ``(rows, 3)``: only the channels
-        the parameter transform drives (about a third of the 7 per joint)."""
+    def channel_values(self, c: dict, cs: ChannelSet, sw: np.ndarray) -> np.ndarray:
+        """The derivatives of a :class:`ChannelSet` at evaluation ``c``, each times its vertex's √weight
+        ``sw``: ``(rows, 3)``, only the channels the parameter transform drives (a third of the 7 per joint)."""
         trans, rot = self._axes(c)
         nt, nr = len(cs.trans_row), len(cs.rot_row)
         out = np.empty((len(cs.vertex), 3))
-        out[:nt] = cs.trans_W[:, None] * np.take(trans.reshape(-1, 3), cs.trans_row, axis=0)
+        out[:nt] = (cs.trans_W * sw[cs.trans_vertex])[:, None] * np.take(trans.reshape(-1, 3), cs.trans_row, axis=0)
         d = cs.d_sum @ self.slot_positions(c) - cs.d_W[:, None] * np.take(c["t"], cs.d_joint, axis=0)
+        d *= sw[cs.d_vertex][:, None]                                                      # √w (P_ij − W_ij t_j)
         u, dr = np.take(rot.reshape(-1, 3), cs.rot_row, axis=0), np.take(d, cs.rot_d, axis=0)
         out[nt:nt + nr, 0] = u[:, 1] * dr[:, 2] - u[:, 2] * dr[:, 1]                      # u × d
         out[nt:nt + nr, 1] = u[:, 2] * dr[:, 0] - u[:, 0] * dr[:, 2]

@@ -2,8 +2,8 @@
 
 The rows of ``J = ∂v/∂x[free]`` belonging to vertex i are nonzero only in the
 columns of the parameters that drive the joints i is skinned to and their
-ancestors, the identity coefficients, and (on the face) the expressions: on MHR
-a vertex sees about a fifth of the columns. Vertices are clustered into groups
+ancestors, and of the identity and expression blendshapes that move i (they are
+local): on MHR's LOD6 a vertex sees about a sixth of the columns. Vertices are clustered into groups
 g whose column sets C_g are the unions of their members' patterns; each group's
 block J_g (3 n_g × |C_g|) is filled directly from the joint-channel Jacobian,
 and with S_g selecting the group's columns
@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-# Cost of one more group (slicing, products, bookkeeping) in multiply-adds of the products:
-# about 5-10 µs of Python and BLAS call overhead at the products' rate.
-GROUP_OVERHEAD = 2e5
+# Cost of one more group (slicing, products, scattering) in multiply-adds of the products: the
+# Python and BLAS call overhead, measured on the real LOD6 and the default LOD1 (10-60 groups).
+GROUP_OVERHEAD = 1e5
 
 
 def _unique_rows(pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -92,11 +92,15 @@ class BlockLayout:
         id_cols, ex_cols = col[rig.identity_indices], col[rig.expression_indices]
         self.id_shapes, self.ex_shapes = np.flatnonzero(id_cols >= 0), np.flatnonzero(ex_cols >= 0)
         id_cols, ex_cols = id_cols[self.id_shapes], ex_cols[self.ex_shapes]
-        # structural pattern of each vertex's rows: its pose terms, identity everywhere, expressions on the face
+        # structural pattern of each vertex's rows: its pose terms and the shapes that move it (each identity
+        # and expression blendshape is local: on MHR's LOD6 a vertex has a third of the identity shapes)
+        self.expr_rows = rig.expr_rows
+        id_nz = (np.abs(rig.id_shapes3[self.id_shapes]).sum(2) > 0).T                   # (V, free identity)
+        ex_nz = (np.abs(rig.ex_shapes3[self.ex_shapes][:, self.expr_rows]).sum(2) > 0).T  # (face, free expr.)
         pattern = np.zeros((rig.V, n), bool)
         pattern[tvert, tcol] = True
-        pattern[:, id_cols] = True
-        pattern[np.ix_(rig.expr_rows, ex_cols)] = True
+        pattern[:, id_cols] = id_nz
+        pattern[np.ix_(self.expr_rows, ex_cols)] = ex_nz
         where, width = self._pack(pattern)
         # pose terms: coef · ∂v/∂(channel of the pair)[xyz] lands at where[vertex, column] + xyz · width; as
         # one sparse (packed, channel values) matrix applied to the derivatives the terms use
@@ -107,13 +111,12 @@ class BlockLayout:
             (np.tile(tcoef, 3), (np.concatenate([base + a * width[tvert] for a in range(3)]),
                                  np.concatenate([3 * rows[which] + a for a in range(3)]))),
             shape=(self.size, 3 * len(combos))) if len(tp) else None
-        # identity (every vertex) and expression (the face) blocks at their (vertex, xyz, shape) positions,
-        # with the shapes laid out (vertex, xyz, shape) for the per-vertex products L_i · B_i
-        self.expr_rows = rig.expr_rows
-        self.id_pos = self._dense_positions(where, width, np.arange(rig.V), id_cols)
-        self.ex_pos = self._dense_positions(where, width, rig.expr_rows, ex_cols)
+        # identity and expression: the per-vertex products L_i · B_i (shapes laid out (vertex, xyz, shape)),
+        # of which the nonzeros go to their packed positions
         self.id_b = np.ascontiguousarray(rig.id_shapes3[self.id_shapes].transpose(1, 2, 0))
-        self.ex_b = np.ascontiguousarray(rig.ex_shapes3[self.ex_shapes][:, rig.expr_rows].transpose(1, 2, 0))
+        self.ex_b = np.ascontiguousarray(rig.ex_shapes3[self.ex_shapes][:, self.expr_rows].transpose(1, 2, 0))
+        self.id_dst, self.id_src = self._shape_positions(where, width, np.arange(rig.V), id_cols, id_nz)
+        self.ex_dst, self.ex_src = self._shape_positions(where, width, self.expr_rows, ex_cols, ex_nz)
 
     def _pack(self, pattern: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cluster the vertices and lay their blocks out one after another, each (vertices × 3, columns).
@@ -141,10 +144,16 @@ class BlockLayout:
         return where, width
 
     @staticmethod
-    def _dense_positions(where: np.ndarray, width: np.ndarray, verts: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """Packed positions of a dense (vertex, xyz, column) block, raveled in that order."""
-        base = where[np.ix_(verts, cols)]                               # (v, c)
-        return (base[:, None, :] + np.arange(3)[None, :, None] * width[verts][:, None, None]).ravel()
+    def _shape_positions(where: np.ndarray, width: np.ndarray, verts: np.ndarray, cols: np.ndarray,
+                         nonzero: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For the nonzero (vertex, shape) entries of a (len(verts), 3, len(cols)) product: their packed
+        positions and their indices in the raveled product."""
+        v, k = np.nonzero(nonzero)
+        base = where[verts[v], cols[k]]
+        xyz = np.arange(3)[:, None]
+        dst = base[None] + xyz * width[verts[v]][None]
+        src = (v[None] * 3 + xyz) * len(cols) + k[None]
+        return dst.ravel(), src.ravel()
 
     @property
     def flops(self) -> float:
@@ -154,16 +163,15 @@ class BlockLayout:
     def fill(self, rig, c: dict, sw: np.ndarray) -> np.ndarray:  # noqa: ANN001
         """The packed blocks of ``√W·J`` at evaluation ``c`` (``sw``: √weight per vertex)."""
         if self.pose_fill is not None:
-            values = rig.channel_values(c, self.channels) * sw[self.channels.vertex][:, None]
-            packed = self.pose_fill @ values.ravel()
+            packed = self.pose_fill @ rig.channel_values(c, self.channels, sw).ravel()
         else:
             packed = np.zeros(self.size)
         if len(self.id_shapes) or len(self.ex_shapes):
             L = rig.blended_linear(c) * sw[:, None, None]               # √w_i Σ_k w_ik A_k[:3,:3]
             if len(self.id_shapes):
-                packed[self.id_pos] = np.matmul(L, self.id_b).ravel()
+                packed[self.id_dst] = np.take(np.matmul(L, self.id_b), self.id_src)
             if len(self.ex_shapes):
-                packed[self.ex_pos] = np.matmul(L[self.expr_rows], self.ex_b).ravel()
+                packed[self.ex_dst] = np.take(np.matmul(L[self.expr_rows], self.ex_b), self.ex_src)
         return packed
 
     def products(self, packed: np.ndarray, rw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,9 @@ scale), 45 identity and 72 expression coefficients. The forward pass and its
 Jacobians are in :mod:`mhr_cli.fit.forward`, the objective (robust vertex term by
 IRLS, soft joint limits, priors) and the solvers in :mod:`mhr_cli.fit.solve`;
 this module stages them: Kabsch + rigid, the body coarse to fine down the
-tree, then everything; warm starts and shared identities for sequences.
+tree, then everything; warm starts and shared identities for sequences. A
+warm-started frame starts from the previous frame's fit or its constant-velocity
+extrapolation, whichever is closer to the target, and runs only the last stage.
 """
 from __future__ import annotations
 
@@ -252,10 +254,11 @@ class Fitter:
         (without correctives) and that median."""
         best = None
         for x in candidates:
-            c = self.rig.forward(np.asarray(x, np.float64))
+            x = np.array(x, np.float64)
+            c = self.rig.forward(x)
             median = float(np.median(prob.errors(c)))
             if best is None or median < best[2]:
-                best = (c["x"].copy(), c, median)
+                best = (x, c, median)
         return best
 
     def corrective_offsets(self, x: np.ndarray, full: bool = False) -> np.ndarray | None:

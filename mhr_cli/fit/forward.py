@@ -166,11 +166,12 @@ class FitForward:
         self.t_vert = self.pv[self.t_pair]
         self._pair_sum = self._pair_sum_matrix()
 
-    def _pair_sum_matrix(self) -> sp.csr_matrix:
+    def _pair_sum_matrix(self, pairs: np.ndarray | None = None) -> sp.csr_matrix:
         """Sparse ``(pairs, V·K)``: row (i, j) sums vertex i's skinning slots at or below joint j (weights pw)."""
-        n, K = self.pw.shape
-        m = sp.csr_matrix((self.pw.ravel(), (np.repeat(np.arange(n), K), (self.pv[:, None] * K + np.arange(K)).ravel())),
-                          shape=(n, self.V * K))
+        pw, pv = (self.pw, self.pv) if pairs is None else (self.pw[pairs], self.pv[pairs])
+        n, K = pw.shape
+        m = sp.csr_matrix((pw.ravel(), (pv[:, None] * K + np.arange(K)).ravel(), np.arange(0, n * K + 1, K)),
+                          shape=(n, self.V * K), copy=True)   # a copy: eliminate_zeros compacts in place
         m.eliminate_zeros()
         return m
 
@@ -288,7 +289,7 @@ class FitForward:
         d_of[need_d] = np.arange(len(need_d))
         t, r = k == 0, k == 1
         cs = ChannelSet(trans_row=3 * self.pj[p[t]] + ch[t], trans_W=self.pW[p[t]], trans_vertex=self.pv[p[t]],
-                        d_joint=self.pj[need_d], d_W=self.pW[need_d], d_sum=self._pair_sum[need_d],
+                        d_joint=self.pj[need_d], d_W=self.pW[need_d], d_sum=self._pair_sum_matrix(need_d),
                         d_vertex=self.pv[need_d],
                         rot_d=d_of[p[r]], rot_row=3 * self.pj[p[r]] + ch[r] - 3, scale_d=d_of[p[k == 2]],
                         vertex=self.pv[p])

@@ -44,28 +44,25 @@ def cluster_patterns(patterns: np.ndarray, counts: np.ndarray,
 
     Returns the groups' column masks ``(K, n)`` and each pattern's group ``(G,)``.
     """
-    sizes = patterns.sum(1)
-    masks: list[np.ndarray] = []
-    members: list[float] = []
+    sizes = patterns.sum(1).astype(np.float64)
+    P = patterns.astype(np.float64)
+    masks = np.zeros_like(P)                  # 0/1, so |C_g ∪ p| = |C_g| + |p| − C_g·p
+    width = np.zeros(len(patterns))           # |C_g| and n_g of the groups so far
+    members = np.zeros(len(patterns))
     group = np.empty(len(patterns), np.int64)
+    K = 0
     for i in np.argsort(-sizes, kind="stable"):
-        p, m = patterns[i], float(counts[i])
-        k = -1
-        if masks:
-            M, nm = np.stack(masks), np.array(members)
-            extra = 3.0 * (nm + m) * (M | p).sum(1) ** 2 - 3.0 * nm * M.sum(1) ** 2
-            k = int(np.argmin(extra))
-            if extra[k] >= 3.0 * m * sizes[i] ** 2 + overhead:   # cheaper on its own
-                k = -1
-        if k < 0:
-            masks.append(p.copy())
-            members.append(m)
-            k = len(masks) - 1
-        else:
-            masks[k] |= p
-            members[k] += m
+        p, m = P[i], float(counts[i])
+        union = width[:K] + sizes[i] - masks[:K] @ p
+        extra = 3.0 * (members[:K] + m) * union ** 2 - 3.0 * members[:K] * width[:K] ** 2
+        k = int(np.argmin(extra)) if K else -1
+        if k < 0 or extra[k] >= 3.0 * m * sizes[i] ** 2 + overhead:   # cheaper on its own
+            k, K = K, K + 1
+        np.maximum(masks[k], p, out=masks[k])
+        members[k] += m
+        width[k] = masks[k].sum()
         group[i] = k
-    return np.stack(masks), group
+    return masks[:K] > 0, group
 
 
 @dataclass(frozen=True)

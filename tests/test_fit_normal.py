@@ -8,7 +8,7 @@ import pytest
 from mhr_cli.fit import FitOptions, Fitter
 from mhr_cli.fit.forward import FitForward
 from mhr_cli.fit.normal import cluster_patterns
-from mhr_cli.fit.solve import _arrow_step, solve_damped
+from mhr_cli.fit.solve import arrow_step, solve_damped
 
 
 def _random_x(rig: FitForward, seed: int) -> np.ndarray:
@@ -68,7 +68,7 @@ def test_blocks_cover_the_jacobian_and_save_most_of_the_work(fitter):
     assert not np.any(nonzero & ~covered)           # every nonzero of J is in its vertex's block
     assert np.all(seen[nonzero.any(1)] == 1)
     dense = 3.0 * rig.V * len(free) ** 2
-    assert layout.flops < 0.2 * dense               # MHR: a vertex sees about a fifth of the columns
+    assert layout.flops < 0.2 * dense               # MHR: a vertex sees about a sixth of the columns
 
 
 def test_cluster_patterns_groups_supersets_cheaply():
@@ -136,7 +136,7 @@ def test_arrow_step_solves_the_whole_damped_system():
         blocks.append((B.T @ B, rng.normal(size=nl + ns)))
         damping.append(np.diag(B.T @ B).copy())
     lam = 0.01
-    steps = _arrow_step(blocks, damping, lam, nl)
+    steps = arrow_step(blocks, damping, lam, nl)
     # the same system assembled: frames' local blocks on the diagonal, the shared block summed
     n = frames * nl + ns
     A, g = np.zeros((n, n)), np.zeros(n)

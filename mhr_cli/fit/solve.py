@@ -3,8 +3,9 @@
 ``Problem`` is one frame's objective on a :class:`~mhr_cli.fit.forward.FitForward`;
 ``levenberg_marquardt`` minimises it over a subset of the variables and
 ``joint_levenberg_marquardt`` several frames that share some variables
-(Schur complement). Both only need a problem's ``forward``, ``cost``,
-``normal_equations`` and ``retract``, so the SMPL fitter reuses them.
+(Schur complement); the damped systems are solved by Cholesky. Both only need a
+problem's ``forward``, ``cost``, ``normal_equations`` and ``retract``, so the
+SMPL fitter reuses them.
 """
 from __future__ import annotations
 
@@ -122,7 +123,7 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
     Each step solves ``(H + λ·(diag H + μ·max diag H)) δ = −g`` by Cholesky: Marquardt's scaled
     damping plus a floor on every variable (μ = ``lm_floor`` / λ₀) that shrinks with λ, so it tames
     near-singular directions in a stage's first steps and fades once the model is trusted. λ follows
-    Nielsen's update from the gain ratio.
+    Nielsen's update from the gain ratio, shrinking by at most ``lm_decrease`` per step.
     """
     opts = problem.opts
     c = problem.forward(x) if c is None else c
@@ -159,7 +160,7 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
     return x, c, it
 
 
-def _arrow_step(blocks: list, damping: list, lam: float, nl: int) -> list | None:
+def arrow_step(blocks: list, damping: list, lam: float, nl: int) -> list | None:
     """Damped steps of frames with local (first ``nl``) and shared variables, or None if not positive definite.
 
     Frame f's normal equations are [[A_f, B_f], [B_fᵀ, C_f]]; with the damping added to A_f and C_f the
@@ -191,7 +192,7 @@ def joint_levenberg_marquardt(problems: list, xs: np.ndarray, local: np.ndarray,
     """LM over frames with per-frame ``local`` and common ``shared`` variables (which start at the frames' mean).
 
     The normal equations have an arrow structure; the shared block is solved on the Schur
-    complement, then each frame's local block by back-substitution (:func:`_arrow_step`). The
+    complement, then each frame's local block by back-substitution (:func:`arrow_step`). The
     damping is Marquardt's alone (no floor: the frames start from their own fits), λ is updated
     as in :func:`levenberg_marquardt`.
     """
@@ -208,7 +209,7 @@ def joint_levenberg_marquardt(problems: list, xs: np.ndarray, local: np.ndarray,
         damping = [np.diag(H).copy() for H, _ in blocks]
         rel = None
         for _ in range(10):
-            steps = _arrow_step(blocks, damping, lam, len(local))
+            steps = arrow_step(blocks, damping, lam, len(local))
             if steps is None:
                 lam *= nu
                 nu *= 2

@@ -348,7 +348,8 @@ class FitForward:
         return layout.products(layout.fill(self, c, sw), (r * sw[:, None]).ravel())
 
     def jacobian(self, c: dict, free: np.ndarray) -> np.ndarray:
-        """``∂vertices/∂x[free]`` as a dense ``(V·3, n)`` matrix (rows vertex-major, xyz; columns in ``free``'s order)."""
+        """``∂vertices/∂x[free]`` as a dense ``(V·3, n)`` matrix (rows vertex-major, xyz; columns in ``free``'s order):
+        the reference for :meth:`normal_products` (which the solvers use)."""
         free = np.asarray(free)
         if np.any(np.diff(free) < 0):
             order = np.argsort(free, kind="stable")

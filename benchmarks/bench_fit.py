@@ -1,15 +1,16 @@
-"""Benchmark of ``mhr fit``: the current fitter against the frozen one of issue 11 (same run), and Adam.
+"""Benchmark of ``mhr fit``: the fitter against its version before issue 11's speed work (same run), and Adam.
 
     python benchmarks/bench_fit.py                      # real LOD6 (../shared/reference/mhr)
-    python benchmarks/bench_fit.py --assets DIR --lod 1 # any model (e.g. the default one)
+    python benchmarks/bench_fit.py --lod 1              # the embedded default model at LOD1
+    python benchmarks/bench_fit.py --assets DIR --lod N # any model
 
 Targets: at LOD6 with the reference data, SAM 3D Body's real LOD1 meshes mapped to LOD6; otherwise
 synthetic meshes of the model itself (plausible random parameters, with correctives when the
 model has them). Sequences (30 frames): a smooth synthetic motion of one person (exact meshes of
 the model), and with the reference data a "real" one: img_subj00's person moving from its own
-pose to img_subj01's, carrying img_subj00's real departure from the model (its residual, moved
-by the skinning) plus 1 mm of per-frame noise; each fitted with per-frame and with one shared
-identity.
+pose to img_subj01's with a small per-frame jitter of the pose parameters, carrying img_subj00's
+real departure from the model (its residual, moved by the skinning); each fitted with per-frame
+and with one shared identity.
 
 Speed is measured against ``benchmarks/fit_baseline`` (a frozen copy of the fitter before the
 speed work) in the same process, runs interleaved, so the ratio holds on a shared machine
@@ -94,8 +95,12 @@ def real_motion(model, rig: Rig, targets: list[np.ndarray], frames: int, jitter:
     xs[1:, pose] += np.random.default_rng(seed).normal(0.0, jitter, (frames - 1, int(pose.sum())))
     c0 = rig.forward(x0)
     rest_residual = np.linalg.solve(rig.blended_linear(c0), (targets[0] - c0["verts"])[..., None])
-    return np.stack([(lambda c: c["verts"] + (rig.blended_linear(c) @ rest_residual)[..., 0])(rig.forward(x))
-                     for x in xs])
+
+    def carried(x: np.ndarray) -> np.ndarray:
+        c = rig.forward(x)
+        return c["verts"] + (rig.blended_linear(c) @ rest_residual)[..., 0]
+
+    return np.stack([carried(x) for x in xs])
 
 
 def plausible(rig: Rig, rng: np.random.Generator) -> np.ndarray:

@@ -29,6 +29,8 @@ class Format:
     takes: str = RIG                # RIG: a RigPose; FRAMES: PosedFrames (one file per frame)
     multi_lod: bool = False         # can hold every LOD in one file (USD variant set)
     side_suffixes: tuple[str, ...] = ()  # files written beside the main one (same stem)
+    options: tuple[str, ...] = ()   # RigOptions fields the writer takes as keyword arguments (units, …)
+    mesh: bool = True               # holds the skinned mesh (False: the skeleton and its motion only)
 
     @property
     def animated(self) -> bool:
@@ -52,9 +54,11 @@ FORMATS: dict[str, Format] = {}
 
 
 def register_format(name: str, extensions: tuple[str, ...], writer: str | None = None, reader: str | None = None,
-                    takes: str = RIG, multi_lod: bool = False, side_suffixes: tuple[str, ...] = ()) -> Format:
+                    takes: str = RIG, multi_lod: bool = False, side_suffixes: tuple[str, ...] = (),
+                    options: tuple[str, ...] = (), mesh: bool = True) -> Format:
     """Add a format to the registry (later registrations replace earlier ones)."""
-    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, takes, multi_lod, side_suffixes)
+    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, takes, multi_lod, side_suffixes,
+                 tuple(options), mesh)
     FORMATS[name] = fmt
     return fmt
 
@@ -89,6 +93,8 @@ register_format("fbx", (".fbx",), reader="mhr_cli.formats.fbx.reader:read_fbx_as
 register_format("glb", (".glb",), writer="mhr_cli.formats.gltf.writer:write_glb")
 register_format("gltf", (".gltf",), writer="mhr_cli.formats.gltf.writer:write_gltf", side_suffixes=(".bin",))
 register_format("usd", (".usda", ".usdc", ".usdz"), writer="mhr_cli.formats.usd:write_usd", multi_lod=True)
+register_format("bvh", (".bvh",), writer="mhr_cli.formats.bvh:write_bvh", options=("units", "rotation_order"),
+                mesh=False)
 register_format("obj", (".obj",), writer="mhr_cli.formats.mesh:write_obj", takes=FRAMES, side_suffixes=(".mtl",))
 register_format("ply", (".ply",), writer="mhr_cli.formats.mesh:write_ply", takes=FRAMES)
 register_format("stl", (".stl",), writer="mhr_cli.formats.mesh:write_stl", takes=FRAMES)

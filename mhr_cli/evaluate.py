@@ -35,6 +35,10 @@ class RigOptions:
     bake_identity: bool = False     # identity + skeleton scale baked in; expressions stay live
     bake_correctives: bool = False  # animations: the pose correctives as morphs driven per frame
     correctives: bool = True        # apply the pose correctives at all
+    skeleton: str = "mhr"           # the joints written: mhr | mixamo | unity | smpl (mhr_cli.retarget)
+    rest: str = "model"             # the rest the joints' default transforms hold: model | tpose
+    units: str | None = None        # writers with a choice of length unit (BVH: cm | m); None: theirs
+    rotation_order: str | None = None  # writers with Euler channels (BVH: ZXY …); None: theirs
 
 
 def scale_only(model: Model, pose: np.ndarray) -> np.ndarray:

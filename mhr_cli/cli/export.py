@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option
+from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option, skeleton_options
 from mhr_cli.formats import writable
 
 
@@ -33,6 +33,7 @@ def _format_help() -> str:
               "morph targets driven per frame (exact). Without it they are dropped from animations.")
 @click.option("--no-correctives", is_flag=True, help="Skip the pose correctives entirely.")
 @click.option("--clamp", is_flag=True, help="Clamp pose values to the model's [Limits].")
+@skeleton_options
 @click.option("--report", type=click.Path(path_type=Path), default=None,
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
 @click.option("--jobs", "jobs", type=click.IntRange(min=1), default=1, show_default=True,
@@ -40,9 +41,10 @@ def _format_help() -> str:
 @output_option("Output file; for a folder of parameters or a manifest, the output folder.", required=False,
                dir_okay=True)
 def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str | None, fps: float | None,
-           bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, report: Path | None,
+           bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, skeleton: str | None,
+           rest: str | None, units: str | None, rotation_order: str | None, report: Path | None,
            jobs: int, output: Path | None) -> None:
-    """Export posed meshes (OBJ/PLY/STL/static GLB), rigged glTF 2.0 or USD, per LOD.
+    """Export posed meshes (OBJ/PLY/STL/static GLB), rigged glTF 2.0, USD or BVH, per LOD.
 
     \b
     Examples:
@@ -51,6 +53,7 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
       mhr export --params anim.npz --fps 30 --bake-correctives -o anim.glb
       mhr export --params frames.npz --format obj -o out/frame.obj   # frame_0000.obj …
       mhr export --params jobs.yaml --jobs 2 --report report.json
+      mhr export --params anim.npz --skeleton mixamo --rest tpose -o anim.bvh
     """
     from mhr_cli.export import Options, build_report, check_report_path, plan_export, run_plan, write_report
     from mhr_cli.formats import format_for
@@ -58,7 +61,7 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     # command-line options are the base layer; a manifest's defaults and entries override them
     options = Options(lod=lod, format=fmt, fps=fps, bake_identity=bake_identity or None,
                       bake_correctives=bake_correctives or None, correctives=False if no_correctives else None,
-                      clamp=clamp or None)
+                      clamp=clamp or None, skeleton=skeleton, rest=rest, units=units, rotation_order=rotation_order)
     check_report_path(report)
     plan = plan_export(params, output, assets, options)
 

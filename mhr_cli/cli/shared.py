@@ -41,6 +41,28 @@ def output_option(help: str, required: bool = True, dir_okay: bool = False) -> C
                         help=help)
 
 
+# The choices of mhr_cli.retarget and mhr_cli.formats.bvh, spelled here so ``--help`` loads no numpy
+# (tests/test_retarget.py checks they agree).
+SKELETON_CHOICES = ("mhr", "mixamo", "unity", "smpl")
+REST_CHOICES = ("model", "tpose")
+UNIT_CHOICES = ("cm", "m")
+ORDER_CHOICES = ("ZXY", "XYZ", "XZY", "YXZ", "YZX", "ZYX")
+
+
+def skeleton_options(f: Callable) -> Callable:
+    """``--skeleton``, ``--rest`` (rigged formats) and ``--units``, ``--rotation-order`` (BVH)."""
+    f = click.option("--rotation-order", type=click.Choice(ORDER_CHOICES), default=None,
+                     help="BVH: Euler order of the rotation channels. [default: ZXY]")(f)
+    f = click.option("--units", type=click.Choice(UNIT_CHOICES), default=None,
+                     help="BVH: lengths in centimetres or metres. [default: cm]")(f)
+    f = click.option("--rest", type=click.Choice(REST_CHOICES), default=None,
+                     help="The skeleton's rest: MHR's own, or a T-pose (arms horizontal); world motion unchanged. "
+                          "[default: model]")(f)
+    return click.option("--skeleton", type=click.Choice(SKELETON_CHOICES), default=None,
+                        help="Joint names and hierarchy: MHR's, or Mixamo, Unity Humanoid, SMPL (24 joints), the "
+                             "other joints folded into them. [default: mhr]")(f)
+
+
 def fit_options(f: Callable) -> Callable:
     """``--robust`` and ``--no-correctives`` of the fitting commands."""
     f = click.option("--no-correctives", is_flag=True,

@@ -29,6 +29,10 @@ class Options:
     bake_correctives: bool | None = None
     correctives: bool | None = None
     clamp: bool | None = None
+    skeleton: str | None = None       # mhr | mixamo | unity | smpl
+    rest: str | None = None           # model | tpose
+    units: str | None = None          # BVH: cm | m
+    rotation_order: str | None = None  # BVH: ZXY …
 
     def over(self, base: "Options") -> "Options":
         """These options where set, else ``base``'s."""
@@ -170,9 +174,9 @@ def entry_options(item: dict[str, Any], where: str, allow_paths: bool) -> Option
             if isinstance(v, bool) or not isinstance(v, (int, str)):
                 raise InvalidParameters(f"{where}: lod must be 0..6 or 'all', got {v!r}")
             v = str(v)
-        elif name == "format":
+        elif name in ("format", "skeleton", "rest", "units", "rotation_order"):
             if not isinstance(v, str):
-                raise InvalidParameters(f"{where}: format must be a name, got {v!r}")
+                raise InvalidParameters(f"{where}: {name} must be a name, got {v!r}")
         elif name == "fps":
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise InvalidParameters(f"{where}: fps must be a number, got {v!r}")

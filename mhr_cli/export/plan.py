@@ -17,6 +17,9 @@ from mhr_cli.constants import DEFAULT_LOD
 from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError
 from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
 from mhr_cli.formats import Format, format_for, writable
+from mhr_cli.formats.bvh import ORDERS as BVH_ORDERS
+from mhr_cli.formats.bvh import UNITS as BVH_UNITS
+from mhr_cli.retarget import RESTS, SKELETONS
 
 STEPS = 100  # progress steps per writer call (writers of frame sequences report fractions)
 
@@ -43,6 +46,10 @@ class PlannedJob:
     bake_correctives: bool
     correctives: bool
     clamp: bool
+    skeleton: str = "mhr"
+    rest: str = "model"
+    length_units: str | None = None     # --units (BVH)
+    rotation_order: str | None = None
 
 
 @dataclass
@@ -109,7 +116,8 @@ def plan_job(index: int, entry: Entry, lods_here: list[int], assets: Path) -> Pl
             if p.is_dir():
                 raise InvalidOutput(f"{p}: is a folder, not a file")
     return PlannedJob(index, label, entry.params, output, fmt.name, lods, units, opts.fps, bool(opts.bake_identity),
-                      bool(opts.bake_correctives), correctives, bool(opts.clamp))
+                      bool(opts.bake_correctives), correctives, bool(opts.clamp), opts.skeleton or "mhr",
+                      opts.rest or "model", opts.units, opts.rotation_order)
 
 
 def _format(output: Path, opts: Options, label: str) -> tuple[Format, Path]:
@@ -149,12 +157,39 @@ def _check_options(fmt: Format, output: Path, opts: Options, label: str) -> bool
                         ("--fps", opts.fps)):
         if value and not fmt.animated:
             raise InvalidOutput(f"{output}: {flag} applies to the rigged formats ({rigged}), not '{fmt.name}'")
+    check_rig_options(fmt, output, opts)
     correctives = opts.correctives if opts.correctives is not None else True
     if opts.bake_correctives and not correctives:
         raise InvalidOutput(f"{label}: --bake-correctives contradicts --no-correctives")
     if opts.fps is not None and (not math.isfinite(opts.fps) or opts.fps <= 0):
         raise InvalidOutput(f"{label}: fps must be a positive number, got {opts.fps}")
     return correctives
+
+
+def check_rig_options(fmt: Format, output: Path, opts: Options) -> None:
+    """``--skeleton``/``--rest`` for rigged formats, ``--units``/``--rotation-order`` for the writers
+    that take them, baking only where there is a mesh; the choices checked before any work."""
+    from_ext = "/".join(fmt.extensions)
+    if opts.skeleton is not None and opts.skeleton not in SKELETONS:
+        raise InvalidOutput(f"{output}: unknown skeleton '{opts.skeleton}' (use {', '.join(SKELETONS)})")
+    if opts.rest is not None and opts.rest not in RESTS:
+        raise InvalidOutput(f"{output}: unknown rest '{opts.rest}' (use {', '.join(RESTS)})")
+    for flag, value in (("--skeleton", opts.skeleton not in (None, "mhr")), ("--rest", opts.rest not in (None, "model"))):
+        if value and not fmt.animated:
+            raise InvalidOutput(f"{output}: {flag} applies to rigged formats, not '{fmt.name}' ({from_ext})")
+    for name, flag, choices in (("units", "--units", BVH_UNITS), ("rotation_order", "--rotation-order", BVH_ORDERS)):
+        value = getattr(opts, name)
+        if value is None:
+            continue
+        if name not in fmt.options:
+            takers = ", ".join(f.name for f in writable() if name in f.options) or "none"
+            raise InvalidOutput(f"{output}: {flag} applies to {takers}, not '{fmt.name}'")
+        if value not in choices:
+            raise InvalidOutput(f"{output}: {flag} must be one of {', '.join(choices)}, got '{value}'")
+    if not fmt.mesh:
+        for flag, value in (("--bake-identity", opts.bake_identity), ("--bake-correctives", opts.bake_correctives)):
+            if value:
+                raise InvalidOutput(f"{output}: {flag} needs a mesh; '{fmt.name}' holds the skeleton and motion only")
 
 
 def _check_paths(params: Path | None, output: Path) -> None:

@@ -6,6 +6,7 @@ One failing job never stops the others; a batch runs serially or in worker proce
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 import shutil
@@ -27,6 +28,7 @@ from mhr_cli.files import sha256_file
 from mhr_cli.formats import RIG, Format, Progress, format_for
 from mhr_cli.model import Model
 from mhr_cli.params import Params, load_params
+from mhr_cli.retarget import retarget
 from mhr_cli.rigpose import PosedFrames, RigPose
 
 
@@ -54,7 +56,10 @@ def writer_input(fmt: Format, models: dict[int, Model], params: Params, options:
                  provenance: dict[str, Any] | None = None) -> RigPose | PosedFrames:
     """What ``fmt``'s writer encodes, evaluated once: a RigPose, or the posed frames of one LOD."""
     if fmt.takes == RIG:
-        return pose_rig(models, params, options, provenance)
+        if not fmt.mesh:   # a skeleton-only format: no mesh, so neither correctives nor a skin to fold
+            rig = pose_rig(models, params, dataclasses.replace(options, correctives=False), provenance)
+            return retarget(dataclasses.replace(rig, meshes={}), options.skeleton, options.rest)
+        return retarget(pose_rig(models, params, options, provenance), options.skeleton, options.rest)
     if len(models) != 1:
         raise InvalidOutput(f"format '{fmt.name}' writes one LOD at a time, got LODs {sorted(models)}")
     return posed_frames(next(iter(models.values())), params, options.correctives)
@@ -68,7 +73,8 @@ def write_export(path: str | Path, models: Model | dict[int, Model], params: Par
         models = {models.lod: models}
     fmt = fmt or format_for(path)
     data = writer_input(fmt, models, params, options, provenance)
-    return [Path(p) for p in fmt.load("writer")(Path(path), data, progress)]
+    extra = {k: getattr(options, k) for k in fmt.options if getattr(options, k) is not None}
+    return [Path(p) for p in fmt.load("writer")(Path(path), data, progress, **extra)]
 
 
 # -- jobs ---------------------------------------------------------------------------------
@@ -96,7 +102,8 @@ def provenance(job: PlannedJob, models: dict[int, Model], params_sha: str | None
     return {"generator": GENERATOR, "model": model_records(models),
             "params": ({"file": job.params.name, "sha256": params_sha} if job.params else None),
             "options": {"bake_identity": job.bake_identity, "bake_correctives": job.bake_correctives,
-                        "correctives": job.correctives, "clamp": job.clamp}}
+                        "correctives": job.correctives, "clamp": job.clamp, "skeleton": job.skeleton,
+                        "rest": job.rest}}
 
 
 def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = None) -> JobResult:
@@ -135,7 +142,8 @@ def _run(job: PlannedJob, assets: Path,
     params = load_params(job.params, models[job.lods[0]], clamp=job.clamp)
     params_sha = sha256_file(job.params) if job.params else None
     options = RigOptions(fps=job.fps or params.fps or DEFAULT_FPS, bake_identity=job.bake_identity,
-                         bake_correctives=job.bake_correctives, correctives=job.correctives)
+                         bake_correctives=job.bake_correctives, correctives=job.correctives, skeleton=job.skeleton,
+                         rest=job.rest, units=job.length_units, rotation_order=job.rotation_order)
     fmt = format_for(name=job.format)
     folder = job.output.parent if str(job.output.parent) else Path(".")
     # a prefix unique to this run, so the clean-up finds the folder even if a signal lands

@@ -12,7 +12,7 @@ from typing import Any
 import click
 
 from mhr_cli.cli import eval as eval_cmd
-from mhr_cli.cli import convert, export, fit, info, mapping, preview, sample
+from mhr_cli.cli import animate, convert, export, fit, info, mapping, preview, sample
 from mhr_cli.cli.shared import CliError
 from mhr_cli.errors import MhrError, reset_notes
 
@@ -45,10 +45,10 @@ class MhrGroup(click.Group):
 @click.group(cls=MhrGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="mhr")
 def main() -> None:
-    """MHR (Momentum Human Rig) assets: evaluate the model and export meshes, glTF and USD."""
+    """MHR (Momentum Human Rig) assets: evaluate the model and export meshes, glTF, USD and BVH; animate video."""
 
 
-for _module in (info, eval_cmd, export, preview, fit, convert, mapping, sample):
+for _module in (info, eval_cmd, export, animate, preview, fit, convert, mapping, sample):
     for _command in _module.COMMANDS:
         main.add_command(_command)
 

@@ -1,0 +1,137 @@
+"""Temporal filters for rotation tracks (on SO(3)) and vector tracks, batched over joints.
+
+Rotations are unit quaternions ``(F, J, 4)`` along a frame axis, filtered as rotations, never
+as Euler numbers:
+
+* **One-Euro** (Casiez et al. 2012) on SO(3): each step moves the filtered rotation towards the
+  measurement along the geodesic (``q̂ ← q̂ · exp(a · log(q̂⁻¹ q))``), with the smoothing factor
+  ``a`` from a cutoff frequency that rises with the filtered angular speed (``min_cutoff + beta ·
+  |ω̂|``): strong smoothing when still, little lag when fast. It is time-based (``dt`` from the
+  frame times). Offline, the default runs it forwards and then backwards over the result, which
+  cancels the lag of the causal filter (``causal=True`` keeps the single forward pass).
+* **Savitzky-Golay** and **Gaussian** windows on hemisphere-continuous quaternions, then
+  renormalised: the chordal mean of nearby rotations, which commutes with rotating the whole
+  track (left or right), so the result does not depend on any axis convention.
+
+Vectors ``(F, ..., C)`` (root translation, expression coefficients) get the same filters; the
+One-Euro speed of a vector is the norm over its last axis ``C``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import savgol_filter
+
+from mhr_cli.motion.so3 import qexp, qlog, qmul, qconj, qnormalize
+from mhr_cli.rotations import continuous_quaternions
+
+METHODS = ("one-euro", "savgol", "gaussian", "none")
+
+
+@dataclass(frozen=True)
+class SmoothOptions:
+    """Which filter and its settings (the same settings serve rotations, translations, expressions)."""
+
+    method: str = "one-euro"
+    min_cutoff: float = 1.0    # One-Euro: cutoff at rest, Hz
+    beta: float = 0.4          # One-Euro: cutoff gained per unit of speed (rad/s, m/s, coefficient/s), Hz
+    d_cutoff: float = 1.0      # One-Euro: cutoff of the speed estimate, Hz
+    causal: bool = False       # One-Euro: one forward pass only (real-time behaviour, with its lag)
+    window: int = 9            # Savitzky-Golay window, frames (odd)
+    polyorder: int = 2         # Savitzky-Golay polynomial order
+    sigma: float = 1.5         # Gaussian standard deviation, frames
+
+    def check(self) -> None:
+        """Raise ``ValueError`` on settings no filter can use (the CLI validates them first)."""
+        if self.method not in METHODS:
+            raise ValueError(f"unknown smoothing method '{self.method}' (use {', '.join(METHODS)})")
+        for name in ("min_cutoff", "d_cutoff", "sigma"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be a positive number, got {v}")
+        if not math.isfinite(self.beta) or self.beta < 0:
+            raise ValueError(f"beta must be a non-negative number, got {self.beta}")
+        if self.window < 3 or self.window % 2 == 0:
+            raise ValueError(f"the Savitzky-Golay window must be an odd number ≥ 3, got {self.window}")
+        if not 0 <= self.polyorder < self.window:
+            raise ValueError(f"the Savitzky-Golay order must be in [0, window), got {self.polyorder}")
+
+
+def _alpha(dt: np.ndarray | float, cutoff: np.ndarray | float) -> np.ndarray:
+    """Exponential smoothing factor of a first-order low-pass at ``cutoff`` Hz over ``dt`` seconds."""
+    tau = 1.0 / (2.0 * np.pi * np.asarray(cutoff, np.float64))
+    return 1.0 / (1.0 + tau / dt)
+
+
+def _one_euro_rotations_pass(q: np.ndarray, times: np.ndarray, o: SmoothOptions) -> np.ndarray:
+    out = np.empty_like(q)
+    qh = q[0].copy()
+    wh = np.zeros(q.shape[1:-1] + (3,))
+    out[0] = qh
+    for f in range(1, q.shape[0]):
+        dt = abs(float(times[f] - times[f - 1])) or 1e-6
+        rel = qlog(qmul(qconj(qh), q[f]))             # from the filtered rotation to the measurement
+        wh += _alpha(dt, o.d_cutoff) * (rel / dt - wh)
+        a = _alpha(dt, o.min_cutoff + o.beta * np.linalg.norm(wh, axis=-1))
+        qh = qnormalize(qmul(qh, qexp(rel * a[..., None])))
+        out[f] = qh
+    return out
+
+
+def _one_euro_vectors_pass(x: np.ndarray, times: np.ndarray, o: SmoothOptions, unit: float) -> np.ndarray:
+    out = np.empty_like(x)
+    xh = x[0].copy()
+    dh = np.zeros_like(xh)
+    out[0] = xh
+    for f in range(1, x.shape[0]):
+        dt = abs(float(times[f] - times[f - 1])) or 1e-6
+        dh += _alpha(dt, o.d_cutoff) * ((x[f] - xh) / dt - dh)
+        a = _alpha(dt, o.min_cutoff + o.beta * unit * np.linalg.norm(dh, axis=-1))
+        xh = xh + a[..., None] * (x[f] - xh)
+        out[f] = xh
+    return out
+
+
+def _window(o: SmoothOptions, F: int) -> int | None:
+    """The Savitzky-Golay window that fits F frames (None: too few frames to filter)."""
+    w = min(o.window, F if F % 2 else F - 1)
+    return w if w > o.polyorder and w >= 3 else None
+
+
+def smooth_rotations(q: np.ndarray, times: np.ndarray, options: SmoothOptions) -> np.ndarray:
+    """Filter rotation tracks ``(F, J, 4)`` sampled at ``times`` (seconds); returns unit quaternions."""
+    q = continuous_quaternions(qnormalize(q))
+    F = q.shape[0]
+    if options.method == "none" or F < 3:
+        return q
+    if options.method == "one-euro":
+        out = _one_euro_rotations_pass(q, times, options)
+        if not options.causal:
+            out = _one_euro_rotations_pass(out[::-1], times[::-1], options)[::-1]
+        return continuous_quaternions(out)
+    if options.method == "savgol":
+        w = _window(options, F)
+        out = q if w is None else savgol_filter(q, w, options.polyorder, axis=0, mode="interp")
+    else:
+        out = gaussian_filter1d(q, options.sigma, axis=0, mode="nearest")
+    return continuous_quaternions(qnormalize(out))
+
+
+def smooth_vectors(x: np.ndarray, times: np.ndarray, options: SmoothOptions, unit: float = 1.0) -> np.ndarray:
+    """Filter vector tracks ``(F, ..., C)``; ``unit`` converts their speed to the unit ``beta`` is in."""
+    x = np.asarray(x, np.float64)
+    F = x.shape[0]
+    if options.method == "none" or F < 3:
+        return x.copy()
+    if options.method == "one-euro":
+        out = _one_euro_vectors_pass(x, times, options, unit)
+        if not options.causal:
+            out = _one_euro_vectors_pass(out[::-1], times[::-1], options, unit)[::-1]
+        return np.ascontiguousarray(out)
+    if options.method == "savgol":
+        w = _window(options, F)
+        return x.copy() if w is None else savgol_filter(x, w, options.polyorder, axis=0, mode="interp")
+    return gaussian_filter1d(x, options.sigma, axis=0, mode="nearest")

@@ -1,0 +1,277 @@
+"""Per-frame SAM 3D Body outputs in: a folder of ``.npz`` files, or one ``.npz`` with the frames stacked.
+
+SAM 3D Body saves one ``.npz`` per image and person with ``mhr_model_params`` (204),
+``shape_params`` (45), ``expr_params`` (72), ``pred_cam_t`` (3, metres, camera frame), ``bbox``
+(4) and more. Here:
+
+* a **folder**: every ``*.npz`` in it is one frame; the frame number is the last group of digits
+  in the file name (``frame_0012.npz`` → 12), after taking out a person token (``subj01``,
+  ``person2``, ``track3``, ``id4``: that number is the person). A file may also hold several
+  people as stacked arrays (``mhr_model_params`` (K, 204) …).
+* one **file**: the same keys with a leading frame axis (F, …), optionally a person axis
+  (F, K, …), ``frame`` (F,) frame numbers and ``fps``.
+
+Frames without a usable estimate (the person not detected, non-finite numbers) are kept as
+gaps, with a warning naming the file and frame. Errors (missing keys, wrong sizes, file names
+without a frame number, duplicate frames) name the file and stop before any work.
+"""
+from __future__ import annotations
+
+import math
+import re
+import warnings
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mhr_cli.errors import InvalidParameters, MhrWarning
+
+REQUIRED = ("mhr_model_params", "shape_params", "pred_cam_t")
+OPTIONAL = ("expr_params", "bbox")
+PERSON_TOKEN = re.compile(r"(?:subj|subject|person|track|pid|id)[_-]?(\d+)", re.IGNORECASE)
+DIGITS = re.compile(r"\d+")
+
+
+@dataclass
+class Observations:
+    """One row per input frame of the chosen person, sorted by frame number."""
+
+    frames: np.ndarray        # (N,) int64 frame numbers
+    labels: list[str]         # per row: the file (and person) it came from, for messages
+    pose: np.ndarray          # (N, P) float64 model parameters (NaN rows where not valid)
+    identity: np.ndarray      # (N, 45)
+    expression: np.ndarray    # (N, 72)
+    cam_t: np.ndarray         # (N, 3) metres, SAM 3D Body's camera frame
+    valid: np.ndarray         # (N,) bool: a usable estimate
+    source: str               # the folder or file, for messages and provenance
+    fps: float | None = None  # from a stacked file's ``fps``
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frames)
+
+    def label(self, row: int) -> str:
+        return f"{self.labels[row]} (frame {int(self.frames[row])})"
+
+
+def frame_number(path: Path) -> tuple[int, int | None]:
+    """(frame number, person number or None) from a file name; ``InvalidParameters`` without digits."""
+    stem = path.stem
+    person = None
+    m = PERSON_TOKEN.search(stem)
+    if m:
+        person = int(m.group(1))
+        stem = stem[:m.start()] + "_" + stem[m.end():]
+    groups = DIGITS.findall(stem)
+    if not groups:
+        raise InvalidParameters(f"{path}: no frame number in the file name (frames are ordered by the digits in "
+                                "their names, e.g. frame_0012.npz)")
+    return int(groups[-1]), person
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in REQUIRED if k not in z.files]
+            if missing:
+                raise InvalidParameters(f"{path}: missing {', '.join(missing)} (a SAM 3D Body output has "
+                                        f"{', '.join(REQUIRED + OPTIONAL)}; this file has {', '.join(sorted(z.files))})")
+            keys = [k for k in REQUIRED + OPTIONAL + ("frame", "fps") if k in z.files]
+            return {k: np.asarray(z[k]) for k in keys}
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise InvalidParameters(f"{path}: not a readable .npz ({e})") from None
+    except ValueError as e:
+        raise InvalidParameters(f"{path}: cannot read arrays ({e})") from None
+
+
+def _people(arrays: dict[str, np.ndarray], path: Path, sizes: dict[str, int], lead: int) -> dict[str, np.ndarray]:
+    """Arrays shaped ``lead`` leading axes + (K, n): a missing person axis is added, sizes checked."""
+    out = {}
+    for key, n in sizes.items():
+        if key not in arrays:
+            continue
+        a = np.asarray(arrays[key])
+        if a.dtype.kind not in "fiu":
+            raise InvalidParameters(f"{path}: {key} holds {a.dtype} values, not numbers")
+        if a.ndim == lead + 1:
+            a = a[..., None, :]
+        if a.ndim != lead + 2 or a.shape[-1] != n:
+            shape = "(n,) or (K, n)" if lead == 0 else "(F, n) or (F, K, n)"
+            raise InvalidParameters(f"{path}: {key} has shape {np.shape(arrays[key])}, expected {shape} with n = {n}")
+        out[key] = a.astype(np.float64)
+    k = {a.shape[lead] for a in out.values()}
+    if len(k) > 1:
+        raise InvalidParameters(f"{path}: the arrays disagree on the number of people "
+                                f"({', '.join(f'{key} {a.shape[lead]}' for key, a in out.items())})")
+    lead_shape = out["mhr_model_params"].shape[:-1]
+    for key, n in sizes.items():   # optional arrays a file does not have: NaN (reported by the caller)
+        if key not in out:
+            out[key] = np.full(lead_shape + (n,), np.nan)
+    return out
+
+
+@dataclass
+class _Frame:
+    number: int
+    label: str
+    people: dict[str, np.ndarray]   # key → (K, n)
+
+
+def _folder_frames(folder: Path, sizes: dict[str, int]) -> list[_Frame]:
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".npz")
+    if not files:
+        raise InvalidParameters(f"{folder}: no .npz files (per-frame SAM 3D Body outputs) in the folder")
+    named = [(p, *frame_number(p)) for p in files]
+    by_frame: dict[int, list[tuple[Path, int | None]]] = {}
+    for p, number, person in named:
+        by_frame.setdefault(number, []).append((p, person))
+    frames = []
+    for number in sorted(by_frame):
+        entries = by_frame[number]
+        persons = [person for _, person in entries]
+        if len(entries) > 1 and (None in persons or len(set(persons)) != len(persons)):
+            names = ", ".join(p.name for p, _ in entries)
+            raise InvalidParameters(f"{folder}: frame {number} appears in several files ({names}); "
+                                    "name each frame's file with its own number")
+        people: dict[str, list[np.ndarray]] = {}
+        ids: list[int] = []
+        for p, person in sorted(entries, key=lambda e: -1 if e[1] is None else e[1]):
+            arrays = _people(_read(p), p, sizes, 0)
+            K = arrays["mhr_model_params"].shape[0]
+            for key in sizes:
+                people.setdefault(key, []).append(arrays[key])
+            ids += [person] * K if person is not None else list(range(len(ids), len(ids) + K))
+        label = entries[0][0].name if len(entries) == 1 else f"{entries[0][0].name} …"
+        stacked = {key: np.concatenate(v, axis=0) for key, v in people.items()}
+        stacked["_ids"] = np.asarray(ids, np.int64)
+        frames.append(_Frame(number, label, stacked))
+    return frames
+
+
+def _file_frames(path: Path, sizes: dict[str, int]) -> tuple[list[_Frame], float | None]:
+    raw = _read(path)
+    arrays = _people(raw, path, sizes, 1)
+    F = next(iter(arrays.values())).shape[0]
+    bad = [k for k, a in arrays.items() if a.shape[0] != F]
+    if bad:
+        raise InvalidParameters(f"{path}: {bad[0]} has {arrays[bad[0]].shape[0]} frames, mhr_model_params has {F}")
+    numbers = np.arange(F)
+    if "frame" in raw:
+        numbers = np.asarray(raw["frame"]).reshape(-1)
+        if numbers.shape != (F,) or numbers.dtype.kind not in "iu" and not np.all(numbers == np.round(numbers)):
+            raise InvalidParameters(f"{path}: frame must be {F} integer frame numbers")
+        numbers = numbers.astype(np.int64)
+        if len(np.unique(numbers)) != F:
+            raise InvalidParameters(f"{path}: frame numbers repeat (frame {int(numbers[np.argmax(np.bincount(numbers - numbers.min()))])})")
+    fps = None
+    if "fps" in raw:
+        try:
+            fps = float(np.asarray(raw["fps"]).reshape(-1)[0])
+        except (TypeError, ValueError, IndexError):
+            raise InvalidParameters(f"{path}: fps is not a number") from None
+        if not math.isfinite(fps) or fps <= 0:
+            raise InvalidParameters(f"{path}: fps must be a positive number, got {fps}")
+    K = next(iter(arrays.values())).shape[1]
+    order = np.argsort(numbers, kind="stable")
+    frames = [_Frame(int(numbers[f]), f"{path.name}[{int(f)}]",
+                     {**{k: a[f] for k, a in arrays.items()}, "_ids": np.arange(K)}) for f in order]
+    return frames, fps
+
+
+def _track(frames: list[_Frame], start: int, max_jump_m: float) -> list[int | None]:
+    """Follow one person: ``start`` in the first frame that has it, then the nearest ``pred_cam_t``."""
+    picks: list[int | None] = []
+    last: np.ndarray | None = None
+    for fr in frames:
+        cams = fr.people["pred_cam_t"]
+        ok = np.all(np.isfinite(cams), axis=1)
+        if last is None:
+            hit = np.flatnonzero((fr.people["_ids"] == start) & ok)
+            pick = int(hit[0]) if len(hit) else None
+        else:
+            d = np.where(ok, np.linalg.norm(cams - last, axis=1), np.inf)
+            pick = int(np.argmin(d)) if len(d) and d.min() <= max_jump_m else None
+        if pick is not None:
+            last = cams[pick]
+        picks.append(pick)
+    return picks
+
+
+def read_observations(path: str | Path, num_parameters: int, person: int | None = None,
+                      track: int | None = None, max_track_jump_m: float = 0.5) -> Observations:
+    """Read per-frame SAM 3D Body outputs (a folder, or one stacked file) for one person.
+
+    ``person``: the person with this number in every frame (a stacked array's index, or the
+    ``subjNN`` of per-person files); ``track``: start with that person in the first frame and
+    follow it by the nearest root position (``pred_cam_t``) from frame to frame. With neither, a
+    clip must show one person.
+    """
+    p = Path(path)
+    if person is not None and track is not None:
+        raise InvalidParameters("choose the person with either --person or --track, not both")
+    sizes = {"mhr_model_params": num_parameters, "shape_params": 45, "expr_params": 72, "pred_cam_t": 3, "bbox": 4}
+    fps = None
+    if p.is_dir():
+        frames = _folder_frames(p, sizes)
+    elif p.is_file():
+        if p.suffix.lower() != ".npz":
+            raise InvalidParameters(f"{p}: expected a folder of per-frame .npz files or one stacked .npz")
+        frames, fps = _file_frames(p, sizes)
+    else:
+        raise InvalidParameters(f"{p}: no such file or folder")
+    if person is None and track is None:
+        crowded = next((fr for fr in frames if len(fr.people["_ids"]) > 1), None)
+        if crowded is not None:
+            ids = ", ".join(str(int(i)) for i in crowded.people["_ids"])
+            raise InvalidParameters(f"{crowded.label} (frame {crowded.number}) holds {len(crowded.people['_ids'])} "
+                                    f"people ({ids}); choose one with --person N or --track N")
+        picks: list[int | None] = [0 if len(fr.people["_ids"]) else None for fr in frames]
+    elif track is not None:
+        picks = _track(frames, track, max_track_jump_m)
+        if all(pk is None for pk in picks):
+            raise InvalidParameters(f"{p}: person {track} (to track) is in no frame")
+    else:
+        picks = []
+        for fr in frames:
+            hit = np.flatnonzero(fr.people["_ids"] == person)
+            picks.append(int(hit[0]) if len(hit) else None)
+        if all(pk is None for pk in picks):
+            raise InvalidParameters(f"{p}: person {person} is in no frame")
+    N = len(frames)
+    P = num_parameters
+    pose = np.full((N, P), np.nan)
+    ident = np.full((N, 45), np.nan)
+    expr = np.zeros((N, 72))
+    cam = np.full((N, 3), np.nan)
+    valid = np.zeros(N, bool)
+    labels = []
+    no_expression = []
+    for i, (fr, pk) in enumerate(zip(frames, picks)):
+        who = "" if person is None and track is None else f" person {person if person is not None else 'tracked'}"
+        labels.append(fr.label + who)
+        if pk is None:
+            warnings.warn(f"{fr.label} (frame {fr.number}): the person is not in this frame; treated as a gap",
+                          MhrWarning, stacklevel=2)
+            continue
+        row = {k: fr.people[k][pk] for k in sizes if k in fr.people}
+        if np.all(np.isnan(row["expr_params"])):
+            no_expression.append(fr.label)
+            row["expr_params"] = np.zeros(72)
+        bad = [(k, int(np.flatnonzero(~np.isfinite(row[k]))[0])) for k in
+               ("mhr_model_params", "shape_params", "expr_params", "pred_cam_t") if not np.all(np.isfinite(row[k]))]
+        if bad:
+            k, idx = bad[0]
+            warnings.warn(f"{fr.label} (frame {fr.number}): {k}[{idx}] is not a finite number; the frame is "
+                          "treated as a gap", MhrWarning, stacklevel=2)
+            continue
+        pose[i], ident[i], expr[i], cam[i] = row["mhr_model_params"], row["shape_params"], row["expr_params"], \
+            row["pred_cam_t"]
+        valid[i] = True
+    if no_expression:
+        warnings.warn(f"{no_expression[0]}: no expr_params ({len(no_expression)} frame(s)); expressions are zero there",
+                      MhrWarning, stacklevel=2)
+    return Observations(np.array([fr.number for fr in frames], np.int64), labels, pose, ident, expr, cam, valid,
+                        str(p), fps)

@@ -1,0 +1,282 @@
+"""Per-frame estimates → one clean animation: one body, root motion, filtering on SO(3), planted feet.
+
+``animate(observations, model, options)`` runs, for the whole clip and then per segment:
+
+1. **one body**: a shared identity and skeleton from every frame (:mod:`.body`); frames of a
+   different body are dropped (warning) and become gaps;
+2. **timeline**: frames by number; gaps up to ``max_gap`` frames are filled, longer ones split the
+   clip into segments (each written on its own);
+3. **root motion**: SAM 3D Body's camera-frame ``pred_cam_t`` (metres, x right, y down, z forward)
+   becomes the root translation in the model frame, ``(x, −y, −z) · 100`` cm (static camera);
+4. **outliers** (:mod:`.outliers`): rotation spikes of single joints are replaced; a frame whose root
+   spikes or flips (180°), or where many joints spike, is replaced as a whole; translation jumps too;
+5. **filtering** (:mod:`.filters`) of every joint's rotation on SO(3), of the root translation and the
+   expressions; the parameters come back by least squares (:mod:`.space`) and are projected into the
+   model's joint limits (for a parameter the model locks but the estimator drives, MHR's
+   ``*_flexible``, the range the input uses, unless ``clamp``);
+6. **contacts and planting** (:mod:`.contacts`); ``grounded`` puts the floor at y = 0 and the first
+   frame's root over the origin.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mhr_cli.errors import InvalidParameters, MhrWarning
+from mhr_cli.model import Model
+from mhr_cli.motion.body import Body, estimate_body
+from mhr_cli.motion.contacts import POINTS, ContactOptions, FeetModel, contact_spans, detect_contacts, plant_feet
+from mhr_cli.motion.filters import SmoothOptions, smooth_rotations, smooth_vectors
+from mhr_cli.motion.frames import Observations
+from mhr_cli.motion.outliers import FLIP, rotation_outliers, translation_outliers
+from mhr_cli.motion.space import PoseSpace
+from mhr_cli.motion.timeline import fill_rotations, fill_vectors, runs, split_segments
+from mhr_cli.params import Params
+from mhr_cli.threads import single_blas_thread
+
+ROOT_MODES = ("camera", "centered", "grounded")
+DEFAULT_FPS = 30.0
+CAMERA_TO_MODEL = np.array([1.0, -1.0, -1.0]) * 100.0   # SAM 3D Body camera metres → model cm
+
+
+@dataclass(frozen=True)
+class AnimateOptions:
+    """How ``animate`` turns per-frame estimates into an animation (lengths in cm, angles in degrees)."""
+
+    fps: float | None = None            # None: the input's, else 30
+    root: str = "camera"                # camera | centered | grounded
+    smooth: SmoothOptions = SmoothOptions()
+    max_gap: int = 10                   # frames filled by interpolation; a longer gap splits the clip
+    outliers: bool = True
+    outlier_window: int = 4             # frames on each side the outlier tests look at
+    spike_threshold: float = 25.0       # degrees a joint stands out from its neighbours
+    translation_threshold: float = 20.0  # cm the root jumps out of its neighbours' median
+    frame_outlier_fraction: float = 0.3  # spiking joints that make the whole frame an outlier
+    identity: str = "trimmed-mean"      # trimmed-mean | median
+    trim: float = 0.2                   # fraction cut from each end by the trimmed mean
+    plant: bool = True
+    contact: ContactOptions = ContactOptions()
+    clamp: bool = False                 # strict limits also for the parameters the model locks
+
+    def check(self) -> None:
+        """``InvalidParameters`` for settings that cannot work."""
+        if self.root not in ROOT_MODES:
+            raise InvalidParameters(f"unknown root mode '{self.root}' (use {', '.join(ROOT_MODES)})")
+        if self.fps is not None and (not math.isfinite(self.fps) or self.fps <= 0):
+            raise InvalidParameters(f"fps must be a positive number, got {self.fps}")
+        if self.max_gap < 0 or self.outlier_window < 1:
+            raise InvalidParameters("max-gap must be ≥ 0 and the outlier window ≥ 1 frame")
+        try:
+            self.smooth.check()
+        except ValueError as e:
+            raise InvalidParameters(str(e)) from None
+
+
+@dataclass
+class Segment:
+    """One continuous stretch of the clip, ready to export."""
+
+    frames: np.ndarray                 # (F,) source frame numbers
+    params: Params                     # identity (1, 45), pose (F, P), expression (F, 72), fps
+    contacts: np.ndarray               # (F, 4) bool: l_heel, l_toe, r_heel, r_toe
+    filled: np.ndarray                 # (F,) bool: frames made by interpolation (gaps, outlier frames)
+    outliers: dict[str, list[int]]     # frame numbers by kind: flip, spike, crowd, translation
+    joint_spikes: int                  # single-joint samples replaced
+    plant_error_cm: float              # largest distance of a held point from its place (IK residual)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frames)
+
+    def metadata(self) -> dict[str, Any]:
+        """JSON-ready record of how the segment was made (files' metadata, reports)."""
+        frames = self.frames
+        return {
+            "frames": [int(frames[0]), int(frames[-1])],
+            "filled": [[int(frames[r.start]), int(frames[r.stop - 1])] for r in runs(self.filled)],
+            "outliers": {k: [int(f) for f in v] for k, v in self.outliers.items()},
+            "joint_spikes": int(self.joint_spikes),
+            "contacts": contact_spans(self.contacts, frames),
+            "plant_error_mm": round(10.0 * self.plant_error_cm, 4),
+        }
+
+
+@dataclass
+class Animation:
+    """The clip's segments and the body they share."""
+
+    segments: list[Segment]
+    body: Body
+    fps: float
+    source: str
+    options: AnimateOptions
+    dropped: list[list[int]] = field(default_factory=list)   # [first, last] frames too short to animate
+
+    def metadata(self, segment: int | None = None) -> dict[str, Any]:
+        """What ``mhr animate`` records (the whole clip, or one segment of it)."""
+        o = self.options
+        meta: dict[str, Any] = {
+            "tool": "mhr animate", "input": self.source.rsplit("/", 1)[-1], "fps": self.fps,
+            "segments": len(self.segments), "root": o.root,
+            "smooth": {"method": o.smooth.method, "min_cutoff": o.smooth.min_cutoff, "beta": o.smooth.beta,
+                       "d_cutoff": o.smooth.d_cutoff, "causal": o.smooth.causal, "window": o.smooth.window,
+                       "polyorder": o.smooth.polyorder, "sigma": o.smooth.sigma},
+            "max_gap": o.max_gap, "plant": o.plant, "identity": {"method": o.identity, "frames": self.body.used},
+            "contact_points": list(POINTS),
+        }
+        if segment is None:
+            meta["segment_records"] = [s.metadata() for s in self.segments]
+            if self.dropped:
+                meta["dropped"] = self.dropped
+        else:
+            meta["segment"] = segment
+            meta.update(self.segments[segment].metadata())
+        return meta
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, MhrWarning, stacklevel=3)
+
+
+def animate(obs: Observations, model: Model, options: AnimateOptions = AnimateOptions()) -> Animation:
+    """One animation (in segments) from per-frame estimates of one person."""
+    options.check()
+    with single_blas_thread():   # small dense solves: BLAS threads only cost here
+        return _animate(obs, model, options)
+
+
+def _animate(obs: Observations, model: Model, options: AnimateOptions) -> Animation:
+    src = obs.source
+    if obs.num_frames < 2:
+        raise InvalidParameters(f"{obs.label(0) if obs.num_frames else src}: a single frame; an animation needs "
+                                "at least 2 (for one pose use mhr export --params FILE)")
+    if obs.valid.sum() < 2:
+        raise InvalidParameters(f"{src}: {int(obs.valid.sum())} of {obs.num_frames} frames have a usable estimate; "
+                                "an animation needs at least 2")
+    fps = float(options.fps or obs.fps or DEFAULT_FPS)
+    body = estimate_body(model, obs.identity, obs.pose, obs.valid, options.identity, options.trim)
+    valid = obs.valid & ~body.outliers
+    for row in np.flatnonzero(body.outliers):
+        _warn(f"{obs.label(row)}: a different body (identity and skeleton {body.distance_cm[row]:.1f} cm from the "
+              "clip's); treated as a gap")
+    if valid.sum() < 2:
+        raise InvalidParameters(f"{src}: fewer than 2 frames share one body")
+    first = int(obs.frames[0])
+    T = int(obs.frames[-1]) - first + 1
+    at = obs.frames - first
+    valid_t = np.zeros(T, bool)
+    valid_t[at] = valid
+    space = PoseSpace(model)
+    feet = FeetModel(model, ~space.skeleton & ~np.isin(np.arange(model.num_parameters), space.translation),
+                     space.translation)
+    lo, hi = _limit_envelope(space, obs, options.clamp)
+    sole = feet.sole_offsets(body.identity, body.skeleton)
+
+    def timeline(values: np.ndarray) -> np.ndarray:
+        out = np.full((T,) + values.shape[1:], np.nan)
+        out[at] = values
+        return out
+
+    pose_t, expr_t = timeline(obs.pose), timeline(obs.expression)
+    cam_t = timeline(obs.cam_t)
+    segments, dropped = [], []
+    spans = split_segments(valid_t, options.max_gap)
+    for a, b in zip(spans[:-1], spans[1:]):
+        _warn(f"{src}: frames {first + a.stop}-{first + b.start - 1} have no estimate ({b.start - a.stop} frames, "
+              f"more than --max-gap {options.max_gap}); the animation is split there")
+    for span in spans:
+        if span.length < 2:
+            dropped.append([first + span.start, first + span.stop - 1])
+            _warn(f"{src}: frame {first + span.start} stands alone between long gaps; left out")
+            continue
+        sl = slice(span.start, span.stop)
+        segments.append(_segment(space, feet, body, sole, np.arange(span.start, span.stop) + first, pose_t[sl],
+                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options))
+    if not segments:
+        raise InvalidParameters(f"{src}: no stretch of 2 or more frames to animate")
+    return Animation(segments, body, fps, src, options, dropped)
+
+
+def _limit_envelope(space: PoseSpace, obs: Observations, strict: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The limits results are projected into: the model's; for a parameter the model locks (lower =
+    upper limit, MHR's ``*_flexible``) but the estimator drives anyway, the range the input uses,
+    unless ``strict``."""
+    lo, hi = space.lo.copy(), space.hi.copy()
+    if strict:
+        return lo, hi
+    seen = obs.pose[obs.valid]
+    locked = lo == hi
+    lo[locked] = np.minimum(lo[locked], seen[:, locked].min(axis=0))
+    hi[locked] = np.maximum(hi[locked], seen[:, locked].max(axis=0))
+    return lo, hi
+
+
+def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, frames: np.ndarray,
+             pose: np.ndarray, expr: np.ndarray, cam: np.ndarray, ok: np.ndarray, fps: float,
+             lo: np.ndarray, hi: np.ndarray, o: AnimateOptions) -> Segment:
+    F = len(frames)
+    times = np.arange(F) / fps
+    pose = np.where(space.skeleton, body.skeleton, pose)
+    translation = space.root_translation(np.nan_to_num(pose)) + cam * CAMERA_TO_MODEL
+    ref = fill_vectors(pose, ok)
+    q = space.quaternions(ref)
+    outliers: dict[str, list[int]] = {"flip": [], "spike": [], "crowd": [], "translation": []}
+    ok_joint = np.repeat(ok[:, None], len(space.joints), axis=1)
+    ok_frame, ok_trans = ok.copy(), ok.copy()
+    joint_spikes = 0
+    if o.outliers and ok.sum() >= 3:
+        flags, score = rotation_outliers(q, ok, o.outlier_window, math.radians(o.spike_threshold))
+        crowd = flags.mean(axis=1) >= o.frame_outlier_fraction
+        root = flags[:, space.root_row] if space.root_row is not None else np.zeros(F, bool)
+        flip = root & (score[:, space.root_row] > FLIP) if space.root_row is not None else root
+        whole = root | crowd
+        outliers["flip"] = frames[flip].tolist()
+        outliers["spike"] = frames[root & ~flip].tolist()
+        outliers["crowd"] = frames[crowd & ~root].tolist()
+        joint_spikes = int(flags[~whole].sum())
+        ok_joint &= ~flags
+        ok_joint[whole] = False
+        ok_frame &= ~whole
+        jumps = translation_outliers(translation, ok_frame, o.outlier_window, o.translation_threshold)
+        outliers["translation"] = frames[jumps].tolist()
+        ok_trans = ok_frame & ~jumps
+    ref = fill_vectors(pose, ok_frame)
+    q = fill_rotations(q, ok_joint)
+    translation = fill_vectors(translation, ok_trans)
+    expr = fill_vectors(expr, ok_frame)
+    # filtering
+    q = smooth_rotations(q, times, o.smooth)
+    translation = smooth_vectors(translation, times, o.smooth, unit=0.01)     # speed in m/s
+    expr = smooth_vectors(expr[..., None], times, o.smooth)[..., 0]
+    out = ref.copy()
+    out[:, space.rotation] = space.rotation_parameters(q, ref)
+    if len(space.other):
+        out[:, space.other] = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
+    out[:, space.skeleton] = body.skeleton[space.skeleton]
+    out[:, space.translation] = space.translation_parameters(translation)
+    out = np.clip(out, lo, hi)
+    # contacts (always from the motion as the camera saw it) and planting
+    model = space.model
+    points = model.skeleton_state(model.joint_parameters(out)).translation[:, feet.joints]
+    contacts, _ = detect_contacts(points, sole, fps, o.contact)
+    plant_error = 0.0
+    if o.plant and o.root != "centered" and contacts.any():
+        out, plant_error = plant_feet(feet, out, points, contacts, o.contact.blend)
+        out = np.clip(out, lo, hi)
+    if o.root == "centered":
+        out[:, space.translation] = space.translation_parameters(np.zeros((F, 3)))
+    elif o.root == "grounded":
+        soles = points[..., 1] - sole[None]
+        level = float(np.median(soles[contacts])) if contacts.any() else float(np.percentile(soles.min(1), 5))
+        t = space.root_translation(out)
+        shift = np.array([-t[0, 0], -level, -t[0, 2]])
+        out[:, space.translation] = space.translation_parameters(t + shift)
+    params = Params(body.identity[None].copy(), out, expr, fps, "")
+    return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error)
+
+
+__all__ = ["ROOT_MODES", "AnimateOptions", "Animation", "Segment", "animate"]

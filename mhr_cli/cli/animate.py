@@ -31,14 +31,14 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
                    "(floor at y = 0, first frame over the origin).")
 @click.option("--smooth", type=click.Choice(SMOOTH_CHOICES), default="one-euro", show_default=True,
               help="Temporal filter of rotations (on SO(3)), translation and expressions.")
-@click.option("--min-cutoff", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+@click.option("--min-cutoff", type=click.FloatRange(min=0, min_open=True), default=0.7, show_default=True,
               help="One-Euro: cutoff frequency at rest (Hz); lower = smoother.")
-@click.option("--beta", type=click.FloatRange(min=0), default=0.4, show_default=True,
+@click.option("--beta", type=click.FloatRange(min=0), default=0.8, show_default=True,
               help="One-Euro: cutoff gained per rad/s (m/s for the root) of speed; higher = less lag.")
 @click.option("--d-cutoff", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
               help="One-Euro: cutoff of the speed estimate (Hz).")
 @click.option("--causal", is_flag=True, help="One-Euro: forward pass only (as in real time, with its lag).")
-@click.option("--window", type=click.IntRange(min=3), default=9, show_default=True,
+@click.option("--window", type=click.IntRange(min=3), default=15, show_default=True,
               help="Savitzky-Golay: window length in frames (odd).")
 @click.option("--polyorder", type=click.IntRange(min=0), default=2, show_default=True,
               help="Savitzky-Golay: polynomial order.")

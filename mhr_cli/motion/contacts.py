@@ -28,7 +28,7 @@ POINT_JOINTS = {"l_heel": "l_subtalar", "l_toe": "l_ball", "r_heel": "r_subtalar
 LEG_ROOTS = {"l": "l_upleg", "r": "r_upleg"}
 FOOT_ROOTS = {"l": "l_talocrural", "r": "r_talocrural"}
 ROTATION_REG = 10.0   # cm² per rad² of change from the filtered pose
-ROOT_REG = 1.0       # cm² per unit² of the root translation parameters
+ROOT_REG = (10.0, 1.0, 10.0)   # cm² per unit² of the root translation parameters moving it along x, y, z
 BLEND_WEIGHT = 0.2   # weight of a point fading in or out of its contact (× its blend), against 1 for held points
 FREE_WEIGHT = 0.02   # weight of the free point of a planted foot at its filtered place
 
@@ -65,6 +65,11 @@ class FeetModel:
             ok = drives_leg & ~drives_other & free_mask & ~(lo == hi)
             self.leg_params[side] = np.flatnonzero(ok)
         self.root_translation = np.asarray([] if root_translation is None else root_translation, np.int64)
+        # the root may drop or rise to keep a held foot in reach more freely than it may slide sideways
+        T = self.rig.T
+        moves = np.abs(T[:, :3][:, :, self.root_translation]).sum(axis=0)   # (3 axes, parameters)
+        self.root_regularisation = np.array([ROOT_REG[int(np.argmax(moves[:, k]))]
+                                             for k in range(len(self.root_translation))])
         self.foot_joints = {side: np.flatnonzero(self.rig.anc[:, sk.index(FOOT_ROOTS[side])])
                             for side in ("l", "r")}
 
@@ -216,7 +221,7 @@ def plant_feet(feet: FeetModel, pose: np.ndarray, points: np.ndarray, contacts: 
     out = np.array(pose, np.float64, copy=True)
     # the legs bend first; the root moves only where a held foot is out of the legs' reach
     reg = np.full(feet.rig.P, ROTATION_REG)
-    reg[feet.root_translation] = ROOT_REG
+    reg[feet.root_translation] = feet.root_regularisation
     worst = 0.0
     for f in np.flatnonzero(weight.max(axis=1) > 0):
         active = weight[f] > 0

@@ -36,11 +36,11 @@ class SmoothOptions:
     """Which filter and its settings (the same settings serve rotations, translations, expressions)."""
 
     method: str = "one-euro"
-    min_cutoff: float = 1.0    # One-Euro: cutoff at rest, Hz
-    beta: float = 0.4          # One-Euro: cutoff gained per unit of speed (rad/s, m/s, coefficient/s), Hz
+    min_cutoff: float = 0.7    # One-Euro: cutoff at rest, Hz
+    beta: float = 0.8          # One-Euro: cutoff gained per unit of speed (rad/s, m/s, coefficient/s), Hz
     d_cutoff: float = 1.0      # One-Euro: cutoff of the speed estimate, Hz
     causal: bool = False       # One-Euro: one forward pass only (real-time behaviour, with its lag)
-    window: int = 9            # Savitzky-Golay window, frames (odd)
+    window: int = 15           # Savitzky-Golay window, frames (odd)
     polyorder: int = 2         # Savitzky-Golay polynomial order
     sigma: float = 1.5         # Gaussian standard deviation, frames
 

@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from mhr_cli.motion.so3 import qangle
+from mhr_cli.motion.so3 import qangle, qslerp
 
 FLIP = np.pi / 2   # a root sample further than this from its neighbours has turned round
 
@@ -24,23 +24,6 @@ def _nanmedian(stack: np.ndarray) -> np.ndarray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmedian(stack, axis=0)
-
-
-def _neighbour_stack(x: np.ndarray, valid: np.ndarray, window: int) -> tuple[list[int], np.ndarray]:
-    """Offsets -w..w without 0 and, per offset, which frames have a valid neighbour there ``(2w, F)``."""
-    F = x.shape[0]
-    offsets = [k for k in range(-window, window + 1) if k]
-    ok = np.zeros((len(offsets), F), bool)
-    for i, k in enumerate(offsets):
-        lo, hi = max(0, -k), min(F, F - k)
-        ok[i, lo:hi] = valid[lo + k:hi + k]
-    return offsets, ok
-
-
-def _shift(x: np.ndarray, k: int) -> np.ndarray:
-    """``out[f] = x[f + k]`` where defined (edge values elsewhere; masked by the caller)."""
-    idx = np.clip(np.arange(x.shape[0]) + k, 0, x.shape[0] - 1)
-    return x[idx]
 
 
 def _rolling_nanmedian(d: np.ndarray, window: int) -> np.ndarray:
@@ -54,29 +37,56 @@ def _rolling_nanmedian(d: np.ndarray, window: int) -> np.ndarray:
 
 
 def neighbour_distance(q: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:
-    """Median geodesic distance (radians) of each sample ``(F, J)`` to its valid neighbours within
-    ``window`` frames; NaN where a frame is invalid or has no valid neighbour."""
-    offsets, ok = _neighbour_stack(q, valid, window)
-    dist = np.full((len(offsets),) + q.shape[:-1], np.nan)
-    for i, k in enumerate(offsets):
-        a = qangle(q, _shift(q, k))
-        dist[i] = np.where(ok[i][(...,) + (None,) * (q.ndim - 2)], a, np.nan)
+    """How far (radians) each sample ``(F, J)`` is from what its neighbours predict: the median, over
+    k = 1..window, of its distance to the SLERP midpoint of the samples k frames before and after
+    (steady motion cancels out); NaN where a sample is invalid or no pair of valid neighbours exists.
+    ``valid`` is ``(F,)`` or per sample ``(F, J)``."""
+    F = q.shape[0]
+    valid = np.broadcast_to(valid.reshape(valid.shape + (1,) * (q.ndim - 1 - valid.ndim)), q.shape[:-1])
+    idx = np.arange(F)
+    dist = np.full((window,) + q.shape[:-1], np.nan)
+    for k in range(1, window + 1):
+        a, b = np.clip(idx - k, 0, F - 1), np.clip(idx + k, 0, F - 1)
+        inside = ((idx - k >= 0) & (idx + k < F)).reshape((F,) + (1,) * (q.ndim - 2))
+        ok = inside & valid[a] & valid[b]
+        dist[k - 1] = np.where(ok, qangle(q, qslerp(q[a], q[b], 0.5)), np.nan)
     d = _nanmedian(dist)
     d[~valid] = np.nan
     return d
 
 
+def _rolling_max(x: np.ndarray, window: int) -> np.ndarray:
+    F = x.shape[0]
+    out = x.copy()
+    for k in range(1, window + 1):
+        out[k:] = np.maximum(out[k:], x[:F - k])
+        out[:F - k] = np.maximum(out[:F - k], x[k:])
+    return out
+
+
 def rotation_outliers(q: np.ndarray, valid: np.ndarray, window: int, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples ``(F, J)`` that stand out from their neighbours by more than ``threshold`` radians.
 
-    A sample's score is its median distance to its neighbours minus the typical score around it
-    (the local median of the scores), so fast but smooth motion, where every sample is far from
-    its neighbours, is not flagged. Returns the flags and the scores (radians).
+    A sample's score is its distance from its neighbours' prediction minus the typical distance
+    around it (the median over a four times wider window), so noise and fast motion, which raise
+    every sample's distance alike, are not flagged. A bad sample also spoils its neighbours'
+    predictions, so outliers are taken one per neighbourhood at a time, the worst first (a local
+    maximum of the score), and the scores recomputed without them until none is left.
+    Returns the flags and each sample's score (radians) when it was flagged, or at the end.
     """
-    d = neighbour_distance(q, valid, window)
-    base = _rolling_nanmedian(d, window)
-    score = np.nan_to_num(d - base, nan=0.0)
-    return (score > threshold) & valid[:, None], score
+    flags = np.zeros(q.shape[:-1], bool)
+    score = np.zeros(q.shape[:-1])
+    for _ in range(4 * window):
+        ok = valid[:, None] & ~flags
+        d = neighbour_distance(q, ok, window)
+        base = _rolling_nanmedian(d, 4 * window)
+        s = np.nan_to_num(d - base, nan=-np.inf)
+        new = (s > threshold) & (s >= _rolling_max(s, window)) & ok
+        score = np.where(flags, score, np.maximum(s, 0.0))
+        if not new.any():
+            break
+        flags |= new
+    return flags, score
 
 
 def translation_outliers(x: np.ndarray, valid: np.ndarray, window: int, threshold: float) -> np.ndarray:

@@ -202,10 +202,11 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions) -> Animat
 
 
 def _limit_envelope(space: PoseSpace, obs: Observations, strict: bool) -> tuple[np.ndarray, np.ndarray]:
-    """The limits results are projected into: the model's; for a parameter the model locks (lower =
-    upper limit, MHR's ``*_flexible``) but the estimator drives anyway, the range the input uses,
-    unless ``strict``."""
+    """The limits results are projected into: the model's joint limits; for a parameter the model locks
+    (lower = upper limit, MHR's ``*_flexible``) but the estimator drives anyway, the range the input
+    uses, unless ``strict``. The root's placement is not a joint limit: it is never cut."""
     lo, hi = space.lo.copy(), space.hi.copy()
+    lo[space.translation], hi[space.translation] = -np.inf, np.inf
     if strict:
         return lo, hi
     seen = obs.pose[obs.valid]
@@ -258,7 +259,7 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         out[:, space.other] = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
     out[:, space.skeleton] = body.skeleton[space.skeleton]
     out[:, space.translation] = space.translation_parameters(translation)
-    out = np.clip(out, lo, hi)
+    out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
     # contacts (always from the motion as the camera saw it) and planting
     model = space.model
     points = model.skeleton_state(model.joint_parameters(out)).translation[:, feet.joints]
@@ -266,10 +267,11 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     plant_error = 0.0
     if o.plant and o.root != "centered" and contacts.any():
         out, plant_error = plant_feet(feet, out, points, contacts, o.contact.blend)
-        out = np.clip(out, lo, hi)
+        out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
     if o.root == "centered":
         out[:, space.translation] = space.translation_parameters(np.zeros((F, 3)))
     elif o.root == "grounded":
+        points = model.skeleton_state(model.joint_parameters(out)).translation[:, feet.joints]
         soles = points[..., 1] - sole[None]
         level = float(np.median(soles[contacts])) if contacts.any() else float(np.percentile(soles.min(1), 5))
         t = space.root_translation(out)

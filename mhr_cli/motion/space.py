@@ -52,6 +52,13 @@ class PoseSpace:
         self.root = int(np.argmax(tr)) if len(self.translation) else 0
         self.A_t = T[self.root, :3][:, self.translation]
         self.root_row = int(np.flatnonzero(self.joints == self.root)[0]) if self.root in self.joints else None
+        # parameters that are one joint's Euler angle (coefficient ±1, nothing else): a whole turn added
+        # to them is the same rotation, so they can be wrapped into their limits
+        col = T.reshape(J * 7, P)
+        nz = np.abs(col) > 0
+        single = (nz.sum(axis=0) == 1) & np.isclose(np.abs(col).sum(axis=0), 1.0)
+        channel = np.argmax(nz, axis=0) % 7
+        self.wrappable = np.flatnonzero(single & (channel >= 3) & (channel < 6) & rot_cols)
         self._other_cols = np.setdiff1d(np.arange(P), self.rotation)
         T_other = T[self.joints, 3:6][:, :, self._other_cols]
         self._T_other = T_other if np.any(T_other) else None
@@ -87,6 +94,18 @@ class PoseSpace:
         theta_ref = ref_pose[:, self.rotation]
         resid = e.reshape(e.shape[0], -1) - theta_ref @ self.A.T
         return theta_ref + resid @ self.A_pinv.T
+
+    def wrap_into(self, pose: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """``pose`` with each single-angle parameter outside ``[lo, hi]`` moved by whole turns into
+        them where that fits (the same rotation); a long turn of the body stays within ±π limits."""
+        out = pose.copy()
+        k = self.wrappable
+        v = out[:, k]
+        turns = np.where(v > hi[k], -np.ceil((v - hi[k]) / TWO_PI), np.where(v < lo[k], np.ceil((lo[k] - v) / TWO_PI), 0))
+        w = v + turns * TWO_PI
+        ok = (w >= lo[k]) & (w <= hi[k])
+        out[:, k] = np.where(ok, w, v)
+        return out
 
     # -- root translation ------------------------------------------------------------------
     def root_translation(self, pose: np.ndarray) -> np.ndarray:

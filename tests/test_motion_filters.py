@@ -120,8 +120,8 @@ def test_one_euro_two_passes_cancel_the_lag() -> None:
     """On a steady turn the causal filter lags behind; forwards then backwards it does not."""
     t = np.arange(120) / 30.0
     truth = qexp(np.stack([0 * t, 1.5 * t, 0 * t], -1))[:, None]      # 1.5 rad/s about y
-    o = SmoothOptions(beta=0.0)
-    causal = smooth_rotations(truth, t, SmoothOptions(beta=0.0, causal=True))
+    o = SmoothOptions(beta=0.0, min_cutoff=1.0)
+    causal = smooth_rotations(truth, t, SmoothOptions(beta=0.0, min_cutoff=1.0, causal=True))
     twice = smooth_rotations(truth, t, o)
     mid = slice(30, 90)
     assert np.degrees(qangle(causal, truth))[mid].mean() > 5.0

@@ -178,7 +178,7 @@ class BvhMotion:
         lines = ["HIERARCHY"]
 
         def vec(v: np.ndarray) -> str:
-            return " ".join(num.format(float(x) + 0.0) for x in v)
+            return " ".join(num.format(x) for x in (np.round(v, digits) + 0.0).tolist())
 
         def visit(j: int, depth: int) -> None:
             pad = "\t" * depth
@@ -199,7 +199,7 @@ class BvhMotion:
 
         visit(self.depth_first()[0], 0)
         lines += ["MOTION", f"Frames: {self.num_frames}", f"Frame Time: {self.frame_time:.8f}"]
-        values = self.motion() + 0.0      # no "-0.000000"
+        values = np.round(self.motion(), digits) + 0.0      # no "-0.000000"
         fmt = " ".join([num] * values.shape[1])
         lines += [fmt.format(*row) for row in values.tolist()]
         return "\n".join(lines) + "\n"

@@ -13,8 +13,9 @@ Mixamo, Unity Humanoid, SMPL's 24 joints) and folds the others into them:
   :func:`fold_error` measures by how much (the largest vertex distance over the frames);
 * ``rest="tpose"``: the rest (the joints' default transforms: BVH's zero pose, glTF's node
   TRS, UsdSkel's ``restTransforms``) becomes a T-pose (arms straight and horizontal, legs
-  straight down) with the same bone lengths; the animation's world transforms are unchanged
-  and the skin keeps MHR's own bind (so skinning stays exact).
+  straight down) of the animation's own skeleton (its bone lengths at the first frame); the
+  animation's world transforms are unchanged and the skin keeps MHR's own bind (so skinning
+  stays exact).
 
 Each map lists ``(MHR joint, target name)`` in the target's order (parents first).
 """
@@ -329,12 +330,22 @@ def retarget(rig: RigPose, skeleton: str = "mhr", rest: str = "model") -> RigPos
     pose_world = world_of(parents, rig.pose)
     rest_world = world_of(parents, rig.rest)
     if rest == "tpose":
-        rest_world = tpose(names, parents, rest_world)
+        # the T-pose of the animation's own skeleton (its first frame's bone lengths) in the rest's
+        # orientation, placed where the rest is (the roots and their children keep the rest's translation)
+        depth = np.zeros(J, np.int64)
+        for j in range(J):
+            depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
+        t = np.where((depth >= 2)[None, :, None], rig.pose.translation[:1], rig.rest.translation)
+        own = dataclasses.replace(rig.rest, translation=t, scale=rig.pose.scale[:1])
+        rest_world = tpose(names, parents, world_of(parents, own))
     rest_tracks = local_tracks(rest_world.take(keep), new_parents)
     pose_tracks = local_tracks(pose_world.take(keep), new_parents, rest_tracks.rotation[0])
     new_index = np.array([new_of[int(a)] for a in fold_to], np.int64)
     meshes, worst = {}, (0.0, 0, 0, None)
     for lod, mesh in rig.meshes.items():
+        if np.array_equal(fold_to, np.arange(J)):     # nothing folded: the skin as it is
+            meshes[lod] = mesh
+            continue
         si, sw = _remap_skin(mesh, new_index)
         meshes[lod] = dataclasses.replace(mesh, skin_indices=si, skin_weights=sw)
         err = fold_error(mesh, pose_world, rig.inverse_bind, fold_to)

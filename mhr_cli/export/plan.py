@@ -177,6 +177,10 @@ def check_rig_options(fmt: Format, output: Path, opts: Options) -> None:
     for flag, value in (("--skeleton", opts.skeleton not in (None, "mhr")), ("--rest", opts.rest not in (None, "model"))):
         if value and not fmt.animated:
             raise InvalidOutput(f"{output}: {flag} applies to rigged formats, not '{fmt.name}' ({from_ext})")
+    if fmt.name == "usd" and opts.skeleton == "mixamo":
+        # UsdSkel joints are paths; Mixamo's names ("mixamorig:Hips") hold a ':' no path element may
+        raise InvalidOutput(f"{output}: Mixamo's joint names (mixamorig:Hips …) are not valid UsdSkel joint paths; "
+                            "write Mixamo to glb, gltf, fbx or bvh, or use --skeleton unity|smpl for USD")
     for name, flag, choices in (("units", "--units", BVH_UNITS), ("rotation_order", "--rotation-order", BVH_ORDERS)):
         value = getattr(opts, name)
         if value is None:

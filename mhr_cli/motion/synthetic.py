@@ -84,6 +84,11 @@ def procedural_walk(model: Model, frames: int = 150, fps: float = 30.0, cycle: f
     _set(pose, names, "root_ry", yaw)
     _set(pose, names, "root_rx", 0.02 * np.sin(2 * phi))
     _flatten_feet(model, pose)
+    # a truth inside the model's limits: the body's turn wrapped to (-π, π], the joints clipped
+    root = np.array([n in ("root_rx", "root_ry", "root_rz") for n in names])
+    pose[:, root] = np.angle(np.exp(1j * pose[:, root]))
+    rot = ~scale & ~root & np.isfinite(lo) & np.isfinite(hi)
+    pose[:, rot] = np.clip(pose[:, rot], lo[rot], hi[rot])
     stance = np.stack([np.cos(phi) <= 0, np.cos(phi + np.pi) <= 0], axis=1)
     _anchor_root(model, pose, stance, start)
     expression = np.zeros((F, 72))

@@ -73,6 +73,8 @@ def frame_number(path: Path) -> tuple[int, int | None]:
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
+    if not zipfile.is_zipfile(path):
+        raise InvalidParameters(f"{path}: not a readable .npz (not a zip archive)")
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in REQUIRED if k not in z.files]

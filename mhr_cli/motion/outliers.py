@@ -32,7 +32,8 @@ def _rolling_nanmedian(d: np.ndarray, window: int) -> np.ndarray:
     stack = np.full((2 * window + 1,) + d.shape, np.nan)
     for i, k in enumerate(range(-window, window + 1)):
         lo, hi = max(0, -k), min(F, F - k)
-        stack[i, lo:hi] = d[lo + k:hi + k]
+        if lo < hi:
+            stack[i, lo:hi] = d[lo + k:hi + k]
     return _nanmedian(stack)
 
 

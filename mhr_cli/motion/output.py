@@ -105,7 +105,8 @@ def write_animation(anim: Animation, output: Path, models: dict[int, Model], fmt
                 write_parameter_file(tmp, params, model, meta, seg.frames, seg.contacts)
                 written.append((tmp, target))
                 continue
-            record = {"generator": GENERATOR, **(provenance or {}), "animate": meta}
+            record = {"generator": GENERATOR, **(provenance or {}), "animate": meta,
+                      "export": {"skeleton": options.skeleton, "rest": options.rest, "lods": sorted(models)}}
             for f in write_export(tmp, models, params, fmt, options, record):
                 written.append((f, target.with_name(f.name)))
             if not fmt.mesh:

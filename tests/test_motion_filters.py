@@ -163,3 +163,21 @@ def test_short_tracks_and_bad_settings() -> None:
                 dict(sigma=float("nan"))):
         with pytest.raises(ValueError):
             SmoothOptions(**bad).check()
+
+
+def test_own_savgol_gaussian_and_trimmed_mean_match_scipy() -> None:
+    """The filters are written out so that ``mhr animate`` does not import scipy.signal (a second of start-up)."""
+    from scipy.ndimage import gaussian_filter1d
+    from scipy.signal import savgol_filter
+    from scipy.stats import trim_mean
+
+    from mhr_cli.motion.body import trimmed_mean
+    from mhr_cli.motion.filters import gaussian, savgol
+
+    x = np.random.default_rng(10).normal(size=(40, 3, 4))
+    for w, o in ((5, 2), (9, 2), (15, 3), (7, 0)):
+        np.testing.assert_allclose(savgol(x, w, o), savgol_filter(x, w, o, axis=0, mode="interp"), atol=1e-12)
+    for sigma in (0.7, 1.5, 4.0):
+        np.testing.assert_allclose(gaussian(x, sigma), gaussian_filter1d(x, sigma, axis=0, mode="nearest"), atol=1e-12)
+    for p in (0.0, 0.1, 0.2, 0.3):
+        np.testing.assert_allclose(trimmed_mean(x, p), trim_mean(x, p, axis=0), atol=1e-12)

@@ -59,6 +59,8 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
               help="cm/s below which a low foot point is in contact.")
 @click.option("--blend", type=click.IntRange(min=0), default=3, show_default=True,
               help="Frames over which planting fades in and out around a contact.")
+@click.option("--contact-drag", type=click.FloatRange(min=0, min_open=True), default=6.0, show_default=True,
+              help="cm a foot point may be pulled to where it is held; further, its contact ends there.")
 @click.option("--clamp", is_flag=True, help="Project every parameter into the model's [Limits], also those it "
               "locks (MHR's *_flexible), which by default keep the range the input uses.")
 @skeleton_options
@@ -71,7 +73,7 @@ def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str 
             person: int | None, track: int | None, root: str, smooth: str, min_cutoff: float, beta: float,
             d_cutoff: float, causal: bool, window: int, polyorder: int, sigma: float, max_gap: int,
             spike_threshold: float, no_outliers: bool, identity_method: str, plant: bool, contact_height: float,
-            contact_speed: float, blend: int, clamp: bool, skeleton: str | None, rest: str | None,
+            contact_speed: float, blend: int, contact_drag: float, clamp: bool, skeleton: str | None, rest: str | None,
             units: str | None, rotation_order: str | None, bake_identity: bool, bake_correctives: bool,
             no_correctives: bool, report: Path | None) -> None:
     """Turn a video's per-frame SAM 3D Body outputs (a folder of .npz, or one stacked .npz) into one
@@ -119,7 +121,7 @@ def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str 
         fps=fps, root=root, max_gap=max_gap, outliers=not no_outliers, spike_threshold=spike_threshold,
         identity=identity_method, plant=plant, clamp=clamp,
         smooth=SmoothOptions(smooth, min_cutoff, beta, d_cutoff, causal, window, polyorder, sigma),
-        contact=ContactOptions(height=contact_height, speed=contact_speed, blend=blend))
+        contact=ContactOptions(height=contact_height, speed=contact_speed, blend=blend, drag=contact_drag))
     options.check()
     model = load_model(assets, int(lod))
     obs = read_observations(frames, model.num_parameters, person=person, track=track)

@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import trim_mean
 
 from mhr_cli.model import Model
 
@@ -45,10 +44,19 @@ class Body:
     used: int                  # frames the estimate is made of
 
 
+def trimmed_mean(x: np.ndarray, proportion: float) -> np.ndarray:
+    """Mean over axis 0 after cutting ``int(proportion · n)`` values from each end (scipy's ``trim_mean``)."""
+    n = x.shape[0]
+    k = int(proportion * n)
+    if 2 * k >= n:
+        return np.median(x, axis=0)
+    return np.sort(x, axis=0)[k:n - k].mean(axis=0)
+
+
 def _average(x: np.ndarray, method: str, trim: float) -> np.ndarray:
     if method == "median":
         return np.median(x, axis=0)
-    return trim_mean(x, trim, axis=0) if len(x) > 2 else x.mean(axis=0)
+    return trimmed_mean(x, trim)
 
 
 class BodyDistance:

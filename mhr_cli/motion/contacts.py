@@ -2,9 +2,10 @@
 
 Each foot has two contact points, the heel (MHR's ``*_subtalar``) and the toe (``*_ball``).
 A point is in contact while its sole is near the floor and it is nearly still, with
-hysteresis (it enters below ``height`` and ``speed``, and leaves only above 1.5× the height or
-2× the speed), contacts shorter than ``min_frames`` dropped and breaks shorter than that
-closed. The sole height of a point is its height minus how far it sits above the sole at rest
+hysteresis (it enters below ``height`` and ``speed``, and leaves only above twice the height or
+twice the speed), contacts shorter than ``min_frames`` dropped and breaks shorter than that
+closed; then each contact is trimmed at its ends where the point is further than ``drag`` from
+where it would be held (a foot already lifting or still landing is not dragged). The sole height of a point is its height minus how far it sits above the sole at rest
 (from the body's rest mesh); the floor is a running low percentile of the lowest sole, so a
 gently tilted camera or a slope still works.
 
@@ -31,6 +32,7 @@ ROTATION_REG = 10.0   # cm² per rad² of change from the filtered pose
 ROOT_REG = (10.0, 1.0, 10.0)   # cm² per unit² of the root translation parameters moving it along x, y, z
 BLEND_WEIGHT = 0.2   # weight of a point fading in or out of its contact (× its blend), against 1 for held points
 FREE_WEIGHT = 0.02   # weight of the free point of a planted foot at its filtered place
+LIMIT_WEIGHT = 100.0  # cm² per unit² of a parameter beyond its limits
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,7 @@ class ContactOptions:
     speed: float = 50.0       # cm/s to enter a contact (leaves above twice that)
     min_frames: int = 3       # shortest contact (and shortest break between two)
     blend: int = 3            # frames over which planting fades in and out around a contact
+    drag: float = 6.0         # cm a contact point may be moved to its held place; further, the contact ends
     floor_window: float = 2.0  # s, the running window of the floor estimate
 
 
@@ -52,10 +55,11 @@ class FeetModel:
             raise ValueError(f"the model has no joint {missing[0]} (a foot contact point)")
         self.model = model
         self.joints = np.array([sk.index(POINT_JOINTS[p]) for p in POINTS], np.int64)
-        self.rig = JointRig(model)
-        lo, hi = self.rig.lo, self.rig.hi
-        T = self.rig.T
-        below = {side: self.rig.anc[:, sk.index(root)] for side, root in LEG_ROOTS.items()}
+        self.rig = JointRig(model, self.joints)
+        full = JointRig(model)
+        lo, hi = full.lo, full.hi
+        T = full.T
+        below = {side: full.anc[:, sk.index(root)] for side, root in LEG_ROOTS.items()}
         # leg parameters: free (not skeleton, not root), driving rotations of that leg's joints only,
         # and not locked by their limits
         self.leg_params = {}
@@ -70,7 +74,7 @@ class FeetModel:
         moves = np.abs(T[:, :3][:, :, self.root_translation]).sum(axis=0)   # (3 axes, parameters)
         self.root_regularisation = np.array([ROOT_REG[int(np.argmax(moves[:, k]))]
                                              for k in range(len(self.root_translation))])
-        self.foot_joints = {side: np.flatnonzero(self.rig.anc[:, sk.index(FOOT_ROOTS[side])])
+        self.foot_joints = {side: np.flatnonzero(full.anc[:, sk.index(FOOT_ROOTS[side])])
                             for side in ("l", "r")}
 
     def sole_offsets(self, identity: np.ndarray, skeleton_pose: np.ndarray) -> np.ndarray:
@@ -167,7 +171,30 @@ def detect_contacts(points: np.ndarray, sole_offsets: np.ndarray, fps: float,
         enter = (height < options.height) & slow
         stay = (height < 2.0 * options.height) & (speed[:, i] < 2.0 * options.speed)
         contacts[:, i] = _clean(_hysteresis(enter, stay), options.min_frames)
-    return contacts, floor
+    return settle_contacts(points, contacts, options.drag), floor
+
+
+def settle_contacts(points: np.ndarray, contacts: np.ndarray, drag: float, rounds: int = 3) -> np.ndarray:
+    """Contacts trimmed at their ends where the point has left the place it would be held at (further
+    than ``drag`` cm from its median over the contact): a foot that is already lifting or still
+    landing is not dragged back. Contacts left shorter than 2 frames are dropped."""
+    out = contacts.copy()
+    for i in range(contacts.shape[1]):
+        for r in runs(contacts[:, i]):
+            a, b = r.start, r.stop
+            for _ in range(rounds):
+                held = np.median(points[a:b, i], axis=0)
+                far = np.linalg.norm(points[a:b, i] - held, axis=-1) > drag
+                while a < b and far[0]:
+                    a, far = a + 1, far[1:]
+                while a < b and far[-1]:
+                    b, far = b - 1, far[:-1]
+                if b - a < 2:
+                    break
+            out[r.start:r.stop, i] = False
+            if b - a >= 2:
+                out[a:b, i] = True
+    return out
 
 
 def _held(points: np.ndarray, contacts: np.ndarray, pairs: tuple[tuple[int, int], ...]) -> list[list[tuple]]:
@@ -222,6 +249,8 @@ def plant_feet(feet: FeetModel, pose: np.ndarray, points: np.ndarray, contacts: 
     # the legs bend first; the root moves only where a held foot is out of the legs' reach
     reg = np.full(feet.rig.P, ROTATION_REG)
     reg[feet.root_translation] = feet.root_regularisation
+    limits = np.full(feet.rig.P, LIMIT_WEIGHT)
+    limits[feet.root_translation] = 0.0          # where the body is is no joint limit
     worst = 0.0
     for f in np.flatnonzero(weight.max(axis=1) > 0):
         active = weight[f] > 0
@@ -233,7 +262,8 @@ def plant_feet(feet: FeetModel, pose: np.ndarray, points: np.ndarray, contacts: 
         for i in range(len(POINTS)):
             if not active[i] and POINTS[i][0] in sides:
                 w[i] = FREE_WEIGHT
-        out[f], err = solve_joint_targets(feet.rig, out[f], free, feet.joints, targets[f], w, regularisation=reg)
+        out[f], err = solve_joint_targets(feet.rig, out[f], free, feet.joints, targets[f], w, regularisation=reg,
+                                          limit_weight=limits)
         held = weight[f] >= 1.0
         if held.any():
             worst = max(worst, float(err[held].max()))

@@ -22,8 +22,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
-from scipy.signal import savgol_filter
 
 from mhr_cli.motion.so3 import qexp, qlog, qmul, qconj, qnormalize
 from mhr_cli.rotations import continuous_quaternions
@@ -95,6 +93,38 @@ def _one_euro_vectors_pass(x: np.ndarray, times: np.ndarray, o: SmoothOptions, u
     return out
 
 
+def savgol(x: np.ndarray, window: int, order: int) -> np.ndarray:
+    """Savitzky-Golay smoothing along axis 0 (``scipy.signal.savgol_filter``'s result with
+    ``mode="interp"``: the first and last half-windows from the polynomial fitted to the first and
+    last window), without importing scipy.signal (it costs a second at start-up)."""
+    x = np.asarray(x, np.float64)
+    F, half = x.shape[0], window // 2
+    t = np.arange(-half, half + 1, dtype=np.float64)
+    A = np.vander(t, order + 1, increasing=True)             # (w, order + 1)
+    fit = np.linalg.pinv(A)                                  # polynomial coefficients of a window
+    flat = x.reshape(F, -1)
+    out = np.empty_like(flat)
+    win = np.lib.stride_tricks.sliding_window_view(flat, window, axis=0)   # (F - w + 1, C, w)
+    out[half:F - half] = win @ fit[0]
+    for rows, block, at in ((slice(0, half), flat[:window], t[:half]), (slice(F - half, F), flat[F - window:],
+                                                                         t[half + 1:])):
+        out[rows] = np.vander(at, order + 1, increasing=True) @ (fit @ block)
+    return out.reshape(x.shape)
+
+
+def gaussian(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0, edges extended with the end values (``scipy.ndimage``'s
+    ``gaussian_filter1d`` with ``mode="nearest"``, truncated at 4 σ)."""
+    x = np.asarray(x, np.float64)
+    radius = int(4.0 * sigma + 0.5)
+    k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    k /= k.sum()
+    flat = x.reshape(x.shape[0], -1)
+    padded = np.concatenate([np.repeat(flat[:1], radius, 0), flat, np.repeat(flat[-1:], radius, 0)])
+    win = np.lib.stride_tricks.sliding_window_view(padded, 2 * radius + 1, axis=0)
+    return (win @ k[::-1]).reshape(x.shape)
+
+
 def _window(o: SmoothOptions, F: int) -> int | None:
     """The Savitzky-Golay window that fits F frames (None: too few frames to filter)."""
     w = min(o.window, F if F % 2 else F - 1)
@@ -114,9 +144,9 @@ def smooth_rotations(q: np.ndarray, times: np.ndarray, options: SmoothOptions) -
         return continuous_quaternions(out)
     if options.method == "savgol":
         w = _window(options, F)
-        out = q if w is None else savgol_filter(q, w, options.polyorder, axis=0, mode="interp")
+        out = q if w is None else savgol(q, w, options.polyorder)
     else:
-        out = gaussian_filter1d(q, options.sigma, axis=0, mode="nearest")
+        out = gaussian(q, options.sigma)
     return continuous_quaternions(qnormalize(out))
 
 
@@ -133,5 +163,5 @@ def smooth_vectors(x: np.ndarray, times: np.ndarray, options: SmoothOptions, uni
         return np.ascontiguousarray(out)
     if options.method == "savgol":
         w = _window(options, F)
-        return x.copy() if w is None else savgol_filter(x, w, options.polyorder, axis=0, mode="interp")
-    return gaussian_filter1d(x, options.sigma, axis=0, mode="nearest")
+        return x.copy() if w is None else savgol(x, w, options.polyorder)
+    return gaussian(x, options.sigma)

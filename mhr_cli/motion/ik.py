@@ -20,29 +20,60 @@ import numpy as np
 from mhr_cli.fit.forward import ancestors
 from mhr_cli.fit.options import FitOptions
 from mhr_cli.fit.solve import levenberg_marquardt
+from mhr_cli.kinematics import compose_world, depth_levels, local_transforms
 from mhr_cli.model import Model
 from mhr_cli.rotations import euler_xyz_to_matrix
 
 LN2 = math.log(2.0)
-SOLVER = FitOptions(tolerance=1e-10)   # only the LM settings (floor, decrease, tolerance) are used
+SOLVER = FitOptions(tolerance=1e-7)    # only the LM settings (floor, decrease, tolerance) are used
 
 
 class JointRig:
-    """A model prepared for joint-position IK: transform, ancestry, axis maths (shared by the frames)."""
+    """A model prepared for joint-position IK: transform, ancestry, axis maths (shared by the frames).
 
-    def __init__(self, model: Model):
+    With ``joints``, only those joints and their ancestors are evaluated (the others cannot move
+    them): a foot's IK needs 9 of MHR's 127 joints.
+    """
+
+    def __init__(self, model: Model, joints: np.ndarray | None = None):
         self.model = model
         d, sk = model.definition, model.skeleton
-        self.J, self.P = sk.num_joints, d.num_parameters
-        self.T = d.transform.reshape(self.J, 7, self.P)
-        self.anc = ancestors(sk.parents)
-        self.parents = sk.parents
+        J, self.P = sk.num_joints, d.num_parameters
+        if joints is None:
+            keep = np.arange(J)
+        else:
+            keep = np.flatnonzero(ancestors(sk.parents)[np.asarray(joints, np.int64)].any(axis=0))
+        self.keep = keep
+        self.slot = np.full(J, -1)
+        self.slot[keep] = np.arange(len(keep))
+        self.J = len(keep)
+        rows = (7 * keep[:, None] + np.arange(7)).reshape(-1)
+        self.transform = d.transform[rows]
+        self.offsets_p = d.offsets[rows]
+        self.T = self.transform.reshape(self.J, 7, self.P)
+        self.parents = np.where(sk.parents[keep] >= 0, self.slot[np.maximum(sk.parents[keep], 0)], -1)
+        self.levels = depth_levels(self.parents)
+        self.anc = ancestors(self.parents)
+        self.offsets, self.pre, self.rest_scales = sk.offsets[keep], sk.pre_rotations[keep], sk.rest_scales[keep]
         self.lo, self.hi, _ = d.limit_arrays()
 
     def forward(self, x: np.ndarray) -> dict:
-        jp = (self.model.definition.transform @ x + self.model.definition.offsets).reshape(1, self.J, 7)
-        st = self.model.skeleton_state(jp)
-        return {"x": x, "jp": jp[0], "R": st.rotation[0], "t": st.translation[0], "s": st.scale[0]}
+        jp = (self.transform @ x + self.offsets_p).reshape(1, self.J, 7)
+        loc = local_transforms(self.offsets, self.pre, jp, self.rest_scales)
+        if self.J > 32:   # the whole skeleton: by levels
+            st = compose_world(self.parents, loc, self.levels)
+            return {"x": x, "jp": jp[0], "R": st.rotation[0], "t": st.translation[0], "s": st.scale[0]}
+        # a short chain: joint by joint is faster than numpy's per-level overhead
+        Rl, tl, sl = loc.rotation[0], loc.translation[0], loc.scale[0]
+        R, t, s = np.empty((self.J, 3, 3)), np.empty((self.J, 3)), np.empty(self.J)
+        for j, p in enumerate(self.parents):
+            if p < 0:
+                R[j], t[j], s[j] = Rl[j], tl[j], sl[j]
+            else:
+                R[j] = R[p] @ Rl[j]
+                t[j] = t[p] + s[p] * (R[p] @ tl[j])
+                s[j] = s[p] * sl[j]
+        return {"x": x, "jp": jp[0], "R": R, "t": t, "s": s}
 
     def axes(self, c: dict) -> tuple[np.ndarray, np.ndarray]:
         """World translation directions and rotation axes per joint and channel ``(J, 3, 3)`` (rows)."""
@@ -52,7 +83,7 @@ class JointRig:
         trans = np.swapaxes(Rp * sp_[:, None, None], 1, 2)
         ang = c["jp"][:, 3:6]
         zero = np.zeros(len(ang))
-        M = Rp @ self.model.skeleton.pre_rotations
+        M = Rp @ self.pre
         Mz = M @ euler_xyz_to_matrix(np.stack([zero, zero, ang[:, 2]], -1))
         Ry = euler_xyz_to_matrix(np.stack([zero, ang[:, 1], zero], -1))
         rot = np.stack([(Mz @ Ry)[:, :, 0], Mz[:, :, 1], M[:, :, 2]], axis=1)
@@ -70,14 +101,17 @@ class JointTargets:
     (``λ`` one number or one per parameter, in cm² per unit² of the parameter)."""
 
     def __init__(self, rig: JointRig, joints: np.ndarray, targets: np.ndarray, weights: np.ndarray,
-                 reference: np.ndarray, regularisation: float | np.ndarray = 1.0, limit_weight: float = 100.0):
+                 reference: np.ndarray, regularisation: float | np.ndarray = 1.0,
+                 limit_weight: float | np.ndarray = 100.0):
         self.rig = rig
-        self.joints = np.asarray(joints, np.int64)
+        self.joints = rig.slot[np.asarray(joints, np.int64)]
+        if np.any(self.joints < 0):
+            raise ValueError("a target joint is not in the rig's evaluated joints")
         self.targets = np.asarray(targets, np.float64)
         self.w = np.asarray(weights, np.float64)
         self.ref = np.asarray(reference, np.float64)
         self.reg = np.broadcast_to(np.asarray(regularisation, np.float64), (rig.P,))
-        self.limit_w = np.where(np.isfinite(rig.lo) | np.isfinite(rig.hi), limit_weight, 0.0)
+        self.limit_w = np.where(np.isfinite(rig.lo) | np.isfinite(rig.hi), np.broadcast_to(limit_weight, (rig.P,)), 0.0)
         self.opts = SOLVER
         self._terms: dict[bytes, tuple] = {}
 
@@ -105,23 +139,25 @@ class JointTargets:
         """``∂p/∂θ[free]`` ``(3n, m)`` for the target joints."""
         key = free.tobytes()
         if key not in self._terms:
-            self._terms[key] = self.rig.terms(free)
-        col, k, ch, coef = self._terms[key]
+            col, k, ch, coef = self.rig.terms(free)
+            self._terms[key] = (col, k, ch, coef, ch < 3, (ch >= 3) & (ch < 6), ch == 6,
+                                self.rig.anc[self.joints][:, k] * coef[None])   # (n, E)
+        col, k, ch, coef, is_t, is_r, is_s, weight = self._terms[key]
         trans, rot = self.rig.axes(c)
         n, m = len(self.joints), len(free)
-        Jm = np.zeros((n, 3, m))
         t = c["t"]
-        for a, i in enumerate(self.joints):
-            above = self.rig.anc[i, k]
-            d = c["t"][i] - t[k]                                     # (E, 3)
-            vec = np.zeros((len(k), 3))
-            is_t, is_r, is_s = ch < 3, (ch >= 3) & (ch < 6), ch == 6
-            vec[is_t] = trans[k[is_t], ch[is_t]]
-            vec[is_r] = np.cross(rot[k[is_r], ch[is_r] - 3], d[is_r])
-            vec[is_s] = LN2 * d[is_s] * (k[is_s] != i)[:, None]
-            vec *= (coef * above)[:, None]
-            np.add.at(Jm[a].T, col, vec)
-        return Jm.reshape(3 * n, m)
+        d = t[self.joints][:, None, :] - t[k][None]                # (n, E, 3)
+        vec = np.zeros(d.shape)
+        vec[:, is_t] = trans[k[is_t], ch[is_t]][None]
+        u, v = rot[k[is_r], ch[is_r] - 3][None], d[:, is_r]
+        vec[:, is_r] = np.stack([u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1], u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
+                                 u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]], axis=-1)
+        vec[:, is_s] = LN2 * d[:, is_s] * (k[is_s][None, :, None] != self.joints[:, None, None])
+        vec *= weight[..., None]
+        Jm = np.zeros((n, m, 3))
+        for a in range(n):
+            np.add.at(Jm[a], col, vec[a])
+        return np.swapaxes(Jm, 1, 2).reshape(3 * n, m)
 
     def normal_equations(self, c: dict, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Jm = self.jacobian(c, free)
@@ -140,11 +176,12 @@ class JointTargets:
 
 
 def solve_joint_targets(rig: JointRig, pose: np.ndarray, free: np.ndarray, joints: np.ndarray,
-                        targets: np.ndarray, weights: np.ndarray, iterations: int = 20,
-                        regularisation: float | np.ndarray = 1.0) -> tuple[np.ndarray, np.ndarray]:
+                        targets: np.ndarray, weights: np.ndarray, iterations: int = 12,
+                        regularisation: float | np.ndarray = 1.0,
+                        limit_weight: float | np.ndarray = 100.0) -> tuple[np.ndarray, np.ndarray]:
     """The pose ``(P,)`` nearest to ``pose`` (over ``free``) that puts ``joints`` on ``targets``;
     returns it and each joint's remaining distance (cm) to its target."""
-    problem = JointTargets(rig, joints, targets, weights, pose, regularisation)
+    problem = JointTargets(rig, joints, targets, weights, pose, regularisation, limit_weight)
     x, c, _ = levenberg_marquardt(problem, np.asarray(pose, np.float64).copy(), np.asarray(free, np.int64),
                                   iterations)
     return x, np.linalg.norm(c["p"] - problem.targets, axis=1)

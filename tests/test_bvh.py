@@ -1,6 +1,7 @@
 """BVH export: an independent reader (tests/test_bvh_reader.py) reproduces ``mhr eval``'s world joint positions."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -159,3 +160,20 @@ def test_cli_export_bvh(tmp_path: Path, lod6_model, walk: Params, reference_dir:
         assert done.returncode == 5 and message in done.stderr, done.stderr
         assert "Traceback" not in done.stderr
     assert not (tmp_path / "x.glb").exists() and not (tmp_path / "x.bvh").exists()
+
+
+def test_manifest_options(tmp_path: Path, lod6_model, walk: Params, reference_dir: Path) -> None:  # noqa: ANN001
+    write_params(tmp_path / "walk.npz", walk, lod6_model)
+    (tmp_path / "jobs.json").write_text(json.dumps({"defaults": {"format": "bvh", "units": "m"}, "jobs": [
+        {"params": "walk.npz", "output": "unity.bvh", "skeleton": "unity", "rest": "tpose"},
+        {"params": "walk.npz", "output": "mhr.bvh", "rotation_order": "YXZ"}]}))
+    done = mhr("export", "--assets", str(reference_dir), "--lod", "6", "--params", "jobs.json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    unity, own = read_bvh(tmp_path / "unity.bvh"), read_bvh(tmp_path / "mhr.bvh")
+    assert unity.names[0] == "Hips" and own.names[0] == "body_world"
+    assert own.joints[1].channels[3:] == ["Yrotation", "Xrotation", "Zrotation"]
+    assert worst(own, eval_joints(lod6_model, walk) / 100.0, list(range(len(own.names)))) < TOL_CM / 100.0
+    (tmp_path / "bad.json").write_text(json.dumps({"jobs": [{"params": "walk.npz", "output": "x.bvh",
+                                                             "skeleton": 3}]}))
+    done = mhr("export", "--assets", str(reference_dir), "--lod", "6", "--params", "bad.json", cwd=tmp_path)
+    assert done.returncode == 4 and "skeleton must be a name" in done.stderr

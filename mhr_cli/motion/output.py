@@ -31,7 +31,7 @@ from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.export import write_export
 from mhr_cli.files import json_bytes, write_bytes_atomic, write_result
-from mhr_cli.formats import Format, format_for
+from mhr_cli.formats import FORMATS, Format, format_for
 from mhr_cli.model import Model
 from mhr_cli.motion.pipeline import Animation
 from mhr_cli.params import Params, write_params
@@ -48,7 +48,14 @@ def output_kind(path: Path, fmt: str | None = None) -> Format | None:
         if path.suffix.lower() not in PARAM_SUFFIXES:
             raise InvalidOutput(f"{path}: a parameter file ends in .npz or .json")
         return None
-    f = format_for(path, name=fmt, where="-o")
+    try:
+        f = format_for(path, name=fmt, where="-o")
+    except InvalidOutput:
+        known = next((f for f in FORMATS.values() if path.suffix.lower() in f.extensions), None)
+        if fmt is None and known is not None:   # e.g. FBX before its writer is installed: say so
+            raise InvalidOutput(f"{path}: this installation reads '{known.name}' files but has no writer for "
+                                "them") from None
+        raise
     if not f.animated:
         raise InvalidOutput(f"{path}: '{f.name}' holds posed meshes, not an animation (use a parameter file, glb, "
                             "gltf, usd, fbx or bvh)")

@@ -12,14 +12,17 @@ animate`` against the truth.
 """
 from __future__ import annotations
 
+import argparse
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from mhr_cli.assets import load_model
 from mhr_cli.files import write_result
 from mhr_cli.model import Model
-from mhr_cli.params import Params
+from mhr_cli.params import Params, write_params
 from mhr_cli.rotations import euler_xyz_to_matrix, matrix_to_euler_xyz
 
 CAMERA_FROM_MODEL = np.array([1.0, -1.0, -1.0]) / 100.0   # model cm → SAM 3D Body camera metres
@@ -223,3 +226,33 @@ def write_frames(folder: str | Path, est: Estimates, prefix: str = "frame_") -> 
         write_result(path, arrays)
         out.append(path)
     return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m mhr_cli.motion.synthetic FOLDER``: a demo clip of SAM 3D Body-like per-frame files."""
+    ap = argparse.ArgumentParser(prog="python -m mhr_cli.motion.synthetic",
+                                 description="Write a procedural walk as SAM 3D Body-like per-frame .npz files "
+                                             "(noise, spikes, a flipped frame, a gap), to try mhr animate on.")
+    ap.add_argument("folder", type=Path, help="where the frame_NNNN.npz files go (created if missing)")
+    ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--assets", type=Path, default=None, help="MHR assets folder (default: the embedded model)")
+    ap.add_argument("--truth", type=Path, default=None, help="also write the true motion as a parameter file")
+    args = ap.parse_args(argv)
+    if args.frames < 30:
+        ap.error("--frames must be at least 30")
+    model = load_model(args.assets, 6)
+    truth = procedural_walk(model, args.frames, args.fps, seed=args.seed)
+    est = noisy_estimates(model, truth, seed=args.seed + 1)
+    args.folder.mkdir(parents=True, exist_ok=True)
+    paths = write_frames(args.folder, est)
+    if args.truth is not None:
+        write_params(args.truth, truth.params, model)
+    print(f"wrote {len(paths)} frames to {args.folder} ({args.frames} frames at {args.fps:g} fps; frames "
+          f"{est.gap[0]}-{est.gap[1]} missing, a flip at {', '.join(map(str, est.flips))}, "
+          f"spikes at {', '.join(str(f) for f, _ in est.spikes)})")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main(sys.argv[1:])

@@ -30,6 +30,7 @@ from mhr_cli.constants import GENERATOR
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.export import write_export
+from mhr_cli.export.run import model_records
 from mhr_cli.files import json_bytes, write_bytes_atomic, write_result
 from mhr_cli.formats import FORMATS, Format, format_for
 from mhr_cli.model import Model
@@ -104,7 +105,7 @@ def write_animation(anim: Animation, output: Path, models: dict[int, Model], fmt
     written: list[tuple[Path, Path]] = []
     try:
         for k, target in enumerate(targets):
-            meta = anim.metadata(k)
+            meta = {**anim.metadata(k), "model": model_records(models)}
             params = segment_params(anim, k, str(target))
             tmp = staging / target.name
             seg = anim.segments[k]

@@ -15,8 +15,9 @@ on the camera-frame translation, a noisy identity and skeleton per frame, 4 sing
   without planting.
 
 Figures: rotation error against the truth (mean geodesic angle of the joints' own rotations,
-degrees), jitter (mean joint acceleration, cm/frame²), foot slide of the contact points while
-the truth's foot is planted (mm/frame, mean and max), the worst bone-length change (cm), the
+degrees), jitter (mean joint acceleration, cm/frame²), foot slide of the contact points during the
+animation's own contacts and while the truth's foot is planted (its first and last frames included,
+where a contact may not have been found; mm/frame, mean and max), the worst bone-length change (cm), the
 error left at the spike frames (degrees, mean over the spiked parameters) and at the flip frame
 (root, degrees); then frames per second of the library (read, animate, write an .npz) and of the
 command line (``python -m mhr_cli.cli animate``, interpreter start-up included), medians of
@@ -65,7 +66,8 @@ def peer(raw: np.ndarray) -> np.ndarray:
     return savgol_filter(filled, 9, 2, axis=0, mode="interp")
 
 
-def figures(model, space: PoseSpace, pose: np.ndarray, truth, est, feet: FeetModel, seen: np.ndarray) -> dict:  # noqa: ANN001
+def figures(model, space: PoseSpace, pose: np.ndarray, truth, est, feet: FeetModel, seen: np.ndarray,  # noqa: ANN001
+            contacts: np.ndarray | None = None) -> dict:
     names = model.parameter_names
     p = joint_positions(model, np.nan_to_num(pose))
     g0 = est.gap[0]
@@ -76,7 +78,9 @@ def figures(model, space: PoseSpace, pose: np.ndarray, truth, est, feet: FeetMod
     root = int(np.flatnonzero(space.joints == space.root)[0])
     flips = [float(np.degrees(qangle(space.quaternions(pose[f:f + 1])[0, root],
                                      space.quaternions(truth.params.pose[f:f + 1])[0, root]))) for f in est.flips]
-    return {"rot": float(rotation_error_deg(space, pose[seen], truth.params.pose[seen]).mean()),
+    own = foot_slide_mm(p[:, feet.joints], contacts) if contacts is not None else None
+    return {"own": None if own is None else (float(own.mean()), float(own.max())),
+            "rot": float(rotation_error_deg(space, pose[seen], truth.params.pose[seen]).mean()),
             "jitter": jitter(p[:g0]), "slide_mean": float(slide.mean()), "slide_max": float(slide.max()),
             "bones": float(np.abs(b - b[:1]).max()), "spike": float(np.mean(spikes)), "flip": float(np.mean(flips))}
 
@@ -102,19 +106,22 @@ def bench(label: str, model, assets: str | None, lod: int, frames: int, runs: in
         obs = read_observations(folder, model.num_parameters)
         raw = raw_input(model, space, est, frames)
         seen = ~np.isnan(raw[:, 0])
-        rows = {"input": raw, "peer (Euler Savitzky-Golay)": peer(raw)}
-        planted = animate(obs, model).segments[0].params.pose
-        rows["mhr animate"] = planted
-        rows["mhr animate --no-plant"] = animate(obs, model, AnimateOptions(plant=False)).segments[0].params.pose
-        figs = {k: figures(model, space, v, truth, est, feet, seen) for k, v in rows.items()}
+        rows = {"input": (raw, None), "peer (Euler Savitzky-Golay)": (peer(raw), None)}
+        seg = animate(obs, model).segments[0]
+        rows["mhr animate"] = (seg.params.pose, seg.contacts)
+        seg = animate(obs, model, AnimateOptions(plant=False)).segments[0]
+        rows["mhr animate --no-plant"] = (seg.params.pose, seg.contacts)
+        figs = {k: figures(model, space, v, truth, est, feet, seen, c) for k, (v, c) in rows.items()}
         a0, j0 = figs["input"]["rot"], figs["input"]["jitter"]
         print(f"\n## {label}: {frames} frames at 30 fps ({len(est.frames)} with an estimate)\n")
-        print("| | rotation error ° (÷ input) | jitter cm/frame² (÷ input) | foot slide mm/frame mean / max "
-              "| bone length Δ cm | spike frames ° | flip frame ° |")
-        print("|---|---|---|---|---|---|---|")
+        print("| | rotation error ° (÷ input) | jitter cm/frame² (÷ input) | foot slide in its contacts mm/frame "
+              "mean / max | foot slide in the truth's stance mm/frame mean / max | bone length Δ cm "
+              "| spike frames ° | flip frame ° |")
+        print("|---|---|---|---|---|---|---|---|")
         for k, f in figs.items():
+            own = "—" if f["own"] is None else f"{f['own'][0]:.2f} / {f['own'][1]:.2f}"
             print(f"| {k} | {f['rot']:.3f} ({a0 / f['rot']:.2f}×) | {f['jitter']:.3f} ({j0 / f['jitter']:.1f}×) | "
-                  f"{f['slide_mean']:.2f} / {f['slide_max']:.2f} | {f['bones']:.2e} | {f['spike']:.2f} | "
+                  f"{own} | {f['slide_mean']:.2f} / {f['slide_max']:.2f} | {f['bones']:.2e} | {f['spike']:.2f} | "
                   f"{f['flip']:.2f} |")
         truth_jitter = jitter(joint_positions(model, truth.params.pose)[:est.gap[0]])
         print(f"\n(the truth's own jitter: {truth_jitter:.3f} cm/frame²)\n")

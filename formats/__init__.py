@@ -30,6 +30,8 @@ class Format:
     multi_lod: bool = False         # can hold every LOD in one file (USD variant set)
     side_suffixes: tuple[str, ...] = ()  # files written beside the main one (same stem)
     units: tuple[str, ...] = ("cm",)     # length units it can write, the default first
+    options: tuple[str, ...] = ()   # RigOptions fields the writer takes as keyword arguments (rotation order, …)
+    mesh: bool = True               # holds the skinned mesh (False: the skeleton and its motion only)
 
     @property
     def animated(self) -> bool:
@@ -54,9 +56,10 @@ FORMATS: dict[str, Format] = {}
 
 def register_format(name: str, extensions: tuple[str, ...], writer: str | None = None, reader: str | None = None,
                     takes: str = RIG, multi_lod: bool = False, side_suffixes: tuple[str, ...] = (),
-                    units: tuple[str, ...] = ("cm",)) -> Format:
+                    units: tuple[str, ...] = ("cm",), options: tuple[str, ...] = (), mesh: bool = True) -> Format:
     """Add a format to the registry (later registrations replace earlier ones)."""
-    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, takes, multi_lod, side_suffixes, units)
+    fmt = Format(name, tuple(e.lower() for e in extensions), writer, reader, takes, multi_lod, side_suffixes,
+                 tuple(units), tuple(options), mesh)
     FORMATS[name] = fmt
     return fmt
 
@@ -94,6 +97,8 @@ register_format("fbx", (".fbx",), writer="mhr_cli.formats.fbx.writer:write_fbx",
                 reader="mhr_cli.formats.fbx.reader:read_fbx_asset", units=("cm", "m"))
 register_format("usd", (".usda", ".usdc", ".usdz"), writer="mhr_cli.formats.usd:write_usd", multi_lod=True,
                 units=("cm", "m"))
+register_format("bvh", (".bvh",), writer="mhr_cli.formats.bvh:write_bvh", units=("cm", "m"),
+                options=("units", "rotation_order"), mesh=False)
 register_format("obj", (".obj",), writer="mhr_cli.formats.mesh:write_obj", takes=FRAMES, side_suffixes=(".mtl",))
 register_format("ply", (".ply",), writer="mhr_cli.formats.mesh:write_ply", takes=FRAMES)
 register_format("stl", (".stl",), writer="mhr_cli.formats.mesh:write_stl", takes=FRAMES)

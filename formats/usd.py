@@ -42,10 +42,23 @@ FORMAT_TAG = "mhr-usd/1"
 # -- pure helpers (numpy only) ---------------------------------------------------------
 
 def joint_paths(names: list[str], parents: np.ndarray) -> list[str]:
-    """UsdSkel joint tokens: each joint's path from the root, ``body_world/root/l_upleg`` …"""
+    """UsdSkel joint tokens: each joint's path from the root, ``body_world/root/l_upleg`` …
+
+    A path element must be an identifier, so a name such as Mixamo's ``mixamorig:Hips`` becomes
+    ``mixamorig_Hips`` here (siblings kept apart); ``jointNames`` keeps every name as it is.
+    """
+    from pxr import Tf
+
     out: list[str] = []
+    used: dict[str, set[str]] = {}
     for j, p in enumerate(parents):
-        out.append(names[j] if p < 0 else f"{out[p]}/{names[j]}")
+        parent = out[p] if p >= 0 else ""
+        element, k = Tf.MakeValidIdentifier(names[j]), 1
+        siblings = used.setdefault(parent, set())
+        while element in siblings:
+            element, k = f"{Tf.MakeValidIdentifier(names[j])}_{k}", k + 1
+        siblings.add(element)
+        out.append(f"{parent}/{element}" if parent else element)
     return out
 
 

@@ -39,7 +39,11 @@ class RigOptions:
     correctives: bool = True        # apply the pose correctives at all
     morph_range: str = MORPH_RANGE_UNIT  # "unit": every morph weight in [0, 1]; "signed": MHR's coefficients
     max_influences: int | None = None    # prune the skin to this many influences per vertex (None: as the model)
-    units: str = "cm"               # the file's length unit where the format lets one choose (FBX, BVH)
+    skeleton: str = "mhr"           # the joints written: mhr | mixamo | unity | smpl (mhr_cli.retarget)
+    rest: str = "model"             # the rest the joints' default transforms hold: model | tpose
+    units: str | None = None        # the file's length unit where the format lets one choose (FBX, USD, BVH: cm | m);
+                                    # None: the format's default
+    rotation_order: str | None = None  # writers with Euler channels (BVH: ZXY …); None: theirs
 
 
 def scale_only(model: Model, pose: np.ndarray) -> np.ndarray:
@@ -245,7 +249,7 @@ def pose_rig(models: Model | dict[int, Model], params: Params, options: RigOptio
     elif options.morph_range != MORPH_RANGE_SIGNED:
         raise InvalidParameters(f"morph range must be '{MORPH_RANGE_UNIT}' or '{MORPH_RANGE_SIGNED}', "
                                 f"got {options.morph_range!r}")
-    if options.units not in UNITS:
+    if options.units is not None and options.units not in UNITS:
         raise InvalidParameters(f"units must be one of {', '.join(UNITS)}, got {options.units!r}")
     return RigPose(
         name=Path(params.source).stem if params.source else "mhr", source=src, fps=float(options.fps),
@@ -255,7 +259,7 @@ def pose_rig(models: Model | dict[int, Model], params: Params, options: RigOptio
         meshes=meshes, correctives=mode, bake_identity=bool(options.bake_identity), identity=ident, parameters=pose,
         expression=expr, parameter_names=list(first.parameter_names), identity_names=list(first.mesh.identity_names),
         expression_names=list(first.mesh.expression_names), scale_mask=first.definition.scale_mask(),
-        sources=source_records(first.sources), provenance=dict(provenance or {}), units=options.units,
+        sources=source_records(first.sources), provenance=dict(provenance or {}), units=options.units or "cm",
         notes=notes)
 
 

@@ -23,7 +23,7 @@ from mhr_cli.model import Model
 from mhr_cli.params import Params
 from mhr_cli.rotations import euler_xyz_to_matrix, matrix_to_euler_xyz
 from tests.export_helpers import random_params
-from tests.fbx_reference import read_fbx
+from tests.fbx_reference import parse_fbx, read_fbx
 from tests.reference import linear_blend_skinning
 
 TOL_CM = 0.01  # 1e-4 m
@@ -217,3 +217,51 @@ def test_cli_writes_fbx_per_lod(tmp_path, reference_dir) -> None:  # noqa: ANN00
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in tmp_path.glob("b_lod*.fbx")) == ["b_lod5.fbx", "b_lod6.fbx"]
     assert read_fbx_asset(tmp_path / "b_lod5.fbx").vertices.shape == (971, 3)
+
+
+@pytest.mark.parametrize("skeleton,rest", [("mixamo", "tpose"), ("unity", "model"), ("smpl", "tpose")])
+def test_standard_skeletons(models, skeleton, rest, tmp_path) -> None:  # noqa: ANN001
+    """``--skeleton``/``--rest`` in FBX: every kept joint at MHR's world position in every frame (the
+    independent reader), zero Lcl Rotation at the rest (the rest's rotations are the PreRotations),
+    and the skin the folded one of :func:`mhr_cli.retarget.retarget`."""
+    from mhr_cli.evaluate import pose_rig
+    from mhr_cli.retarget import retarget, skeleton_map
+
+    model = models["default"]
+    params = random_params(model, 3, seed=13, fps=24.0)
+    path = export(model, params, tmp_path / f"{skeleton}.fbx", skeleton=skeleton, rest=rest)
+    smap = skeleton_map(skeleton, list(model.skeleton.names))
+    posed = model.evaluate(params.identity, params.pose, params.expression, correctives=False)
+    scene = read_fbx(path)
+    assert sorted(scene.world_joints()) == sorted(smap.target_names)
+    index = {n: i for i, n in enumerate(model.skeleton.names)}
+    for f in range(3):
+        world = scene.world_joints(f / 24.0)
+        for mhr_name, target in zip(smap.mhr_names, smap.target_names):
+            np.testing.assert_allclose(world[target][:3, 3], posed.joints[f, index[mhr_name]], atol=TOL_CM)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        folded = retarget(pose_rig(model, params, RigOptions(fps=24.0)), skeleton, rest)
+    # the folded skin moves vertices by at most what retarget reports, and the file shows exactly that skin
+    bound_cm = folded.provenance["skeleton"]["max_vertex_error_mm"] / 10.0
+    for f in range(3):
+        got = _arr(scene.skinned_vertices(f / 24.0))
+        err = np.linalg.norm(got - posed.vertices[f], axis=1).max()
+        assert err <= bound_cm + TOL_CM, (f, err, bound_cm)
+    assert np.abs(own_reader_vertices(path) - np.stack([_arr(scene.skinned_vertices(f / 24.0))
+                                                        for f in range(3)])).max() < TOL_CM
+    if rest == "tpose":  # at the T-pose rest every joint's Lcl Rotation is zero: its rotation is its PreRotation
+        g = parse_lcl_rotations(path)
+        assert max(np.abs(v).max() for v in g.values()) < 1e-6
+
+
+def parse_lcl_rotations(path: Path) -> dict[str, np.ndarray]:
+    """Each joint model's default ``Lcl Rotation`` (degrees), as written."""
+    doc = parse_fbx(path)
+    out = {}
+    for m in doc.root.find("Objects").find_all("Model"):
+        if m.props[2] in ("LimbNode", "Root"):
+            for p in m.find("Properties70").children:
+                if p.props[0] == "Lcl Rotation":
+                    out[m.props[1].split("\x00")[0]] = np.array(p.props[4:7], float)
+    return out

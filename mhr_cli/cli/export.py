@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, batch_summary
-from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option
+from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option, skeleton_options
 from mhr_cli.formats import writable
 
 
@@ -40,9 +40,7 @@ def _format_help() -> str:
 @click.option("--max-influences", type=click.Choice(["4", "8"]), default=None,
               help="Skin influences per vertex (LOD0 has 8; three.js reads 4): prunes to the heaviest and "
                    "reports the largest vertex error. [default: as the model]")
-@click.option("--units", type=click.Choice(["cm", "m"]), default=None,
-              help="Length unit of formats that let one choose (fbx, usd; glTF is always metres). Blender reads "
-                   "both best in m (docs/clients.md). [default: cm]")
+@skeleton_options
 @click.option("--report", type=click.Path(path_type=Path), default=None,
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
 @batch_options
@@ -50,10 +48,10 @@ def _format_help() -> str:
                dir_okay=True)
 def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str | None, fps: float | None,
            bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, morph_range: str | None,
-           max_influences: str | None, units: str | None, report: Path | None,
-           jobs: int, scheduler: str | None, shard: str | None, resume: bool, journal: Path | None,
-           output: Path | None) -> None:
-    """Export posed meshes (OBJ/PLY/STL/static GLB), rigged glTF 2.0 or USD, per LOD.
+           max_influences: str | None, skeleton: str | None, rest: str | None, units: str | None,
+           rotation_order: str | None, report: Path | None, jobs: int, scheduler: str | None, shard: str | None,
+           resume: bool, journal: Path | None, output: Path | None) -> None:
+    """Export posed meshes (OBJ/PLY/STL/static GLB), rigged glTF 2.0, FBX, USD or BVH, per LOD.
 
     \b
     Examples:
@@ -63,6 +61,7 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
       mhr export --params frames.npz --format obj -o out/frame.obj   # frame_0000.obj …
       mhr export --params jobs.yaml --jobs 2 --report report.json
       mhr export --params jobs.yaml --scheduler local:2 --resume --report report.json
+      mhr export --params anim.npz --skeleton mixamo --rest tpose -o anim.bvh
     """
     from mhr_cli.distributed import batch_section
     from mhr_cli.export import Options, build_report, check_report_path, plan_export, run_plan, write_report
@@ -74,7 +73,8 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     options = Options(lod=lod, format=fmt, fps=fps, bake_identity=bake_identity or None,
                       bake_correctives=bake_correctives or None, correctives=False if no_correctives else None,
                       clamp=clamp or None, morph_range=morph_range,
-                      max_influences=int(max_influences) if max_influences else None, units=units)
+                      max_influences=int(max_influences) if max_influences else None, skeleton=skeleton, rest=rest,
+                      units=units, rotation_order=rotation_order)
     check_report_path(report)
     setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
     plan = plan_export(params, output, assets, options)

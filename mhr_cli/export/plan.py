@@ -18,6 +18,8 @@ from mhr_cli.distributed.job import job_keys, shard_of
 from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError
 from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
 from mhr_cli.formats import Format, format_for, writable
+from mhr_cli.formats.bvh import ORDERS as BVH_ORDERS
+from mhr_cli.retarget import RESTS, SKELETONS
 
 STEPS = 100  # progress steps per writer call (writers of frame sequences report fractions)
 
@@ -46,7 +48,10 @@ class PlannedJob:
     clamp: bool
     morph_range: str = "unit"
     max_influences: int | None = None
-    length_unit: str = "cm"    # for formats that let one choose
+    length_unit: str = "cm"    # --units, for formats that let one choose (else the format's own)
+    skeleton: str = "mhr"
+    rest: str = "model"
+    rotation_order: str | None = None
     key: str = ""              # identity in the batch: the output relative to the batch's output root
 
 
@@ -125,7 +130,8 @@ def plan_job(index: int, entry: Entry, lods_here: list[int], assets: Path) -> Pl
                 raise InvalidOutput(f"{p}: is a folder, not a file")
     return PlannedJob(index, label, entry.params, output, fmt.name, lods, units, opts.fps, bool(opts.bake_identity),
                       bool(opts.bake_correctives), correctives, bool(opts.clamp), opts.morph_range or "unit",
-                      opts.max_influences, opts.units or fmt.units[0])
+                      opts.max_influences, opts.units or fmt.units[0], opts.skeleton or "mhr", opts.rest or "model",
+                      opts.rotation_order)
 
 
 def _format(output: Path, opts: Options, label: str) -> tuple[Format, Path]:
@@ -170,15 +176,41 @@ def _check_options(fmt: Format, output: Path, opts: Options, label: str) -> bool
         raise InvalidOutput(f"{label}: morph_range must be 'unit' or 'signed', got {opts.morph_range!r}")
     if opts.max_influences is not None and opts.max_influences not in (4, 8):
         raise InvalidOutput(f"{label}: max_influences must be 4 or 8, got {opts.max_influences!r}")
-    if opts.units is not None and opts.units not in fmt.units:
-        fixed = f"always writes {fmt.units[0]}" if len(fmt.units) == 1 else f"writes {'/'.join(fmt.units)}"
-        raise InvalidOutput(f"{output}: --units {opts.units}: format '{fmt.name}' {fixed}")
+    check_rig_options(fmt, output, opts)
     correctives = opts.correctives if opts.correctives is not None else True
     if opts.bake_correctives and not correctives:
         raise InvalidOutput(f"{label}: --bake-correctives contradicts --no-correctives")
     if opts.fps is not None and (not math.isfinite(opts.fps) or opts.fps <= 0):
         raise InvalidOutput(f"{label}: fps must be a positive number, got {opts.fps}")
     return correctives
+
+
+def check_rig_options(fmt: Format, output: Path, opts: Options) -> None:
+    """``--skeleton``/``--rest`` for rigged formats, ``--units`` among the format's units,
+    ``--rotation-order`` for the writers that take it, baking only where there is a mesh; the choices
+    checked before any work."""
+    from_ext = "/".join(fmt.extensions)
+    if opts.skeleton is not None and opts.skeleton not in SKELETONS:
+        raise InvalidOutput(f"{output}: unknown skeleton '{opts.skeleton}' (use {', '.join(SKELETONS)})")
+    if opts.rest is not None and opts.rest not in RESTS:
+        raise InvalidOutput(f"{output}: unknown rest '{opts.rest}' (use {', '.join(RESTS)})")
+    for flag, value in (("--skeleton", opts.skeleton not in (None, "mhr")), ("--rest", opts.rest not in (None, "model"))):
+        if value and not fmt.animated:
+            raise InvalidOutput(f"{output}: {flag} applies to rigged formats, not '{fmt.name}' ({from_ext})")
+    if opts.units is not None and opts.units not in fmt.units:
+        fixed = f"always writes {fmt.units[0]}" if len(fmt.units) == 1 else f"writes {'/'.join(fmt.units)}"
+        raise InvalidOutput(f"{output}: --units {opts.units}: format '{fmt.name}' {fixed}")
+    if opts.rotation_order is not None:
+        if "rotation_order" not in fmt.options:
+            takers = ", ".join(f.name for f in writable() if "rotation_order" in f.options) or "none"
+            raise InvalidOutput(f"{output}: --rotation-order applies to {takers}, not '{fmt.name}'")
+        if opts.rotation_order not in BVH_ORDERS:
+            raise InvalidOutput(f"{output}: --rotation-order must be one of {', '.join(BVH_ORDERS)}, "
+                                f"got '{opts.rotation_order}'")
+    if not fmt.mesh:
+        for flag, value in (("--bake-identity", opts.bake_identity), ("--bake-correctives", opts.bake_correctives)):
+            if value:
+                raise InvalidOutput(f"{output}: {flag} needs a mesh; '{fmt.name}' holds the skeleton and motion only")
 
 
 def _check_paths(params: Path | None, output: Path) -> None:

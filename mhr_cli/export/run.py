@@ -6,6 +6,7 @@ One failing job never stops the others; a batch runs serially or in worker proce
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import tempfile
@@ -31,6 +32,7 @@ from mhr_cli.files import sha256_file
 from mhr_cli.formats import RIG, Format, Progress, format_for
 from mhr_cli.model import Model
 from mhr_cli.params import Params, load_params
+from mhr_cli.retarget import retarget
 from mhr_cli.rigpose import PosedFrames, RigPose
 
 
@@ -61,7 +63,10 @@ def writer_input(fmt: Format, models: dict[int, Model], params: Params, options:
                  provenance: dict[str, Any] | None = None) -> RigPose | PosedFrames:
     """What ``fmt``'s writer encodes, evaluated once: a RigPose, or the posed frames of one LOD."""
     if fmt.takes == RIG:
-        return pose_rig(models, params, options, provenance)
+        if not fmt.mesh:   # a skeleton-only format: no mesh, so neither correctives nor a skin to fold
+            rig = pose_rig(models, params, dataclasses.replace(options, correctives=False), provenance)
+            return retarget(dataclasses.replace(rig, meshes={}), options.skeleton, options.rest)
+        return retarget(pose_rig(models, params, options, provenance), options.skeleton, options.rest)
     if len(models) != 1:
         raise InvalidOutput(f"format '{fmt.name}' writes one LOD at a time, got LODs {sorted(models)}")
     return posed_frames(next(iter(models.values())), params, options.correctives)
@@ -80,7 +85,8 @@ def write_export(path: str | Path, models: Model | dict[int, Model], params: Par
     data = writer_input(fmt, models, params, options, provenance)
     if notes is not None and isinstance(data, RigPose):
         notes += data.notes
-    return [Path(p) for p in fmt.load("writer")(Path(path), data, progress)]
+    extra = {k: getattr(options, k) for k in fmt.options if getattr(options, k) is not None}
+    return [Path(p) for p in fmt.load("writer")(Path(path), data, progress, **extra)]
 
 
 # -- jobs ---------------------------------------------------------------------------------
@@ -111,7 +117,8 @@ def provenance(job: PlannedJob, models: dict[int, Model], params_sha: str | None
             "params": ({"file": job.params.name, "sha256": params_sha} if job.params else None),
             "options": {"bake_identity": job.bake_identity, "bake_correctives": job.bake_correctives,
                         "correctives": job.correctives, "clamp": job.clamp, "morph_range": job.morph_range,
-                        "max_influences": job.max_influences, "units": job.length_unit}}
+                        "max_influences": job.max_influences, "units": job.length_unit, "skeleton": job.skeleton,
+                        "rest": job.rest, "rotation_order": job.rotation_order}}
 
 
 def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = None) -> JobResult:
@@ -152,7 +159,8 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None],
     params_sha = sha256_file(job.params) if job.params else None
     options = RigOptions(fps=job.fps or params.fps or DEFAULT_FPS, bake_identity=job.bake_identity,
                          bake_correctives=job.bake_correctives, correctives=job.correctives,
-                         morph_range=job.morph_range, max_influences=job.max_influences, units=job.length_unit)
+                         morph_range=job.morph_range, max_influences=job.max_influences, units=job.length_unit,
+                         skeleton=job.skeleton, rest=job.rest, rotation_order=job.rotation_order)
     fmt = format_for(name=job.format)
     folder = job.output.parent if str(job.output.parent) else Path(".")
     # a prefix unique to this run, so the clean-up finds the folder even if a signal lands
@@ -218,6 +226,7 @@ def export_jobs(plan: Plan) -> list[Job]:
         options = {"format": j.format, "lods": list(j.lods), "fps": j.fps, "bake_identity": j.bake_identity,
                    "bake_correctives": j.bake_correctives, "correctives": j.correctives, "clamp": j.clamp,
                    "morph_range": j.morph_range, "max_influences": j.max_influences, "length_unit": j.length_unit,
+                   "skeleton": j.skeleton, "rest": j.rest, "rotation_order": j.rotation_order,
                    "units": [u.path.name for u in j.units]}
         inputs = ([j.params] if j.params else []) + model_files(plan.assets, j.lods)
         folder = j.output.parent if str(j.output.parent) else Path(".")

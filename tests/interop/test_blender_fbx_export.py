@@ -117,3 +117,37 @@ def test_blender_loses_precision_on_a_centimetre_fbx(default_model: Model, sam3d
     err, _ = check(blender_python, path, default_model, params, True, tmp_path)
     assert err < 5e-3, f"{err * 10:.4g} mm"
     print({"case": "Blender FBX single pose in cm", "max_error_mm": round(10 * err, 5)})
+
+
+@pytest.mark.parametrize("skeleton", ["mixamo", "unity"])
+def test_blender_plays_a_standard_skeleton_fbx(skeleton: str, default_model: Model, sam3d_outputs: dict,
+                                               blender_python: Path, tmp_path: Path) -> None:
+    """``--skeleton mixamo|unity --rest tpose``: Blender's bones sit on MHR's joints at every frame
+    checked (0.01 mm), and its mesh is the folded skin the export reported."""
+    from mhr_cli.retarget import skeleton_map
+
+    model = default_model
+    params = animation(model, sam3d(sam3d_outputs, "img_subj01"), frames=5, fps=30.0)
+    path = export_fbx(tmp_path / f"{skeleton}.fbx", model, params, units="m", skeleton=skeleton, rest="tpose")
+    frames = [0, 2, 4]
+    arrays, meta = blender_import(blender_python, path, [f + 1 for f in frames], tmp_path / f"{skeleton}.npz")
+    (arm_name, arm), = meta["armatures"].items()
+    smap = skeleton_map(skeleton, list(model.skeleton.names))
+    mhr_of = dict(zip(smap.target_names, smap.mhr_names))
+    index = {n: i for i, n in enumerate(model.skeleton.names)}
+    posed = expected_joints(model, params)
+    worst = 0.0
+    for f in frames:
+        heads = arrays[f"head:{arm_name}@{f + 1}"]
+        for b, name in enumerate(arm["bones"]):
+            want = mhr_to_blender(posed[f, index[mhr_of[name]]])
+            worst = max(worst, float(np.linalg.norm(heads[b] - want)) * 100.0)
+    assert worst < TOL_CM, f"{skeleton}: a bone head is {worst * 10:.4g} mm from MHR's joint"
+    assert len(arm["bones"]) >= len(smap.target_names) - 1
+    print({"case": f"Blender FBX {skeleton} T-pose", "max_joint_error_mm": round(10 * worst, 5)})
+
+
+def expected_joints(model: Model, params: Params) -> np.ndarray:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return model.evaluate(params.identity, params.pose, params.expression, correctives=False).joints

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -291,6 +292,65 @@ def fold_error(mesh: RigMesh, world: World, inverse_bind: np.ndarray, fold_to: n
 
 # -- the transform ----------------------------------------------------------------------------
 
+def _kept_hierarchy(parents: np.ndarray, keep: np.ndarray, skeleton: str,
+                    target_names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The kept joints' new parents, and each old joint's nearest kept ancestor (itself when kept, -1 above)."""
+    new_of = {int(j): k for k, j in enumerate(keep)}
+
+    def kept_ancestor(a: int) -> int:
+        while a >= 0 and a not in new_of:
+            a = int(parents[a])
+        return a
+
+    nearest = np.array([kept_ancestor(j) for j in range(len(parents))], np.int64)
+    new_parents = np.full(len(keep), -1, np.int32)
+    for k, j in enumerate(keep):
+        a = kept_ancestor(int(parents[j]))
+        new_parents[k] = new_of[a] if a >= 0 else -1
+        if a >= 0 and new_of[a] > k:
+            raise InvalidOutput(f"the {skeleton} skeleton lists {target_names[k]} before its parent")
+    return new_parents, nearest
+
+
+def _fold_targets(names: list[str], nearest: np.ndarray, keep: np.ndarray, fold: dict[str, str]) -> np.ndarray:
+    """The joint each MHR joint's skin goes to: its nearest kept ancestor unless the map folds it elsewhere."""
+    index = {n: i for i, n in enumerate(names)}
+    fold_to = nearest.copy()
+    for m, target in fold.items():
+        if m in index and target in index:
+            fold_to[index[m]] = index[target]
+    # joints above the kept root (MHR's body_world) carry no skin; fold them to the first kept joint
+    fold_to[fold_to < 0] = keep[0]
+    return fold_to
+
+
+def _tpose_rest_world(rig: RigPose, names: list[str], parents: np.ndarray) -> Any:
+    """The T-pose of the animation's own skeleton (its first frame's bone lengths) in the rest's orientation,
+    placed where the rest is (the roots and their children keep the rest's translation)."""
+    depth = np.zeros(len(names), np.int64)
+    for j in range(len(names)):
+        depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
+    t = np.where((depth >= 2)[None, :, None], rig.pose.translation[:1], rig.rest.translation)
+    own = dataclasses.replace(rig.rest, translation=t, scale=rig.pose.scale[:1])
+    return tpose(names, parents, world_of(parents, own))
+
+
+def _folded_meshes(rig: RigPose, pose_world: Any, fold_to: np.ndarray, new_index: np.ndarray
+                   ) -> tuple[dict, tuple]:
+    """Each LOD's skin on the kept joints, and the worst vertex error the folding causes (cm, frame, vertex, lod)."""
+    meshes, worst = {}, (0.0, 0, 0, None)
+    for lod, mesh in rig.meshes.items():
+        if np.array_equal(fold_to, np.arange(len(fold_to))):     # nothing folded: the skin as it is
+            meshes[lod] = mesh
+            continue
+        si, sw = _remap_skin(mesh, new_index)
+        meshes[lod] = dataclasses.replace(mesh, skin_indices=si, skin_weights=sw)
+        err = fold_error(mesh, pose_world, rig.inverse_bind, fold_to)
+        if err[0] > worst[0]:
+            worst = (*err, lod)
+    return meshes, worst
+
+
 def retarget(rig: RigPose, skeleton: str = "mhr", rest: str = "model") -> RigPose:
     """``rig`` on the ``skeleton`` (mhr|mixamo|unity|smpl) with the ``rest`` (model|tpose); see the module."""
     if rest not in RESTS:
@@ -302,56 +362,16 @@ def retarget(rig: RigPose, skeleton: str = "mhr", rest: str = "model") -> RigPos
     index = {n: i for i, n in enumerate(names)}
     parents = np.asarray(rig.parents)
     keep = np.array([index[m] for m in smap.mhr_names], np.int64)
-    new_of = {int(j): k for k, j in enumerate(keep)}
-    # each old joint's nearest kept ancestor (itself when kept) → new parents, default folds
-    J = len(names)
-    nearest = np.full(J, -1)
-    for j in range(J):
-        a = j
-        while a >= 0 and a not in new_of:
-            a = int(parents[a])
-        nearest[j] = a
-    new_parents = np.full(len(keep), -1, np.int32)
-    for k, j in enumerate(keep):
-        a = int(parents[j])
-        while a >= 0 and a not in new_of:
-            a = int(parents[a])
-        new_parents[k] = new_of[a] if a >= 0 else -1
-        if a >= 0 and new_of[a] > k:
-            raise InvalidOutput(f"the {skeleton} skeleton lists {smap.target_names[k]} before its parent")
-    fold_to = nearest.copy()
-    for m, target in smap.fold.items():
-        if m in index and target in index:
-            fold_to[index[m]] = index[target]
-    roots_unkept = fold_to < 0
-    if roots_unkept.any():
-        # joints above the kept root (MHR's body_world) carry no skin; fold them to the first kept joint
-        fold_to[roots_unkept] = keep[0]
+    new_parents, nearest = _kept_hierarchy(parents, keep, skeleton, smap.target_names)
+    fold_to = _fold_targets(names, nearest, keep, smap.fold)
     pose_world = world_of(parents, rig.pose)
-    rest_world = world_of(parents, rig.rest)
-    if rest == "tpose":
-        # the T-pose of the animation's own skeleton (its first frame's bone lengths) in the rest's
-        # orientation, placed where the rest is (the roots and their children keep the rest's translation)
-        depth = np.zeros(J, np.int64)
-        for j in range(J):
-            depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
-        t = np.where((depth >= 2)[None, :, None], rig.pose.translation[:1], rig.rest.translation)
-        own = dataclasses.replace(rig.rest, translation=t, scale=rig.pose.scale[:1])
-        rest_world = tpose(names, parents, world_of(parents, own))
+    rest_world = _tpose_rest_world(rig, names, parents) if rest == "tpose" else world_of(parents, rig.rest)
     rest_tracks = local_tracks(rest_world.take(keep), new_parents)
     pose_tracks = local_tracks(pose_world.take(keep), new_parents, rest_tracks.rotation[0])
+    new_of = {int(j): k for k, j in enumerate(keep)}
     new_index = np.array([new_of[int(a)] for a in fold_to], np.int64)
-    meshes, worst = {}, (0.0, 0, 0, None)
-    for lod, mesh in rig.meshes.items():
-        if np.array_equal(fold_to, np.arange(J)):     # nothing folded: the skin as it is
-            meshes[lod] = mesh
-            continue
-        si, sw = _remap_skin(mesh, new_index)
-        meshes[lod] = dataclasses.replace(mesh, skin_indices=si, skin_weights=sw)
-        err = fold_error(mesh, pose_world, rig.inverse_bind, fold_to)
-        if err[0] > worst[0]:
-            worst = (*err, lod)
-    folded = [names[j] for j in range(J) if fold_to[j] != j]
+    meshes, worst = _folded_meshes(rig, pose_world, fold_to, new_index)
+    folded = [names[j] for j in range(len(names)) if fold_to[j] != j]
     record = {"name": smap.name, "rest": rest, "joints": len(keep), "folded": len(folded)}
     if rig.meshes:
         record["max_vertex_error_mm"] = round(10.0 * worst[0], 4)
@@ -361,9 +381,8 @@ def retarget(rig: RigPose, skeleton: str = "mhr", rest: str = "model") -> RigPos
                       f"frame {worst[1]}{f', LOD{worst[3]}' if len(rig.meshes) > 1 else ''})", MhrWarning, stacklevel=2)
     provenance = dict(rig.provenance)
     provenance["skeleton"] = record
-    bind = rig.bind_world[keep]
     # the rest's local rotations play the part of pre-rotations: ``euler`` is measured from them (FBX PreRotation)
     return dataclasses.replace(
         rig, joint_names=smap.target_names, parents=new_parents, pre_rotations=rest_tracks.rotation[0],
-        bind_world=bind, inverse_bind=rig.inverse_bind[keep], rest=rest_tracks, pose=pose_tracks, meshes=meshes,
-        provenance=provenance)
+        bind_world=rig.bind_world[keep], inverse_bind=rig.inverse_bind[keep], rest=rest_tracks, pose=pose_tracks,
+        meshes=meshes, provenance=provenance)

@@ -171,40 +171,36 @@ def _from_full(model: SmplModel, full: np.ndarray, kind: str, src: str) -> np.nd
     return compose_full_pose(model, **parts)
 
 
-def motion_from_arrays(raw: dict[str, Any], model: SmplModel, src: str = "<motion>",
-                       flat_hand_mean: bool | None = None) -> SmplParams:
-    """Validate a motion file's arrays against a model into :class:`SmplParams`."""
-    gender = _gender(raw)
-    if gender and model.gender and gender != model.gender and gender in ("male", "female", "neutral"):
-        warnings.warn(f"{src}: motion is for a {gender} model but {model.source} is {model.gender}",
-                      MotionWarning, stacklevel=2)
-    fps = _fps(raw, src)
-    if "poses" in raw:
-        poses = _num(raw, "poses", src)
-        poses = poses.reshape(poses.shape[0], -1) if poses.ndim >= 2 else poses[None]
-        if poses.shape[1] not in AMASS_JOINTS:
-            raise InvalidParameters(f"{src}: poses has shape {poses.shape}, expected (F, 72 | 156 | 165) "
-                                    "(SMPL, SMPL+H or SMPL-X axis-angle)")
-        F = poses.shape[0]
-        if F == 0:
-            raise InvalidParameters(f"{src}: poses has no frames")
-        full = _from_full(model, poses, AMASS_JOINTS[poses.shape[1]], src)
-        if flat_hand_mean is False and model.hands_mean is not None:
-            full = full.copy()
-            h0 = 22 if model.kind == "smplh" else 25
-            full[:, h0:h0 + 15] += model.hands_mean[0].reshape(15, 3)
-            full[:, h0 + 15:h0 + 30] += model.hands_mean[1].reshape(15, 3)
-        tkey = "trans" if "trans" in raw else ("transl" if "transl" in raw else None)
-        transl = np.zeros((F, 3)) if tkey is None else _frames(_num(raw, tkey, src), tkey, 3, src, F)
-        betas = _betas(raw, model, src, F)
-        expr = None
-        for k in ("expression", "expr"):
-            if k in raw and model.num_expression:
-                expr = _frames(_num(raw, k, src), k, tuple(range(1, model.num_expression + 1)), src, F)
-        return SmplParams(betas, full, np.broadcast_to(transl, (F, 3)).copy(), expr, gender, fps, src)
-    if "global_orient" not in raw and "body_pose" not in raw:
-        raise InvalidParameters(f"{src}: not a motion file: expected AMASS 'poses' (+ betas, trans) or "
-                                f"per-part fields ({', '.join(PART_KEYS)}); has {sorted(raw)}")
+def _amass_motion(raw: dict[str, Any], model: SmplModel, src: str, flat_hand_mean: bool | None,
+                  gender: str | None, fps: float | None) -> SmplParams:
+    """An AMASS-layout motion (``poses`` with every joint, ``trans``, ``betas``)."""
+    poses = _num(raw, "poses", src)
+    poses = poses.reshape(poses.shape[0], -1) if poses.ndim >= 2 else poses[None]
+    if poses.shape[1] not in AMASS_JOINTS:
+        raise InvalidParameters(f"{src}: poses has shape {poses.shape}, expected (F, 72 | 156 | 165) "
+                                "(SMPL, SMPL+H or SMPL-X axis-angle)")
+    F = poses.shape[0]
+    if F == 0:
+        raise InvalidParameters(f"{src}: poses has no frames")
+    full = _from_full(model, poses, AMASS_JOINTS[poses.shape[1]], src)
+    if flat_hand_mean is False and model.hands_mean is not None:
+        full = full.copy()
+        h0 = 22 if model.kind == "smplh" else 25
+        full[:, h0:h0 + 15] += model.hands_mean[0].reshape(15, 3)
+        full[:, h0 + 15:h0 + 30] += model.hands_mean[1].reshape(15, 3)
+    tkey = "trans" if "trans" in raw else ("transl" if "transl" in raw else None)
+    transl = np.zeros((F, 3)) if tkey is None else _frames(_num(raw, tkey, src), tkey, 3, src, F)
+    betas = _betas(raw, model, src, F)
+    expr = None
+    for k in ("expression", "expr"):
+        if k in raw and model.num_expression:
+            expr = _frames(_num(raw, k, src), k, tuple(range(1, model.num_expression + 1)), src, F)
+    return SmplParams(betas, full, np.broadcast_to(transl, (F, 3)).copy(), expr, gender, fps, src)
+
+
+def _per_part_motion(raw: dict[str, Any], model: SmplModel, src: str, flat_hand_mean: bool | None,
+                     gender: str | None, fps: float | None) -> SmplParams:
+    """A per-part motion (``global_orient``, ``body_pose``, hands, face, as smplx's forward takes them)."""
     for k in ("global_orient", "body_pose"):
         if k not in raw:
             raise InvalidParameters(f"{src}: missing '{k}'")
@@ -246,6 +242,22 @@ def motion_from_arrays(raw: dict[str, Any], model: SmplModel, src: str = "<motio
     if "expression" in raw and model.num_expression:
         expr = _frames(_num(raw, "expression", src), "expression", tuple(range(1, model.num_expression + 1)), src, F)
     return SmplParams(_betas(raw, model, src, F), full, transl, expr, gender, fps, src)
+
+
+def motion_from_arrays(raw: dict[str, Any], model: SmplModel, src: str = "<motion>",
+                       flat_hand_mean: bool | None = None) -> SmplParams:
+    """Validate a motion file's arrays against a model into :class:`SmplParams`."""
+    gender = _gender(raw)
+    if gender and model.gender and gender != model.gender and gender in ("male", "female", "neutral"):
+        warnings.warn(f"{src}: motion is for a {gender} model but {model.source} is {model.gender}",
+                      MotionWarning, stacklevel=2)
+    fps = _fps(raw, src)
+    if "poses" in raw:
+        return _amass_motion(raw, model, src, flat_hand_mean, gender, fps)
+    if "global_orient" not in raw and "body_pose" not in raw:
+        raise InvalidParameters(f"{src}: not a motion file: expected AMASS 'poses' (+ betas, trans) or "
+                                f"per-part fields ({', '.join(PART_KEYS)}); has {sorted(raw)}")
+    return _per_part_motion(raw, model, src, flat_hand_mean, gender, fps)
 
 
 def load_motion(path: str | Path, model: SmplModel, flat_hand_mean: bool | None = None) -> SmplParams:

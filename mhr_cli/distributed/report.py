@@ -52,47 +52,42 @@ def batch_report(kind: str, batch: dict[str, Any], jobs: Sequence[Job], results:
 
 # -- merging shards ---------------------------------------------------------------------------
 
-def merge_reports(paths: Sequence[Path]) -> dict[str, Any]:
-    """One report from the reports of a batch's shards.
+def _read_report(p: Path) -> dict[str, Any]:
+    """One shard's report, checked to be an mhr batch report."""
+    try:
+        doc = json.loads(Path(p).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InvalidParameters(f"{p}: report not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InvalidParameters(f"{p}: not a readable JSON report ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("jobs"), list) or not isinstance(doc.get("batch"), dict):
+        raise InvalidParameters(f"{p}: not an mhr batch report (no batch or jobs field)")
+    return doc
 
-    Checks that they are reports of one batch (same format, command and batch id), that no job
-    appears twice (by key and by index) and that no shard is given twice; sums the summaries.
-    The merged ``batch`` says which shards it holds and whether that is all of them.
-    """
-    if not paths:
-        raise InvalidParameters("report merge: no reports given")
-    docs = []
-    for p in paths:
-        try:
-            doc = json.loads(Path(p).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise InvalidParameters(f"{p}: report not found") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise InvalidParameters(f"{p}: not a readable JSON report ({e})") from None
-        if not isinstance(doc, dict) or not isinstance(doc.get("jobs"), list) or not isinstance(doc.get("batch"), dict):
-            raise InvalidParameters(f"{p}: not an mhr batch report (no batch or jobs field)")
-        docs.append((Path(p), doc))
-    first_path, first = docs[0]
+
+def _check_same_batch(p: Path, doc: dict[str, Any], first_path: Path, first: dict[str, Any]) -> None:
+    if doc.get("format") != first.get("format"):
+        raise InvalidParameters(f"{p}: format {doc.get('format')!r} differs from {first_path}'s "
+                                f"{first.get('format')!r}")
+    for field in ("command", "id", "jobs"):
+        if doc["batch"].get(field) != first["batch"].get(field):
+            raise InvalidParameters(f"{p}: batch {field} {doc['batch'].get(field)!r} differs from {first_path}'s "
+                                    f"{first['batch'].get(field)!r} (another batch)")
+
+
+def _shard_jobs(docs: list[tuple[Path, dict[str, Any]]]) -> tuple[list[dict[str, Any]], dict[int, Path], int]:
+    """Every shard's jobs in batch order, the shards by number and their count; no shard or job twice."""
     shards: dict[int, Path] = {}
     count = None
     keys: dict[str, Path] = {}
     indices: dict[int, Path] = {}
     jobs = []
     for p, doc in docs:
-        b = doc["batch"]
-        for field in ("format",):
-            if doc.get(field) != first.get(field):
-                raise InvalidParameters(f"{p}: {field} {doc.get(field)!r} differs from {first_path}'s "
-                                        f"{first.get(field)!r}")
-        for field in ("command", "id", "jobs"):
-            if b.get(field) != first["batch"].get(field):
-                raise InvalidParameters(f"{p}: batch {field} {b.get(field)!r} differs from {first_path}'s "
-                                        f"{first['batch'].get(field)!r} (another batch)")
-        shard = b.get("shard") or [1, 1]
+        shard = doc["batch"].get("shard") or [1, 1]
         if count is None:
             count = shard[1]
         elif shard[1] != count:
-            raise InvalidParameters(f"{p}: shard {shard[0]}/{shard[1]}, but {first_path} is one of {count} shards")
+            raise InvalidParameters(f"{p}: shard {shard[0]}/{shard[1]}, but {docs[0][0]} is one of {count} shards")
         if shard[0] in shards:
             raise InvalidParameters(f"{p}: shard {shard[0]}/{shard[1]} is also {shards[shard[0]]}")
         shards[shard[0]] = p
@@ -107,12 +102,29 @@ def merge_reports(paths: Sequence[Path]) -> dict[str, Any]:
             keys[key], indices[index] = p, p
             jobs.append(e)
     jobs.sort(key=lambda e: e["index"])
+    return jobs, shards, count or 1
+
+
+def merge_reports(paths: Sequence[Path]) -> dict[str, Any]:
+    """One report from the reports of a batch's shards.
+
+    Checks that they are reports of one batch (same format, command and batch id), that no job
+    appears twice (by key and by index) and that no shard is given twice; sums the summaries.
+    The merged ``batch`` says which shards it holds and whether that is all of them.
+    """
+    if not paths:
+        raise InvalidParameters("report merge: no reports given")
+    docs = [(Path(p), _read_report(Path(p))) for p in paths]
+    first_path, first = docs[0]
+    for p, doc in docs:
+        _check_same_batch(p, doc, first_path, first)
+    jobs, shards, count = _shard_jobs(docs)
     total = first["batch"]["jobs"]
     sums: dict[str, Any] = {}
     for field in ("jobs", "succeeded", "failed", "skipped", "files", "bytes", "seconds"):
         sums[field] = sum(doc.get("summary", {}).get(field, 0) for _, doc in docs)
     sums["seconds"] = round(sums["seconds"], 4)
-    complete = len(jobs) == total and sorted(shards) == list(range(1, (count or 1) + 1))
+    complete = len(jobs) == total and sorted(shards) == list(range(1, count + 1))
     merged = {k: v for k, v in first.items() if k not in ("jobs", "summary", "batch", "ok")}
     merged["generator"] = GENERATOR
     merged["ok"] = sums["failed"] == 0 and complete

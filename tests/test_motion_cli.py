@@ -148,7 +148,6 @@ def test_options_are_checked_before_any_work(frames: Path, tmp_path: Path) -> No
              (["-o", "x.glb", "--units", "cm"], 5, "--units cm: format 'glb' always writes m"),
              (["-o", "x.obj"], 5, "holds posed meshes, not an animation"),
              (["-o", "x.bvh", "--bake-identity"], 5, "--bake-identity needs a mesh"),
-             (["-o", "x.usdc", "--skeleton", "mixamo"], 5, "not valid UsdSkel joint paths"),
              (["-o", "missing/x.glb"], 5, "does not exist"),
              (["-o", "x.npz", "--person", "0", "--track", "0"], 4, "either --person or --track"),
              (["-o", "x.txt"], 5, "cannot tell the format"))

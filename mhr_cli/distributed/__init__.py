@@ -11,9 +11,9 @@ keeps a stable 1/N of them; :func:`~mhr_cli.distributed.report.merge_reports` jo
 shards' reports. See docs/scale.md.
 """
 from mhr_cli.distributed.engine import Engine, engine_for, guarded, run_jobs
-from mhr_cli.distributed.job import Job, JobResult, job_keys, parse_shard, select_shard, shard_of
+from mhr_cli.distributed.job import FileGroup, Job, JobResult, job_keys, parse_shard, select_shard, shard_of
 from mhr_cli.distributed.journal import Journal, journal_path
 from mhr_cli.distributed.report import batch_report, batch_section, merge_reports
 
-__all__ = ["Engine", "engine_for", "guarded", "run_jobs", "Job", "JobResult", "job_keys", "parse_shard",
+__all__ = ["Engine", "engine_for", "guarded", "run_jobs", "FileGroup", "Job", "JobResult", "job_keys", "parse_shard",
            "select_shard", "shard_of", "Journal", "journal_path", "batch_report", "batch_section", "merge_reports"]

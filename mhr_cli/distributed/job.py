@@ -25,6 +25,15 @@ from mhr_cli.errors import InvalidOutput
 Tick = Callable[[int], None]
 
 
+@dataclass(frozen=True)
+class FileGroup:
+    """Several files that are one input, e.g. a clip's per-frame files: one SHA-256 over their names and
+    SHA-256s in order, so a job's fingerprint stays one line however many frames a clip has."""
+
+    name: str
+    files: tuple[Path, ...]
+
+
 @dataclass
 class JobResult:
     """What one job did; ``details`` holds the job kind's own report fields (JSON-able)."""
@@ -63,7 +72,7 @@ class Job:
     label: str
     fn: Callable[[Any, Tick], JobResult]
     payload: Any
-    inputs: tuple[Path, ...] = ()
+    inputs: tuple[Path | FileGroup, ...] = ()
     options: dict[str, Any] = field(default_factory=dict)
     steps: int = 1
     after: tuple[str, ...] = ()
@@ -86,17 +95,33 @@ def job_keys(outputs: Sequence[Path]) -> tuple[Path, list[str]]:
     return root, [p.relative_to(root).as_posix() for p in absolute]
 
 
-def input_digests(paths: Sequence[Path]) -> dict[str, str]:
+def input_digests(paths: Sequence[Path | FileGroup]) -> dict[str, str]:
     """SHA-256 of each input file by its name relative to nothing (the file's name; duplicates get
-    their parent folder's name too), so records compare across machines."""
+    their parent folder's name too), so records compare across machines; a :class:`FileGroup` by its
+    name, the SHA-256 of its files' names and SHA-256s."""
     out: dict[str, str] = {}
     for p in paths:
+        if isinstance(p, FileGroup):
+            out[p.name if p.name not in out else f"{p.name}#{len(out)}"] = group_digest(p)
+            continue
         name = p.name if p.name not in out else f"{p.parent.name}/{p.name}"
         try:
             out[name] = file_digest(p)
         except OSError:
             out[name] = "missing"
     return out
+
+
+def group_digest(group: FileGroup) -> str:
+    """SHA-256 of ``name<TAB>sha256<LF>`` for each file of the group, in order ("missing" if one is)."""
+    h = hashlib.sha256()
+    for f in group.files:
+        try:
+            d = file_digest(f)
+        except OSError:
+            return "missing"
+        h.update(f"{Path(f).name}\t{d}\n".encode("utf-8"))
+    return h.hexdigest()
 
 
 def fingerprint(job: Job) -> dict[str, Any]:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from mhr_cli.cli.batch import batch_options, batch_setup, run_batch
 from mhr_cli.cli.shared import assets_option, lod_option, output_option, skeleton_options
 
 ROOT_CHOICES = ("camera", "centered", "grounded")
@@ -13,13 +14,17 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 
 
 @click.command("animate")
-@click.argument("frames", type=click.Path(path_type=Path))
+@click.argument("frames", nargs=-1, required=True, type=click.Path(path_type=Path))
 @output_option("Output: an MHR parameter file (.npz/.json, what mhr export reads) or an animation "
                "(.glb/.gltf/.usda/.usdc/.usdz/.fbx/.bvh). A clip split by long gaps gives NAME_seg0.EXT, "
-               "NAME_seg1.EXT, ….")
+               "NAME_seg1.EXT, …. For a batch of clips: an existing folder (OUT/CLIP.EXT).", dir_okay=True)
 @assets_option
 @lod_option(help="Level of detail of the model (and of an animation file's mesh). [default: 1]")
-@click.option("--format", "fmt", default=None, help="Output format by name (default: from the extension).")
+@click.option("--format", "fmt", default=None,
+              help="Output format by name (default: from the extension; in a batch npz, i.e. OUT/CLIP.npz).")
+@click.option("--clips", "clips_flag", is_flag=True,
+              help="Each FRAMES folder is a folder of clips: every subfolder of per-frame .npz files and every "
+                   "stacked .npz file in it is a clip (needed when a folder holds both, or only stacked files).")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Frame rate of the video. [default: the input's, else 30]")
 @click.option("--person", type=click.IntRange(min=0), default=None,
@@ -68,16 +73,25 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 @click.option("--bake-correctives", is_flag=True, help="Animation files: pose correctives as morph targets.")
 @click.option("--no-correctives", is_flag=True, help="Animation files: no pose correctives.")
 @click.option("--report", type=click.Path(path_type=Path), default=None,
-              help="Write a JSON report: segments, gaps, outliers, contacts, outputs, timings.")
-def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str | None, fps: float | None,
+              help="Write a JSON report: segments, gaps, outliers, contacts, outputs, timings (a batch: one "
+                   "entry per clip, as mhr fit and mhr convert).")
+@batch_options
+def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: str, fmt: str | None,
+            clips_flag: bool, fps: float | None,
             person: int | None, track: int | None, root: str, smooth: str, min_cutoff: float, beta: float,
             d_cutoff: float, causal: bool, window: int, polyorder: int, sigma: float, max_gap: int,
             spike_threshold: float, no_outliers: bool, identity_method: str, plant: bool, contact_height: float,
             contact_speed: float, blend: int, contact_drag: float, clamp: bool, skeleton: str | None, rest: str | None,
             units: str | None, rotation_order: str | None, bake_identity: bool, bake_correctives: bool,
-            no_correctives: bool, report: Path | None) -> None:
+            no_correctives: bool, report: Path | None, jobs: int, scheduler: str | None, shard: str | None,
+            resume: bool, journal: Path | None) -> None:
     """Turn a video's per-frame SAM 3D Body outputs (a folder of .npz, or one stacked .npz) into one
     clean animation: one body, root motion, filtered rotations, planted feet.
+
+    \b
+    Several FRAMES, a folder of clip folders, --clips, --jobs, --scheduler, --shard, --resume or
+    --journal make it a batch (one job per clip; -o an output folder for several clips; see
+    docs/scale.md).
 
     \b
     Examples:
@@ -85,45 +99,56 @@ def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str 
       mhr animate frames/ -o walk.glb --root grounded       # a rigged, animated glTF
       mhr animate frames/ -o walk.bvh --skeleton mixamo --rest tpose
       mhr animate clip.npz --track 0 --smooth savgol -o walk.usdc
+      mhr animate videos/ -o out/ --jobs 2 --report report.json   # videos/CLIP/frame_*.npz → out/CLIP.npz
     """
     from mhr_cli.assets import load_model
-    from mhr_cli.errors import InvalidOutput
     from mhr_cli.evaluate import RigOptions
-    from mhr_cli.export.manifest import Options
-    from mhr_cli.export.plan import check_rig_options
     from mhr_cli.export.report import check_report_path
-    from mhr_cli.files import check_output, json_bytes, write_bytes_atomic
+    from mhr_cli.files import json_bytes, write_bytes_atomic
     from mhr_cli.motion import (AnimateOptions, ContactOptions, SmoothOptions, animate as run, output_kind,
                                 read_observations, segment_paths, write_animation)
+    from mhr_cli.motion.clips import find_clips
     from mhr_cli.motion.contacts import POINTS
 
     t0 = time.perf_counter()
-    # everything about the output is checked before any work
-    kind = output_kind(output, fmt)
-    if kind is None:
-        check_output(output)
-        for flag, value in (("--skeleton", skeleton), ("--rest", rest), ("--units", units),
-                            ("--rotation-order", rotation_order), ("--bake-identity", bake_identity or None),
-                            ("--bake-correctives", bake_correctives or None)):
-            if value is not None:
-                raise InvalidOutput(f"{output}: {flag} applies to animation files, not to a parameter file")
-    else:
-        folder = output.parent if str(output.parent) else Path(".")
-        if not folder.is_dir():
-            raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
-        check_rig_options(kind, output, Options(skeleton=skeleton, rest=rest, units=units,
-                                                rotation_order=rotation_order, bake_identity=bake_identity or None,
-                                                bake_correctives=bake_correctives or None))
-        if bake_correctives and no_correctives:
-            raise InvalidOutput(f"{output}: --bake-correctives contradicts --no-correctives")
-    check_report_path(report)
     options = AnimateOptions(
         fps=fps, root=root, max_gap=max_gap, outliers=not no_outliers, spike_threshold=spike_threshold,
         identity=identity_method, plant=plant, clamp=clamp,
         smooth=SmoothOptions(smooth, min_cutoff, beta, d_cutoff, causal, window, polyorder, sigma),
         contact=ContactOptions(height=contact_height, speed=contact_speed, blend=blend, drag=contact_drag))
+    rig_flags = dict(skeleton=skeleton, rest=rest, units=units, rotation_order=rotation_order,
+                     bake_identity=bake_identity, bake_correctives=bake_correctives, no_correctives=no_correctives)
+    clipset = find_clips(frames, clips_flag, output)
+    if clipset.batch or jobs > 1 or scheduler or shard or resume or journal:
+        from mhr_cli.distributed.animjobs import AnimateSpec, batch_extension, plan_animate
+        from mhr_cli.motion.clips import output_folder
+
+        check_report_path(report)
+        setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
+        if clipset.batch:
+            ext = batch_extension(fmt)
+            outputs = [output_folder(output) / f"{c.name}{ext}" for c in clipset.clips]
+        else:
+            outputs = [output]
+        # everything about the outputs is checked before any work
+        _check_output(outputs[0], output_kind(outputs[0], fmt), **rig_flags)
+        options.check()
+        spec = AnimateSpec(clipset.clips[0].path, outputs[0], assets, int(lod), fmt, options, person, track,
+                           bake_identity, bake_correctives, not no_correctives, skeleton, rest, units, rotation_order)
+        run_batch("animate", plan_animate(list(clipset.clips), outputs, spec), setup, _clip_description)
+        return
+    if output.is_dir():
+        from mhr_cli.errors import InvalidOutput
+
+        raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
+                            "a folder of clip folders, or --clips (a folder of stacked .npz files)")
+    # everything about the output is checked before any work
+    kind = output_kind(output, fmt)
+    _check_output(output, kind, **rig_flags)
+    check_report_path(report)
     options.check()
     model = load_model(assets, int(lod))
+    frames = clipset.clips[0].path
     obs = read_observations(frames, model.num_parameters, person=person, track=track)
     t_read = time.perf_counter()
     anim = run(obs, model, options)
@@ -165,6 +190,44 @@ def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str 
                "frames": {"input": obs.num_frames, "with_estimate": n_valid, "output": F}}
         write_bytes_atomic(report, json_bytes(doc))
         click.echo(f"wrote {report}")
+
+
+def _check_output(output: Path, kind, skeleton: str | None, rest: str | None, units: str | None,  # noqa: ANN001
+                  rotation_order: str | None, bake_identity: bool, bake_correctives: bool,
+                  no_correctives: bool) -> None:
+    """The output path and the rig options for it (``kind`` None: a parameter file), before any work."""
+    from mhr_cli.errors import InvalidOutput
+    from mhr_cli.export.manifest import Options
+    from mhr_cli.export.plan import check_rig_options
+    from mhr_cli.files import check_output
+
+    if kind is None:
+        check_output(output)
+        for flag, value in (("--skeleton", skeleton), ("--rest", rest), ("--units", units),
+                            ("--rotation-order", rotation_order), ("--bake-identity", bake_identity or None),
+                            ("--bake-correctives", bake_correctives or None)):
+            if value is not None:
+                raise InvalidOutput(f"{output}: {flag} applies to animation files, not to a parameter file")
+        return
+    folder = output.parent if str(output.parent) else Path(".")
+    if not folder.is_dir():
+        raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
+    if output.is_dir():
+        raise InvalidOutput(f"{output}: is a folder, not a file")
+    check_rig_options(kind, output, Options(skeleton=skeleton, rest=rest, units=units, rotation_order=rotation_order,
+                                            bake_identity=bake_identity or None,
+                                            bake_correctives=bake_correctives or None))
+    if bake_correctives and no_correctives:
+        raise InvalidOutput(f"{output}: --bake-correctives contradicts --no-correctives")
+
+
+def _clip_description(r) -> str:  # noqa: ANN001
+    """``F frames (V with an estimate), S segment(s) in T s``."""
+    d = r.details
+    f = d.get("frames", {})
+    n = d.get("segments", 0)
+    return (f"{f.get('output', '?')} frames ({f.get('with_estimate', '?')} with an estimate), {n} segment"
+            f"{'s' if n != 1 else ''} in {r.seconds:.2f} s")
 
 
 COMMANDS = [animate]

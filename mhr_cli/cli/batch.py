@@ -101,13 +101,16 @@ def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None 
             if w not in shown:
                 shown.add(w)
                 click.echo(f"warning: {w}", err=True)
+        described = False
         for o in r.outputs:
             if o.get("intermediate"):
                 continue
             if r.skipped:
                 click.echo(f"kept {o['path']} (finished earlier)")
-            else:
-                click.echo(f"wrote {o['path']}" + (f": {describe(r)}" if describe else f" ({o['bytes']:,} bytes)"))
+            else:   # the job's description once, on its first file (a clip's segments, a BVH's sidecar)
+                click.echo(f"wrote {o['path']}" + (f": {describe(r)}" if describe and not described
+                                                   else f" ({o['bytes']:,} bytes)"))
+                described = True
         if not r.ok:
             click.echo(f"error: {job.label}: {r.error}", err=True)
         if r.traceback:

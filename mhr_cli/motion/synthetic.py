@@ -249,9 +249,11 @@ def main(argv: list[str] | None = None) -> None:
     paths = write_frames(args.folder, est)
     if args.truth is not None:
         write_params(args.truth, truth.params, model)
-    print(f"wrote {len(paths)} frames to {args.folder} ({args.frames} frames at {args.fps:g} fps; frames "
-          f"{est.gap[0]}-{est.gap[1]} missing, a flip at {', '.join(map(str, est.flips))}, "
-          f"spikes at {', '.join(str(f) for f, _ in est.spikes)})")
+    # a short clip has room for fewer failures (or none): say what it holds
+    made = [f"frames {est.gap[0]}-{est.gap[1]} missing" if est.gap else "no gap",
+            f"a flip at {', '.join(map(str, est.flips))}" if est.flips else "no flip",
+            f"spikes at {', '.join(str(f) for f, _ in est.spikes)}" if est.spikes else "no spikes"]
+    print(f"wrote {len(paths)} frames to {args.folder} ({args.frames} frames at {args.fps:g} fps; {', '.join(made)})")
 
 
 if __name__ == "__main__":  # pragma: no cover

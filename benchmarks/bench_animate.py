@@ -21,11 +21,14 @@ where a contact may not have been found; mm/frame, mean and max), the worst bone
 error left at the spike frames (degrees, mean over the spiked parameters) and at the flip frame
 (root, degrees); then frames per second of the library (read, animate, write an .npz) and of the
 command line (``python -m mhr_cli.cli animate``, interpreter start-up included), medians of
-``--runs`` runs, and the peer's speed.
+``--runs`` runs, and the peer's speed. Last, a batch of ``--clips`` clips (a folder of clip
+folders) on the command line with ``--jobs 1`` and ``--jobs 2``: clips per second, start-up and
+the workers' model loads included.
 """
 from __future__ import annotations
 
 import argparse
+import shutil
 import statistics
 import subprocess
 import sys
@@ -155,15 +158,48 @@ def bench(label: str, model, assets: str | None, lod: int, frames: int, runs: in
         print(f"| peer (Savitzky-Golay on the numbers, no reading or writing) | {frames / t_peer:.0f} | — |")
 
 
+def bench_batch(model, assets: str | None, lod: int, clips: int, frames: int, runs: int) -> None:  # noqa: ANN001
+    """Clips per second of ``mhr animate CLIPS/ -o OUT/`` with 1 and 2 local worker processes."""
+    with tempfile.TemporaryDirectory(prefix="mhr-bench-animate-batch-") as d:
+        root = Path(d) / "clips"
+        for i in range(clips):
+            est = noisy_estimates(model, procedural_walk(model, frames, seed=i), seed=i + 1)
+            (root / f"clip{i:02d}").mkdir(parents=True)
+            write_frames(root / f"clip{i:02d}", est)
+        out = Path(d) / "out"
+
+        def cli(workers: int) -> None:
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            args = [sys.executable, "-m", "mhr_cli.cli", "animate", str(root), "-o", str(out), "--lod", str(lod),
+                    "--jobs", str(workers)]
+            if assets:
+                args += ["--assets", assets]
+            done = subprocess.run(args, capture_output=True, text=True)
+            assert done.returncode == 0, done.stderr
+
+        print(f"\n| batch of {clips} clips × {frames} frames (median of {runs}) | seconds | clips/s | frames/s | "
+              "speed-up |")
+        print("|---|---|---|---|---|")
+        base = None
+        for workers in (1, 2):
+            t = median_seconds(lambda: cli(workers), runs)
+            base = base or t
+            print(f"| --jobs {workers} | {t:.2f} | {clips / t:.2f} | {clips * frames / t:.0f} | {base / t:.2f}× |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--clips", type=int, default=6, help="clips in the batch rows (0: no batch rows)")
     args = ap.parse_args()
     print(f"# mhr animate — {machine()}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         bench("default model, LOD1", load_model(None, 1), None, 1, args.frames, args.runs)
+        if args.clips:
+            bench_batch(load_model(None, 1), None, 1, args.clips, args.frames, args.runs)
         if (REFERENCE / "lod6.fbx").is_file():
             bench("real MHR LOD6", load_model(REFERENCE, 6), str(REFERENCE), 6, args.frames, args.runs)
 

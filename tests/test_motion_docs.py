@@ -31,7 +31,8 @@ def test_examples_run_as_written(tmp_path: Path) -> None:
                                   timeout=900)
         assert done.returncode == 0, f"{kind} example failed:\n{code}\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}"
     for name in ("walk.npz", "walk.glb", "walk.bvh", "walk.motion.json", "walk.usdc", "walk.json", "report.json",
-                 "walk_seg0.npz", "walk_seg1.npz", "walk_m.bvh", "walk_smpl.glb", "walk_api.bvh", "truth.npz"):
+                 "walk_seg0.npz", "walk_seg1.npz", "walk_m.bvh", "walk_smpl.glb", "walk_api.bvh", "truth.npz",
+                 "takes_out/take1.npz", "takes_out/take2.npz", "takes_out/take3.npz", "takes.json"):
         assert (tmp_path / name).is_file(), name
 
 

@@ -193,6 +193,14 @@ def test_several_frames_arguments_and_formats(clips: Path, sequential: dict, tmp
     assert sorted(outputs_of(glb)) == ["real00.glb", "real01.glb"]
 
 
+def test_one_clip_with_batch_options_is_a_batch_of_one(clips: Path, sequential: dict, tmp_path: Path) -> None:
+    run = ("animate", clips / "real00", "-o", tmp_path / "one.npz", *ARGS, "--report", tmp_path / "r.json")
+    done = _cli(*run, "--jobs", "2")
+    assert done.exit_code == 0 and "1 jobs: 1 ok" in done.output, done.output
+    assert (tmp_path / "one.npz").read_bytes() == sequential["real00.npz"]
+    assert "1 finished earlier (--resume)" in _cli(*run, "--resume").output
+
+
 # -- input detection ----------------------------------------------------------------------------
 
 def _frames(folder: Path, n: int = 2) -> Path:
@@ -253,4 +261,6 @@ def test_batch_errors_are_one_line_before_any_work(clips: Path, tmp_path: Path) 
     assert done.exit_code == 5 and "holds posed meshes, not an animation" in done.output
     done = _cli("animate", clips / "alpha", "-o", tmp_path, *ARGS)
     assert done.exit_code == 5 and "-o is a folder, but" in done.output
+    done = _cli("animate", clips, "-o", tmp_path, *ARGS, "--person", "0", "--track", "0")
+    assert done.exit_code == 4 and "either --person or --track" in done.output
     assert outputs_of(tmp_path) == {k: v for k, v in outputs_of(tmp_path).items() if k.startswith("mixed/")}

@@ -102,6 +102,7 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
       mhr animate videos/ -o out/ --jobs 2 --report report.json   # videos/CLIP/frame_*.npz → out/CLIP.npz
     """
     from mhr_cli.assets import load_model
+    from mhr_cli.errors import InvalidOutput, InvalidParameters
     from mhr_cli.evaluate import RigOptions
     from mhr_cli.export.report import check_report_path
     from mhr_cli.files import json_bytes, write_bytes_atomic
@@ -118,7 +119,12 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
         contact=ContactOptions(height=contact_height, speed=contact_speed, blend=blend, drag=contact_drag))
     rig_flags = dict(skeleton=skeleton, rest=rest, units=units, rotation_order=rotation_order,
                      bake_identity=bake_identity, bake_correctives=bake_correctives, no_correctives=no_correctives)
+    if person is not None and track is not None:
+        raise InvalidParameters("choose the person with either --person or --track, not both")
     clipset = find_clips(frames, clips_flag, output)
+    if not clipset.batch and output.is_dir():
+        raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
+                            "a folder of clip folders, or --clips (a folder of stacked .npz files)")
     if clipset.batch or jobs > 1 or scheduler or shard or resume or journal:
         from mhr_cli.distributed.animjobs import AnimateSpec, batch_extension, plan_animate
         from mhr_cli.motion.clips import output_folder
@@ -137,19 +143,13 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
                            bake_identity, bake_correctives, not no_correctives, skeleton, rest, units, rotation_order)
         run_batch("animate", plan_animate(list(clipset.clips), outputs, spec), setup, _clip_description)
         return
-    if output.is_dir():
-        from mhr_cli.errors import InvalidOutput
-
-        raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
-                            "a folder of clip folders, or --clips (a folder of stacked .npz files)")
     # everything about the output is checked before any work
     kind = output_kind(output, fmt)
     _check_output(output, kind, **rig_flags)
     check_report_path(report)
     options.check()
     model = load_model(assets, int(lod))
-    frames = clipset.clips[0].path
-    obs = read_observations(frames, model.num_parameters, person=person, track=track)
+    obs = read_observations(clipset.clips[0].path, model.num_parameters, person=person, track=track)
     t_read = time.perf_counter()
     anim = run(obs, model, options)
     t_anim = time.perf_counter()

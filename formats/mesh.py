@@ -123,6 +123,42 @@ def write_mesh_glb(path: Path, frames: PosedFrames, progress: Progress | None = 
 
 # -- reading ---------------------------------------------------------------------------
 
+def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """An OBJ's ``v`` positions in file order and its faces fan-triangulated, on those positions
+    (texture and normal indices ignored: the vertex order is the file's, whatever its UV seams)."""
+    verts: list[list[float]] = []
+    faces: list[tuple[int, int, int]] = []
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as e:
+        raise InvalidAsset(f"{path}: cannot read ({e.strerror or e})") from None
+    for n, line in enumerate(lines, 1):
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] == "v":
+            try:
+                verts.append([float(x) for x in parts[1:4]])
+            except ValueError:
+                raise InvalidAsset(f"{path}: line {n}: a vertex needs 3 numbers") from None
+            if len(verts[-1]) != 3:
+                raise InvalidAsset(f"{path}: line {n}: a vertex needs 3 numbers")
+        elif parts[0] == "f":
+            idx = []
+            for token in parts[1:]:
+                try:
+                    k = int(token.split("/")[0])
+                except ValueError:
+                    raise InvalidAsset(f"{path}: line {n}: bad face index '{token[:20]}'") from None
+                idx.append(k - 1 if k > 0 else len(verts) + k)  # 1-based, or relative when negative
+            if len(idx) < 3:
+                raise InvalidAsset(f"{path}: line {n}: a face needs 3 vertices")
+            faces += [(idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1)]
+    v = np.asarray(verts, np.float64).reshape(-1, 3)
+    f = np.asarray(faces, np.int64).reshape(-1, 3) if faces else None
+    return v, f
+
+
 def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Vertices (and faces) of ``.obj``/``.ply`` (trimesh, unprocessed) or ``.npz``.
 
@@ -145,7 +181,9 @@ def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np
             raise InvalidAsset(f"{p}: not a readable .npz ({e})") from None
         if v.ndim == 3 and v.shape[0] == 1:
             v = v[0]
-    elif suffix in (".obj", ".ply", ".off", ".stl", ".glb"):
+    elif suffix == ".obj":
+        v, f = read_obj(p)  # in file order: trimesh would split vertices on UV seams
+    elif suffix in (".ply", ".off", ".stl", ".glb"):
         import trimesh  # noqa: PLC0415 (heavy; only mesh files need it)
 
         try:

@@ -32,7 +32,12 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise InvalidOutput(f"{target}: output folder '{folder}' does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or target.suffix or ".tmp", dir=folder)
+    from mhr_cli.outputs import short_name
+
+    # the temporary name stays well under 255 bytes whatever the target's length
+    ext = suffix or target.suffix
+    ext = ext if ext and len(ext.encode("utf-8", "surrogateescape")) <= 16 else ".tmp"
+    fd, tmp = tempfile.mkstemp(prefix=f".{short_name(target.name)}.", suffix=ext, dir=folder)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -123,11 +128,12 @@ def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | N
 
 
 def check_output(path: Path, allowed: tuple[str, ...] = (".npz", ".json")) -> str:
-    """Fail before any work if ``path`` has another suffix or its folder does not exist; the suffix."""
+    """Fail before any work if ``path`` has another suffix or cannot be written
+    (:func:`mhr_cli.outputs.check_output`; a missing folder is made when writing); the suffix."""
+    from mhr_cli.outputs import check_output as check_writable
+
+    check_writable(path)
     suffix = path.suffix.lower()
     if suffix not in allowed:
         raise InvalidOutput(f"{path}: unsupported output type '{path.suffix}' (use {', '.join(allowed)})")
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise InvalidOutput(f"{path}: output folder '{folder}' does not exist")
     return suffix

@@ -67,8 +67,11 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
             raise InvalidParameters(f"{p}: not UTF-8 JSON") from None
         except json.JSONDecodeError as e:
             raise InvalidParameters(f"{p}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
-        if not isinstance(data, dict):
-            raise InvalidParameters(f"{p}: expected a JSON object with identity/pose/expression")
+        if json_kind(data, p) == "manifest":
+            raise InvalidParameters(f"{p}: is an export manifest (a list of jobs), not a parameter file "
+                                    "(give it to mhr export --params)")
+        if isinstance(data, list):
+            return _frames_to_blocks(data, p)
         unknown = sorted(set(data) - set(OWN_KEYS) - {"fps", "format", "model", "frames", "parameter_names"}
                          - set(REPORT_KEYS))
         if unknown:
@@ -98,6 +101,75 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
         except ValueError as e:
             raise InvalidParameters(f"{p}: cannot read arrays ({e})") from None
     raise InvalidParameters(f"{p}: unsupported parameter file type '{p.suffix}' (use .json or .npz)")
+
+
+# Fields of a per-frame object, and fields only an export manifest's job has.
+FRAME_KEYS = frozenset(OWN_KEYS)
+JOB_KEYS = frozenset({"params", "output", "lod", "format", "bake_identity", "bake-identity", "bake_correctives",
+                      "bake-correctives", "correctives", "clamp", "morph_range", "morph-range", "max_influences",
+                      "max-influences", "skeleton", "rest", "units", "rotation_order", "rotation-order"})
+
+
+def json_kind(data: Any, path: str | Path = "") -> str:
+    """Whether a JSON document is a parameter file (``"params"``) or an export manifest
+    (``"manifest"``), from its content; the one rule every command uses.
+
+    An object with ``jobs`` is a manifest, any other object parameters. A list is per-frame
+    parameters when its items are objects with identity/pose/expression, a manifest when they are
+    paths or objects with job fields (params, output, lod, format, …); anything else is ambiguous
+    and an error naming the first item that decides nothing.
+    """
+    where = f"{path}: " if path else ""
+    if isinstance(data, dict):
+        return "manifest" if "jobs" in data else "params"
+    if not isinstance(data, list):
+        raise InvalidParameters(f"{where}expected a JSON object (identity/pose/expression, or jobs) or a list "
+                                f"of per-frame objects, got {type(data).__name__}")
+    if not data:
+        raise InvalidParameters(f"{where}an empty list is neither per-frame parameters nor a list of jobs")
+    kinds = set()
+    for i, item in enumerate(data):
+        if isinstance(item, str) or item is None:
+            kinds.add("manifest")
+            continue
+        if not isinstance(item, dict):
+            raise InvalidParameters(f"{where}[{i}]: expected an object (a frame's identity/pose/expression, "
+                                    f"or a job), got {type(item).__name__}")
+        keys = set(map(str, item))
+        frame, job = bool(keys & FRAME_KEYS), bool(keys & JOB_KEYS)
+        if frame and job:
+            raise InvalidParameters(f"{where}[{i}]: ambiguous: has frame fields {sorted(keys & FRAME_KEYS)} and "
+                                    f"job fields {sorted(keys & JOB_KEYS)} (a list holds frames or jobs)")
+        if frame:
+            kinds.add("params")
+        elif job:
+            kinds.add("manifest")
+        elif keys:
+            raise InvalidParameters(f"{where}[{i}]: unknown field(s) {sorted(keys)[:8]} (a frame has identity, "
+                                    "pose, expression; a job has params, output, lod, format, …)")
+    if len(kinds) > 1:
+        raise InvalidParameters(f"{where}ambiguous: the list mixes per-frame parameters and jobs")
+    return kinds.pop() if kinds else "params"
+
+
+def _frames_to_blocks(frames: list, p: Path) -> dict[str, Any]:
+    """A top-level list of per-frame objects → blocks with one row per frame (by-name frames
+    missing a block are zero there)."""
+    out: dict[str, Any] = {}
+    for k in OWN_KEYS:
+        values = [f.get(k) for f in frames]
+        if all(v is None for v in values):
+            continue
+        if all(v is None or isinstance(v, dict) for v in values):
+            out[k] = [v or {} for v in values]
+            continue
+        for i, v in enumerate(values):
+            if v is None:
+                raise InvalidParameters(f"{p}: [{i}]: no '{k}' (the other frames give it; give it for every frame)")
+            if isinstance(v, dict):
+                raise InvalidParameters(f"{p}: [{i}].{k}: by name here but a list in other frames (use one form)")
+        out[k] = values
+    return out
 
 
 def _fps(value: Any, src: str) -> float | None:

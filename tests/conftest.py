@@ -11,12 +11,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 def _find_reference() -> Path:
-    """``$MHR_REFERENCE``, else ``../shared/reference/mhr`` beside the checkout, else this machine's shared folder."""
+    """``$MHR_REFERENCE``, else ``../shared/reference/mhr`` beside the checkout (no machine-specific paths)."""
     if os.environ.get("MHR_REFERENCE"):
         return Path(os.environ["MHR_REFERENCE"]).resolve()
-    for candidate in (ROOT / ".." / "shared" / "reference" / "mhr", Path("/work/shared/reference/mhr")):
-        if (candidate / "lod6.fbx").is_file():
-            return candidate.resolve()
     return (ROOT / ".." / "shared" / "reference" / "mhr").resolve()
 
 

@@ -2,7 +2,7 @@
 
 The layers (docs/architecture.md), from the bottom:
 
-1. errors, constants, files, cache, threads
+1. errors, constants, files, outputs, cache, threads
 2. model maths: rotations, kinematics, skinning, correctives, definition, blocks, rigpose (data)
 3. the model and its evaluation: model, params, evaluate, retarget
 4. formats (readers and writers): they may use layers 1-2's errors, files, constants,
@@ -25,7 +25,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
-    ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.cache", "mhr_cli.threads"),
+    ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.outputs", "mhr_cli.cache", "mhr_cli.threads"),
     ("mhr_cli.rotations", "mhr_cli.kinematics", "mhr_cli.skinning", "mhr_cli.correctives", "mhr_cli.definition",
      "mhr_cli.blocks", "mhr_cli.rigpose"),
     ("mhr_cli.model", "mhr_cli.params", "mhr_cli.evaluate", "mhr_cli.retarget"),

@@ -5,7 +5,9 @@ loads neither numpy nor scipy nor pxr.
 """
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import warnings
 from typing import Any
 
@@ -14,22 +16,27 @@ import click
 from mhr_cli.cli import eval as eval_cmd
 from mhr_cli.cli import animate, convert, export, fit, info, mapping, preview, report, sample
 from mhr_cli.cli.shared import CliError
-from mhr_cli.errors import MhrError, reset_notes
+from mhr_cli.errors import Interrupted, MhrError, one_line, reset_notes, user_facing
 
 
 class MhrGroup(click.Group):
-    """Click group that maps ``MhrError`` to clean messages and shows library warnings once."""
+    """Click group that maps ``MhrError`` to clean one-line messages, shows the library's own
+    warnings once each (never other packages' deprecation or resource warnings), and turns
+    Ctrl-C into exit 130 and SIGTERM into 143, each with one line."""
 
     def invoke(self, ctx: click.Context) -> Any:
         shown: set[str] = set()
 
         def show(message, category, filename, lineno, file=None, line=None):  # noqa: ANN001
-            text = str(message)
+            if not user_facing(category, filename):
+                return
+            text = one_line(str(message))
             if text not in shown:
                 shown.add(text)
                 click.echo(f"warning: {text}", err=True)
 
         old = warnings.showwarning
+        old_term = _install_sigterm()
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("always")
@@ -38,8 +45,28 @@ class MhrGroup(click.Group):
                 return super().invoke(ctx)
         except MhrError as e:
             raise CliError(str(e), e.exit_code) from None
+        except KeyboardInterrupt:
+            click.echo("error: interrupted; nothing left behind", err=True)
+            raise click.exceptions.Exit(130) from None
+        except Interrupted as e:
+            click.echo("error: interrupted; nothing left behind", err=True)
+            raise click.exceptions.Exit(e.exit_code) from None
         finally:
             warnings.showwarning = old
+            if old_term is not None:
+                signal.signal(signal.SIGTERM, old_term)
+
+
+def _terminate(signum: int, frame: Any) -> None:  # noqa: ARG001
+    raise Interrupted(signum)
+
+
+def _install_sigterm() -> Any:
+    """SIGTERM → :class:`Interrupted` (unwinds like Ctrl-C); the previous handler, or None off the
+    main thread (tests invoke the CLI from threads)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _terminate)
 
 
 @click.group(cls=MhrGroup, context_settings={"help_option_names": ["-h", "--help"]})

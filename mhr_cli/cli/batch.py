@@ -63,11 +63,11 @@ def batch_setup(jobs: int, scheduler: str | None, shard: str | None, resume: boo
         raise InvalidOutput("--resume needs the previous run's --report FILE (its journal FILE.journal records "
                             "each finished job) or --journal FILE")
     if path is not None:
-        folder = path.parent if str(path.parent) else Path(".")
-        if not folder.is_dir():
-            raise InvalidOutput(f"{path}: journal folder '{folder}' does not exist")
+        from mhr_cli.outputs import check_output
+
         if path.is_dir():
             raise InvalidOutput(f"{path}: --journal is a folder, not a file")
+        check_output(path, "journal")
     return Batch(engine_for(jobs, scheduler), parse_shard(shard), resume, path, report)
 
 
@@ -84,13 +84,15 @@ def batch_summary(results: list, seconds: float) -> str:  # noqa: ANN001
 def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None = None) -> None:  # noqa: ANN001
     """Run a batch command's jobs (shard, journal, resume, engine), print a line per job as it
     ends and a summary, write ``--report``; raise a CliError when any job failed."""
-    import signal
     import sys
     import time
 
     from mhr_cli.cli.shared import CliError
     from mhr_cli.distributed import batch_report, batch_section, run_jobs, select_shard
+    from mhr_cli.errors import one_line
     from mhr_cli.export import write_report
+    from mhr_cli.export.plan import in_context
+    from mhr_cli.outputs import OutputRun
 
     info = batch_section(command, jobs, setup.shard, setup.engine.describe())
     selected = select_shard(jobs, setup.shard)
@@ -109,13 +111,16 @@ def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None 
             else:
                 click.echo(f"wrote {o['path']}" + (f": {describe(r)}" if describe else f" ({o['bytes']:,} bytes)"))
         if not r.ok:
-            click.echo(f"error: {job.label}: {r.error}", err=True)
+            click.echo(f"error: {one_line(in_context(job.label, r.error or 'failed'))}", err=True)
         if r.traceback:
             click.echo(r.traceback, err=True)
 
     t0 = time.perf_counter()
-    old_term = signal.getsignal(signal.SIGTERM)
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    run = OutputRun()
+    for p in (setup.report, setup.journal_path):
+        if p is not None:
+            run.folder_for(p)
+    fresh_journal = setup.journal_path is not None and not setup.journal_path.exists()
     try:
         setup.open(info)
         if sys.stderr.isatty() and selected:
@@ -128,10 +133,12 @@ def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None 
             results = run_jobs(selected, setup.engine, None, show, setup.journal, setup.resume)
     finally:
         setup.close()
-        signal.signal(signal.SIGTERM, old_term)
     seconds = time.perf_counter() - t0
     if setup.report is not None:
-        write_report(setup.report, batch_report(command, info, selected, results, seconds))
+        with run.guard():  # a report that cannot be written takes this run's outputs with it
+            run.wrote(o["path"] for r in results if not r.skipped for o in r.outputs)
+            run.wrote([setup.journal_path] if fresh_journal else [])
+            write_report(setup.report, batch_report(command, info, selected, results, seconds))
     failed = [r for r in results if not r.ok]
     click.echo(batch_summary(results, seconds), err=bool(failed))
     if failed:

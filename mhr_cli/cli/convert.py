@@ -59,6 +59,7 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output
     from mhr_cli.fit import FitOptions
+    from mhr_cli.outputs import OutputRun
     from mhr_cli.params import Params, write_params
     from mhr_cli.smpl.convert import smpl_to_mhr
     from mhr_cli.smpl.model_file import load_smpl_model
@@ -75,10 +76,12 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
         res, vmap = smpl_to_mhr(model, smpl, params, mapping, shared,
                                 FitOptions(robust=robust, correctives=not no_correctives), tick)
     dt = time.perf_counter() - t0
-    write_params(output, Params(res.identity, res.pose, res.expression, params.fps), model,
-                 {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
-                 {"lod": model.lod, "single_identity": shared, "robust": robust,
-                  "mapping": vmap.description, "source": smpl.kind, "correctives": res.correctives})
+    with OutputRun().guard() as run:
+        run.folder_for(output)
+        write_params(output, Params(res.identity, res.pose, res.expression, params.fps), model,
+                     {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
+                     {"lod": model.lod, "single_identity": shared, "robust": robust,
+                      "mapping": vmap.description, "source": smpl.kind, "correctives": res.correctives})
     click.echo(f"wrote {output}: {smpl.kind.upper()} → MHR LOD{model.lod} via {vmap.description}; "
                + fit_summary(res.vertex_error_mm, dt))
 
@@ -104,6 +107,7 @@ def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, asse
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output
     from mhr_cli.fit import FitOptions
+    from mhr_cli.outputs import OutputRun
     from mhr_cli.params import load_params
     from mhr_cli.smpl.convert import mhr_to_smpl, write_smpl_params
     from mhr_cli.smpl.model_file import load_smpl_model
@@ -120,7 +124,9 @@ def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, asse
         out, err, vmap = mhr_to_smpl(model, smpl, p.identity, p.pose, p.expression, mapping, not per_frame_betas,
                                      FitOptions(robust=robust), num_betas, tick)
     dt = time.perf_counter() - t0
-    write_smpl_params(output, smpl, out, err, p.fps)
+    with OutputRun().guard() as run:
+        run.folder_for(output)
+        write_smpl_params(output, smpl, out, err, p.fps)
     click.echo(f"wrote {output}: MHR LOD{model.lod} → {smpl.kind.upper()} via {vmap.description}; "
                + fit_summary(err, dt))
 

@@ -20,6 +20,7 @@ def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correct
     """Evaluate the model: posed vertices, world joint positions and rotations."""
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output, write_result
+    from mhr_cli.outputs import OutputRun
     from mhr_cli.params import load_params
 
     check_output(output, (".npz", ".json"))
@@ -27,7 +28,9 @@ def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correct
     params = load_params(params_path, model, clamp=clamp)
     posed = model.evaluate(params.identity, params.pose, params.expression, correctives=not no_correctives)
     arrays = posed.arrays(model.faces)
-    write_result(output, arrays, {**{k: v.tolist() for k, v in arrays.items()}, "units": "cm"})
+    with OutputRun().guard() as run:
+        run.folder_for(output)
+        write_result(output, arrays, {**{k: v.tolist() for k, v in arrays.items()}, "units": "cm"})
     applied = not no_correctives and model.correctives is not None
     click.echo(f"wrote {output}: {posed.vertices.shape[0]} frame(s), {posed.vertices.shape[1]} vertices, "
                f"{posed.joints.shape[1]} joints (LOD{lod}{', correctives' if applied else ''})")

@@ -1,7 +1,6 @@
 """``mhr export``: option parsing and reporting; the work is in :mod:`mhr_cli.export`."""
 from __future__ import annotations
 
-import signal
 import sys
 import time
 from pathlib import Path
@@ -44,13 +43,15 @@ def _format_help() -> str:
 @click.option("--report", type=click.Path(path_type=Path), default=None,
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
 @batch_options
-@output_option("Output file; for a folder of parameters or a manifest, the output folder.", required=False,
-               dir_okay=True)
+@click.option("--allow-outside", is_flag=True,
+              help="Let a manifest's outputs leave the output folder (../x, absolute paths).")
+@output_option("Output file; for a folder of parameters or a manifest, the output folder (made if missing).",
+               required=False, dir_okay=True)
 def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str | None, fps: float | None,
            bake_identity: bool, bake_correctives: bool, no_correctives: bool, clamp: bool, morph_range: str | None,
            max_influences: str | None, skeleton: str | None, rest: str | None, units: str | None,
            rotation_order: str | None, report: Path | None, jobs: int, scheduler: str | None, shard: str | None,
-           resume: bool, journal: Path | None, output: Path | None) -> None:
+           resume: bool, journal: Path | None, allow_outside: bool, output: Path | None) -> None:
     """Export posed meshes (OBJ/PLY/STL/static GLB), rigged glTF 2.0, FBX, USD or BVH, per LOD.
 
     \b
@@ -67,6 +68,8 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     from mhr_cli.export import Options, build_report, check_report_path, plan_export, run_plan, write_report
     from mhr_cli.export.plan import shard_plan
     from mhr_cli.export.run import export_jobs
+    from mhr_cli.errors import one_line
+    from mhr_cli.export.plan import in_context
     from mhr_cli.formats import format_for
 
     # command-line options are the base layer; a manifest's defaults and entries override them
@@ -75,9 +78,17 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
                       clamp=clamp or None, morph_range=morph_range,
                       max_influences=int(max_influences) if max_influences else None, skeleton=skeleton, rest=rest,
                       units=units, rotation_order=rotation_order)
+    from mhr_cli.export.plan import planned_paths
+    from mhr_cli.outputs import OutputRun, check_outputs
+
     check_report_path(report)
     setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
-    plan = plan_export(params, output, assets, options)
+    plan = plan_export(params, output, assets, options, allow_outside)
+    # every file this run writes, checked before any work: no output is also the report or the journal
+    check_outputs([(p, "output") for j in plan.jobs for p in planned_paths(j)]
+                  + ([(report, "report")] if report else []) + ([(setup.journal_path, "journal")]
+                                                               if setup.journal_path else []))
+    run = OutputRun()
     batch_info = batch_section("export", export_jobs(plan), setup.shard, setup.engine.describe())
     plan = shard_plan(plan, setup.shard)
 
@@ -88,41 +99,52 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
         for w in r.warnings:
             if w not in shown:
                 shown.add(w)
-                click.echo(f"warning: {w}", err=True)
+                click.echo(f"warning: {one_line(w)}", err=True)
         for note in r.notes:
-            click.echo(f"note: {note}", err=True)
+            if note not in shown:
+                shown.add(note)
+                click.echo(f"note: {one_line(note)}", err=True)
         for o in r.outputs:
             verb = "kept" if r.skipped else "wrote"
             click.echo(f"{verb} {o['path']} ({o['bytes']:,} bytes)" + (" (finished earlier)" if r.skipped else ""))
         if not r.ok and batch:
-            click.echo(f"error: {job.label}: {r.error}", err=True)
+            click.echo(f"error: {one_line(in_context(job.label, r.error or 'failed'))}", err=True)
         if r.traceback:
             click.echo(r.traceback, err=True)
 
     t0 = time.perf_counter()
-    old_term = signal.getsignal(signal.SIGTERM)
-    # SIGTERM → SystemExit so that interrupted jobs remove their staging folders
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
-    try:
+    with run.guard():  # a failure of the run itself (report, Ctrl-C, SIGTERM) removes what it wrote
+        for j in plan.jobs:
+            for p in planned_paths(j):
+                run.folder_for(p)
+        for p in (report, setup.journal_path):
+            if p is not None:
+                run.folder_for(p)
+        fresh_journal = setup.journal_path is not None and not setup.journal_path.exists()
         setup.open(batch_info)
         long_work = plan.num_units > 1 or (plan.jobs and not format_for(name=plan.jobs[0].format).animated)
-        if long_work and sys.stderr.isatty():
-            # a live bar on the terminal: the per-job lines follow it
-            with click.progressbar(length=plan.num_steps, label="exporting", file=sys.stderr) as bar:
-                results = run_plan(plan, progress=bar.update, engine=setup.engine, journal=setup.journal,
+        try:
+            if long_work and sys.stderr.isatty():
+                # a live bar on the terminal: the per-job lines follow it
+                with click.progressbar(length=plan.num_steps, label="exporting", file=sys.stderr) as bar:
+                    results = run_plan(plan, progress=bar.update, engine=setup.engine, journal=setup.journal,
+                                       resume=resume)
+                for job, r in zip(plan.jobs, results):
+                    show(job, r)
+            else:  # lines as jobs finish (logs, CI)
+                results = run_plan(plan, on_result=show, engine=setup.engine, journal=setup.journal,
                                    resume=resume)
-            for job, r in zip(plan.jobs, results):
-                show(job, r)
-        else:  # lines as jobs finish (logs, CI)
-            results = run_plan(plan, on_result=show, engine=setup.engine, journal=setup.journal, resume=resume)
-    finally:
-        setup.close()
-        signal.signal(signal.SIGTERM, old_term)
-    seconds = time.perf_counter() - t0
-
-    if report is not None:
-        write_report(report, build_report(plan, results, seconds, batch_info))
+        finally:
+            setup.close()
+        seconds = time.perf_counter() - t0
+        if report is not None:
+            # a report that cannot be written takes this run's exports with it
+            run.wrote(o["path"] for r in results if not r.skipped for o in r.outputs)
+            run.wrote([setup.journal_path] if fresh_journal else [])
+            write_report(report, build_report(plan, results, seconds, batch_info))
     failed = [r for r in results if not r.ok]
+    if failed:
+        run.remove_empty_folders()  # folders made for outputs that never came
     if batch:
         click.echo(batch_summary(results, seconds), err=bool(failed))
     if failed:

@@ -52,6 +52,7 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
         return
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output
+    from mhr_cli.outputs import OutputRun
     from mhr_cli.fit import FitOptions, Fitter, load_targets, load_weights
     from mhr_cli.params import Params, write_params
     from mhr_cli.smpl.convert import lod1_to_model_map
@@ -68,10 +69,12 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     with bar:
         res = fitter.fit_sequence(targets, single_identity=single_identity, progress=tick)
     dt = time.perf_counter() - t0
-    write_params(output, Params(res.identity, res.pose, res.expression, fps), model,
-                 {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
-                 {"lod": model.lod, "single_identity": single_identity, "robust": robust,
-                  "correctives": res.correctives})
+    with OutputRun().guard() as run:
+        run.folder_for(output)
+        write_params(output, Params(res.identity, res.pose, res.expression, fps), model,
+                     {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
+                     {"lod": model.lod, "single_identity": single_identity, "robust": robust,
+                      "correctives": res.correctives})
     click.echo(f"wrote {output}: " + fit_summary(res.vertex_error_mm, dt))
 
 

@@ -29,13 +29,16 @@ def mapping_build(src: Path, dst: Path, output: Path) -> None:
     from mhr_cli.files import check_output
     from mhr_cli.formats.mapping import build_mapping, save_mapping
     from mhr_cli.formats.mesh import read_mesh
+    from mhr_cli.outputs import OutputRun
 
     check_output(output, (".npz",))
     sv, sf = read_mesh(src, need_faces=True)
     dv, _ = read_mesh(dst, need_faces=False)
     t0 = time.perf_counter()
     mapping, dist = build_mapping(sv, sf, dv)
-    save_mapping(mapping, output)
+    with OutputRun().guard() as run:
+        run.folder_for(output)
+        save_mapping(mapping, output)
     diag = float(np.linalg.norm(sv.max(0) - sv.min(0)))
     far = int((dist > 0.02 * diag).sum())
     click.echo(f"wrote {output}: {len(dv)} target vertices onto {len(sf)} source triangles "

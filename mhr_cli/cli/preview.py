@@ -22,11 +22,13 @@ def preview(params_path: Path | None, output: Path, assets: Path | None, lod: st
     """Render the model (rest pose, or posed by a parameter file) to a PNG."""
     from mhr_cli.assets import load_model
     from mhr_cli.errors import InvalidOutput, InvalidParameters
+    from mhr_cli.outputs import OutputRun, check_output
     from mhr_cli.params import load_params
     from mhr_cli.render import fit_camera, render, write_png
 
     if output.suffix.lower() != ".png":
         raise InvalidOutput(f"{output}: preview writes PNG images (use a .png name)")
+    check_output(output)
     if not (16 <= size[0] <= 8192 and 16 <= size[1] <= 8192):
         raise InvalidOutput(f"--size {size[0]} {size[1]}: width and height must be between 16 and 8192")
     model = load_model(assets, int(lod))
@@ -37,7 +39,9 @@ def preview(params_path: Path | None, output: Path, assets: Path | None, lod: st
     posed = model.evaluate(p.identity, p.pose, p.expression, correctives=not no_correctives)
     verts = posed.vertices[0]
     image = render(verts, model.faces, size[0], size[1], fit_camera(verts, yaw=yaw, aspect=size[0] / size[1]))
-    write_png(output, image)
+    with OutputRun().guard() as run:
+        run.folder_for(output)
+        write_png(output, image)
     click.echo(f"wrote {output} ({size[0]}x{size[1]}, LOD{lod}, {model.mesh.num_vertices} vertices)")
 
 

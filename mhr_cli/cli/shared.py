@@ -80,13 +80,44 @@ class CliError(click.ClickException):
         self.exit_code = code
 
     def show(self, file: Any = None) -> None:
-        click.echo(f"error: {self.format_message()}", err=True)
+        from mhr_cli.errors import one_line
+
+        click.echo(f"error: {one_line(self.format_message())}", err=True)
 
 
 def progress_bar(total: int, label: str) -> tuple[Any, Callable[[int], None]]:
-    """A progress bar on stderr over ``total`` frames, and the callback that advances it by one."""
-    bar = click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True)
-    return bar, (lambda _f: bar.update(1))
+    """A progress bar on stderr over ``total`` frames, and the callback that advances it by one.
+
+    Without a terminal (logs, CI) a line per quarter instead: ``fitting: 5/20 frames``."""
+    if sys.stderr.isatty():
+        bar = click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True)
+        return bar, (lambda _f: bar.update(1))
+    lines = _StageLines(total, label)
+    return lines, lines
+
+
+class _StageLines:
+    """The non-terminal progress: one line when the step starts, then at each quarter."""
+
+    def __init__(self, total: int, label: str):
+        self.total, self.label, self.done, self.said = max(1, int(total)), label, 0, -1
+
+    def __enter__(self) -> "_StageLines":
+        self._say()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
+
+    def __call__(self, _frame: Any = None) -> None:
+        self.done += 1
+        self._say()
+
+    def _say(self) -> None:
+        quarter = 4 * self.done // self.total
+        if quarter != self.said and (self.done == 0 or self.total > 1 or self.done == self.total):
+            self.said = quarter
+            click.echo(f"{self.label}: {self.done}/{self.total} frame(s)", err=True)
 
 
 def fit_summary(errors_mm: Any, seconds: float, what: str = "vertex error") -> str:

@@ -24,7 +24,7 @@ from mhr_cli.distributed.dask_engine import DaskBackend
 from mhr_cli.distributed.job import Job, JobResult, Tick, call_job, fingerprint
 from mhr_cli.distributed.journal import Journal, finished
 from mhr_cli.distributed.staging import clean_staging
-from mhr_cli.errors import InvalidOutput, MhrError
+from mhr_cli.errors import InvalidOutput, MhrError, one_line, user_facing
 
 DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still be run again
 
@@ -78,7 +78,8 @@ def guarded(index: int, body: Callable[[], tuple[list[dict], dict]]) -> JobResul
             result.status, result.exit_code = "failed", 1
             result.error = f"internal error: {type(e).__name__}: {e}"
             result.traceback = traceback.format_exc()
-    result.warnings = list(dict.fromkeys(str(w.message) for w in caught))
+    result.warnings = list(dict.fromkeys(one_line(str(w.message)) for w in caught
+                                         if user_facing(w.category, w.filename)))
     result.seconds = time.perf_counter() - t0
     return result
 

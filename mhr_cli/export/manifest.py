@@ -10,7 +10,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from mhr_cli.errors import InvalidOutput, InvalidParameters
+from mhr_cli.errors import InvalidOutput, InvalidParameters, UsageError
+from mhr_cli.params import json_kind
 from mhr_cli.formats import format_for
 
 PARAM_SUFFIXES = (".json", ".npz")
@@ -56,7 +57,8 @@ class Entry:
     options: Options
 
 
-def job_entries(params: Path | None, output: Path | None, options: Options) -> list[Entry]:
+def job_entries(params: Path | None, output: Path | None, options: Options,
+                allow_outside: bool = False) -> list[Entry]:
     """The jobs of one ``mhr export`` call, as written (a file, a folder of files, or a manifest)."""
     if params is None:
         return [Entry("neutral rest pose", None, output, options)]
@@ -69,22 +71,25 @@ def job_entries(params: Path | None, output: Path | None, options: Options) -> l
         ext = format_for(name=options.format or DEFAULT_FORMAT, where="--format").extensions[0]
         return [Entry(str(p), p, out_dir / f"{p.stem}{ext}", options) for p in files]
     if is_manifest(params):
-        return manifest_entries(params, output, options)
+        return manifest_entries(params, output, options, allow_outside)
     return [Entry(str(params), params, output, options)]
 
 
 def output_folder(output: Path | None, why: str) -> Path:
-    """``-o`` as an existing output folder."""
+    """``-o`` as the output folder of a batch (made when missing, see :mod:`mhr_cli.outputs`)."""
+    from mhr_cli.outputs import check_path_text
+
     if output is None:
-        raise InvalidOutput(f"{why}: give the output folder with -o")
-    if not output.is_dir():
-        what = "is a file" if output.exists() else "does not exist (create it first)"
-        raise InvalidOutput(f"{output}: output folder {what} ({why})")
+        raise UsageError(f"{why}: give the output folder with -o")
+    check_path_text(output, "output folder")
+    if output.exists() and not output.is_dir():
+        raise InvalidOutput(f"{output}: output folder is a file ({why})")
     return output
 
 
 def is_manifest(path: Path) -> bool:
-    """A ``.yaml``/``.yml`` file, or a ``.json`` holding a list or a ``jobs`` mapping."""
+    """A ``.yaml``/``.yml`` file, or a ``.json`` whose content is a manifest
+    (:func:`mhr_cli.params.json_kind`: an object with ``jobs``, or a list of jobs)."""
     suffix = path.suffix.lower()
     if suffix in MANIFEST_SUFFIXES:
         return True
@@ -92,9 +97,9 @@ def is_manifest(path: Path) -> bool:
         return False
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, OSError):
+    except (UnicodeDecodeError, json.JSONDecodeError, OSError, RecursionError, ValueError):
         return False  # the parameter reader reports it properly
-    return isinstance(data, list) or (isinstance(data, dict) and "jobs" in data)
+    return json_kind(data, path) == "manifest"
 
 
 def read_manifest(path: Path) -> Any:
@@ -120,7 +125,7 @@ def read_manifest(path: Path) -> Any:
         raise InvalidParameters(f"{path}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
 
 
-def manifest_entries(path: Path, output: Path | None, options: Options) -> list[Entry]:
+def manifest_entries(path: Path, output: Path | None, options: Options, allow_outside: bool = False) -> list[Entry]:
     """A manifest's jobs: ``jobs:`` (a list of mappings or parameter paths) and optional ``defaults:``."""
     data = read_manifest(path)
     defaults: dict[str, Any] = {}
@@ -137,16 +142,17 @@ def manifest_entries(path: Path, output: Path | None, options: Options) -> list[
     base_dir = path.parent
     out_dir = output_folder(output, f"manifest {path}") if output is not None else base_dir
     default_opts = entry_options(defaults, f"{path}: defaults", allow_paths=False).over(options)
-    return [_manifest_entry(item, f"{path}: jobs[{i}]", base_dir, out_dir, default_opts)
+    return [_manifest_entry(item, f"{path}: jobs[{i}]", base_dir, out_dir, default_opts, allow_outside)
             for i, item in enumerate(data)]
 
 
-def _manifest_entry(item: Any, where: str, base_dir: Path, out_dir: Path, defaults: Options) -> Entry:
+def _manifest_entry(item: Any, where: str, base_dir: Path, out_dir: Path, defaults: Options,
+                    allow_outside: bool = False) -> Entry:
     if isinstance(item, str):
         item = {"params": item}
     if not isinstance(item, dict):
         raise InvalidParameters(f"{where}: expected a mapping (params, output, lod, format, …)")
-    opts = entry_options(item, where, allow_paths=True).over(defaults)
+    own = entry_options(item, where, allow_paths=True)
     p = item.get("params")
     if p is not None and not isinstance(p, str):
         raise InvalidParameters(f"{where}: params must be a path (string) or null")
@@ -154,10 +160,38 @@ def _manifest_entry(item: Any, where: str, base_dir: Path, out_dir: Path, defaul
     out = item.get("output")
     if out is not None and not isinstance(out, str):
         raise InvalidParameters(f"{where}: output must be a path (string)")
+    if out is not None and own.format is None and defaults.format is not None:
+        # a default format applies to the jobs whose output it can write; an output named with
+        # another format's extension (pose.usdc among glb jobs) keeps that format
+        suffix = Path(out).suffix.lower()
+        fmt = format_for(name=defaults.format, where=f"{where}: format")
+        if suffix and suffix not in fmt.extensions:
+            defaults = Options(**{**defaults.__dict__, "format": None})
+    opts = own.over(defaults)
     if out is None:
         stem = params.stem if params else "neutral"
         out = f"{stem}{format_for(name=opts.format or DEFAULT_FORMAT, where=where + ': format').extensions[0]}"
-    return Entry(where, params, out_dir / out, opts)
+    return Entry(where, params, _inside(out_dir, out, where, allow_outside), opts)
+
+
+def _inside(root: Path, output: str, where: str, allow_outside: bool) -> Path:
+    """``output`` relative to the output root; outside it (``..``, absolute) only when allowed."""
+    from mhr_cli.outputs import check_path_text
+
+    check_path_text(Path(output), "output")
+    rel = Path(output)
+    if not allow_outside:
+        if rel.is_absolute():
+            raise InvalidOutput(f"{where}: output '{short_text(output)}' is an absolute path; outputs stay inside "
+                                f"the output folder '{root}' (or pass --allow-outside)")
+        if ".." in rel.parts:
+            raise InvalidOutput(f"{where}: output '{short_text(output)}' leaves the output folder '{root}' "
+                                "(or pass --allow-outside)")
+    return root / rel
+
+
+def short_text(text: str, limit: int = 80) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 def entry_options(item: dict[str, Any], where: str, allow_paths: bool) -> Options:

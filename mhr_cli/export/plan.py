@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from mhr_cli.assets import available_lods, resolve_assets
 from mhr_cli.constants import DEFAULT_LOD
 from mhr_cli.distributed.job import job_keys, shard_of
-from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError
+from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError, UsageError
+from mhr_cli.outputs import check_output, resolved
 from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
 from mhr_cli.formats import Format, format_for, writable
 from mhr_cli.formats.bvh import ORDERS as BVH_ORDERS
@@ -71,34 +72,43 @@ class Plan:
 
 
 def plan_export(params: Path | None, output: Path | None, assets: Path | None = None,
-                options: Options = Options()) -> Plan:
-    """Every job of one ``mhr export`` call, validated; raises on the first kind of problem found.
+                options: Options = Options(), allow_outside: bool = False) -> Plan:
+    """Every job of one ``mhr export`` call, validated; raises listing every problem found.
 
     ``params``: a parameter file, a folder of them, a manifest (``.yaml``/``.yml``, or a ``.json``
-    with a top-level list or ``jobs``), or None (the neutral model). ``output``: the file for a
-    single job; the folder for a folder or a manifest (for a manifest, optional: outputs are then
-    relative to the manifest's folder).
+    with ``jobs`` or a list of jobs: :func:`mhr_cli.params.json_kind`), or None (the neutral model).
+    ``output``: the file for a single job; the folder for a folder or a manifest (for a manifest,
+    optional: outputs are then relative to the manifest's folder). A manifest's outputs stay inside
+    that folder unless ``allow_outside``.
     """
     folder = resolve_assets(assets)
     lods_here = available_lods(folder)
     problems: list[MhrError] = []
     jobs: list[PlannedJob] = []
-    for i, entry in enumerate(job_entries(params, output, options)):
+    entries = job_entries(params, output, options, allow_outside)
+    for i, entry in enumerate(entries):
         try:
             jobs.append(plan_job(i, entry, lods_here, folder))
         except MhrError as e:
-            problems.append(e)
-    if not problems:
-        problems += _collisions(jobs)
+            problems.append(type(e)(in_context(entry.label, str(e))))
+    problems += _collisions(jobs)  # also when other jobs failed: every problem is listed at once
     if not problems:
         for j, key in zip(jobs, job_keys([j.output for j in jobs])[1]):
             j.key = key
     if problems:
         first = problems[0]
         msg = str(first) if len(problems) == 1 else \
-            f"{len(problems)} problems, nothing was written:\n  " + "\n  ".join(str(p) for p in problems)
+            f"{len(problems)} problems, nothing was written: " + "; ".join(str(p) for p in problems[:5]) + \
+            (f"; and {len(problems) - 5} more" if len(problems) > 5 else "")
         raise type(first)(msg)
     return Plan(folder, jobs)
+
+
+def in_context(label: str, message: str) -> str:
+    """``label: message`` unless the message already starts with where it happened (no repeats)."""
+    if not label or label in message:
+        return message
+    return f"{label}: {message}"
 
 
 def shard_plan(plan: Plan, shard: tuple[int, int] | None) -> Plan:
@@ -111,7 +121,7 @@ def shard_plan(plan: Plan, shard: tuple[int, int] | None) -> Plan:
 def plan_job(index: int, entry: Entry, lods_here: list[int], assets: Path) -> PlannedJob:
     """One entry checked and resolved: its format, LODs, writer units and options."""
     if entry.output is None:
-        raise InvalidOutput(f"{entry.label}: no output path (-o)")
+        raise UsageError(f"{entry.label}: missing option -o/--output (the file to write)")
     opts, label = entry.options, entry.label
     fmt, output = _format(Path(entry.output), opts, label)
     lod = opts.lod if opts.lod is not None else str(DEFAULT_LOD)
@@ -221,22 +231,40 @@ def _check_paths(params: Path | None, output: Path) -> None:
         if params.suffix.lower() not in PARAM_SUFFIXES:
             raise InvalidParameters(f"{params}: unsupported parameter file type '{params.suffix}' "
                                     f"(use {', '.join(PARAM_SUFFIXES)})")
-    folder = output.parent if str(output.parent) else Path(".")
-    if not folder.is_dir():
-        raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InvalidOutput(f"{output}: output folder '{folder}' is not writable")
+    check_output(output)
+
+
+def planned_paths(job: PlannedJob) -> list[Path]:
+    """Every file a job will write that is known before any work (units and side files)."""
+    fmt = format_for(name=job.format)
+    return [p for u in job.units for p in [u.path] + fmt.side_paths(u.path)]
+
+
+def _frame_pattern(job: PlannedJob) -> list[re.Pattern]:
+    """For per-frame formats, the resolved names of the numbered frame files (NAME_0000.ext …)."""
+    if format_for(name=job.format).animated:
+        return []
+    out = []
+    for u in job.units:
+        r = Path(resolved(u.path))
+        out.append(re.compile(re.escape(str(r.parent / r.stem)) + r"_\d{4,}" + re.escape(r.suffix) + "$"))
+    return out
 
 
 def _collisions(jobs: list[PlannedJob]) -> list[MhrError]:
-    seen: dict[Path, str] = {}
+    """Two jobs writing one file, on resolved paths (symlinked folders followed), including the
+    numbered frame files of the per-frame formats."""
+    seen: dict[str, tuple[str, Path]] = {}
     problems: list[MhrError] = []
     for j in jobs:
-        fmt = format_for(name=j.format)
-        for u in j.units:
-            for p in [u.path] + fmt.side_paths(u.path):
-                key = Path(os.path.abspath(p))
-                if key in seen:
-                    problems.append(InvalidOutput(f"{p}: written by both {seen[key]} and {j.label}"))
-                seen[key] = j.label
+        for p in planned_paths(j):
+            key = resolved(p)
+            if key in seen and seen[key][0] != j.label:
+                problems.append(InvalidOutput(f"{p}: written by both {seen[key][0]} and {j.label}"))
+            seen.setdefault(key, (j.label, p))
+    for j in jobs:
+        for pattern in _frame_pattern(j):
+            for key, (label, p) in seen.items():
+                if label != j.label and pattern.match(key):
+                    problems.append(InvalidOutput(f"{p}: written by {label} and as a frame file of {j.label}"))
     return problems

@@ -50,11 +50,11 @@ def write_report(path: Path, report: dict[str, Any]) -> None:
 
 
 def check_report_path(path: Path | None) -> None:
-    """Fail before any work if the report cannot be written."""
+    """Fail before any work if the report cannot be written (a missing folder is made later)."""
     if path is None:
         return
-    folder = path.parent if str(path.parent) else Path(".")
-    if path.is_dir():
+    from mhr_cli.outputs import check_output
+
+    if Path(path).is_dir():
         raise InvalidOutput(f"{path}: --report is a folder, not a file")
-    if not folder.is_dir():
-        raise InvalidOutput(f"{path}: report folder '{folder}' does not exist")
+    check_output(Path(path), "report")

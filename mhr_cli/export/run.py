@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import shutil
 import tempfile
 import threading
 import time
@@ -25,10 +24,11 @@ from mhr_cli.distributed.job import Job
 from mhr_cli.distributed.job import JobResult as BaseResult
 from mhr_cli.distributed.journal import Journal
 from mhr_cli.distributed.staging import staging_prefix
-from mhr_cli.errors import InvalidOutput, MhrError
+from mhr_cli.errors import InvalidOutput, MhrError, one_line, user_facing
 from mhr_cli.evaluate import DEFAULT_FPS, RigOptions, posed_frames, pose_rig
 from mhr_cli.export.plan import STEPS, Plan, PlannedJob, Unit
 from mhr_cli.files import sha256_file
+from mhr_cli.outputs import remove_prefixed
 from mhr_cli.formats import RIG, Format, Progress, format_for
 from mhr_cli.model import Model
 from mhr_cli.params import Params, load_params
@@ -144,8 +144,8 @@ def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = 
             result.traceback = traceback.format_exc()
     seen: list[str] = []
     for w in caught:
-        text = str(w.message)
-        if text not in seen:
+        text = one_line(str(w.message))
+        if user_facing(w.category, w.filename) and text not in seen:
             seen.append(text)
     result.warnings = seen
     result.seconds = time.perf_counter() - t0
@@ -185,8 +185,7 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None],
                             "lods": list(unit.lods)})
         return outputs, params_sha, model_records(models)
     finally:
-        for leftover in folder.glob(prefix + "*"):
-            shutil.rmtree(leftover, ignore_errors=True)
+        remove_prefixed(folder, prefix)  # no globbing: names may hold [ ] * ?
 
 
 def _unit_progress(tick: Callable[[int], None]) -> Progress:

@@ -1,0 +1,159 @@
+"""Output paths: checked before any work, folders made when needed, and what a failed run wrote
+removed again.
+
+Every command names every file it will write up front (outputs, side files, ``--report``,
+journals) and calls :func:`check_outputs` before loading anything; :class:`OutputRun` then makes
+the missing folders, records what the run writes, and on any failure (an error, Ctrl-C, SIGTERM)
+removes the files and the folders this run created, so a failing ``--report`` never leaves the
+export behind.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import shutil
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from mhr_cli.errors import InvalidOutput, short_value
+
+MAX_NAME_BYTES = 255  # a file name's limit on every common file system
+
+
+def short_name(name: str, limit: int = 80) -> str:
+    """``name`` if its UTF-8 form fits ``limit`` bytes, else a recognisable, unique shortening
+    (its start and a digest): the part of temporary names derived from the output's name."""
+    data = name.encode("utf-8", "surrogateescape")
+    if len(data) <= limit:
+        return name
+    digest = hashlib.sha1(data).hexdigest()[:10]
+    head = data[: limit - 11].decode("utf-8", "ignore")
+    return f"{head}~{digest}"
+
+
+def check_path_text(path: Path, what: str = "output") -> None:
+    """A path the file system can hold: no NUL byte, no component over 255 bytes."""
+    text = str(path)
+    if "\x00" in text:
+        raise InvalidOutput(f"{short_value(text)}: the {what} path contains a NUL byte")
+    for part in Path(text).parts:
+        if len(part.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES:
+            raise InvalidOutput(f"{short_value(text)}: the {what} name '{short_name(part, 40)}' is longer than "
+                                f"{MAX_NAME_BYTES} bytes")
+
+
+def _existing_ancestor(folder: Path) -> Path:
+    p = folder
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_output(path: Path, what: str = "output") -> None:
+    """Fail before any work if ``path`` cannot be written: a folder in its place, a file where a
+    folder must be, a folder without write permission (missing folders are made later)."""
+    path = Path(path)
+    check_path_text(path, what)
+    if path.is_dir():
+        raise InvalidOutput(f"{path}: is a folder, not a file ({what})")
+    folder = path.parent if str(path.parent) else Path(".")
+    base = _existing_ancestor(folder)
+    if not base.is_dir():
+        raise InvalidOutput(f"{path}: '{base}' is a file, not a folder ({what})")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise InvalidOutput(f"{path}: folder '{base}' is not writable ({what})")
+    if path.exists() and not os.access(path, os.W_OK) and not os.access(folder, os.W_OK):
+        raise InvalidOutput(f"{path}: cannot be replaced ({what})")
+
+
+def check_outputs(paths: Iterable[tuple[Path, str]]) -> None:
+    """:func:`check_output` for each ``(path, what)``; two roles on one resolved path are an error."""
+    seen: dict[str, str] = {}
+    for path, what in paths:
+        check_output(path, what)
+        key = resolved(path)
+        if key in seen and seen[key] != what:
+            raise InvalidOutput(f"{path}: is both the {seen[key]} and the {what}")
+        seen[key] = what
+
+
+def resolved(path: Path) -> str:
+    """The path as the file system will see it (symlinked folders followed), for collisions."""
+    return os.path.normcase(os.path.realpath(os.path.abspath(path)))
+
+
+class OutputRun:
+    """The files and folders one command run writes: folders made on demand, everything removed
+    again when the run fails (see the module's docstring)."""
+
+    def __init__(self) -> None:
+        self.created: list[Path] = []  # folders this run made, outermost first
+        self.files: list[Path] = []
+
+    def folder_for(self, path: Path) -> Path:
+        """Make ``path``'s folder (and missing parents), remembering the ones made; the folder."""
+        folder = Path(path).parent if str(Path(path).parent) else Path(".")
+        missing = []
+        p = folder
+        while not p.exists() and p != p.parent:
+            missing.append(p)
+            p = p.parent
+        for m in reversed(missing):
+            try:
+                m.mkdir()
+            except FileExistsError:
+                continue
+            except OSError as e:
+                raise InvalidOutput(f"{path}: cannot create the folder '{m}' ({e.strerror or e})") from None
+            self.created.append(m)
+        return folder
+
+    def wrote(self, paths: Iterable[Path | str]) -> None:
+        """Record files this run wrote (they go if the run fails)."""
+        self.files += [Path(p) for p in paths]
+
+    def undo(self) -> None:
+        """Remove what the run wrote and the folders it made (if nothing else is in them)."""
+        for f in self.files:
+            with contextlib.suppress(OSError):
+                f.unlink()
+        for folder in reversed(self.created):
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        self.files, self.created = [], []
+
+    def remove_empty_folders(self) -> None:
+        """Remove the folders this run made that stayed empty."""
+        for folder in reversed(self.created):
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+
+    @contextlib.contextmanager
+    def guard(self) -> Iterator["OutputRun"]:
+        """Undo everything when the block fails in any way (errors, Ctrl-C, SIGTERM)."""
+        try:
+            yield self
+        except BaseException:
+            self.undo()
+            raise
+
+
+def remove_prefixed(folder: Path, prefix: str) -> int:
+    """Remove the entries of ``folder`` whose names start with ``prefix`` (no globbing, so names
+    with ``[``, ``*`` or ``?`` work); how many were removed."""
+    removed = 0
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return 0
+    for name in names:
+        if name.startswith(prefix):
+            p = Path(folder) / name
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+            removed += 1
+    return removed

@@ -20,6 +20,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from mhr_cli.errors import InvalidOutput
+from mhr_cli.outputs import check_output as check_writable, short_name
 
 
 @contextlib.contextmanager
@@ -32,8 +33,6 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise InvalidOutput(f"{target}: output folder '{folder}' does not exist")
-    from mhr_cli.outputs import short_name
-
     # the temporary name stays well under 255 bytes whatever the target's length
     ext = suffix or target.suffix
     ext = ext if ext and len(ext.encode("utf-8", "surrogateescape")) <= 16 else ".tmp"
@@ -130,10 +129,8 @@ def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | N
 def check_output(path: Path, allowed: tuple[str, ...] = (".npz", ".json")) -> str:
     """Fail before any work if ``path`` has another suffix or cannot be written
     (:func:`mhr_cli.outputs.check_output`; a missing folder is made when writing); the suffix."""
-    from mhr_cli.outputs import check_output as check_writable
-
-    check_writable(path)
     suffix = path.suffix.lower()
     if suffix not in allowed:
         raise InvalidOutput(f"{path}: unsupported output type '{path.suffix}' (use {', '.join(allowed)})")
+    check_writable(path)
     return suffix

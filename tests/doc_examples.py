@@ -150,12 +150,16 @@ def _pose_frames(names: list[str], frames: int) -> np.ndarray:
     return pose
 
 
-def make_fixtures(folder: Path, reference: Path | None) -> None:
-    """Write every input file the documented examples name into ``folder``.
+def make_fixtures(folder: Path, reference: Path | None, text: str | None = None) -> None:
+    """Write the input files the documented examples name into ``folder`` (those ``text``
+    mentions, or all).
 
     ``reference``: the real MHR reference folder (its SAM 3D Body outputs are copied), or None
     (a synthetic SAM 3D Body-style output is written instead).
     """
+    def needs(*names: str) -> bool:
+        return text is None or any(n in text for n in names)
+
     import warnings
 
     from mhr_cli.assets import load_model
@@ -194,6 +198,8 @@ def make_fixtures(folder: Path, reference: Path | None) -> None:
     poses.mkdir()
     (poses / "a.json").write_text(json.dumps({"pose": {"l_elbow_bend": 0.9}}))
     np.savez(poses / "b.npz", pose=_pose_frames(names, 2))
+    if not needs("scans.npz", "seq.npy", "SMPL", "smpl", "mhr_rest"):
+        return
     # targets in MHR topology for mhr fit: LOD1 meshes, a LOD6 sequence, a vertex mask
     v1 = m1.evaluate(np.zeros((1, 45)), _pose_frames(names, 4)[1:3], np.zeros((1, 72))).vertices
     np.savez(folder / "scans.npz", vertices=v1)
@@ -202,6 +208,8 @@ def make_fixtures(folder: Path, reference: Path | None) -> None:
     mask = np.ones(m1.mesh.num_vertices)
     mask[m1.mesh.vertices[:, 1] > np.percentile(m1.mesh.vertices[:, 1], 90)] = 0.0  # no head
     np.savez(folder / "head_hand_mask.npz", body_mask=mask)
+    if not needs("SMPL", "smplx", "mhr_rest"):
+        return
     # SMPL-family files (synthetic, the licensed ones are never available): an SMPL-X model on the
     # default LOD1 surface, an SMPL .pkl, AMASS and per-part motions, and the rest meshes and
     # mappings the examples build

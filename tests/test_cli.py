@@ -49,7 +49,7 @@ def test_eval_npz_and_json(tiny, tmp_path) -> None:
 
 @pytest.mark.parametrize("args, code, message", [
     (["eval", "--assets", "{tiny}", "-o", "{tmp}/o.txt"], 5, "unsupported output type '.txt'"),
-    (["eval", "--assets", "{tiny}", "-o", "{tmp}/nowhere/o.npz"], 5, "does not exist"),
+    (["eval", "--assets", "{tiny}", "-o", "{tmp}/bad.json/o.npz"], 5, "is a file, not a folder"),
     (["eval", "--assets", "{tmp}/none", "-o", "{tmp}/o.npz"], 3, "does not exist or is not a folder"),
     (["eval", "--assets", "{tiny}", "--lod", "4", "-o", "{tmp}/o.npz"], 3, "LOD4 is not in the assets folder"),
     (["eval", "--assets", "{tiny}", "--params", "{tmp}/bad.json", "-o", "{tmp}/o.npz"], 4, "pose: shape"),

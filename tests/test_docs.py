@@ -28,7 +28,8 @@ def _env() -> dict[str, str]:
 def _folder(tmp_path: Path, doc: Path) -> Path:
     folder = tmp_path / doc.stem
     folder.mkdir()
-    make_fixtures(folder, REFERENCE if (REFERENCE / "lod6.fbx").is_file() else None)
+    make_fixtures(folder, REFERENCE if (REFERENCE / "lod6.fbx").is_file() else None,
+                  doc.read_text(encoding="utf-8"))
     for b in blocks(doc):
         if b.tag.startswith("file "):
             (folder / b.tag.split(None, 1)[1]).write_text(b.code, encoding="utf-8")
@@ -64,10 +65,12 @@ def test_doc_examples(doc: Path, tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("doc", _docs_with(slow=True), ids=lambda d: d.name)
 def test_doc_slow_examples(doc: Path, tmp_path: Path) -> None:
+    """The slow blocks, after the document's blocks before them (what they may build on)."""
     folder = _folder(tmp_path, doc)
-    for block in blocks(doc):
-        if block.runs and block.tag == "slow":
-            _run(block, folder)
+    runnable = [b for b in blocks(doc) if b.runs]
+    last = max(i for i, b in enumerate(runnable) if b.tag == "slow")
+    for block in runnable[: last + 1]:
+        _run(block, folder)
 
 
 def test_no_run_blocks_compile() -> None:

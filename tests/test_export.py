@@ -83,7 +83,7 @@ def test_numbered_frames_for_static_formats(run, tmp_path, lod6_model) -> None: 
 
 
 @pytest.mark.parametrize("args, code, message", [
-    (["-o", "{tmp}/missing/x.glb"], 5, "output folder '{tmp}/missing' does not exist"),
+    (["-o", "{tmp}/p.txt/x.glb"], 5, "'{tmp}/p.txt' is a file, not a folder"),
     (["-o", "{tmp}/x.abc"], 5, "cannot tell the format from '.abc'"),
     (["--format", "obj", "-o", "{tmp}/x.glb"], 5, "format 'obj' writes .obj files, not '.glb'"),
     (["--format", "nope", "-o", "{tmp}/x.glb"], 5, "unknown format 'nope'"),
@@ -97,8 +97,8 @@ def test_numbered_frames_for_static_formats(run, tmp_path, lod6_model) -> None: 
     (["--params", "{tmp}/p.txt", "-o", "{tmp}/x.glb"], 4, "unsupported parameter file type '.txt'"),
     (["-o", "{tmp}/adir"], 5, "cannot tell the format"),
     (["--format", "glb", "-o", "{tmp}/adir.glb"], 5, "is a folder, not a file"),
-    (["--report", "{tmp}/nope/r.json", "-o", "{tmp}/x.glb"], 5, "report folder '{tmp}/nope' does not exist"),
-    ([], 5, "no output path (-o)"),
+    (["--report", "{tmp}/p.txt/r.json", "-o", "{tmp}/x.glb"], 5, "'{tmp}/p.txt' is a file, not a folder (report)"),
+    ([], 2, "missing option -o/--output"),
     (["-o", "{tmp}/x.gltf"], 5, "{tmp}/x.bin: is a folder, not a file"),
     (["--params", "{tmp}/adir", "-o", "{tmp}/x.glb"], 4, "no parameter files"),
     (["--params", "{tmp}/pdir", "-o", "{tmp}/x.glb"], 5, "output folder is a file"),
@@ -320,8 +320,9 @@ def test_plan_checks_every_job_before_running(reference_dir, tmp_path) -> None: 
     src = tmp_path / "params"
     src.mkdir()
     (src / "a.json").write_text("{}")
-    with pytest.raises(InvalidOutput, match="does not exist"):
-        plan_export(src, tmp_path / "missing", reference_dir, Options(lod="6"))
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(InvalidOutput, match="output folder is a file"):
+        plan_export(src, tmp_path / "file", reference_dir, Options(lod="6"))
     plan = plan_export(src, tmp_path, reference_dir, Options(lod="all", format="obj"))
     assert [u.path.name for u in plan.jobs[0].units] == ["a_lod6.obj"]
 

@@ -390,3 +390,9 @@ def test_names_over_255_bytes_and_nul_bytes_are_clear_errors(tmp_path: Path) -> 
     r = mhr("export", "--params", "m.json", cwd=tmp_path)
     assert r.exit_code == 5 and "contains a NUL byte" in r.stderr
     assert re.fullmatch(r"error: .*", r.stderr.strip())
+
+
+def test_item08_info_says_a_missing_corrective_once(reference_dir: Path) -> None:
+    r = CliRunner().invoke(main, ["info", "--assets", str(reference_dir), "--lod", "6"])
+    assert r.exit_code == 0, r.output
+    assert r.output.count("corrective_blendshapes_lod6.npz") == 1, r.output

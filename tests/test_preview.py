@@ -73,5 +73,8 @@ def test_preview_errors_leave_no_output(tmp_path, default_model):
     out = tmp_path / "y.png"
     r = CliRunner().invoke(main, ["preview", "--params", str(tmp_path / "missing.json"), "-o", str(out)])
     assert r.exit_code == 4 and "missing.json" in r.output and not out.exists()
+    (tmp_path / "afile").write_text("x")
+    r = CliRunner().invoke(main, ["preview", "-o", str(tmp_path / "afile" / "z.png"), "--lod", "6"])
+    assert r.exit_code == 5 and "is a file, not a folder" in r.output
     r = CliRunner().invoke(main, ["preview", "-o", str(tmp_path / "nodir" / "z.png"), "--lod", "6"])
-    assert r.exit_code == 5 and "does not exist" in r.output
+    assert r.exit_code == 0 and (tmp_path / "nodir" / "z.png").is_file()  # missing folders are made

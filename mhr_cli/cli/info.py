@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +37,15 @@ def format_summary(s: dict[str, Any]) -> str:
 def info(assets: Path | None, lod: str, as_json: bool) -> None:
     """Summarise a model: LODs, skeleton, parameters, blendshapes, correctives, sources."""
     from mhr_cli.assets import describe_assets
+    from mhr_cli.errors import user_facing
 
-    summary = describe_assets(assets, None if lod == "all" else int(lod))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        summary = describe_assets(assets, None if lod == "all" else int(lod))
+    notes = set(summary.get("notes", []))
+    for w in caught:  # what the summary lists as a note is not said again as a warning
+        if user_facing(w.category, w.filename) and str(w.message) not in notes:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if as_json:
         click.echo(json.dumps(summary, indent=2, sort_keys=True))
     else:

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mhr_cli.errors import InvalidOutput, InvalidParameters, UsageError
+from mhr_cli.outputs import check_path_text
 from mhr_cli.params import json_kind
 from mhr_cli.formats import format_for
 
@@ -77,8 +78,6 @@ def job_entries(params: Path | None, output: Path | None, options: Options,
 
 def output_folder(output: Path | None, why: str) -> Path:
     """``-o`` as the output folder of a batch (made when missing, see :mod:`mhr_cli.outputs`)."""
-    from mhr_cli.outputs import check_path_text
-
     if output is None:
         raise UsageError(f"{why}: give the output folder with -o")
     check_path_text(output, "output folder")
@@ -176,8 +175,6 @@ def _manifest_entry(item: Any, where: str, base_dir: Path, out_dir: Path, defaul
 
 def _inside(root: Path, output: str, where: str, allow_outside: bool) -> Path:
     """``output`` relative to the output root; outside it (``..``, absolute) only when allowed."""
-    from mhr_cli.outputs import check_path_text
-
     check_path_text(Path(output), "output")
     rel = Path(output)
     if not allow_outside:

@@ -8,6 +8,7 @@ from typing import Any
 
 from mhr_cli.constants import GENERATOR
 from mhr_cli.errors import InvalidOutput
+from mhr_cli.outputs import check_output
 from mhr_cli.export.plan import Plan
 from mhr_cli.distributed.report import batch_section, job_record, summary
 from mhr_cli.distributed.job import JobResult
@@ -53,8 +54,6 @@ def check_report_path(path: Path | None) -> None:
     """Fail before any work if the report cannot be written (a missing folder is made later)."""
     if path is None:
         return
-    from mhr_cli.outputs import check_output
-
     if Path(path).is_dir():
         raise InvalidOutput(f"{path}: --report is a folder, not a file")
     check_output(Path(path), "report")

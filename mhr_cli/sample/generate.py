@@ -87,6 +87,8 @@ def generate(log: Callable[[str], None] = print) -> SampleData:
     skel = build_skeleton()
     text = model_definition_text(skel)
     prims = body_primitives(skel)
+    stamp(f"skeleton ({len(skel.names)} joints) and model definition; meshing the implicit surface "
+          "(the longest stage: minutes)")
     dense_v, dense_f = mesh_field(prims, VOXEL)
     stamp(f"iso-surface: {len(dense_v)} vertices")
     meshes = build_lods(dense_v, dense_f, prims)

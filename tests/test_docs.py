@@ -5,6 +5,7 @@ and must succeed. Setup lines are checked, not run; ``<!-- doc-test: slow -->`` 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -74,11 +75,18 @@ def test_doc_slow_examples(doc: Path, tmp_path: Path) -> None:
 
 
 def test_no_run_blocks_compile() -> None:
-    """Blocks that cannot run here (a cluster, a licence) are at least valid Python."""
+    """Blocks that are not run (a cluster, a ten-minute regeneration tested elsewhere) are at least
+    valid Python or shell, and every other fenced block without a language is no shell example."""
     for doc in DOCS:
         for b in blocks(doc):
             if b.tag.startswith("no-run") and b.lang == "python":
                 compile(b.code, b.name, "exec")
+            elif b.tag.startswith("no-run") and b.lang in SHELL:
+                done = subprocess.run(["bash", "-n", "-c", b.code], capture_output=True, text=True)
+                assert done.returncode == 0, f"{b.name}: {done.stderr}"
+            elif b.lang == "":
+                assert not re.search(r"^\s*(mhr|python|pip) ", b.code, re.M), \
+                    f"{b.name}: a shell example without a language: mark it ```sh so that it runs"
 
 
 def test_every_example_is_covered() -> None:

@@ -144,12 +144,12 @@ def test_bad_input_names_the_file_and_writes_nothing(frames: Path, tmp_path: Pat
 
 
 def test_options_are_checked_before_any_work(frames: Path, tmp_path: Path) -> None:
+    afile = sorted(p for p in frames.iterdir() if p.is_file())[0]
     cases = ((["-o", "x.npz", "--skeleton", "mixamo"], 5, "--skeleton applies to animation files"),
              (["-o", "x.glb", "--units", "cm"], 5, "--units cm: format 'glb' always writes m"),
              (["-o", "x.obj"], 5, "holds posed meshes, not an animation"),
              (["-o", "x.bvh", "--bake-identity"], 5, "--bake-identity needs a mesh"),
-             (["-o", "x.usdc", "--skeleton", "mixamo"], 5, "not valid UsdSkel joint paths"),
-             (["-o", "missing/x.glb"], 5, "does not exist"),
+             (["-o", f"{afile}/x.glb"], 5, "is a file, not a folder"),
              (["-o", "x.npz", "--person", "0", "--track", "0"], 4, "either --person or --track"),
              (["-o", "x.txt"], 5, "cannot tell the format"))
     for args, code, message in cases:

@@ -92,10 +92,10 @@ def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str 
     from mhr_cli.export.manifest import Options
     from mhr_cli.export.plan import check_rig_options
     from mhr_cli.export.report import check_report_path
-    from mhr_cli.files import check_output, json_bytes, write_bytes_atomic
+    from mhr_cli.files import check_output
+    from mhr_cli.outputs import OutputRun, check_output as check_writable
     from mhr_cli.motion import (AnimateOptions, ContactOptions, SmoothOptions, animate as run, output_kind,
-                                read_observations, segment_paths, write_animation)
-    from mhr_cli.motion.contacts import POINTS
+                                read_observations, write_animation)
 
     t0 = time.perf_counter()
     # everything about the output is checked before any work
@@ -108,9 +108,7 @@ def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str 
             if value is not None:
                 raise InvalidOutput(f"{output}: {flag} applies to animation files, not to a parameter file")
     else:
-        folder = output.parent if str(output.parent) else Path(".")
-        if not folder.is_dir():
-            raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
+        check_writable(output)
         check_rig_options(kind, output, Options(skeleton=skeleton, rest=rest, units=units,
                                                 rotation_order=rotation_order, bake_identity=bake_identity or None,
                                                 bake_correctives=bake_correctives or None))
@@ -131,7 +129,22 @@ def animate(frames: Path, output: Path, assets: Path | None, lod: str, fmt: str 
     rig = RigOptions(fps=anim.fps, bake_identity=bake_identity, bake_correctives=bake_correctives,
                      correctives=not no_correctives, skeleton=skeleton or "mhr", rest=rest or "model", units=units,
                      rotation_order=rotation_order)
-    files = write_animation(anim, output, {model.lod: model}, kind, rig)
+    run_files = OutputRun()
+    with run_files.guard():  # a report that cannot be written takes the animation with it
+        run_files.folder_for(output)
+        files = write_animation(anim, output, {model.lod: model}, kind, rig)
+        run_files.wrote(files)
+        if report is not None:
+            run_files.folder_for(report)
+        _summary(obs, anim, files, output, report, plant, root, identity_method, t0, t_read, t_anim)
+
+
+def _summary(obs, anim, files, output, report, plant, root, identity_method, t0, t_read, t_anim) -> None:  # noqa: ANN001
+    """Print what was read, found and written; write the --report."""
+    from mhr_cli.files import json_bytes, write_bytes_atomic
+    from mhr_cli.motion import segment_paths
+    from mhr_cli.motion.contacts import POINTS
+
     seconds = time.perf_counter() - t0
 
     n_valid = int(obs.valid.sum())

@@ -288,6 +288,7 @@ def test_item13_fit_prints_stage_lines_without_a_terminal(tmp_path: Path) -> Non
     stages = [ln for ln in done.stderr.splitlines() if ln.startswith("fitting")]
     assert stages[0] == "fitting: 0/2 frame(s)" and stages[-1] == "fitting: 2/2 frame(s)", done.stderr
     assert "fitting\n" not in done.stderr
+    assert "warning" not in done.stderr and "deprecated" not in done.stderr  # item 6: no click deprecation
 
 
 # -- 14. a missing -o is a usage error -----------------------------------------------------------
@@ -396,3 +397,19 @@ def test_item08_info_says_a_missing_corrective_once(reference_dir: Path) -> None
     r = CliRunner().invoke(main, ["info", "--assets", str(reference_dir), "--lod", "6"])
     assert r.exit_code == 0, r.output
     assert r.output.count("corrective_blendshapes_lod6.npz") == 1, r.output
+
+
+def test_item08_sample_says_its_first_stage_before_the_long_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    import mhr_cli.sample.generate as gen
+
+    class Stop(Exception):
+        pass
+
+    def stop(*a, **k):  # noqa: ANN002, ANN003
+        raise Stop
+
+    said: list[str] = []
+    monkeypatch.setattr(gen, "mesh_field", stop)
+    with pytest.raises(Stop):
+        gen.generate(said.append)
+    assert said and "meshing the implicit surface" in said[0]

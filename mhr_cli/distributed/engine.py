@@ -251,7 +251,18 @@ class _Processes:
         return ProcessPoolExecutor(max_workers=self.capacity, mp_context=ctx, initializer=worker_init)
 
     def submit(self, job: Job) -> None:
-        self.futures[self.pool.submit(call_job, job.fn, job.payload)] = job
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            future = self.pool.submit(call_job, job.fn, job.payload)
+        except BrokenProcessPool:  # a worker died since the last look: the pool is replaced first
+            self._replace()
+            future = self.pool.submit(call_job, job.fn, job.payload)
+        self.futures[future] = job
+
+    def _replace(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.pool = self._pool()
 
     def next_done(self) -> tuple[Job, JobResult]:
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -269,8 +280,7 @@ class _Processes:
                         return job, job.failed(f"worker process died {self.deaths[job.key]} times running "
                                                f"this job: {e}")
                     if getattr(self.pool, "_broken", False):
-                        self.pool.shutdown(wait=False, cancel_futures=True)
-                        self.pool = self._pool()
+                        self._replace()
                     self.submit(job)
                 except Exception as e:  # the job could not be sent or returned (pickling)
                     return job, job.failed(f"internal error: {type(e).__name__}: {e}")

@@ -105,11 +105,10 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     from mhr_cli.errors import InvalidOutput, InvalidParameters
     from mhr_cli.evaluate import RigOptions
     from mhr_cli.export.report import check_report_path
-    from mhr_cli.files import json_bytes, write_bytes_atomic
     from mhr_cli.motion import (AnimateOptions, ContactOptions, SmoothOptions, animate as run, output_kind,
-                                read_observations, segment_paths, write_animation)
+                                read_observations, write_animation)
     from mhr_cli.motion.clips import find_clips
-    from mhr_cli.motion.contacts import POINTS
+    from mhr_cli.outputs import OutputRun
 
     t0 = time.perf_counter()
     options = AnimateOptions(
@@ -156,7 +155,22 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     rig = RigOptions(fps=anim.fps, bake_identity=bake_identity, bake_correctives=bake_correctives,
                      correctives=not no_correctives, skeleton=skeleton or "mhr", rest=rest or "model", units=units,
                      rotation_order=rotation_order)
-    files = write_animation(anim, output, {model.lod: model}, kind, rig)
+    run_files = OutputRun()
+    with run_files.guard():  # a report that cannot be written takes the animation with it
+        run_files.folder_for(output)
+        files = write_animation(anim, output, {model.lod: model}, kind, rig)
+        run_files.wrote(files)
+        if report is not None:
+            run_files.folder_for(report)
+        _summary(obs, anim, files, output, report, plant, root, identity_method, t0, t_read, t_anim)
+
+
+def _summary(obs, anim, files, output, report, plant, root, identity_method, t0, t_read, t_anim) -> None:  # noqa: ANN001
+    """Print what was read, found and written; write the --report."""
+    from mhr_cli.files import json_bytes, write_bytes_atomic
+    from mhr_cli.motion import segment_paths
+    from mhr_cli.motion.contacts import POINTS
+
     seconds = time.perf_counter() - t0
 
     n_valid = int(obs.valid.sum())
@@ -200,6 +214,7 @@ def _check_output(output: Path, kind, skeleton: str | None, rest: str | None, un
     from mhr_cli.export.manifest import Options
     from mhr_cli.export.plan import check_rig_options
     from mhr_cli.files import check_output
+    from mhr_cli.outputs import check_output as check_writable
 
     if kind is None:
         check_output(output)
@@ -209,11 +224,7 @@ def _check_output(output: Path, kind, skeleton: str | None, rest: str | None, un
             if value is not None:
                 raise InvalidOutput(f"{output}: {flag} applies to animation files, not to a parameter file")
         return
-    folder = output.parent if str(output.parent) else Path(".")
-    if not folder.is_dir():
-        raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
-    if output.is_dir():
-        raise InvalidOutput(f"{output}: is a folder, not a file")
+    check_writable(output)
     check_rig_options(kind, output, Options(skeleton=skeleton, rest=rest, units=units, rotation_order=rotation_order,
                                             bake_identity=bake_identity or None,
                                             bake_correctives=bake_correctives or None))

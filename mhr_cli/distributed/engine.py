@@ -24,7 +24,7 @@ from mhr_cli.distributed.dask_engine import DaskBackend
 from mhr_cli.distributed.job import Job, JobResult, Tick, call_job, fingerprint
 from mhr_cli.distributed.journal import Journal, finished
 from mhr_cli.distributed.staging import clean_staging
-from mhr_cli.errors import InvalidOutput, MhrError
+from mhr_cli.errors import InvalidOutput, MhrError, one_line, user_facing
 
 DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still be run again
 
@@ -78,7 +78,8 @@ def guarded(index: int, body: Callable[[], tuple[list[dict], dict]]) -> JobResul
             result.status, result.exit_code = "failed", 1
             result.error = f"internal error: {type(e).__name__}: {e}"
             result.traceback = traceback.format_exc()
-    result.warnings = list(dict.fromkeys(str(w.message) for w in caught))
+    result.warnings = list(dict.fromkeys(one_line(str(w.message)) for w in caught
+                                         if user_facing(w.category, w.filename)))
     result.seconds = time.perf_counter() - t0
     return result
 
@@ -250,7 +251,18 @@ class _Processes:
         return ProcessPoolExecutor(max_workers=self.capacity, mp_context=ctx, initializer=worker_init)
 
     def submit(self, job: Job) -> None:
-        self.futures[self.pool.submit(call_job, job.fn, job.payload)] = job
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            future = self.pool.submit(call_job, job.fn, job.payload)
+        except BrokenProcessPool:  # a worker died since the last look: the pool is replaced first
+            self._replace()
+            future = self.pool.submit(call_job, job.fn, job.payload)
+        self.futures[future] = job
+
+    def _replace(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.pool = self._pool()
 
     def next_done(self) -> tuple[Job, JobResult]:
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -268,8 +280,7 @@ class _Processes:
                         return job, job.failed(f"worker process died {self.deaths[job.key]} times running "
                                                f"this job: {e}")
                     if getattr(self.pool, "_broken", False):
-                        self.pool.shutdown(wait=False, cancel_futures=True)
-                        self.pool = self._pool()
+                        self._replace()
                     self.submit(job)
                 except Exception as e:  # the job could not be sent or returned (pickling)
                     return job, job.failed(f"internal error: {type(e).__name__}: {e}")

@@ -58,28 +58,6 @@ def blocks(doc: Path) -> list[Block]:
     return out
 
 
-# -- README corrections the lead has not applied yet ------------------------------------------
-# README.md is the lead's: an example that cannot be made to work by fixing the code is corrected
-# here until the README carries the corrected text (then the entry is unused and can go).
-README_PENDING = {
-    "mhr convert smpl2mhr --smpl-model SMPLX_NEUTRAL.npz --motion walk_poses.npz [--mapping FILE] -o walk_mhr.npz\n":
-        "mhr convert smpl2mhr --smpl-model SMPLX_NEUTRAL.npz --motion walk_poses.npz --mapping smplx2mhr.npz "
-        "-o walk_mhr.npz\n",
-    "mhr convert mhr2smpl --params subject.npz --smpl-model SMPLX_NEUTRAL.npz -o subject_smplx.npz\n":
-        "mhr convert mhr2smpl --params subject.npz --smpl-model SMPLX_NEUTRAL.npz --mapping mhr2smplx.npz "
-        "-o subject_smplx.npz\n",
-}
-
-
-def code_of(block: Block) -> str:
-    """The block's code, with the pending README corrections applied."""
-    code = block.code
-    if block.doc.name == "README.md":
-        for old, new in README_PENDING.items():
-            code = code.replace(old, new)
-    return code
-
-
 # -- setup lines --------------------------------------------------------------------------------
 
 _SETUP = re.compile(r"^\s*(pip install|python -m pip install|\.ci/run|npm ci|git clone|python -m pytest)\b")

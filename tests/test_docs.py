@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import REFERENCE
-from tests.doc_examples import DOCS, ROOT, SHELL, blocks, check_setup, code_of, make_fixtures, split_setup
+from tests.doc_examples import DOCS, ROOT, SHELL, blocks, check_setup, make_fixtures, split_setup
 
 TOOLS = ROOT / "tests" / "tools" / "node_modules" / ".bin"
 
@@ -38,7 +38,7 @@ def _folder(tmp_path: Path, doc: Path) -> Path:
 
 
 def _run(block, folder: Path) -> None:  # noqa: ANN001
-    code = code_of(block)
+    code = block.code
     if block.lang in SHELL:
         code, setup = split_setup(code)
         for command in setup:

@@ -81,6 +81,38 @@ def batch_summary(results: list, seconds: float) -> str:  # noqa: ANN001
             f"{len(outs)} files, {sum(o['bytes'] for o in outs) / 1e6:.1f} MB in {seconds:.1f} s")
 
 
+def result_printer(describe: Callable | None = None, errors: bool = True) -> Callable:
+    """The per-job printer of a batch: each warning and note once, a line per output (the job's
+    ``describe(result)`` on its first file), the job's error in context (``errors``) and any traceback."""
+    from mhr_cli.errors import one_line
+    from mhr_cli.export.plan import in_context
+
+    shown: set[str] = set()
+
+    def show(job, r) -> None:  # noqa: ANN001
+        for kind, messages in (("warning", r.warnings), ("note", r.notes)):
+            for m in messages:
+                if m not in shown:
+                    shown.add(m)
+                    click.echo(f"{kind}: {one_line(m)}", err=True)
+        described = False
+        for o in r.outputs:
+            if o.get("intermediate"):
+                continue
+            if r.skipped:
+                click.echo(f"kept {o['path']} ({o['bytes']:,} bytes) (finished earlier)")
+            else:   # the job's description once, on its first file (a clip's segments, a BVH's sidecar)
+                click.echo(f"wrote {o['path']}" + (f": {describe(r)}" if describe and not described
+                                                   else f" ({o['bytes']:,} bytes)"))
+                described = True
+        if not r.ok and errors:
+            click.echo(f"error: {one_line(in_context(job.label, r.error or 'failed'))}", err=True)
+        if r.traceback:
+            click.echo(r.traceback, err=True)
+
+    return show
+
+
 def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None = None) -> None:  # noqa: ANN001
     """Run a batch command's jobs (shard, journal, resume, engine), print a line per job as it
     ends and a summary, write ``--report``; raise a CliError when any job failed."""
@@ -89,34 +121,12 @@ def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None 
 
     from mhr_cli.cli.shared import CliError
     from mhr_cli.distributed import batch_report, batch_section, run_jobs, select_shard
-    from mhr_cli.errors import one_line
     from mhr_cli.export import write_report
-    from mhr_cli.export.plan import in_context
     from mhr_cli.outputs import OutputRun
 
     info = batch_section(command, jobs, setup.shard, setup.engine.describe())
     selected = select_shard(jobs, setup.shard)
-    shown: set[str] = set()
-
-    def show(job, r) -> None:  # noqa: ANN001
-        for w in r.warnings:
-            if w not in shown:
-                shown.add(w)
-                click.echo(f"warning: {w}", err=True)
-        described = False
-        for o in r.outputs:
-            if o.get("intermediate"):
-                continue
-            if r.skipped:
-                click.echo(f"kept {o['path']} (finished earlier)")
-            else:   # the job's description once, on its first file (a clip's segments, a BVH's sidecar)
-                click.echo(f"wrote {o['path']}" + (f": {describe(r)}" if describe and not described
-                                                   else f" ({o['bytes']:,} bytes)"))
-                described = True
-        if not r.ok:
-            click.echo(f"error: {one_line(in_context(job.label, r.error or 'failed'))}", err=True)
-        if r.traceback:
-            click.echo(r.traceback, err=True)
+    show = result_printer(describe)
 
     t0 = time.perf_counter()
     run = OutputRun()

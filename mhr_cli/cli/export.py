@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from mhr_cli.cli.batch import batch_options, batch_setup, batch_summary
+from mhr_cli.cli.batch import batch_options, batch_setup, batch_summary, result_printer
 from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option, skeleton_options
 from mhr_cli.formats import writable
 
@@ -66,11 +66,10 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     """
     from mhr_cli.distributed import batch_section
     from mhr_cli.export import Options, build_report, check_report_path, plan_export, run_plan, write_report
-    from mhr_cli.export.plan import shard_plan
+    from mhr_cli.export.plan import planned_paths, shard_plan
     from mhr_cli.export.run import export_jobs
-    from mhr_cli.errors import one_line
-    from mhr_cli.export.plan import in_context
     from mhr_cli.formats import format_for
+    from mhr_cli.outputs import OutputRun, check_outputs
 
     # command-line options are the base layer; a manifest's defaults and entries override them
     options = Options(lod=lod, format=fmt, fps=fps, bake_identity=bake_identity or None,
@@ -78,9 +77,6 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
                       clamp=clamp or None, morph_range=morph_range,
                       max_influences=int(max_influences) if max_influences else None, skeleton=skeleton, rest=rest,
                       units=units, rotation_order=rotation_order)
-    from mhr_cli.export.plan import planned_paths
-    from mhr_cli.outputs import OutputRun, check_outputs
-
     check_report_path(report)
     setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
     plan = plan_export(params, output, assets, options, allow_outside)
@@ -92,25 +88,8 @@ def export(params: Path | None, assets: Path | None, lod: str | None, fmt: str |
     batch_info = batch_section("export", export_jobs(plan), setup.shard, setup.engine.describe())
     plan = shard_plan(plan, setup.shard)
 
-    shown: set[str] = set()
     batch = batch_info["jobs"] > 1
-
-    def show(job, r) -> None:  # noqa: ANN001
-        for w in r.warnings:
-            if w not in shown:
-                shown.add(w)
-                click.echo(f"warning: {one_line(w)}", err=True)
-        for note in r.notes:
-            if note not in shown:
-                shown.add(note)
-                click.echo(f"note: {one_line(note)}", err=True)
-        for o in r.outputs:
-            verb = "kept" if r.skipped else "wrote"
-            click.echo(f"{verb} {o['path']} ({o['bytes']:,} bytes)" + (" (finished earlier)" if r.skipped else ""))
-        if not r.ok and batch:
-            click.echo(f"error: {one_line(in_context(job.label, r.error or 'failed'))}", err=True)
-        if r.traceback:
-            click.echo(r.traceback, err=True)
+    show = result_printer(errors=batch)
 
     t0 = time.perf_counter()
     with run.guard():  # a failure of the run itself (report, Ctrl-C, SIGTERM) removes what it wrote

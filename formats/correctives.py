@@ -19,12 +19,23 @@ from mhr_cli.errors import InvalidAsset
 from mhr_cli.files import read_npz
 
 FIRST_LAYER_KEYS = ("posedirs_sparse_mask", "0.sparse_indices", "0.sparse_weight")
+# MHR's dense LOD0 layer is (H, 73k, 3) float32, 2.6 GB: the cap for that member (sizes are still
+# checked against the bytes present).
+DENSE_MAX_BYTES = 4 << 30
 SPARSE_KEYS = ("sparse_shape", "sparse_indptr", "sparse_vertices", "sparse_values", "sparse_scale")
+
+
+def _numeric(path: Path, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Refuse string arrays: every corrective array holds numbers or booleans."""
+    for k, v in arrays.items():
+        if v.dtype.kind not in "biuf":
+            raise InvalidAsset(f"{path}: {k} holds {v.dtype} values, not numbers")
+    return arrays
 
 
 def read_first_layer(path: Path, num_features: int) -> sp.csr_matrix:
     """The first corrective layer as a sparse (H, num_features) float32 matrix."""
-    a = read_npz(path, InvalidAsset, FIRST_LAYER_KEYS)
+    a = _numeric(path, read_npz(path, InvalidAsset, FIRST_LAYER_KEYS))
     mask, idx, w = a["posedirs_sparse_mask"], a["0.sparse_indices"], a["0.sparse_weight"]
     if mask.ndim != 2 or mask.shape[1] != num_features:
         raise InvalidAsset(f"{path}: posedirs_sparse_mask has shape {mask.shape}, expected (H, {num_features})")
@@ -41,7 +52,8 @@ def read_first_layer(path: Path, num_features: int) -> sp.csr_matrix:
 
 def read_second_layer(path: Path, num_hidden: int, num_vertices: int) -> sp.csr_matrix:
     """The second corrective layer as a sparse (H, 3V) float32 matrix, from either layout."""
-    a = read_npz(path, InvalidAsset)
+    a = _numeric(path, read_npz(path, InvalidAsset, optional=("corrective_blendshapes",) + SPARSE_KEYS,
+                                max_bytes=DENSE_MAX_BYTES))
     H = num_hidden
     if "corrective_blendshapes" in a or not set(a) & set(SPARSE_KEYS):
         if "corrective_blendshapes" not in a:
@@ -62,8 +74,10 @@ def _compact_layer(path: Path, a: dict[str, np.ndarray], H: int, num_vertices: i
     if missing:
         raise InvalidAsset(f"{path}: missing arrays {missing} of the sparse corrective layout")
     shape, ptr, vert, val = a["sparse_shape"], a["sparse_indptr"], a["sparse_vertices"], a["sparse_values"]
-    if tuple(shape.tolist()) != (H, num_vertices, 3):
+    if shape.shape != (3,) or tuple(shape.tolist()) != (H, num_vertices, 3):
         raise InvalidAsset(f"{path}: sparse_shape is {tuple(shape.tolist())}, expected ({H}, {num_vertices}, 3)")
+    if vert.ndim != 1 or a["sparse_scale"].size != 1 or not np.isfinite(a["sparse_scale"]).all():
+        raise InvalidAsset(f"{path}: sparse_vertices must be (n,) and sparse_scale one finite number")
     n = len(vert)
     if ptr.shape != (H + 1,) or ptr[0] != 0 or ptr[-1] != n or np.any(np.diff(ptr) < 0):
         raise InvalidAsset(f"{path}: sparse_indptr must be ({H + 1},), non-decreasing, from 0 to {n}")

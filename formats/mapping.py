@@ -49,23 +49,18 @@ class Mapping:
 
 def load_mapping(path: str | Path) -> Mapping:
     """Read a mapping ``.npz`` (``triangle_ids`` (N,), ``baryc_coords`` (N, 3))."""
-    import zipfile
+    from mhr_cli import safeload
 
     p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            if "triangle_ids" not in z.files or "baryc_coords" not in z.files:
-                raise InvalidAsset(f"{p}: a mapping needs 'triangle_ids' and 'baryc_coords' (has {z.files})")
-            tri, bc = z["triangle_ids"], z["baryc_coords"]
-    except FileNotFoundError:
-        raise InvalidAsset(f"{p}: mapping file not found") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-        raise InvalidAsset(f"{p}: not a readable mapping .npz ({e})") from None
+    if not p.exists():
+        raise InvalidAsset(f"{p}: mapping file not found")
+    z = safeload.read_npz_arrays(p, InvalidAsset, ("triangle_ids", "baryc_coords"), ("triangle_ids", "baryc_coords"))
+    tri, bc = z["triangle_ids"], z["baryc_coords"]
     if tri.ndim != 1 or bc.shape != (len(tri), 3):
         raise InvalidAsset(f"{p}: triangle_ids {tri.shape} and baryc_coords {bc.shape} disagree (want (N,) and (N, 3))")
     if not np.issubdtype(tri.dtype, np.integer) or (tri.size and tri.min() < 0):
         raise InvalidAsset(f"{p}: triangle_ids must be non-negative integers")
-    if not np.all(np.isfinite(bc)):
+    if bc.dtype.kind not in "biuf" or not np.all(np.isfinite(bc)):
         raise InvalidAsset(f"{p}: baryc_coords has non-finite values")
     return Mapping(tri.astype(np.int64), bc.astype(np.float64))
 

@@ -133,16 +133,19 @@ def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np
         raise InvalidAsset(f"{p}: mesh file not found")
     suffix = p.suffix.lower()
     if suffix == ".npz":
+        from mhr_cli import safeload
+
+        files = safeload.npz_members(p, InvalidAsset)
+        vk = "vertices" if "vertices" in files else ("v_template" if "v_template" in files else None)
+        fk = "faces" if "faces" in files else ("f" if "f" in files else None)
+        if vk is None:
+            raise InvalidAsset(f"{p}: no 'vertices' (or 'v_template') array (has {safeload.clip(files)})")
+        z = safeload.read_npz_arrays(p, InvalidAsset, [k for k in (vk, fk) if k], [vk])
         try:
-            with np.load(p, allow_pickle=False) as z:
-                vk = "vertices" if "vertices" in z.files else ("v_template" if "v_template" in z.files else None)
-                fk = "faces" if "faces" in z.files else ("f" if "f" in z.files else None)
-                if vk is None:
-                    raise InvalidAsset(f"{p}: no 'vertices' (or 'v_template') array (has {z.files})")
-                v = np.asarray(z[vk], np.float64)
-                f = None if fk is None else np.asarray(z[fk], np.int64)
-        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
-            raise InvalidAsset(f"{p}: not a readable .npz ({e})") from None
+            v = np.asarray(z[vk], np.float64)
+            f = None if fk is None else np.asarray(z[fk], np.int64)
+        except (TypeError, ValueError, OverflowError):
+            raise InvalidAsset(f"{p}: vertices/faces are not numeric arrays") from None
         if v.ndim == 3 and v.shape[0] == 1:
             v = v[0]
     elif suffix in (".obj", ".ply", ".off", ".stl", ".glb"):

@@ -54,9 +54,12 @@ def _named_frames(frames: list[dict], where: str, n: int, names: list[str], alia
     for f, frame in enumerate(frames):
         for key, v in frame.items():
             if key not in index:
-                close = difflib.get_close_matches(str(key), names, n=1)
+                from mhr_cli.safeload import clip
+
+                # difflib is quadratic in the length: only suggest for names of plausible length
+                close = difflib.get_close_matches(str(key), names, n=1) if len(str(key)) <= 64 else []
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
-                raise InvalidParameters(f"{where}[{f}]: unknown name '{key}'{hint}")
+                raise InvalidParameters(f"{where}[{f}]: unknown name '{clip(key, 64)}'{hint}")
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise InvalidParameters(f"{where}[{f}]['{key}']: expected a number, got {type(v).__name__}")
             out[f, index[key]] = float(v)

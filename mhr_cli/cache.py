@@ -11,14 +11,17 @@ import contextlib
 import hashlib
 import json
 import os
-import zipfile
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from mhr_cli.errors import InvalidOutput
+from mhr_cli import safeload
+from mhr_cli.errors import InvalidOutput, MhrError
 from mhr_cli.files import npz_bytes, sha256_file, write_bytes_atomic
+
+# An imported LOD0 with dense correctives is a few GB; sizes are still checked against the bytes present.
+CACHE_MAX_BYTES = 8 << 30
 
 
 def cache_dir() -> Path:
@@ -36,9 +39,9 @@ def file_digest(path: str | Path) -> str:
     st = p.stat()
     stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
     memo = cache_dir() / "digests" / (hashlib.sha1(str(p).encode()).hexdigest() + ".json")
-    with contextlib.suppress(OSError, ValueError, KeyError):
-        rec = json.loads(memo.read_text())
-        if rec["stamp"] == stamp:
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError, RecursionError):
+        rec = json.loads(memo.read_text(encoding="utf-8"))
+        if rec["stamp"] == stamp and isinstance(rec["sha256"], str):
             return rec["sha256"]
     digest = sha256_file(p)
     with contextlib.suppress(OSError):
@@ -50,9 +53,10 @@ def file_digest(path: str | Path) -> str:
 def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """Load arrays cached under ``key``, or build, store (atomically) and return them."""
     path = cache_dir() / f"{key}.npz"
-    with contextlib.suppress(OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+    if path.is_file():
+        # Any defect of an entry (truncated by a full disk, corrupted) makes it a miss, never an error.
+        with contextlib.suppress(MhrError, OSError):
+            return safeload.read_npz_arrays(path, MhrError, None, (), CACHE_MAX_BYTES, CACHE_MAX_BYTES)
     arrays = build()
     with contextlib.suppress(OSError, InvalidOutput):
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ bare number is a constant offset of the channel.
 """
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,10 +29,15 @@ import numpy as np
 from mhr_cli.constants import JOINT_CHANNELS as CHANNELS
 from mhr_cli.constants import PARAMS_PER_JOINT
 from mhr_cli.errors import InvalidAsset
+from mhr_cli.safeload import clip, read_text
 HEADER = "Momentum Model Definition V1.0"
 _KNOWN_SECTIONS = ("ParameterTransform", "ParameterSets", "Limits", "PoseConstraints")
 _NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_SECTION = re.compile(r"\[(\w+)\]")
+# Caps far above MHR's (204 parameters, 31 KB): a hostile file cannot make the dense transform huge.
+MAX_PARAMETERS = 4096
+MAX_TEXT_BYTES = 16 << 20
 # Limit kinds momentum knows beyond minmax; kept verbatim so nothing is lost.
 _OTHER_LIMITS = ("minmax_joint", "minmax_passive", "linear", "linear_joint", "halfplane", "ellipsoid", "elliptic")
 
@@ -101,15 +107,32 @@ class _Err:
         self.path = path
 
     def __call__(self, line: int, msg: str, text: str = "") -> InvalidAsset:
-        tail = f": {text.strip()}" if text else ""
+        tail = f": {clip(text.strip(), 120)}" if text else ""
         return InvalidAsset(f"{self.path}:{line}: {msg}{tail}")
 
 
 def _number(tok: str, err: _Err, line: int, text: str, what: str) -> float:
     tok = tok.strip()
-    if not _NUMBER.match(tok):
-        raise err(line, f"expected a number for {what}, got '{tok}'", text)
-    return float(tok)
+    if len(tok) > 64 or not _NUMBER.match(tok):
+        raise err(line, f"expected a number for {what}, got '{clip(tok, 64)}'", text)
+    v = float(tok)
+    if not math.isfinite(v):  # 1e999 parses as inf: refuse it rather than write NaN later
+        raise err(line, f"{what} {tok} is not a finite number", text)
+    return v
+
+
+def _minmax(rest: str, err: _Err, line: int, text: str) -> tuple[str, str, str]:
+    """``[lo, hi] weight`` → the three tokens (weight may be empty), in linear time."""
+    rest = rest.strip()
+    close = rest.find("]")
+    inner = rest[1:close] if rest.startswith("[") and close > 0 else None
+    tail = rest[close + 1:].split() if inner is not None else []
+    if inner is None or inner.count(",") != 1 or "[" in inner or len(tail) > 1:
+        raise err(line, "expected 'minmax [lo, hi] weight'", text)
+    lo, hi = inner.split(",")
+    if not lo.strip() or not hi.strip():
+        raise err(line, "expected 'minmax [lo, hi] weight'", text)
+    return lo, hi, tail[0] if tail else ""
 
 
 def _sections(text: str, err: _Err) -> dict[str, list[tuple[int, str]]]:
@@ -130,11 +153,11 @@ def _sections(text: str, err: _Err) -> dict[str, list[tuple[int, str]]]:
         s = lines[i].split("#", 1)[0].strip()
         if not s:
             continue
-        m = re.fullmatch(r"\[(\w+)\]", s)
+        m = _SECTION.fullmatch(s)
         if m:
             current = m.group(1)
             if current not in _KNOWN_SECTIONS:
-                raise err(i + 1, f"unknown section [{current}] (expected one of {', '.join(_KNOWN_SECTIONS)})")
+                raise err(i + 1, f"unknown section [{clip(current, 40)}] (expected one of {', '.join(_KNOWN_SECTIONS)})")
             out.setdefault(current, [])
             continue
         if current is None:
@@ -151,8 +174,13 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
     nrows = len(joint_names) * PARAMS_PER_JOINT
     names: list[str] = []
     pindex: dict[str, int] = {}
-    triplets: list[tuple[int, int, float]] = []
+    # row → {parameter column: coefficient}; bounded by rows × parameters whatever the references
+    terms: dict[int, dict[int, float]] = {}
     offsets = np.zeros(nrows)
+
+    def add(row: int, col: int, coef: float) -> None:
+        r = terms.setdefault(row, {})
+        r[col] = r.get(col, 0.0) + coef
 
     for line, s in sec.get("ParameterTransform", []):
         if s.count("=") != 1:
@@ -162,9 +190,9 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
             raise err(line, f"left side '{lhs}' is not 'joint.channel'", s)
         jname, ch = lhs.split(".")
         if jname not in jindex:
-            raise err(line, f"unknown joint '{jname}'", s)
+            raise err(line, f"unknown joint '{clip(jname, 64)}'", s)
         if ch not in CHANNELS:
-            raise err(line, f"unknown channel '{ch}' (expected one of {' '.join(CHANNELS)})", s)
+            raise err(line, f"unknown channel '{clip(ch, 64)}' (expected one of {' '.join(CHANNELS)})", s)
         row = jindex[jname] * PARAMS_PER_JOINT + CHANNELS.index(ch)
         if not rhs:
             raise err(line, "empty expression", s)
@@ -175,30 +203,37 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
                 offsets[row] += _number(parts[0], err, line, s, "a constant offset")
                 continue
             if len(parts) != 2:
-                raise err(line, f"term '{term}' is not 'coefficient * name'", s)
-            coef = _number(parts[0], err, line, s, f"the coefficient of '{parts[1]}'")
+                raise err(line, f"term '{clip(term, 64)}' is not 'coefficient * name'", s)
+            coef = _number(parts[0], err, line, s, f"the coefficient of '{clip(parts[1], 64)}'")
             pname = parts[1]
             if pname in pindex:
-                triplets.append((row, pindex[pname], coef))
+                add(row, pindex[pname], coef)
                 continue
             if "." in pname:
                 rj, _, rch = pname.partition(".")
                 if rj not in jindex or rch not in CHANNELS:
-                    raise err(line, f"'{pname}' is neither a parameter nor a known joint channel", s)
+                    raise err(line, f"'{clip(pname, 64)}' is neither a parameter nor a known joint channel", s)
                 ref = jindex[rj] * PARAMS_PER_JOINT + CHANNELS.index(rch)
-                copied = [(row, c, v * coef) for r, c, v in triplets if r == ref]
-                triplets.extend(copied)
+                for c, v in list(terms.get(ref, {}).items()):  # a snapshot: the row may be ref itself
+                    add(row, c, v * coef)
                 offsets[row] += coef * offsets[ref]
+                if not math.isfinite(offsets[row]) or not all(map(math.isfinite, terms.get(row, {}).values())):
+                    raise err(line, f"copying '{clip(pname, 64)}' overflows (repeated self-references)", s)
                 continue
             if not _IDENT.match(pname):
-                raise err(line, f"invalid parameter name '{pname}'", s)
+                raise err(line, f"invalid parameter name '{clip(pname, 64)}'", s)
+            if len(names) >= MAX_PARAMETERS:
+                raise err(line, f"more than {MAX_PARAMETERS} model parameters", s)
             pindex[pname] = len(names)
             names.append(pname)
-            triplets.append((row, pindex[pname], coef))
+            add(row, pindex[pname], coef)
+        if not math.isfinite(offsets[row]):
+            raise err(line, "the constant offset overflows", s)
 
     transform = np.zeros((nrows, len(names)))
-    for r, c, v in triplets:
-        transform[r, c] += v
+    for r, cols in terms.items():
+        for c, v in cols.items():
+            transform[r, c] += v
 
     psets: dict[str, list[str]] = {}
     for line, s in sec.get("ParameterSets", []):
@@ -207,37 +242,36 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
             raise err(line, "expected 'parameterset NAME param ...'", s)
         for t in toks[2:]:
             if t not in pindex:
-                raise err(line, f"parameter set '{toks[1]}' names unknown parameter '{t}'", s)
+                raise err(line, f"parameter set '{clip(toks[1], 64)}' names unknown parameter '{clip(t, 64)}'", s)
         psets[toks[1]] = toks[2:]
 
     limits: list[Limit] = []
     other: list[tuple[int, str]] = []
     for line, s in sec.get("Limits", []):
-        m = re.fullmatch(r"limit\s+(\S+)\s+(\w+)\s*(.*)", s)
-        if not m:
+        # str.split, not a regular expression: no backtracking on long runs of spaces
+        toks = s.split(None, 3)
+        if len(toks) < 3 or toks[0] != "limit":
             raise err(line, "expected 'limit NAME TYPE ...'", s)
-        lname, kind, rest = m.groups()
+        lname, kind, rest = toks[1], toks[2], (toks[3] if len(toks) > 3 else "")
         if kind in _OTHER_LIMITS:
             other.append((line, s))
             continue
         if kind != "minmax":
-            raise err(line, f"unknown limit type '{kind}'", s)
-        mm = re.fullmatch(r"\[\s*([^,\]]+)\s*,\s*([^\]]+)\s*\]\s*(\S+)?", rest)
-        if not mm:
-            raise err(line, "expected 'minmax [lo, hi] weight'", s)
-        lo = _number(mm.group(1), err, line, s, "the lower limit")
-        hi = _number(mm.group(2), err, line, s, "the upper limit")
-        w = _number(mm.group(3), err, line, s, "the weight") if mm.group(3) else 1.0
+            raise err(line, f"unknown limit type '{clip(kind, 40)}'", s)
+        lo_tok, hi_tok, w_tok = _minmax(rest, err, line, s)
+        lo = _number(lo_tok, err, line, s, "the lower limit")
+        hi = _number(hi_tok, err, line, s, "the upper limit")
+        w = _number(w_tok, err, line, s, "the weight") if w_tok else 1.0
         if lo > hi:
             raise err(line, f"lower limit {lo} is above upper limit {hi}", s)
         if "." in lname:
             jn, _, chn = lname.partition(".")
             if jn not in jindex or chn not in CHANNELS:
-                raise err(line, f"unknown joint channel '{lname}'", s)
+                raise err(line, f"unknown joint channel '{clip(lname, 64)}'", s)
             limits.append(Limit(lname, lo, hi, w, "minmax_joint", line))
             continue
         if lname not in pindex:
-            raise err(line, f"limit on unknown parameter '{lname}'", s)
+            raise err(line, f"limit on unknown parameter '{clip(lname, 64)}'", s)
         limits.append(Limit(lname, lo, hi, w, "minmax", line))
 
     constraints: dict[str, dict[str, float]] = {}
@@ -248,10 +282,10 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
         values: dict[str, float] = {}
         for t in toks[2:]:
             if t.count("=") != 1:
-                raise err(line, f"'{t}' is not 'param=value'", s)
+                raise err(line, f"'{clip(t, 64)}' is not 'param=value'", s)
             k, v = t.split("=")
             if k not in pindex:
-                raise err(line, f"pose constraint names unknown parameter '{k}'", s)
+                raise err(line, f"pose constraint names unknown parameter '{clip(k, 64)}'", s)
             values[k] = _number(v, err, line, s, f"the value of '{k}'")
         constraints[toks[1]] = values
 
@@ -263,10 +297,5 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
 def load_model_definition(path: str | Path, joint_names: list[str]) -> ModelDefinition:
     """Read a ``.model`` file."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise InvalidAsset(f"{p}: not a text model definition (not UTF-8)") from None
-    except OSError as e:
-        raise InvalidAsset(f"{p}: cannot read model definition ({e.strerror})") from None
+    text = read_text(p, InvalidAsset, "model definition", MAX_TEXT_BYTES)
     return parse_model_definition(text, joint_names, str(p))

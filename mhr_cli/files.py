@@ -96,30 +96,23 @@ def write_result(path: str | Path, arrays: dict[str, np.ndarray], document: dict
     write_bytes_atomic(path, data)
 
 
-def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
-    """The arrays of an ``.npz`` (``keys`` only, all required; or every non-object array).
+def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | None = None,
+             optional: tuple[str, ...] | None = None, max_bytes: int | None = None) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz``: ``keys`` (all required) plus those of ``optional`` it has; with
+    neither, every array of a supported type (object arrays are skipped).
 
-    Any unreadable, truncated or corrupted file raises ``error`` naming the file.
+    Only the named members are ever inflated, each checked against its declared size and the
+    caps of :mod:`mhr_cli.safeload`; any unreadable, truncated or corrupted file raises ``error``
+    naming the file and the array.
     """
-    p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as z:
-            if keys is not None:
-                missing = [k for k in keys if k not in z.files]
-                if missing:
-                    raise error(f"{p}: missing arrays {missing} (has {z.files})")
-                return {k: z[k] for k in keys}
-            out = {}
-            for k in z.files:
-                try:
-                    out[k] = z[k]
-                except ValueError:
-                    continue  # object arrays (pickled) are never needed
-            return out
-    except FileNotFoundError:
-        raise error(f"{p}: file not found") from None
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
-        raise error(f"{p}: not a readable .npz ({e})") from None
+    from mhr_cli import safeload
+
+    cap = max_bytes or safeload.MAX_ARRAY_BYTES
+    total = max(cap, safeload.MAX_NPZ_BYTES)
+    if keys is None and optional is None:
+        return safeload.read_npz_arrays(path, error, None, (), cap, total, skip_unreadable=True)
+    wanted = tuple(keys or ()) + tuple(optional or ())
+    return safeload.read_npz_arrays(path, error, wanted, tuple(keys or ()), cap, total)
 
 
 def check_output(path: Path, allowed: tuple[str, ...] = (".npz", ".json")) -> str:

@@ -13,16 +13,15 @@ Missing blocks are zero. Every error names the file, the field and the index.
 """
 from __future__ import annotations
 
-import json
 import math
 import warnings
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mhr_cli import safeload
 from mhr_cli.blocks import BLOCKS, as_block, common_frames
 from mhr_cli.errors import InvalidParameters, MhrWarning
 from mhr_cli.files import write_result
@@ -61,42 +60,33 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
         raise InvalidParameters(f"{p}: parameter file not found")
     suffix = p.suffix.lower()
     if suffix == ".json":
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except UnicodeDecodeError:
-            raise InvalidParameters(f"{p}: not UTF-8 JSON") from None
-        except json.JSONDecodeError as e:
-            raise InvalidParameters(f"{p}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+        data = safeload.load_json(p, InvalidParameters, "parameter file")
         if not isinstance(data, dict):
             raise InvalidParameters(f"{p}: expected a JSON object with identity/pose/expression")
         unknown = sorted(set(data) - set(OWN_KEYS) - {"fps", "format", "model", "frames", "parameter_names"}
                          - set(REPORT_KEYS))
         if unknown:
-            raise InvalidParameters(f"{p}: unknown field(s) {unknown} (expected identity, pose, expression, fps)")
+            raise InvalidParameters(f"{p}: unknown field(s) {safeload.clip(unknown)} (expected identity, pose, expression, fps)")
         out = {k: data[k] for k in OWN_KEYS if k in data}
         if "fps" in data:
             out["fps"] = data["fps"]
         return out
     if suffix == ".npz":
-        try:
-            with np.load(p, allow_pickle=False) as z:
-                files = set(z.files)
-                if files & set(SAM3D_KEYS):
-                    out = {SAM3D_KEYS[k]: z[k] for k in SAM3D_KEYS if k in files}
-                elif files & set(OWN_KEYS):
-                    out = {k: z[k] for k in OWN_KEYS if k in files}
-                else:
-                    raise InvalidParameters(f"{p}: no parameter arrays (expected identity/pose/expression "
-                                            f"or SAM 3D Body's mhr_model_params/shape_params/expr_params; has {sorted(files)})")
-                if "fps" in files:
-                    out["fps"] = z["fps"]
-                elif "mocap_framerate" in files:
-                    out["fps"] = z["mocap_framerate"]
-                return out
-        except (zipfile.BadZipFile, OSError, EOFError) as e:
-            raise InvalidParameters(f"{p}: not a readable .npz ({e})") from None
-        except ValueError as e:
-            raise InvalidParameters(f"{p}: cannot read arrays ({e})") from None
+        # Only the members this reader uses are inflated (a bomb in another member is never touched).
+        files = set(safeload.npz_members(p, InvalidParameters))
+        if files & set(SAM3D_KEYS):
+            keys = {k: v for k, v in SAM3D_KEYS.items() if k in files}
+        elif files & set(OWN_KEYS):
+            keys = {k: k for k in OWN_KEYS if k in files}
+        else:
+            raise InvalidParameters(f"{p}: no parameter arrays (expected identity/pose/expression "
+                                    f"or SAM 3D Body's mhr_model_params/shape_params/expr_params; has {safeload.clip(sorted(files))})")
+        fps_key = "fps" if "fps" in files else ("mocap_framerate" if "mocap_framerate" in files else None)
+        arrays = safeload.read_npz_arrays(p, InvalidParameters, list(keys) + ([fps_key] if fps_key else []))
+        out = {keys[k]: arrays[k] for k in keys}
+        if fps_key:
+            out["fps"] = arrays[fps_key]
+        return out
     raise InvalidParameters(f"{p}: unsupported parameter file type '{p.suffix}' (use .json or .npz)")
 
 

@@ -28,7 +28,11 @@ MAGIC = b"Kaydara FBX Binary  \x00"
 _ARRAY_DTYPES = {"f": "<f4", "d": "<f8", "l": "<i8", "i": "<i4", "b": "?"}
 _SCALAR = {"Y": ("<h", 2), "C": ("?", 1), "I": ("<i", 4), "F": ("<f", 4), "D": ("<d", 8), "L": ("<q", 8)}
 _MAX_DEPTH = 64
-_MAX_ARRAY_BYTES = 1 << 31
+# Caps (MHR's lod0.fbx, 10 MB, has 0.4 M nodes and arrays of at most 3 MB): one array inflates to at
+# most 256 MiB, all arrays of a file to at most 1 GiB, and a file holds at most 4 M nodes.
+MAX_ARRAY_BYTES = 256 << 20
+MAX_TOTAL_ARRAY_BYTES = 1 << 30
+MAX_NODES = 4_000_000
 
 
 @dataclass
@@ -57,6 +61,8 @@ class _Reader:
         self.view = memoryview(data)
         self.path = path
         self.wide = False
+        self.array_bytes = 0
+        self.nodes = 0
 
     def fail(self, pos: int, what: str) -> InvalidAsset:
         return InvalidAsset(f"{self.path}: corrupted FBX at byte {pos}: {what}")
@@ -78,6 +84,9 @@ class _Reader:
             return None, pos + hdr  # null record: end of a child list
         if depth > _MAX_DEPTH:
             raise self.fail(pos, "nodes nested too deeply")
+        self.nodes += 1
+        if self.nodes > MAX_NODES:
+            raise self.fail(pos, f"more than {MAX_NODES} nodes")
         if end <= pos or end > limit:
             raise self.fail(pos, f"node end offset {end} outside its parent (which ends at {limit})")
         p = pos + hdr
@@ -121,24 +130,39 @@ class _Reader:
                 raise self.fail(p, f"array of {length} '{code}' runs past its node")
             dtype = np.dtype(_ARRAY_DTYPES[code])
             nbytes = length * dtype.itemsize
-            if nbytes > _MAX_ARRAY_BYTES:
-                raise self.fail(p, f"array of {length} elements is implausibly large")
+            if nbytes > MAX_ARRAY_BYTES:
+                raise self.fail(p, f"array of {length} elements is over the {MAX_ARRAY_BYTES >> 20} MiB limit")
+            self.array_bytes += nbytes
+            if self.array_bytes > MAX_TOTAL_ARRAY_BYTES:
+                raise self.fail(p, f"arrays inflate to more than {MAX_TOTAL_ARRAY_BYTES >> 20} MiB in all")
             raw = self.view[p:p + clen]
             if encoding == 0:
                 if clen != nbytes:
                     raise self.fail(p, f"raw array has {clen} bytes, expected {nbytes}")
-                buf = bytes(raw)
+                out = np.frombuffer(raw, dtype=dtype).copy()
             elif encoding == 1:
+                if nbytes == 0:
+                    # zlib's max_length=0 means "unlimited": an empty array must not inflate at all
+                    if clen > 64:
+                        raise self.fail(p, f"compressed array of 0 elements holds {clen} bytes")
+                    return np.zeros(0, dtype), p + clen
                 try:
                     d = zlib.decompressobj()
-                    buf = d.decompress(raw, nbytes)
-                    if d.unconsumed_tail or len(buf) != nbytes:
-                        raise self.fail(p, f"compressed array inflates to the wrong size (expected {nbytes} bytes)")
+                    buf = d.decompress(raw, nbytes)  # inflates at most the declared size
+                    if len(buf) == nbytes and not d.eof and d.unconsumed_tail:
+                        # the stream's end (and checksum) may still be unread: it must inflate to nothing
+                        extra = d.decompress(d.unconsumed_tail, 1)
+                        if extra:
+                            buf = b""
+                    if len(buf) != nbytes or not d.eof:
+                        raise self.fail(p, f"compressed array inflates to the wrong size (declared {length} "
+                                        f"'{code}' = {nbytes} bytes)")
                 except zlib.error as e:
                     raise self.fail(p, f"compressed array is corrupt ({e})") from None
+                out = np.frombuffer(buf, dtype=dtype).copy()  # writable; buf is freed on return
             else:
                 raise self.fail(p, f"unknown array encoding {encoding}")
-            return np.frombuffer(buf, dtype=dtype).copy(), p + clen
+            return out, p + clen
         if code in ("S", "R"):
             if p + 4 > limit:
                 raise self.fail(p, "string header runs past its node")

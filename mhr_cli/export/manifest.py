@@ -5,11 +5,11 @@ each job's own fields override those (:meth:`Options.over`).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from mhr_cli import safeload
 from mhr_cli.errors import InvalidOutput, InvalidParameters
 from mhr_cli.formats import format_for
 
@@ -91,8 +91,8 @@ def is_manifest(path: Path) -> bool:
     if suffix != ".json" or not path.is_file():
         return False
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError, OSError):
+        data = safeload.load_json(path, InvalidParameters)
+    except InvalidParameters:
         return False  # the parameter reader reports it properly
     return isinstance(data, list) or (isinstance(data, dict) and "jobs" in data)
 
@@ -101,23 +101,16 @@ def read_manifest(path: Path) -> Any:
     """The manifest's data (JSON, or YAML when PyYAML is installed)."""
     if not path.is_file():
         raise InvalidParameters(f"{path}: manifest not found")
-    text = path.read_text(encoding="utf-8")
+    text = safeload.read_text(path, InvalidParameters, "manifest")
     if path.suffix.lower() in MANIFEST_SUFFIXES:
         try:
-            import yaml  # optional: only YAML manifests need it
+            import yaml  # noqa: F401 (optional: only YAML manifests need it)
         except ImportError:
             raise InvalidParameters(f"{path}: reading a YAML manifest needs PyYAML (pip install pyyaml), "
                                     "or write the manifest as JSON") from None
-        try:
-            return yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            mark = getattr(e, "problem_mark", None)
-            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-            raise InvalidParameters(f"{path}: invalid YAML{where}: {getattr(e, 'problem', e)}") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InvalidParameters(f"{path}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+        # safe loader, aliases bounded (no alias bombs), depth bounded
+        return safeload.parse_yaml(text, str(path), InvalidParameters)
+    return safeload.parse_json(text, str(path), InvalidParameters)
 
 
 def manifest_entries(path: Path, output: Path | None, options: Options) -> list[Entry]:

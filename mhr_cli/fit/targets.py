@@ -1,12 +1,12 @@
 """The inputs of a fit: target vertices and per-vertex weights (masks), checked against the model."""
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from mhr_cli import safeload
 from mhr_cli.constants import LOD1_VERTICES
 from mhr_cli.errors import FitError
 
@@ -16,20 +16,14 @@ def _load_array_file(path: Path, key: str, what: str) -> np.ndarray:
     if not path.is_file():
         raise FitError(f"{path}: {what} file not found")
     suffix = path.suffix.lower()
-    try:
-        if suffix == ".npy":
-            return np.load(path, allow_pickle=False)
-        if suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                if key in z.files:
-                    return z[key]
-                if len(z.files) == 1:
-                    return z[z.files[0]]
-                raise FitError(f"{path}: no '{key}' array (has {z.files})")
-    except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise FitError(f"{path}: not a readable {suffix} file ({e})") from None
-    except ValueError as e:
-        raise FitError(f"{path}: cannot read arrays ({e})") from None
+    if suffix == ".npy":
+        return safeload.read_npy(path, FitError)
+    if suffix == ".npz":
+        files = safeload.npz_members(path, FitError)
+        if key not in files and len(files) != 1:
+            raise FitError(f"{path}: no '{key}' array (has {safeload.clip(files)})")
+        name = key if key in files else files[0]
+        return safeload.read_npz_arrays(path, FitError, [name], [name])[name]
     raise FitError(f"{path}: unsupported {what} file type '{path.suffix}' (use .npy or .npz)")
 
 

@@ -20,12 +20,12 @@ from __future__ import annotations
 import math
 import re
 import warnings
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from mhr_cli import safeload
 from mhr_cli.errors import InvalidParameters, MhrWarning
 
 REQUIRED = ("mhr_model_params", "shape_params", "pred_cam_t")
@@ -73,20 +73,13 @@ def frame_number(path: Path) -> tuple[int, int | None]:
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
-    if not zipfile.is_zipfile(path):
-        raise InvalidParameters(f"{path}: not a readable .npz (not a zip archive)")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in REQUIRED if k not in z.files]
-            if missing:
-                raise InvalidParameters(f"{path}: missing {', '.join(missing)} (a SAM 3D Body output has "
-                                        f"{', '.join(REQUIRED + OPTIONAL)}; this file has {', '.join(sorted(z.files))})")
-            keys = [k for k in REQUIRED + OPTIONAL + ("frame", "fps") if k in z.files]
-            return {k: np.asarray(z[k]) for k in keys}
-    except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise InvalidParameters(f"{path}: not a readable .npz ({e})") from None
-    except ValueError as e:
-        raise InvalidParameters(f"{path}: cannot read arrays ({e})") from None
+    files = safeload.npz_members(path, InvalidParameters)
+    missing = [k for k in REQUIRED if k not in files]
+    if missing:
+        raise InvalidParameters(f"{path}: missing {', '.join(missing)} (a SAM 3D Body output has "
+                                f"{', '.join(REQUIRED + OPTIONAL)}; this file has {safeload.clip(', '.join(sorted(files)))})")
+    # only the arrays used are inflated; the rest of the file (images, features) is never read
+    return safeload.read_npz_arrays(path, InvalidParameters, REQUIRED + OPTIONAL + ("frame", "fps"), REQUIRED)
 
 
 def _people(arrays: dict[str, np.ndarray], path: Path, sizes: dict[str, int], lead: int) -> dict[str, np.ndarray]:

@@ -8,18 +8,28 @@ code is ever loaded.
 from __future__ import annotations
 
 import io
+import math
 import pickle
+import struct
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
+from mhr_cli import safeload
 from mhr_cli.errors import InvalidAsset
 from mhr_cli.files import read_npz
 from mhr_cli.smpl.body import KINDS, NUM_HAND_JOINTS, SMPLX_SHAPE_SPACE, SmplModel
 
 REQUIRED = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f")
+# Everything model_from_arrays reads; other members (landmarks, object arrays) are never inflated.
+USED = REQUIRED + ("hands_componentsl", "hands_componentsr", "hands_meanl", "hands_meanr", "gender")
+# Caps for a model file (the largest real one, SMPL-X, has 10,475 vertices and 400 shape directions:
+# shapedirs ~100 MB as float64): each array, and each sparse matrix made dense.
+MAX_PICKLE_BYTES = 1 << 30
+MAX_ARRAY_BYTES = 512 << 20
+_ALLOWED_CODECS = ("latin1", "latin-1", "iso-8859-1", "iso8859-1", "utf-8", "utf8", "ascii")
 
 
 class _Refused(pickle.UnpicklingError):
@@ -44,6 +54,85 @@ def _stand_class(module: str, name: str) -> type:
     return type(f"Stand_{name}", (_Stand,), {"module": module, "name": name})
 
 
+class _NdarrayToken:
+    """Stands for ``numpy.ndarray`` in a pickle: passed to ``_reconstruct``, refuses to be called."""
+
+    def __call__(self, *args: Any) -> Any:
+        raise _Refused("refusing to call numpy.ndarray directly")
+
+
+_NDARRAY = _NdarrayToken()
+_CONTAINERS = {"set": set, "frozenset": frozenset, "list": list, "dict": dict, "tuple": tuple}
+
+
+def _container(name: str) -> Any:
+    """A builtin container built only from another container the pickle holds (never from an
+    array or a number, which would multiply memory)."""
+    kind = _CONTAINERS[name]
+
+    def build(items: Any = ()) -> Any:
+        if not isinstance(items, (list, tuple, set, frozenset, dict)):
+            raise _Refused(f"refusing {name}() of a {type(items).__name__}")
+        return kind(items)
+
+    return build
+
+
+def _ndarray_reconstruct(subtype: Any, shape: Any, dtype: Any) -> np.ndarray:
+    """numpy's ``_reconstruct`` for plain ndarrays only, refusing a declared shape past the cap
+    (the data comes with ``__setstate__``, which numpy checks against the shape)."""
+    if subtype is not _NDARRAY:
+        raise _Refused(f"refusing to reconstruct {type(subtype).__name__}")
+    dims = shape if isinstance(shape, tuple) else (shape,)
+    if not all(isinstance(d, int) and 0 <= d for d in dims) or len(dims) > 32:
+        raise _Refused(f"invalid array shape {safeload.clip(shape, 60)}")
+    from numpy._core import multiarray
+
+    return multiarray._reconstruct(np.ndarray, (0,), dtype)
+
+
+def _dtype(obj: Any, align: bool = False, copy: bool = False) -> np.dtype:
+    """``numpy.dtype`` for plain number, boolean and string types only (no objects or records)."""
+    try:
+        dt = np.dtype(obj)
+    except (TypeError, ValueError) as e:
+        raise _Refused(f"invalid dtype {safeload.clip(obj, 40)}") from None
+    if dt.kind not in "biufSU" or dt.fields is not None or dt.subdtype is not None:
+        raise _Refused(f"refusing dtype {safeload.clip(dt, 40)}")
+    return dt
+
+
+def _encode(obj: Any, encoding: str = "utf-8", errors: str = "strict") -> bytes:
+    """``_codecs.encode`` as protocol-2 pickles use it for bytes: text codecs only (no zlib/bz2 bombs)."""
+    if not isinstance(obj, str) or str(encoding).lower() not in _ALLOWED_CODECS:
+        raise _Refused(f"refusing codec {safeload.clip(encoding, 40)}")
+    import codecs
+
+    return codecs.encode(obj, encoding, errors)
+
+
+def _frombuffer(buf: Any, dtype: Any, shape: Any, order: str) -> np.ndarray:
+    """numpy's ``_frombuffer`` (protocol 5 arrays): a plain dtype and a shape matching the buffer."""
+    dt = _dtype(dtype)
+    if not isinstance(buf, (bytes, bytearray)) or not isinstance(shape, tuple):
+        raise _Refused("invalid pickled array buffer")
+    if math.prod(shape) * dt.itemsize != len(buf):
+        raise _Refused(f"array buffer of {len(buf)} bytes does not fit shape {safeload.clip(shape, 60)}")
+    from numpy._core import numeric
+
+    return numeric._frombuffer(buf, dt, shape, order)
+
+
+def _scalar(dtype: Any, data: Any = None) -> Any:
+    """numpy's ``scalar`` for plain dtypes, from exactly ``itemsize`` bytes."""
+    dt = _dtype(dtype)
+    if isinstance(data, str):
+        data = data.encode("latin1")
+    if not isinstance(data, bytes) or len(data) != dt.itemsize:
+        raise _Refused("invalid pickled numpy scalar")
+    return np.frombuffer(data, dt)[0]
+
+
 def _reconstructor(cls: type, base: type, state: Any) -> Any:
     """``copyreg._reconstructor`` restricted to our stand-ins (old pickle protocols use it)."""
     if not (isinstance(cls, type) and issubclass(cls, _Stand)) or base is not object:
@@ -55,27 +144,27 @@ class _SafeUnpickler(pickle.Unpickler):
     """Allows numpy arrays, a few builtins, chumpy ``Ch`` and scipy sparse matrices (as stand-ins)."""
 
     def find_class(self, module: str, name: str) -> Any:
-        if module in ("numpy.core.multiarray", "numpy._core.multiarray") and name in ("_reconstruct", "scalar"):
-            from numpy._core import multiarray
-
-            return getattr(multiarray, name)
-        if module == "numpy" and name in ("ndarray", "dtype"):
-            return getattr(np, name)
+        # Only what the distributed SMPL-family pickles need (numpy arrays and dtypes, chumpy Ch,
+        # scipy sparse, copy_reg, codecs for bytes); each callable is a checked wrapper, so a tiny
+        # pickle cannot allocate gigabytes (bytearray(3e9)) or inflate data (zlib codecs).
+        if module in ("numpy.core.multiarray", "numpy._core.multiarray") and name == "_reconstruct":
+            return _ndarray_reconstruct
+        if module in ("numpy.core.multiarray", "numpy._core.multiarray") and name == "scalar":
+            return _scalar
+        if module == "numpy" and name == "ndarray":
+            return _NDARRAY  # only ever an argument of _reconstruct, never called
+        if module == "numpy" and name == "dtype":
+            return _dtype
         if module in ("numpy.core.numeric", "numpy._core.numeric") and name == "_frombuffer":
-            from numpy._core import numeric
-
-            return numeric._frombuffer
+            return _frombuffer
         if module in ("copy_reg", "copyreg") and name == "_reconstructor":
             return _reconstructor
-        if module in ("__builtin__", "builtins") and name in ("object", "set", "frozenset", "list", "dict",
-                                                              "tuple", "bytearray"):
-            import builtins
-
-            return getattr(builtins, name)
+        if module in ("__builtin__", "builtins") and name == "object":
+            return object
+        if module in ("__builtin__", "builtins") and name in _CONTAINERS:
+            return _container(name)
         if module == "_codecs" and name == "encode":
-            import codecs
-
-            return codecs.encode
+            return _encode
         if module.split(".")[0] == "chumpy" or (module.startswith("scipy.sparse")
                                                  and name.lstrip("_") in ("csc_matrix", "csr_matrix", "coo_matrix")):
             return _stand_class(module, name)
@@ -93,22 +182,60 @@ def _plain(value: Any, key: str, path: Path) -> Any:
         raise InvalidAsset(f"{path}: {key} is a derived chumpy expression ({value.module}.{value.name}); "
                            "only plain chumpy arrays can be read without chumpy")
     try:
-        shape = tuple(int(s) for s in st.get("_shape", st.get("shape")))
-        fmt = value.name.lstrip("_")[:3]
-        if fmt == "coo":
-            m = sp.coo_matrix((st["data"], (st["row"], st["col"])), shape=shape)
-        else:
-            cls = sp.csc_matrix if fmt == "csc" else sp.csr_matrix
-            m = cls((np.asarray(st["data"]), np.asarray(st["indices"]), np.asarray(st["indptr"])), shape=shape)
-        return np.asarray(m.todense())
-    except (KeyError, TypeError, ValueError) as e:
-        raise InvalidAsset(f"{path}: {key} is a malformed sparse matrix ({e})") from None
+        return _dense_sparse(value.name.lstrip("_")[:3], st)
+    except (KeyError, TypeError, ValueError, OverflowError) as e:
+        raise InvalidAsset(f"{path}: {key} is a malformed sparse matrix ({safeload.clip(e)})") from None
+
+
+def _index_array(a: Any, what: str) -> np.ndarray:
+    a = np.asarray(a)
+    if a.ndim != 1 or a.dtype.kind not in "iu":
+        raise ValueError(f"{what} must be a 1-D integer array")
+    return a.astype(np.int64)
+
+
+def _dense_sparse(fmt: str, st: dict) -> np.ndarray:
+    """A pickled scipy sparse matrix's state → dense array, every index array validated first
+    (scipy trusts them: out-of-range or negative indices make ``todense`` write out of bounds)."""
+    shape = st.get("_shape", st.get("shape"))
+    if not isinstance(shape, tuple) or len(shape) != 2 or not all(isinstance(s, int) and s >= 0 for s in shape):
+        raise ValueError(f"shape {safeload.clip(shape, 60)} is not two non-negative integers")
+    rows, cols = shape
+    if rows * cols * 8 > MAX_ARRAY_BYTES:
+        raise ValueError(f"shape {shape} is over the {MAX_ARRAY_BYTES >> 20} MiB limit when dense")
+    data = np.asarray(st["data"])
+    if data.ndim != 1 or data.dtype.kind not in "biuf":
+        raise ValueError("data must be a 1-D numeric array")
+    if fmt == "coo":
+        r, c = _index_array(st["row"], "row"), _index_array(st["col"], "col")
+        if not (len(r) == len(c) == len(data)):
+            raise ValueError("row, col and data differ in length")
+        if len(r) and (r.min() < 0 or r.max() >= rows or c.min() < 0 or c.max() >= cols):
+            raise ValueError(f"row/col indices out of range for shape {shape}")
+        out = np.zeros(shape, np.float64)
+        np.add.at(out, (r, c), data.astype(np.float64))
+        return out
+    if fmt not in ("csc", "csr"):
+        raise ValueError(f"unknown sparse format {fmt}")
+    major, minor = (cols, rows) if fmt == "csc" else (rows, cols)
+    indices, indptr = _index_array(st["indices"], "indices"), _index_array(st["indptr"], "indptr")
+    if len(indptr) != major + 1 or indptr[0] != 0 or indptr[-1] != len(indices) or np.any(np.diff(indptr) < 0):
+        raise ValueError(f"indptr must be {major + 1} non-decreasing offsets from 0 to {len(indices)}")
+    if len(data) != len(indices):
+        raise ValueError("indices and data differ in length")
+    if len(indices) and (indices.min() < 0 or indices.max() >= minor):
+        raise ValueError(f"indices out of range for shape {shape}")
+    out = np.zeros((major, minor), np.float64)
+    np.add.at(out, (np.repeat(np.arange(major), np.diff(indptr)), indices), data.astype(np.float64))
+    return out.T.copy() if fmt == "csc" else out
 
 
 def read_pickle_arrays(path: str | Path) -> dict[str, Any]:
     """A model ``.pkl`` as a dict of plain numpy arrays (and strings), never importing chumpy."""
     p = Path(path)
     try:
+        if p.stat().st_size > MAX_PICKLE_BYTES:
+            raise InvalidAsset(f"{p}: {p.stat().st_size} bytes is over the {MAX_PICKLE_BYTES >> 20} MiB limit of a model pickle")
         data = p.read_bytes()
     except OSError as e:
         raise InvalidAsset(f"{p}: cannot read ({e.strerror})") from None
@@ -117,8 +244,8 @@ def read_pickle_arrays(path: str | Path) -> dict[str, Any]:
     except _Refused as e:
         raise InvalidAsset(f"{p}: not a safe SMPL model pickle ({e})") from None
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError, MemoryError,
-            UnicodeDecodeError) as e:
-        raise InvalidAsset(f"{p}: truncated or corrupted pickle ({type(e).__name__}: {e})") from None
+            UnicodeError, OverflowError, RecursionError, struct.error, ImportError, LookupError) as e:
+        raise InvalidAsset(f"{p}: truncated or corrupted pickle ({type(e).__name__}: {safeload.clip(e)})") from None
     if not isinstance(obj, dict):
         raise InvalidAsset(f"{p}: the pickle holds a {type(obj).__name__}, expected a dict of model arrays")
     return {str(k): _plain(v, str(k), p) for k, v in obj.items()}
@@ -133,7 +260,7 @@ def read_model_arrays(path: str | Path) -> dict[str, Any]:
     if suffix == ".pkl":
         return read_pickle_arrays(p)
     if suffix == ".npz":
-        return read_npz(p, InvalidAsset)  # object arrays (joint2num, part2num …) are skipped
+        return read_npz(p, InvalidAsset, optional=USED, max_bytes=MAX_ARRAY_BYTES)
     raise InvalidAsset(f"{p}: unsupported SMPL model file type '{p.suffix}' (use the .npz or .pkl as distributed)")
 
 

@@ -17,7 +17,6 @@ Every error names the file, the field and the expected shape.
 """
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from pathlib import Path
@@ -25,12 +24,17 @@ from typing import Any
 
 import numpy as np
 
+from mhr_cli import safeload
 from mhr_cli.errors import InvalidAsset, InvalidParameters
 from mhr_cli.files import read_npz
 from mhr_cli.smpl.body import NUM_HAND_JOINTS, SmplModel, SmplParams, compose_full_pose
 from mhr_cli.smpl.model_file import read_pickle_arrays
 
 AMASS_JOINTS = {72: "smpl", 156: "smplh", 165: "smplx"}
+# every field motion_from_arrays reads
+USED_KEYS = ("poses", "trans", "gender", "mocap_framerate", "mocap_frame_rate", "fps", "framerate", "expr",
+             "flat_hand_mean", "global_orient", "body_pose", "betas", "transl", "left_hand_pose", "right_hand_pose",
+             "jaw_pose", "leye_pose", "reye_pose", "expression")
 PART_KEYS = ("global_orient", "body_pose", "betas", "transl", "left_hand_pose", "right_hand_pose",
              "jaw_pose", "leye_pose", "reye_pose", "expression")
 
@@ -46,27 +50,25 @@ def read_motion_file(path: str | Path) -> dict[str, Any]:
         raise InvalidParameters(f"{p}: motion file not found")
     suffix = p.suffix.lower()
     if suffix == ".npz":
-        return read_npz(p, InvalidParameters)
+        # only the fields a motion reader uses are inflated
+        return read_npz(p, InvalidParameters, optional=USED_KEYS)
     if suffix == ".pkl":
         try:
             return read_pickle_arrays(p)
         except InvalidAsset as e:
             raise InvalidParameters(str(e)) from None
     if suffix == ".json":
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except UnicodeDecodeError:
-            raise InvalidParameters(f"{p}: not UTF-8 JSON") from None
-        except json.JSONDecodeError as e:
-            raise InvalidParameters(f"{p}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+        data = safeload.load_json(p, InvalidParameters, "motion file")
         if isinstance(data, list):
             if not data or not all(isinstance(d, dict) for d in data):
                 raise InvalidParameters(f"{p}: a JSON list must hold one object per frame")
             keys = sorted(set().union(*data))
-            missing = [(f, k) for k in keys for f, d in enumerate(data) if k not in d]
+            if len(keys) > 64:
+                raise InvalidParameters(f"{p}: {len(keys)} different fields in the frames (a motion has at most 64)")
+            missing = next(((f, k) for k in keys for f, d in enumerate(data) if k not in d), None)
             if missing:
-                f, k = missing[0]
-                raise InvalidParameters(f"{p}: frame {f} has no '{k}' (every frame needs the same fields)")
+                f, k = missing
+                raise InvalidParameters(f"{p}: frame {f} has no '{safeload.clip(k, 60)}' (every frame needs the same fields)")
             out: dict[str, Any] = {}
             for k in keys:
                 if isinstance(data[0][k], str):
@@ -75,8 +77,8 @@ def read_motion_file(path: str | Path) -> dict[str, Any]:
                 try:
                     out[k] = [np.asarray(d[k], np.float64).reshape(-1) for d in data]
                     out[k] = np.stack(out[k])
-                except (TypeError, ValueError):
-                    raise InvalidParameters(f"{p}: {k} must be numbers of the same length in every frame") from None
+                except (TypeError, ValueError, OverflowError):
+                    raise InvalidParameters(f"{p}: {safeload.clip(k, 60)} must be numbers of the same length in every frame") from None
             return out
         if not isinstance(data, dict):
             raise InvalidParameters(f"{p}: expected a JSON object (or a list of per-frame objects)")
@@ -87,8 +89,10 @@ def read_motion_file(path: str | Path) -> dict[str, Any]:
 def _num(raw: dict[str, Any], key: str, src: str) -> np.ndarray:
     try:
         a = np.asarray(raw[key], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InvalidParameters(f"{src}: {key} is not numeric") from None
+    if a.size == 0:
+        raise InvalidParameters(f"{src}: {key} is empty (shape {a.shape})")
     bad = ~np.isfinite(a)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
@@ -99,6 +103,8 @@ def _num(raw: dict[str, Any], key: str, src: str) -> np.ndarray:
 def _frames(a: np.ndarray, key: str, n: int | tuple[int, ...], src: str, F: int | None) -> np.ndarray:
     """``a`` as (F, n): accepts (n,), (F, n), (F, 1, n), (F, n/3, 3); ``n`` may be a tuple of allowed widths."""
     widths = (n,) if isinstance(n, int) else n
+    if a.ndim == 0:
+        raise InvalidParameters(f"{src}: {key} is a single number, expected (F, {widths[0]})")
     if a.ndim == 1:
         a = a[None]
     elif a.ndim == 3:
@@ -116,27 +122,45 @@ def _gender(raw: dict[str, Any]) -> str | None:
     if g is None:
         return None
     try:
-        g = np.asarray(g).reshape(-1)[0]
-        g = g.decode() if isinstance(g, bytes) else str(g)
-    except (IndexError, TypeError):
+        g = np.asarray(g).reshape(-1)
+        if g.size != 1:
+            return None
+        g = g[0].decode() if isinstance(g[0], bytes) else str(g[0])
+    except (IndexError, TypeError, ValueError, UnicodeDecodeError):
         return None
-    return g.lower().strip() or None
+    return safeload.clip(g.lower().strip(), 40) or None
 
 
 def _fps(raw: dict[str, Any], src: str) -> float | None:
     for key in ("mocap_framerate", "mocap_frame_rate", "fps", "framerate"):
         if key in raw:
-            v = float(np.asarray(raw[key], dtype=np.float64).reshape(-1)[0])
+            try:
+                a = np.asarray(raw[key], dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError, OverflowError):
+                a = np.zeros(0)
+            if a.size != 1:
+                raise InvalidParameters(f"{src}: {key} must be one positive number (got {a.size} values)")
+            v = float(a[0])
             if not math.isfinite(v) or v <= 0:
                 raise InvalidParameters(f"{src}: {key} must be a positive number, got {v}")
             return v
     return None
 
 
+def _flag(raw: dict[str, Any], key: str, src: str) -> bool:
+    """A boolean field: one value (``True``/``False``/0/1)."""
+    a = np.asarray(raw[key]).reshape(-1)
+    if a.size != 1 or a.dtype.kind not in "biuf":
+        raise InvalidParameters(f"{src}: {key} must be one boolean value")
+    return bool(a[0])
+
+
 def _betas(raw: dict[str, Any], model: SmplModel, src: str, F: int) -> np.ndarray:
     if "betas" not in raw:
         return np.zeros((1, model.num_betas))
     b = _num(raw, "betas", src)
+    if b.ndim == 0:
+        raise InvalidParameters(f"{src}: betas is a single number, expected (B,) or (F, B)")
     b = b[None] if b.ndim == 1 else b.reshape(b.shape[0], -1)
     if b.shape[0] not in (1, F):
         raise InvalidParameters(f"{src}: betas has {b.shape[0]} rows, expected 1 or {F} (frames)")
@@ -204,7 +228,7 @@ def motion_from_arrays(raw: dict[str, Any], model: SmplModel, src: str = "<motio
         return SmplParams(betas, full, np.broadcast_to(transl, (F, 3)).copy(), expr, gender, fps, src)
     if "global_orient" not in raw and "body_pose" not in raw:
         raise InvalidParameters(f"{src}: not a motion file: expected AMASS 'poses' (+ betas, trans) or "
-                                f"per-part fields ({', '.join(PART_KEYS)}); has {sorted(raw)}")
+                                f"per-part fields ({', '.join(PART_KEYS)}); has {safeload.clip(sorted(map(str, raw)))})")
     for k in ("global_orient", "body_pose"):
         if k not in raw:
             raise InvalidParameters(f"{src}: missing '{k}'")
@@ -235,7 +259,7 @@ def motion_from_arrays(raw: dict[str, Any], model: SmplModel, src: str = "<motio
             if k in raw:
                 parts[k] = np.broadcast_to(_frames(_num(raw, k, src), k, 3, src, F), (F, 3))
     if flat_hand_mean is None:
-        flat = bool(np.asarray(raw["flat_hand_mean"]).reshape(-1)[0]) if "flat_hand_mean" in raw else not use_pca
+        flat = _flag(raw, "flat_hand_mean", src) if "flat_hand_mean" in raw else not use_pca
     else:
         flat = flat_hand_mean
     full = compose_full_pose(model, use_pca=use_pca, flat_hand_mean=flat, **parts)

@@ -1,0 +1,398 @@
+"""Bounded readers for untrusted files: ``.npz``/``.npy`` arrays, JSON, YAML and text.
+
+Every reader here checks each declared size against the bytes present and a documented cap
+*before* allocating, parses with bounded depth, and turns every low-level failure into the
+caller's :class:`~mhr_cli.errors.MhrError` subclass with the file (and member or field) named,
+in one line. Caps (all per file):
+
+* arrays: ``MAX_ARRAY_BYTES`` (256 MiB) per array and ``MAX_NPZ_BYTES`` (1 GiB) per ``.npz``,
+  unless the caller passes a larger documented cap (MHR's dense corrective layers);
+* an ``.npz`` member is read only when the caller uses it, and only if its ``.npy`` header
+  declares exactly the bytes the member holds, so a zip bomb in another member is never
+  inflated; dtypes are plain numbers, booleans and strings (no objects, records, complex);
+* JSON/YAML text: ``MAX_TEXT_BYTES`` (64 MiB), nesting depth ``MAX_DEPTH`` (64), integers of at
+  most ``MAX_INT_DIGITS`` (20) digits, finite floats only, UTF-8; YAML aliases may expand to at
+  most ``MAX_YAML_NODES`` (100,000) nodes and may not refer to themselves.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import struct
+import zipfile
+import zlib
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+MAX_ARRAY_BYTES = 256 << 20
+MAX_NPZ_BYTES = 1 << 30
+MAX_TEXT_BYTES = 64 << 20
+MAX_DEPTH = 64
+MAX_INT_DIGITS = 20
+MAX_YAML_NODES = 100_000
+MAX_VALUES = 10_000_000  # scalars in one JSON/YAML document
+MAX_MESSAGE = 200  # characters of a value echoed in a message
+
+# dtype kinds a project file may hold: bool, signed/unsigned ints, floats, bytes and unicode strings
+_KINDS = "biufSU"
+
+
+class _UnsupportedType(Exception):
+    """A member whose dtype the project never reads (object arrays of SMPL-X files): skippable."""
+
+
+def clip(value: Any, limit: int = MAX_MESSAGE) -> str:
+    """``repr``-free short printable text of a value for a one-line message."""
+    s = str(value)
+    s = "".join(c if c.isprintable() else "?" for c in s)
+    return s if len(s) <= limit else s[:limit] + "…"
+
+
+# -- arrays ------------------------------------------------------------------------------------
+
+def _npy_header(stream: Any, size: int, where: str, error: type[Exception]) -> tuple[tuple[int, ...], bool, np.dtype, int]:
+    """(shape, fortran order, dtype, header length) of a ``.npy`` stream, validated."""
+    head = stream.read(10)
+    if len(head) < 10 or head[:6] != b"\x93NUMPY":
+        raise error(f"{where}: not a .npy array (bad magic)")
+    major = head[6]
+    if major == 1:
+        hlen = struct.unpack("<H", head[8:10])[0]
+        start = 10
+    elif major in (2, 3):
+        head += stream.read(2)
+        if len(head) < 12:
+            raise error(f"{where}: truncated .npy header")
+        hlen = struct.unpack("<I", head[8:12])[0]
+        start = 12
+    else:
+        raise error(f"{where}: unsupported .npy version {major}")
+    if hlen > 65535 or start + hlen > size:
+        raise error(f"{where}: .npy header of {hlen} bytes does not fit the {size}-byte array")
+    raw = stream.read(hlen)
+    if len(raw) != hlen:
+        raise error(f"{where}: truncated .npy header")
+    try:
+        text = raw.decode("latin1" if major < 3 else "utf-8")
+        import ast
+
+        d = ast.literal_eval(text.strip()) if len(text) < 65536 else None
+    except (ValueError, SyntaxError, UnicodeDecodeError, MemoryError, RecursionError, TypeError):
+        raise error(f"{where}: corrupt .npy header") from None
+    if not isinstance(d, dict) or set(d) != {"descr", "fortran_order", "shape"}:
+        raise error(f"{where}: corrupt .npy header (needs descr, fortran_order, shape)")
+    shape, fortran, descr = d["shape"], d["fortran_order"], d["descr"]
+    if not isinstance(shape, tuple) or len(shape) > 32 or not all(type(s) is int and s >= 0 for s in shape):
+        raise error(f"{where}: corrupt .npy header (shape {clip(shape)})")
+    if not isinstance(fortran, bool) or not isinstance(descr, str):
+        raise error(f"{where}: corrupt .npy header")
+    try:
+        dtype = np.dtype(descr)
+    except (TypeError, ValueError, SyntaxError, RecursionError, MemoryError):
+        raise error(f"{where}: unsupported array type '{clip(descr, 40)}'") from None
+    if dtype.kind not in _KINDS or dtype.fields is not None or dtype.subdtype is not None or dtype.itemsize == 0:
+        raise _UnsupportedType(f"{where}: unsupported array type '{clip(descr, 40)}' (numbers, booleans or strings only)")
+    return tuple(shape), fortran, dtype, start + hlen
+
+
+def _read_array(stream: Any, size: int, where: str, error: type[Exception], max_bytes: int,
+                skip_types: bool = False) -> np.ndarray:
+    try:
+        shape, fortran, dtype, hdr = _npy_header(stream, size, where, error)
+    except _UnsupportedType as e:
+        if skip_types:
+            raise
+        raise error(str(e)) from None
+    count = math.prod(shape)
+    nbytes = count * dtype.itemsize
+    if nbytes > max_bytes:
+        raise error(f"{where}: array of shape {shape} ({nbytes} bytes) is over the {max_bytes >> 20} MiB limit")
+    if hdr + nbytes != size:
+        raise error(f"{where}: array of shape {shape} {dtype} needs {nbytes} bytes, the file holds {size - hdr}")
+    out = np.empty(count, dtype)
+    view = out.view(np.uint8)
+    got = 0
+    while got < nbytes:
+        n = stream.readinto(memoryview(view[got:]))
+        if not n:
+            raise error(f"{where}: truncated array ({got} of {nbytes} bytes)")
+        got += n
+    if fortran:
+        return out.reshape(shape[::-1]).T
+    return out.reshape(shape)
+
+
+def read_npy(path: str | Path, error: type[Exception], max_bytes: int = MAX_ARRAY_BYTES) -> np.ndarray:
+    """One ``.npy`` array, bounded (see module doc)."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            size = f.seek(0, io.SEEK_END)
+            f.seek(0)
+            return _read_array(f, size, str(p), error, max_bytes)
+    except FileNotFoundError:
+        raise error(f"{p}: file not found") from None
+    except OSError as e:
+        raise error(f"{p}: cannot read ({e.strerror or e})") from None
+
+
+def npz_members(path: str | Path, error: type[Exception]) -> list[str]:
+    """Array names in an ``.npz`` (without ``.npy``), from its central directory only."""
+    with _open_zip(Path(path), error) as z:
+        return [_key(i.filename) for i in z.infolist()]
+
+
+def _key(name: str) -> str:
+    return name[:-4] if name.endswith(".npy") else name
+
+
+def _open_zip(p: Path, error: type[Exception]) -> zipfile.ZipFile:
+    try:
+        if not zipfile.is_zipfile(p):
+            with open(p, "rb") as f:
+                magic = f.read(6)
+            what = "a single .npy array, not an .npz archive" if magic == b"\x93NUMPY" else "not a zip archive"
+            raise error(f"{p}: not a readable .npz ({what})")
+        return zipfile.ZipFile(p)
+    except FileNotFoundError:
+        raise error(f"{p}: file not found") from None
+    except IsADirectoryError:
+        raise error(f"{p}: is a folder, not an .npz file") from None
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, struct.error,
+            NotImplementedError, UnicodeDecodeError, OverflowError) as e:
+        raise error(f"{p}: not a readable .npz ({clip(e)})") from None
+
+
+def read_npz_arrays(path: str | Path, error: type[Exception], keys: Iterable[str] | None = None,
+                    required: Iterable[str] = (), max_bytes: int = MAX_ARRAY_BYTES,
+                    max_total: int = MAX_NPZ_BYTES, skip_unreadable: bool = False) -> dict[str, np.ndarray]:
+    """Arrays of an ``.npz``: the members in ``keys`` that exist (every member when ``None``).
+
+    ``required`` names members that must exist. With ``skip_unreadable``, a member of an
+    unsupported type (object arrays in SMPL-X files) is left out instead of refused.
+    """
+    p = Path(path)
+    required = list(required)
+    with _open_zip(p, error) as z:
+        try:
+            infos = {}
+            for info in z.infolist():
+                infos.setdefault(_key(info.filename), info)
+        except (ValueError, UnicodeDecodeError) as e:
+            raise error(f"{p}: not a readable .npz ({clip(e)})") from None
+        missing = [k for k in required if k not in infos]
+        if missing:
+            raise error(f"{p}: missing arrays {missing} (has {clip(sorted(infos))})")
+        wanted = list(infos) if keys is None else [k for k in dict.fromkeys(keys) if k in infos]
+        out: dict[str, np.ndarray] = {}
+        total = 0
+        for k in wanted:
+            info = infos[k]
+            where = f"{p}: array '{clip(k, 60)}'"
+            try:
+                a = _read_member(z, info, where, error, min(max_bytes, max_total - total),
+                                 skip_unreadable and k not in required)
+            except _UnsupportedType:
+                continue
+            total += a.nbytes
+            out[k] = a
+        return out
+
+
+def _read_member(z: zipfile.ZipFile, info: zipfile.ZipInfo, where: str, error: type[Exception],
+                 max_bytes: int, skip_types: bool = False) -> np.ndarray:
+    if info.flag_bits & 0x1:
+        raise error(f"{where}: encrypted zip members are not supported")
+    if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+        raise error(f"{where}: unsupported zip compression (method {info.compress_type}; use stored or deflated)")
+    if info.file_size > max_bytes + 65536 + 12:
+        raise error(f"{where}: {info.file_size} bytes is over the {max_bytes >> 20} MiB limit")
+    try:
+        with z.open(info) as stream:
+            a = _read_array(stream, info.file_size, where, error, max_bytes, skip_types)
+            if stream.read(1):
+                raise error(f"{where}: member holds more bytes than it declares")
+            return a
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, struct.error, NotImplementedError,
+            RuntimeError, OverflowError) as e:
+        raise error(f"{where}: corrupt zip member ({clip(e)})") from None
+
+
+# -- text, JSON, YAML ------------------------------------------------------------------------------
+
+def read_text(path: str | Path, error: type[Exception], what: str = "file", max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """A UTF-8 text file of at most ``max_bytes``; errors name the byte of bad UTF-8."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except FileNotFoundError:
+        raise error(f"{p}: cannot read {what} (file not found)") from None
+    except IsADirectoryError:
+        raise error(f"{p}: is a folder, not a {what}") from None
+    except OSError as e:
+        raise error(f"{p}: cannot read {what} ({e.strerror or e})") from None
+    if len(data) > max_bytes:
+        raise error(f"{p}: {what} is over the {max_bytes >> 20} MiB limit")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise error(f"{p}: not a text {what} (not UTF-8 at byte {e.start})") from None
+    return text.removeprefix("\ufeff")
+
+
+class _Reject(ValueError):
+    pass
+
+
+def _int(s: str) -> int:
+    if len(s.lstrip("-")) > MAX_INT_DIGITS:
+        raise _Reject(f"an integer of {len(s)} digits (at most {MAX_INT_DIGITS})")
+    return int(s)
+
+
+def _float(s: str) -> float:
+    v = float(s)
+    if not math.isfinite(v):
+        raise _Reject(f"the number {clip(s, 40)} is not finite")
+    return v
+
+
+def _constant(s: str) -> float:
+    raise _Reject(f"{s} is not a number JSON allows")
+
+
+def check_tree(data: Any, where: str, error: type[Exception]) -> Any:
+    """Refuse nesting deeper than ``MAX_DEPTH``, over-long integers, non-finite floats and lone surrogates."""
+    stack = [(data, 1)]
+    seen = 0
+    while stack:
+        node, depth = stack.pop()
+        seen += 1
+        if seen > MAX_VALUES:
+            raise error(f"{where}: document has too many values")
+        if depth > MAX_DEPTH:
+            raise error(f"{where}: nested more than {MAX_DEPTH} levels deep")
+        if isinstance(node, dict):
+            for k, v in node.items():
+                stack.append((k, depth + 1))
+                stack.append((v, depth + 1))
+        elif isinstance(node, (list, tuple)):
+            stack.extend((v, depth + 1) for v in node)
+        elif isinstance(node, bool) or node is None:
+            continue
+        elif isinstance(node, int):
+            if abs(node) >= 10 ** MAX_INT_DIGITS:
+                raise error(f"{where}: an integer of more than {MAX_INT_DIGITS} digits")
+        elif isinstance(node, float):
+            if not math.isfinite(node):
+                raise error(f"{where}: a number is not finite ({node})")
+        elif isinstance(node, str):
+            try:
+                node.encode("utf-8")
+            except UnicodeEncodeError:
+                raise error(f"{where}: text holds an invalid character (a lone surrogate)") from None
+    return data
+
+
+def _json_depth_ok(text: str) -> bool:
+    """Cheap pre-check that brackets never nest deeper than ``MAX_DEPTH`` (strings skipped)."""
+    depth = 0
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c == '"':
+            i += 1
+            while i < n and text[i] != '"':
+                i += 2 if text[i] == "\\" else 1
+        elif c in "[{":
+            depth += 1
+            if depth > MAX_DEPTH:
+                return False
+        elif c in "]}":
+            depth -= 1
+        i += 1
+    return True
+
+
+def parse_json(text: str, where: str, error: type[Exception]) -> Any:
+    """JSON text → data, bounded (see module doc); errors name line and column."""
+    if not _json_depth_ok(text):
+        raise error(f"{where}: nested more than {MAX_DEPTH} levels deep")
+    try:
+        data = json.loads(text, parse_int=_int, parse_float=_float, parse_constant=_constant)
+    except json.JSONDecodeError as e:
+        raise error(f"{where}: invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
+    except _Reject as e:
+        raise error(f"{where}: invalid JSON: {e}") from None
+    except (RecursionError, MemoryError, ValueError) as e:
+        raise error(f"{where}: invalid JSON ({clip(e)})") from None
+    return check_tree(data, where, error)
+
+
+def load_json(path: str | Path, error: type[Exception], what: str = "JSON file") -> Any:
+    """A JSON file, bounded (see module doc)."""
+    return parse_json(read_text(path, error, what), str(path), error)
+
+
+def _yaml_size(root: Any, where: str, error: type[Exception]) -> None:
+    """Refuse YAML whose aliases expand past ``MAX_YAML_NODES`` nodes or refer to themselves."""
+    import yaml
+
+    sizes: dict[int, int] = {}
+    on_path: set[int] = set()
+    # iterative post-order walk over the node graph, memoised by node identity (aliases share nodes)
+    stack: list[tuple[Any, bool, int]] = [(root, False, 1)]
+    while stack:
+        node, done, depth = stack.pop()
+        nid = id(node)
+        if done:
+            on_path.discard(nid)
+            kids = _yaml_children(node, yaml)
+            sizes[nid] = min(1 + sum(sizes[id(k)] for k in kids), MAX_YAML_NODES + 1)
+            continue
+        if nid in sizes:
+            continue
+        if nid in on_path:
+            raise error(f"{where}: a YAML alias refers to itself")
+        if depth > MAX_DEPTH:
+            raise error(f"{where}: nested more than {MAX_DEPTH} levels deep")
+        on_path.add(nid)
+        stack.append((node, True, depth))
+        stack.extend((k, False, depth + 1) for k in _yaml_children(node, yaml))
+    if sizes[id(root)] > MAX_YAML_NODES:
+        raise error(f"{where}: YAML aliases expand to more than {MAX_YAML_NODES} values")
+
+
+def _yaml_children(node: Any, yaml: Any) -> list[Any]:
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    if isinstance(node, yaml.MappingNode):
+        return [x for pair in node.value for x in pair]
+    return []
+
+
+def parse_yaml(text: str, where: str, error: type[Exception]) -> Any:
+    """YAML text → data with PyYAML's safe loader, bounded (see module doc)."""
+    import yaml
+
+    try:
+        loader = yaml.SafeLoader(text)
+        try:
+            node = loader.get_single_node()
+            if node is None:
+                return None
+            _yaml_size(node, where, error)
+            data = loader.construct_document(node)
+        finally:
+            loader.dispose()
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise error(f"{where}: invalid YAML{at}: {clip(getattr(e, 'problem', None) or e)}") from None
+    except (RecursionError, MemoryError, ValueError, TypeError, OverflowError) as e:
+        raise error(f"{where}: invalid YAML ({clip(e)})") from None
+    return check_tree(data, where, error)

@@ -56,7 +56,8 @@ def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[
     if path.is_file():
         # Any defect of an entry (truncated by a full disk, corrupted) makes it a miss, never an error.
         with contextlib.suppress(MhrError, OSError):
-            return safeload.read_npz_arrays(path, MhrError, None, (), CACHE_MAX_BYTES, CACHE_MAX_BYTES)
+            return safeload.read_npz_arrays(path, MhrError, None, (), CACHE_MAX_BYTES, CACHE_MAX_BYTES,
+                                            stored_only=True)
     arrays = build()
     with contextlib.suppress(OSError, InvalidOutput):
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import re
 import struct
 import zipfile
 import zlib
@@ -168,11 +169,14 @@ def _open_zip(p: Path, error: type[Exception]) -> zipfile.ZipFile:
 
 def read_npz_arrays(path: str | Path, error: type[Exception], keys: Iterable[str] | None = None,
                     required: Iterable[str] = (), max_bytes: int = MAX_ARRAY_BYTES,
-                    max_total: int = MAX_NPZ_BYTES, skip_unreadable: bool = False) -> dict[str, np.ndarray]:
+                    max_total: int = MAX_NPZ_BYTES, skip_unreadable: bool = False,
+                    stored_only: bool = False) -> dict[str, np.ndarray]:
     """Arrays of an ``.npz``: the members in ``keys`` that exist (every member when ``None``).
 
     ``required`` names members that must exist. With ``skip_unreadable``, a member of an
-    unsupported type (object arrays in SMPL-X files) is left out instead of refused.
+    unsupported type (object arrays in SMPL-X files) is left out instead of refused. With
+    ``stored_only`` (files the project writes itself uncompressed: cache entries), a compressed
+    member is an error, so nothing is ever inflated.
     """
     p = Path(path)
     required = list(required)
@@ -192,6 +196,8 @@ def read_npz_arrays(path: str | Path, error: type[Exception], keys: Iterable[str
         for k in wanted:
             info = infos[k]
             where = f"{p}: array '{clip(k, 60)}'"
+            if stored_only and info.compress_type != zipfile.ZIP_STORED:
+                raise error(f"{where}: compressed, but this file is always written uncompressed")
             try:
                 a = _read_member(z, info, where, error, min(max_bytes, max_total - total),
                                  skip_unreadable and k not in required)
@@ -318,6 +324,10 @@ def _json_depth_ok(text: str) -> bool:
     return True
 
 
+_FLOW = re.compile(r"[\[\]{}]")
+_SURROGATE = re.compile(r"\\u[dD][89a-fA-F]")
+
+
 def parse_json(text: str, where: str, error: type[Exception]) -> Any:
     """JSON text → data, bounded (see module doc); errors name line and column."""
     if not _json_depth_ok(text):
@@ -330,7 +340,10 @@ def parse_json(text: str, where: str, error: type[Exception]) -> Any:
         raise error(f"{where}: invalid JSON: {e}") from None
     except (RecursionError, MemoryError, ValueError) as e:
         raise error(f"{where}: invalid JSON ({clip(e)})") from None
-    return check_tree(data, where, error)
+    # the parse hooks and the depth pre-check did the rest; only an escaped lone surrogate is left
+    if _SURROGATE.search(text):
+        check_tree(data, where, error)
+    return data
 
 
 def load_json(path: str | Path, error: type[Exception], what: str = "JSON file") -> Any:
@@ -375,11 +388,35 @@ def _yaml_children(node: Any, yaml: Any) -> list[Any]:
     return []
 
 
+def _yaml_events_ok(text: str, where: str, error: type[Exception], yaml: Any) -> None:
+    """Stream the parser's events (lazily scanned) and stop at the first nesting past ``MAX_DEPTH``,
+    before the (recursive) composer sees a deep document."""
+    # PyYAML's scanner is quadratic in the nesting of flow collections ([[[[…): count brackets first
+    # (quotes ignored: this can only over-count, and 64 levels are far beyond any manifest)
+    depth = 0
+    for m in _FLOW.finditer(text):
+        depth += 1 if m.group() in "[{" else -1
+        if depth > MAX_DEPTH:
+            raise error(f"{where}: nested more than {MAX_DEPTH} levels deep")
+    depth = events = 0
+    for ev in yaml.parse(text, Loader=yaml.SafeLoader):
+        events += 1
+        if isinstance(ev, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise error(f"{where}: nested more than {MAX_DEPTH} levels deep")
+        elif isinstance(ev, yaml.CollectionEndEvent):
+            depth -= 1
+        if events > MAX_VALUES:
+            raise error(f"{where}: document has too many values")
+
+
 def parse_yaml(text: str, where: str, error: type[Exception]) -> Any:
     """YAML text → data with PyYAML's safe loader, bounded (see module doc)."""
     import yaml
 
     try:
+        _yaml_events_ok(text, where, error, yaml)
         loader = yaml.SafeLoader(text)
         try:
             node = loader.get_single_node()

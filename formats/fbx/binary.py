@@ -55,6 +55,12 @@ class FbxNode:
         return (c for c in self.children if c.name == name)
 
 
+def _clip(name: str) -> str:
+    """A node name as shown in a message: printable, at most 40 characters."""
+    s = "".join(c if c.isprintable() else "?" for c in name[:40])
+    return s + ("…" if len(name) > 40 else "")
+
+
 class _Reader:
     def __init__(self, data: bytes, path: str):
         self.data = data
@@ -95,13 +101,13 @@ class _Reader:
         p += nlen
         props_end = p + plen
         if props_end > end:
-            raise self.fail(pos, f"property list of '{name}' runs past the node end")
+            raise self.fail(pos, f"property list of '{_clip(name)}' runs past the node end")
         props = []
         for _ in range(nprops):
             value, p = self.read_prop(p, props_end)
             props.append(value)
         if p != props_end:
-            raise self.fail(p, f"property list of '{name}' has {props_end - p} unexplained bytes")
+            raise self.fail(p, f"property list of '{_clip(name)}' has {props_end - p} unexplained bytes")
         node = FbxNode(name, props)
         while p < end:
             child, p = self.read_node(p, end, depth + 1)
@@ -109,7 +115,7 @@ class _Reader:
                 break
             node.children.append(child)
         if p != end:
-            raise self.fail(p, f"children of '{name}' do not end at the node end offset {end}")
+            raise self.fail(p, f"children of '{_clip(name)}' do not end at the node end offset {end}")
         return node, end
 
     def read_prop(self, p: int, limit: int) -> tuple[Any, int]:

@@ -18,8 +18,12 @@ import numpy as np
 from mhr_cli.errors import InvalidAsset
 from mhr_cli.formats.fbx.binary import FbxNode, parse_fbx, parse_fbx_bytes
 from mhr_cli.rotations import euler_xyz_to_matrix
+from mhr_cli.safeload import clip
 
 MAX_INFLUENCES = 8
+# Dense blendshapes and sampled curves a rig may make (MHR's LOD0: 0.2 GB and a few MB).
+MAX_BLENDSHAPE_BYTES = 1 << 30
+MAX_ANIMATION_SAMPLES = 4_000_000  # frames × joints
 _JOINT_TYPES = ("Root", "LimbNode")
 
 
@@ -54,9 +58,14 @@ def euler_xyz_degrees(angles: np.ndarray) -> np.ndarray:
 
 
 def _name(node: FbxNode) -> str:
-    raw = node.props[1] if len(node.props) > 1 else ""
-    name = str(raw).split("\x00", 1)[0]
+    raw = node.props[1] if len(node.props) > 1 and isinstance(node.props[1], str) else ""
+    name = raw.split("\x00", 1)[0]
     return name.rsplit(":", 1)[-1]  # strip a namespace, as momentum does
+
+
+def _shown(name: str) -> str:
+    """A name from the file as shown in a message: printable, at most 60 characters."""
+    return clip(name, 60)
 
 
 def _props70(node: FbxNode) -> dict[str, list]:
@@ -76,10 +85,38 @@ def _vec3(props: dict[str, list], key: str, default: float, path: str, obj: str)
     try:
         arr = np.array([float(x) for x in v[:3]])
     except (TypeError, ValueError):
-        raise InvalidAsset(f"{path}: property '{key}' of '{obj}' is not a 3-vector") from None
+        raise InvalidAsset(f"{path}: property '{key}' of '{_shown(obj)}' is not a 3-vector") from None
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise InvalidAsset(f"{path}: property '{key}' of '{obj}' is not a finite 3-vector")
+        raise InvalidAsset(f"{path}: property '{key}' of '{_shown(obj)}' is not a finite 3-vector")
     return arr
+
+
+def _scalar(props: dict[str, list], key: str, default: float, path: str, owner: str) -> float:
+    """A numeric Properties70 value (the first after the P header), finite; ``default`` when absent."""
+    v = props.get(key.lower())
+    if not v:
+        return default
+    x = v[0]
+    if isinstance(x, (bool, int, float, np.integer, np.floating)):
+        x = float(x)
+        if np.isfinite(x):
+            return x
+    raise InvalidAsset(f"{path}: property '{key}' of '{_shown(owner)}' is not a finite number")
+
+
+def _integer(props: dict[str, list], key: str, default: int, path: str, owner: str) -> int:
+    x = _scalar(props, key, default, path, owner)
+    if x != int(x) or abs(x) > 1 << 31:
+        raise InvalidAsset(f"{path}: property '{key}' of '{_shown(owner)}' is not an integer")
+    return int(x)
+
+
+def _text(node: FbxNode | None, key: str) -> str:
+    """The string value of a child node (``MappingInformationType`` …), '' when absent or not a string."""
+    child = node.find(key) if node is not None else None
+    if child is None or not child.props or not isinstance(child.props[0], str):
+        return ""
+    return child.props[0]
 
 
 def _array(node: FbxNode | None, key: str, path: str, owner: str) -> np.ndarray | None:
@@ -89,7 +126,7 @@ def _array(node: FbxNode | None, key: str, path: str, owner: str) -> np.ndarray 
     if child is None:
         return None
     if not child.props or not isinstance(child.props[0], np.ndarray):
-        raise InvalidAsset(f"{path}: '{key}' of '{owner}' is not an array")
+        raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}' is not an array")
     return child.props[0]
 
 
@@ -98,8 +135,11 @@ def _matrix(node: FbxNode, key: str, path: str, owner: str) -> np.ndarray | None
     if a is None:
         return None
     if a.size != 16:
-        raise InvalidAsset(f"{path}: '{key}' of '{owner}' has {a.size} values, expected 16")
-    return a.astype(np.float64).reshape(4, 4).T  # FBX stores column-major
+        raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}' has {a.size} values, expected 16")
+    m = a.astype(np.float64).reshape(4, 4).T  # FBX stores column-major
+    if not np.all(np.isfinite(m)) or np.abs(m).max() > 1e12:
+        raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}' is not a finite matrix")
+    return m
 
 
 def _triangulate(poly: np.ndarray, nverts: int | None, path: str, what: str) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +193,7 @@ class _Scene:
             seen.add(key)
             self.children.setdefault(c.props[2], []).append(c.props[1])
             self.parents.setdefault(c.props[1], []).append(c.props[2])
-            if c.props[0] == "OP" and len(c.props) > 3 and isinstance(c.props[3], str):
+            if isinstance(c.props[0], str) and c.props[0] == "OP" and len(c.props) > 3 and isinstance(c.props[3], str):
                 self.property_of[key] = c.props[3]
 
     def kind(self, oid: int) -> tuple[str, str]:
@@ -161,7 +201,7 @@ class _Scene:
         o = self.byid.get(oid)
         if o is None:
             return ("", "")
-        return (o.name, str(o.props[2]) if len(o.props) > 2 else "")
+        return (o.name, o.props[2] if len(o.props) > 2 and isinstance(o.props[2], str) else "")
 
     def children_of(self, oid: int, kind: tuple[str, str]) -> list[int]:
         return [c for c in self.children.get(oid, []) if self.kind(c) == kind]
@@ -189,6 +229,9 @@ def read_fbx_asset(path: str | Path, data: bytes | None = None) -> FbxAsset:
     skin_indices, skin_weights, bind, mesh_xf = _skin(scene, skins, joint_of, V, gname, unit)
     if mesh_xf is not None:
         vertices = vertices @ mesh_xf[:3, :3].T + mesh_xf[:3, 3]
+    with np.errstate(over="ignore", invalid="ignore"):
+        if not (np.all(np.isfinite(vertices)) and np.all(np.isfinite(offsets))):
+            raise InvalidAsset(f"{path}: joint offsets or vertex positions overflow (check UnitScaleFactor)")
     bs_names, blendshapes = _blendshapes(scene, gid, V, unit)
     return FbxAsset(joint_names=names, parents=np.array(jparent, np.int32), offsets=offsets, pre_rotations=prerot,
                     rest_scales=scales, vertices=vertices, faces=faces, uvs=uvs, uv_faces=uv_faces,
@@ -203,8 +246,8 @@ def _global_settings(root: FbxNode, path: str) -> tuple[int, float]:
     gs = root.find("GlobalSettings")
     if gs is not None:
         g = _props70(gs)
-        up_axis = int(g.get("upaxis", [1])[0])
-        unit = float(g.get("unitscalefactor", [1.0])[0])
+        up_axis = _integer(g, "UpAxis", 1, path, "GlobalSettings")
+        unit = _scalar(g, "UnitScaleFactor", 1.0, path, "GlobalSettings")
     if up_axis != 1:
         raise InvalidAsset(f"{path}: FBX up axis is {'XYZ'[up_axis] if 0 <= up_axis < 3 else up_axis}; only Y-up rigs are supported")
     if not np.isfinite(unit) or unit <= 0:
@@ -226,7 +269,7 @@ def _joint_order(scene: _Scene) -> tuple[list[int], list[str], list[int]]:
     while stack:
         oid, par = stack.pop()
         if oid in visited:
-            raise InvalidAsset(f"{path}: skeleton hierarchy has a cycle at '{_name(scene.byid[oid])}'")
+            raise InvalidAsset(f"{path}: skeleton hierarchy has a cycle at '{_shown(_name(scene.byid[oid]))}'")
         visited.add(oid)
         me = len(order)
         order.append(oid)
@@ -235,8 +278,10 @@ def _joint_order(scene: _Scene) -> tuple[list[int], list[str], list[int]]:
         stack.extend((k, me) for k in reversed(kids))
     names = [_name(scene.byid[o]) for o in order]
     if len(set(names)) != len(order):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise InvalidAsset(f"{path}: duplicate joint names {dup[:5]}")
+        from collections import Counter
+
+        dup = sorted(n for n, c in Counter(names).items() if c > 1)
+        raise InvalidAsset(f"{path}: duplicate joint names {[_shown(n) for n in dup[:5]]}")
     return order, names, jparent
 
 
@@ -252,18 +297,18 @@ def _joint_rest(scene: _Scene, order: list[int], names: list[str], unit: float
         p = _props70(scene.byid[oid])
         nm = names[i]
         offsets[i] = _vec3(p, "Lcl Translation", 0.0, path, nm) * unit
-        order_prop = int(p.get("rotationorder", [0])[0]) if p.get("rotationorder") else 0
+        order_prop = _integer(p, "RotationOrder", 0, path, nm)
         if order_prop != 0:
-            raise InvalidAsset(f"{path}: joint '{nm}' uses rotation order {order_prop}; only XYZ is supported")
+            raise InvalidAsset(f"{path}: joint '{_shown(nm)}' uses rotation order {order_prop}; only XYZ is supported")
         pre = euler_xyz_degrees(_vec3(p, "PreRotation", 0.0, path, nm))
         lcl = euler_xyz_degrees(_vec3(p, "Lcl Rotation", 0.0, path, nm))
         prerot[i] = pre @ lcl
         post = _vec3(p, "PostRotation", 0.0, path, nm)
         if np.abs(post).max() > 1e-6:
-            raise InvalidAsset(f"{path}: joint '{nm}' has a PostRotation, which the Momentum joint model cannot represent")
+            raise InvalidAsset(f"{path}: joint '{_shown(nm)}' has a PostRotation, which the Momentum joint model cannot represent")
         sc = _vec3(p, "Lcl Scaling", 1.0, path, nm)
         if np.ptp(sc) > 1e-6 * max(1.0, np.abs(sc).max()) or sc[0] <= 0:
-            raise InvalidAsset(f"{path}: joint '{nm}' has non-uniform or non-positive Lcl Scaling {sc.tolist()}")
+            raise InvalidAsset(f"{path}: joint '{_shown(nm)}' has non-uniform or non-positive Lcl Scaling {sc.tolist()}")
         scales[i] = sc[0]
     return offsets, prerot, scales
 
@@ -272,7 +317,7 @@ def _skinned_geometry(scene: _Scene) -> tuple[int, list[int]]:
     """The first mesh geometry that has a skin deformer, and its skins."""
     meshes = []
     for oid, o in scene.byid.items():
-        if o.name != "Geometry" or (len(o.props) < 3 or o.props[2] != "Mesh"):
+        if o.name != "Geometry" or len(o.props) < 3 or not isinstance(o.props[2], str) or o.props[2] != "Mesh":
             continue
         meshes.append((oid, scene.children_of(oid, ("Deformer", "Skin"))))
     skinned = [(g, s) for g, s in meshes if s]
@@ -288,13 +333,13 @@ def _mesh(geo: FbxNode, path: str, gname: str, unit: float) -> tuple[np.ndarray,
     verts = _array(geo, "Vertices", path, gname)
     poly = _array(geo, "PolygonVertexIndex", path, gname)
     if verts is None or poly is None:
-        raise InvalidAsset(f"{path}: mesh '{gname}' lacks Vertices or PolygonVertexIndex")
+        raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' lacks Vertices or PolygonVertexIndex")
     if verts.size % 3 or verts.size == 0:
-        raise InvalidAsset(f"{path}: mesh '{gname}' Vertices has {verts.size} values, not a multiple of 3")
+        raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' Vertices has {verts.size} values, not a multiple of 3")
     vertices = verts.astype(np.float64).reshape(-1, 3) * unit
     if not np.all(np.isfinite(vertices)):
-        raise InvalidAsset(f"{path}: mesh '{gname}' has non-finite vertex positions")
-    faces, corners = _triangulate(poly, vertices.shape[0], path, f"mesh '{gname}'")
+        raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' has non-finite vertex positions")
+    faces, corners = _triangulate(poly, vertices.shape[0], path, f"mesh '{_shown(gname)}'")
     return vertices, poly, faces, corners
 
 
@@ -305,22 +350,22 @@ def _uvs(geo: FbxNode, poly: np.ndarray, corners: np.ndarray, path: str, gname: 
     if le is None:
         return None, None
     uv = _array(le, "UV", path, gname)
-    mapping = (le.find("MappingInformationType").props[0] if le.find("MappingInformationType") else "")
-    ref = (le.find("ReferenceInformationType").props[0] if le.find("ReferenceInformationType") else "")
+    mapping = _text(le, "MappingInformationType")
+    ref = _text(le, "ReferenceInformationType")
     if uv is None or not uv.size or uv.size % 2:
         return None, None
     uvs = uv.astype(np.float32).reshape(-1, 2)
     if ref == "IndexToDirect":
         uvi = _array(le, "UVIndex", path, gname)
         if uvi is None or uvi.size != poly.size:
-            raise InvalidAsset(f"{path}: mesh '{gname}' UVIndex has {0 if uvi is None else uvi.size} entries, expected {poly.size}")
+            raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' UVIndex has {0 if uvi is None else uvi.size} entries, expected {poly.size}")
         per_corner = uvi.astype(np.int64)
     elif mapping == "ByPolygonVertex":
         per_corner = np.arange(poly.size)
     else:  # ByVertice / Direct: one UV per vertex
         per_corner = np.where(poly < 0, -poly.astype(np.int64) - 1, poly)
     if per_corner.size and (per_corner.min() < 0 or per_corner.max() >= len(uvs)):
-        raise InvalidAsset(f"{path}: mesh '{gname}' UV indices out of range")
+        raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' UV indices out of range")
     return uvs, per_corner[corners].astype(np.int32)
 
 
@@ -337,7 +382,7 @@ def _skin(scene: _Scene, skins: list[int], joint_of: dict[int, int], V: int, gna
             cname = _name(cl)
             links = [j for j in scene.children.get(cid, []) if j in joint_of]
             if not links:
-                raise InvalidAsset(f"{path}: skin cluster '{cname}' is not linked to a skeleton joint")
+                raise InvalidAsset(f"{path}: skin cluster '{_shown(cname)}' is not linked to a skeleton joint")
             j = joint_of[links[0]]
             tl = _matrix(cl, "TransformLink", path, cname)
             if tl is not None:
@@ -351,17 +396,17 @@ def _skin(scene: _Scene, skins: list[int], joint_of: dict[int, int], V: int, gna
                 continue
             w = _array(cl, "Weights", path, cname)
             if w is None or w.size != idx.size:
-                raise InvalidAsset(f"{path}: skin cluster '{cname}' has {idx.size} Indexes but {0 if w is None else w.size} Weights")
+                raise InvalidAsset(f"{path}: skin cluster '{_shown(cname)}' has {idx.size} Indexes but {0 if w is None else w.size} Weights")
             if idx.size and (idx.min() < 0 or idx.max() >= V):
-                raise InvalidAsset(f"{path}: skin cluster '{cname}' indexes vertex {int(idx.max())} (mesh has {V})")
+                raise InvalidAsset(f"{path}: skin cluster '{_shown(cname)}' indexes vertex {int(idx.max())} (mesh has {V})")
             if not np.all(np.isfinite(w)):
-                raise InvalidAsset(f"{path}: skin cluster '{cname}' has non-finite weights")
+                raise InvalidAsset(f"{path}: skin cluster '{_shown(cname)}' has non-finite weights")
             keep = w > 0
             vi_all.append(idx[keep].astype(np.int64))
             ji_all.append(np.full(int(keep.sum()), j, np.int64))
             w_all.append(np.clip(w[keep].astype(np.float64), 0.0, 1.0))
     if not vi_all:
-        raise InvalidAsset(f"{path}: the skin of mesh '{gname}' has no weighted clusters")
+        raise InvalidAsset(f"{path}: the skin of mesh '{_shown(gname)}' has no weighted clusters")
     skin_indices, skin_weights = _pack_influences(np.concatenate(vi_all), np.concatenate(ji_all),
                                                   np.concatenate(w_all), V, path, gname)
     # The FBX SDK's cluster Transform is the mesh's bind-time global matrix, the
@@ -386,17 +431,20 @@ def _blendshapes(scene: _Scene, gid: int, V: int, unit: float) -> tuple[list[str
             chname = _name(scene.byid[ch])
             shapes = scene.children_of(ch, ("Geometry", "Shape"))
             for k, sid in enumerate(shapes):
+                if (len(bs_list) + 1) * V * 12 > MAX_BLENDSHAPE_BYTES:  # dense (S, V, 3) float32
+                    raise InvalidAsset(f"{path}: blendshapes of {V} vertices exceed {MAX_BLENDSHAPE_BYTES >> 20} MiB "
+                                       f"when dense ({len(bs_list) + 1} shapes)")
                 sh = scene.byid[sid]
                 sname = _name(sh)
                 si = _array(sh, "Indexes", path, sname)
                 sv = _array(sh, "Vertices", path, sname)
                 if si is None or sv is None or sv.size != 3 * si.size:
-                    raise InvalidAsset(f"{path}: blendshape '{sname}' Indexes/Vertices sizes disagree")
+                    raise InvalidAsset(f"{path}: blendshape '{_shown(sname)}' Indexes/Vertices sizes disagree")
                 if si.size and (si.min() < 0 or si.max() >= V):
-                    raise InvalidAsset(f"{path}: blendshape '{sname}' indexes vertex {int(si.max())} (mesh has {V})")
+                    raise InvalidAsset(f"{path}: blendshape '{_shown(sname)}' indexes vertex {int(si.max())} (mesh has {V})")
                 values = sv.reshape(-1, 3).astype(np.float64) * unit
                 if not np.all(np.isfinite(values)) or (values.size and np.abs(values).max() > 1e6):
-                    raise InvalidAsset(f"{path}: blendshape '{sname}' has non-finite or absurd deltas")
+                    raise InvalidAsset(f"{path}: blendshape '{_shown(sname)}' has non-finite or absurd deltas")
                 delta = np.zeros((V, 3), np.float32)
                 delta[si.astype(np.int64)] = values
                 bs_list.append(delta)
@@ -440,6 +488,10 @@ def read_fbx_animation(path: str | Path, data: bytes | None = None) -> FbxAnimat
     curves = _curves_by_target(scene)
     times = np.unique(np.concatenate([t for tv in curves.values() for t, _ in tv.values()] or [np.zeros(1)]))
     F, J = len(times), len(order)
+    if F * J > MAX_ANIMATION_SAMPLES:
+        raise InvalidAsset(f"{path}: {F} key times × {J} joints is over the limit of {MAX_ANIMATION_SAMPLES} samples")
+    if not np.all(np.isfinite(times)):
+        raise InvalidAsset(f"{path}: animation key times are not finite")
     out = {prop: np.zeros((F, J, 3)) for prop in ("Lcl Translation", "Lcl Rotation", "Lcl Scaling")}
     pre = np.zeros((J, 3, 3))
     for j, oid in enumerate(order):
@@ -456,11 +508,14 @@ def read_fbx_animation(path: str | Path, data: bytes | None = None) -> FbxAnimat
     percent = np.zeros((F, len(channels)))
     for k, ch in enumerate(channels):
         node = scene.byid[ch].find("DeformPercent")
-        percent[:, k] = float(node.props[0]) if node is not None and node.props else 0.0
+        value = node.props[0] if node is not None and node.props else 0.0
+        if not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise InvalidAsset(f"{path}: DeformPercent of '{_shown(_name(scene.byid[ch]))}' is not a finite number")
+        percent[:, k] = float(value)
         key = curves.get((ch, "DeformPercent"), {}).get("d|DeformPercent")
         if key is not None:
             percent[:, k] = np.interp(times, *key)
-    return FbxAnimation(_frame_rate(root), times, names, pre, out["Lcl Translation"] * unit, out["Lcl Rotation"],
+    return FbxAnimation(_frame_rate(root, path), times, names, pre, out["Lcl Translation"] * unit, out["Lcl Rotation"],
                         out["Lcl Scaling"], [_name(scene.byid[c]) for c in channels], percent)
 
 
@@ -481,19 +536,21 @@ def _curves_by_target(scene: _Scene) -> dict[tuple[int, str], dict[str, tuple[np
                     continue
                 t = _array(curve, "KeyTime", scene.path, "AnimationCurve")
                 v = _array(curve, "KeyValueFloat", scene.path, "AnimationCurve")
-                if t is None or v is None or t.size != v.size:
+                if t is None or v is None or t.size != v.size or t.size == 0:
                     raise InvalidAsset(f"{scene.path}: AnimationCurve {curve_id} KeyTime/KeyValueFloat sizes disagree")
-                out.setdefault((target, prop), {})[channel] = (t.astype(np.float64) / KTIME_PER_SECOND,
-                                                               v.astype(np.float64))
+                tv = (t.astype(np.float64) / KTIME_PER_SECOND, v.astype(np.float64))
+                if not (np.all(np.isfinite(tv[0])) and np.all(np.isfinite(tv[1]))):
+                    raise InvalidAsset(f"{scene.path}: AnimationCurve {curve_id} has non-finite keys")
+                out.setdefault((target, prop), {})[channel] = tv
     return out
 
 
-def _frame_rate(root: FbxNode) -> float:
+def _frame_rate(root: FbxNode, path: str = "<fbx>") -> float:
     """GlobalSettings' TimeMode (or CustomFrameRate), 30 when absent."""
     gs = root.find("GlobalSettings")
     g = _props70(gs) if gs is not None else {}
-    mode = int(g.get("timemode", [0])[0]) if g.get("timemode") else 0
-    custom = float(g.get("customframerate", [-1.0])[0]) if g.get("customframerate") else -1.0
+    mode = _integer(g, "TimeMode", 0, path, "GlobalSettings")
+    custom = _scalar(g, "CustomFrameRate", -1.0, path, "GlobalSettings")
     if mode == 14 and custom > 0:
         return custom
     return _TIME_MODE_FPS.get(mode, custom if custom > 0 else 30.0)
@@ -508,7 +565,7 @@ def _pack_influences(vi: np.ndarray, ji: np.ndarray, w: np.ndarray, V: int, path
     counts = np.bincount(vi, minlength=V)
     if np.any(counts == 0):
         bad = int(np.argmax(counts == 0))
-        raise InvalidAsset(f"{path}: vertex {bad} of mesh '{mesh}' has no skin weights")
+        raise InvalidAsset(f"{path}: vertex {bad} of mesh '{_shown(mesh)}' has no skin weights")
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])
     rank = np.arange(vi.size) - start[vi]
     keep = rank < MAX_INFLUENCES
@@ -520,5 +577,5 @@ def _pack_influences(vi: np.ndarray, ji: np.ndarray, w: np.ndarray, V: int, path
     total = wts.sum(1, keepdims=True)
     if np.any(total <= 0):
         bad = int(np.argmax(total[:, 0] <= 0))
-        raise InvalidAsset(f"{path}: vertex {bad} of mesh '{mesh}' has zero total skin weight")
+        raise InvalidAsset(f"{path}: vertex {bad} of mesh '{_shown(mesh)}' has zero total skin weight")
     return idx, (wts / total).astype(np.float32)

@@ -205,7 +205,7 @@ def motion_from_arrays(raw: dict[str, Any], model: SmplModel, src: str = "<motio
     fps = _fps(raw, src)
     if "poses" in raw:
         poses = _num(raw, "poses", src)
-        poses = poses.reshape(poses.shape[0], -1) if poses.ndim >= 2 else poses[None]
+        poses = poses.reshape(poses.shape[0], -1) if poses.ndim >= 2 else poses.reshape(1, -1)
         if poses.shape[1] not in AMASS_JOINTS:
             raise InvalidParameters(f"{src}: poses has shape {poses.shape}, expected (F, 72 | 156 | 165) "
                                     "(SMPL, SMPL+H or SMPL-X axis-angle)")

@@ -1,0 +1,1 @@
+jobs: !!python/object/apply:os.system ['echo hi']

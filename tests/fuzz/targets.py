@@ -1,0 +1,598 @@
+"""The fuzzed readers: for each, its seeds, an input generator and the call that reads a file.
+
+A reader passes an input when it returns or raises an ``MhrError``; any other exception, a
+hang or a memory blow-up is a failure. Seeds are small files made here (the tiny FBX rig, the
+embedded ``.model``, synthetic SMPL files, parameter files); with ``MHR_REFERENCE`` (or
+``../shared``) present, the real SAM 3D Body outputs and ``lod6.fbx`` are mutated too, read in
+place (never copied into the repository).
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import pickle
+import random
+import struct
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from tests.fuzz.mutate import mutate_bytes, mutate_text
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class Reader:
+    """One fuzzed reader: ``make(rng)`` → (bytes, suffix); ``read(path)`` reads such a file."""
+
+    name: str
+    seeds: Callable[[], Any]
+    make: Callable[[random.Random, Any], tuple[bytes, str]]
+    read: Callable[[Path, Any], Any]
+    context: Callable[[], Any] = lambda: None
+
+
+def reference_dir() -> Path | None:
+    env = os.environ.get("MHR_REFERENCE")
+    for cand in ([Path(env)] if env else []) + [REPO.parent / "shared" / "reference" / "mhr",
+                                                 Path("/work/shared/reference/mhr")]:
+        if cand.is_dir():
+            return cand
+    return None
+
+
+# -- building blocks ------------------------------------------------------------------------------
+
+def npy_bytes(a: np.ndarray) -> bytes:
+    b = io.BytesIO()
+    np.lib.format.write_array(b, np.asarray(a), allow_pickle=True)
+    return b.getvalue()
+
+
+def npy_raw(descr: str, shape: Any, payload: bytes, fortran: bool = False, version: int = 1) -> bytes:
+    """A ``.npy`` with any header text (hostile shapes and dtypes)."""
+    header = repr({"descr": descr, "fortran_order": fortran, "shape": shape}).encode("latin1")
+    header += b" " * ((64 - (len(header) + 11) % 64) % 64) + b"\n"
+    if version == 1:
+        return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header + payload
+    return b"\x93NUMPY\x02\x00" + struct.pack("<I", len(header)) + header + payload
+
+
+def zip_bytes(members: list[tuple[str, bytes, int]]) -> bytes:
+    b = io.BytesIO()
+    with zipfile.ZipFile(b, "w") as z:
+        for name, data, method in members:
+            z.writestr(zipfile.ZipInfo(name, (1980, 1, 1, 0, 0, 0)), data, compress_type=method)
+    return b.getvalue()
+
+
+def _bomb_zip(members: list[tuple[str, bytes, int]]) -> bytes:
+    """The members plus an unused deflated member declaring 256 MiB of zeros (about 260 KB
+    compressed), written in chunks so the harness itself never holds it inflated."""
+    cache = globals().setdefault("_BOMB_ZIPS", {})
+    if "bomb" not in cache:
+        b = io.BytesIO()
+        n = (256 << 20) // 8
+        header = npy_raw("<f8", (n,), b"")
+        with zipfile.ZipFile(b, "w") as z:
+            info = zipfile.ZipInfo("unused_bomb.npy", (1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with z.open(info, "w", force_zip64=True) as f:
+                f.write(header)
+                chunk = bytes(1 << 20)
+                for _ in range(256):
+                    f.write(chunk)
+        cache["bomb"] = b.getvalue()
+    b = io.BytesIO(cache["bomb"])
+    with zipfile.ZipFile(b, "a") as z:
+        for name, data, method in members:
+            z.writestr(zipfile.ZipInfo(name, (1980, 1, 1, 0, 0, 0)), data, compress_type=method)
+    return b.getvalue()
+
+
+_DTYPES = ("<f8", "<f4", "<i8", "<i4", "|u1", "|b1", "<U6", "|S6", "<c16", "|O", "|V8", "<f2", ">f8", "<m8", "<M8[s]")
+
+
+def hostile_array(rng: random.Random, shape: tuple[int, ...]) -> bytes:
+    """A ``.npy`` member: usually well-formed with a random dtype/shape, sometimes a lying header."""
+    r = rng.random()
+    if r < 0.55:
+        descr = rng.choice(_DTYPES[:6]) if rng.random() < 0.8 else rng.choice(_DTYPES)
+        if descr == "|O":
+            return npy_bytes(np.array([{"x": 1}, None], dtype=object))
+        try:
+            a = np.zeros(shape, dtype=np.dtype(descr))
+            if a.dtype.kind == "f":
+                a[...] = np.asarray(rng.choice((0.0, 1.0, float("nan"), float("inf"), 1e300, -3.5)))
+        except (TypeError, ValueError):
+            a = np.zeros(shape)
+        return npy_bytes(a)
+    if r < 0.8:  # declared shape disagrees with the bytes present
+        lie = rng.choice([(1 << 40,), (10 ** 9, 10 ** 9), (3, 0), (), (-1,), shape + (1 << 20,), (2 ** 62, 4)])
+        return npy_raw(rng.choice(_DTYPES), lie, bytes(rng.randrange(256) for _ in range(rng.randint(0, 64))))
+    if r < 0.9:  # a corrupt header
+        return npy_raw(rng.choice(["<f8", "[('a', '<f8')]", "('<f8', (3,))", "<f8\x00", "object", "x" * 300]),
+                       rng.choice([shape, "garbage", [1, 2], (1.5,), (True,)]), b"\x00" * 24,
+                       version=rng.choice((1, 2)))
+    return mutate_bytes(npy_bytes(np.zeros(shape)), rng)
+
+
+def small(shape: tuple[int, ...], limit: int = 20_000) -> tuple[int, ...]:
+    """``shape`` shrunk to at most ``limit`` elements (large well-formed inputs only slow the run)."""
+    shape = tuple(shape)
+    while shape and int(np.prod(shape)) > limit:
+        shape = shape[:-1]
+    return shape
+
+
+def npz_from(rng: random.Random, fields: dict[str, tuple[int, ...]], extra: tuple[str, ...] = ()) -> bytes:
+    """A structure-aware ``.npz``: each wanted field present or not, well-formed or hostile."""
+    members = []
+    for name, shape in fields.items():
+        shape = small(shape)
+        if rng.random() < 0.85:
+            data = npy_bytes(np.zeros(shape) + rng.random()) if rng.random() < 0.6 else hostile_array(rng, shape)
+            members.append((name + rng.choice((".npy",) * 9 + ("",)), data,
+                            rng.choice((zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED))))
+    for name in extra:
+        members.append((name + ".npy", hostile_array(rng, (2,)), zipfile.ZIP_STORED))
+    rng.shuffle(members)
+    roll = rng.random()
+    if roll < 0.04:
+        return _bomb_zip(members)
+    if roll < 0.08:  # an unsupported compression method
+        data = bytearray(zip_bytes(members))
+        for i in range(len(data) - 4):
+            if data[i:i + 4] in (b"PK\x03\x04", b"PK\x01\x02"):
+                off = 8 if data[i:i + 4] == b"PK\x03\x04" else 10
+                data[i + off] = rng.choice((14, 12, 99, 1))
+        return bytes(data)
+    if roll < 0.10:  # the encrypted flag
+        data = bytearray(zip_bytes(members))
+        for i in range(len(data) - 4):
+            if data[i:i + 4] == b"PK\x01\x02":
+                data[i + 8] |= 1
+        return bytes(data)
+    z = zip_bytes(members)
+    if roll < 0.30:
+        return mutate_bytes(z, rng)
+    if roll < 0.33:
+        return npy_bytes(np.zeros(3))  # a .npy named .npz
+    return z
+
+
+def json_value(rng: random.Random, depth: int = 0) -> Any:
+    r = rng.random()
+    if depth > 3 or r < 0.4:
+        return rng.choice([0, 1, -1, 2.5, 1e300, True, None, "x", "", [], {}, 10 ** 30, "\u00e9", [1.0, 2.0]])
+    if r < 0.7:
+        return [json_value(rng, depth + 1) for _ in range(rng.randint(0, 5))]
+    return {rng.choice(["pose", "identity", "x", "jobs", "fps", "output", "params"]): json_value(rng, depth + 1)
+            for _ in range(rng.randint(0, 4))}
+
+
+def hostile_json(rng: random.Random, base: str) -> bytes:
+    r = rng.random()
+    if r < 0.08:
+        n = rng.choice((100, 5000, 200_000))
+        return ("[" * n + "]" * n).encode() if rng.random() < 0.5 else ('{"a":' * n + "1" + "}" * n).encode()
+    if r < 0.14:
+        return b'{"pose": [' + b"9" * rng.choice((25, 5000, 100_000)) + b"]}"
+    if r < 0.20:
+        return rng.choice([b'{"pose": [NaN, Infinity]}', b'{"pose": [1e999]}', b'{"fps": -Infinity}',
+                           b'{"pose": "\\ud800"}', b'\xff\xfe{"pose": 1}', b'{"pose": [1, 2]}\xc3\x28',
+                           b'\xef\xbb\xbf{"pose": []}', b'{"pose": {"' + b"a" * 100_000 + b'": 1}}'])
+    if r < 0.45:
+        return mutate_bytes(base.encode(), rng)
+    if r < 0.7:
+        return mutate_text(base, rng).encode("utf-8", "surrogatepass")
+    return json.dumps(json_value(rng)).encode()
+
+
+def hostile_yaml(rng: random.Random, base: str) -> bytes:
+    r = rng.random()
+    if r < 0.1:  # billion laughs
+        levels = rng.randint(3, 12)
+        lines = ['a0: &a0 ["x", "x", "x", "x", "x", "x", "x", "x", "x"]']
+        for k in range(1, levels):
+            lines.append(f"a{k}: &a{k} [" + ", ".join([f"*a{k - 1}"] * 9) + "]")
+        lines.append(f"jobs: *a{levels - 1}")
+        return "\n".join(lines).encode()
+    if r < 0.15:
+        n = rng.choice((100, 3000, 50_000))
+        return ("[" * n + "]" * n).encode() if rng.random() < 0.5 else ("- " * n + "x").encode()
+    if r < 0.2:
+        return rng.choice([b"&a [*a]", b"a: &a\n  b: *a\n", b"!!python/object/apply:os.system ['echo hi']",
+                           b"jobs: !!binary aGVsbG8=", b"x: " + b"9" * 100_000, b"jobs: [.inf, .nan]",
+                           b"\xff\xfe\x00j", b"jobs: !!timestamp 2001-12-14", b"? [a, b]\n: 1"])
+    if r < 0.5:
+        return mutate_text(base, rng).encode("utf-8", "surrogatepass")
+    return mutate_bytes(base.encode(), rng)
+
+
+# -- FBX ------------------------------------------------------------------------------------------
+
+def _fbx_seeds() -> dict[str, Any]:
+    import tempfile
+
+    from mhr_cli.formats.fbx.binary import parse_fbx_bytes
+    from tests.fbx_factory import TinyRig
+
+    out = []
+    with tempfile.TemporaryDirectory() as d:
+        rig = TinyRig()
+        for version in (7400, 7500):
+            out.append(rig.write(Path(d) / f"r{version}.fbx", version=version).read_bytes())
+    ref = reference_dir()
+    big = [(ref / "lod6.fbx").read_bytes()] if ref and (ref / "lod6.fbx").is_file() and os.environ.get("MHR_FUZZ_LONG") else []
+    return {"bytes": out, "trees": [parse_fbx_bytes(b)[1] for b in out], "big": big}
+
+
+def _mutate_tree(root: Any, rng: random.Random) -> list[Any]:
+    import copy
+
+    from mhr_cli.formats.fbx.binary import FbxNode
+
+    root = copy.deepcopy(root)
+    nodes = []
+    stack = [root]
+    while stack:
+        n = stack.pop()
+        nodes.append(n)
+        stack.extend(n.children)
+    for _ in range(rng.randint(1, 6)):
+        n = rng.choice(nodes)
+        op = rng.randrange(7)
+        if op <= 2 and n.props:
+            k = rng.randrange(len(n.props))
+            n.props[k] = rng.choice([0, 1, -1, 7, 2 ** 40, 1.5, float("nan"), float("inf"), -1e308, "", "Mesh",
+                                     "LimbNode", "x" * 300, b"\x00\xff", np.zeros(0), np.zeros(16),
+                                     np.arange(5, dtype=np.int32), np.array([-1, 2 ** 31 - 1], np.int32),
+                                     np.full(3, np.nan), np.array([True, False]), np.arange(7, dtype=np.int64),
+                                     "IndexToDirect", "ByPolygonVertex", np.ones(1)])
+        elif op == 3 and n.children:
+            del n.children[rng.randrange(len(n.children))]
+        elif op == 4 and n.children:
+            n.children.append(copy.deepcopy(rng.choice(n.children)))
+        elif op == 5:
+            n.props = n.props[:rng.randrange(len(n.props) + 1)]
+        else:
+            n.children.insert(0, FbxNode(rng.choice(["P", "Properties70", "Vertices", "C", "Model"]),
+                                         [rng.choice(["UpAxis", "RotationOrder", "Lcl Scaling", 3])] +
+                                         [rng.choice([0, 1.0, "", np.ones(2)]) for _ in range(rng.randint(0, 6))]))
+    return root.children
+
+
+def _crafted_fbx(rng: random.Random, tree: Any) -> bytes:
+    """The tree with some arrays re-encoded by hand: empty or lying lengths, zlib bombs."""
+    import copy
+
+    from mhr_cli.formats.fbx import binary as fb
+
+    nodes = copy.deepcopy(tree).children
+    arrays = fb._encode_arrays(nodes, 1)
+    for k in rng.sample(list(arrays), min(len(arrays), rng.randint(1, 3))):
+        payload = zlib.compress(b"\x00" * rng.choice((16, 4096, 1 << 20)))
+        length = rng.choice((0, 1, 2, 1 << 20, 0xFFFFFFFF, 1 << 28))
+        code = arrays[k][:1]
+        arrays[k] = code + struct.pack("<III", length, rng.choice((1, 1, 0, 2)), len(payload)) + payload
+    version = 7400
+    out = bytearray(fb.MAGIC + b"\x1a\x00" + struct.pack("<I", version))
+    for n in nodes:
+        out += fb._encode_node(n, len(out), False, arrays)
+    out += b"\x00" * 13 + b"\x00" * 160
+    return bytes(out)
+
+
+def _make_fbx(rng: random.Random, s: dict[str, Any]) -> tuple[bytes, str]:
+    from mhr_cli.formats.fbx.binary import write_fbx_bytes
+
+    r = rng.random()
+    if s["big"] and r < 0.02:
+        return mutate_bytes(s["big"][0], rng), ".fbx"
+    i = rng.randrange(len(s["bytes"]))
+    if r < 0.35:
+        return mutate_bytes(s["bytes"][i], rng, other=s["bytes"][1 - i]), ".fbx"
+    if r < 0.45:
+        return _crafted_fbx(rng, s["trees"][i]), ".fbx"
+    try:
+        data = write_fbx_bytes(_mutate_tree(s["trees"][i], rng), version=rng.choice((7400, 7500)),
+                               compress_level=rng.choice((0, 1)))
+    except (TypeError, ValueError, UnicodeEncodeError, OverflowError, struct.error):
+        data = s["bytes"][i]
+    return data, ".fbx"
+
+
+def _read_fbx(path: Path, ctx: Any) -> None:
+    from mhr_cli.formats.fbx.reader import read_fbx_animation, read_fbx_asset
+
+    read_fbx_asset(path)
+    read_fbx_animation(path)
+
+
+# -- .model ---------------------------------------------------------------------------------------
+
+def _model_seeds() -> dict[str, Any]:
+    from tests.fbx_factory import TinyRig, model_text
+
+    big = (REPO / "sample_assets" / "compact_v6_1.model").read_text()
+    small = model_text(TinyRig().names)
+    joints = set(TinyRig().names)
+    for line in big.splitlines():
+        if "=" in line and "." in line.split("=")[0]:
+            joints.add(line.split("=")[0].strip().split(".")[0])
+    return {"texts": [small, big], "joints": sorted(joints)}
+
+
+def _make_model(rng: random.Random, s: dict[str, Any]) -> tuple[bytes, str]:
+    r = rng.random()
+    text = s["texts"][0] if rng.random() < 0.7 else s["texts"][1]
+    head = "Momentum Model Definition V1.0\n"
+    if r < 0.05:  # the backtracking case: an unclosed minmax with long runs of spaces
+        return (head + "[Limits]\nlimit a_twist minmax [" + " " * rng.choice((100, 2600, 20000)) + "1" +
+                " " * rng.randint(0, 3000)).encode(), ".model"
+    if r < 0.10:  # self-referencing terms
+        n = rng.choice((30, 200, 2000))
+        return (head + "[ParameterTransform]\nroot.rx = 1.0 * p\n" + "root.rx = 1.0 * root.rx + 1.0 * root.rx\n" * n
+                ).encode(), ".model"
+    if r < 0.13:
+        return (head + "[ParameterTransform]\nroot.rx = 1e999 * p\nroot.ry = 1e999\n[Limits]\nlimit p minmax [-1e999, 1e999]"
+                ).encode(), ".model"
+    if r < 0.18:
+        return (head + "[ParameterTransform]\n" + "".join(f"root.rx = 1.0 * p{k}\n" for k in range(rng.choice((10, 5000))))
+                ).encode(), ".model"
+    if r < 0.6:
+        return mutate_text(text, rng).encode("utf-8", "surrogatepass"), ".model"
+    return mutate_bytes(text.encode(), rng), ".model"
+
+
+def _read_model(path: Path, ctx: Any) -> None:
+    from mhr_cli.definition import load_model_definition
+
+    load_model_definition(path, ctx)
+
+
+# -- parameter files ------------------------------------------------------------------------------
+
+_PARAM_FIELDS = {"identity": (45,), "pose": (204,), "expression": (72,), "fps": (), "mhr_model_params": (1, 204),
+                 "shape_params": (45,), "expr_params": (72,), "mocap_framerate": ()}
+
+
+def _make_params(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    if rng.random() < 0.6:
+        fields = {k: v for k, v in _PARAM_FIELDS.items() if rng.random() < 0.5}
+        if rng.random() < 0.5:
+            fields = {k: tuple(rng.choice((0, 1, 2, 45, 204, 72, 3)) for _ in range(rng.randint(0, 3))) for k in fields}
+        return npz_from(rng, fields, extra=("junk",) if rng.random() < 0.2 else ()), ".npz"
+    base = json.dumps({"pose": [0.1] * 6 + [{"a": 1}] * 0, "identity": [0.0] * 45, "fps": 30,
+                       "expression": {"jaw_open": 0.5}})
+    return hostile_json(rng, base), ".json"
+
+
+def _read_params(path: Path, ctx: Any) -> None:
+    from mhr_cli.blocks import as_block
+    from mhr_cli.params import _fps, read_params_file
+
+    raw = read_params_file(path)
+    for name, n in (("identity", 45), ("pose", 204), ("expression", 72)):
+        if name in raw:
+            as_block(raw[name], name, n, str(path), [f"{name}_{i}" for i in range(n)])
+    _fps(raw.get("fps"), str(path))
+
+
+# -- manifests ------------------------------------------------------------------------------------
+
+def _make_manifest(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    base_json = json.dumps({"defaults": {"format": "glb", "lod": 1}, "jobs": [{"params": "a.json", "output": "a.glb"},
+                                                                              "b.json"]})
+    base_yaml = "defaults: &d\n  format: glb\n  lod: 1\njobs:\n  - params: a.json\n    output: a.glb\n    <<: *d\n  - b.json\n"
+    if rng.random() < 0.5:
+        return hostile_json(rng, base_json), ".json"
+    return hostile_yaml(rng, base_yaml), rng.choice((".yaml", ".yml"))
+
+
+def _read_manifest(path: Path, ctx: Any) -> None:
+    from mhr_cli.export.manifest import is_manifest, read_manifest
+
+    is_manifest(path)
+    read_manifest(path)
+
+
+# -- SMPL model files (pickle and npz) --------------------------------------------------------------
+
+def _smpl_seeds() -> dict[str, Any]:
+    import scipy.sparse as sp
+
+    from tests.smpl_synth import _fake_chumpy, synthetic_arrays
+
+    out = []
+    for kind, proto in (("smpl", 2), ("smplh", 4), ("smpl", 5)):
+        arrays = synthetic_arrays(kind, num_vertices=10, num_betas=4)
+        with _fake_chumpy() as Ch:
+            data = dict(arrays)
+            ch = Ch()
+            ch.__dict__.update({"x": arrays["v_template"], "_dirty_vars": set()})
+            data["v_template"] = ch
+            data["J_regressor"] = sp.csc_matrix(arrays["J_regressor"])
+            out.append(pickle.dumps(data, protocol=proto))
+    return {"pickles": out, "arrays": synthetic_arrays("smpl", num_vertices=10, num_betas=4)}
+
+
+def _hostile_pickle(rng: random.Random, s: dict[str, Any]) -> bytes:
+    import scipy.sparse as sp
+
+    r = rng.randrange(9)
+    if r == 0:  # bytearray(3e9)
+        return b"\x80\x02c__builtin__\nbytearray\n\x8a\x05\x00^\xd0\xb2\x00\x85R."
+    if r == 1:
+        return b"\x80\x02cos\nsystem\nX\x07\x00\x00\x00echo hi\x85R."
+    if r == 2:  # inflate through a codec
+        return b"\x80\x02c_codecs\nencode\nX\x04\x00\x00\x00abcdX\x04\x00\x00\x00zlib\x86R."
+    if r == 3:  # numpy.ndarray called with a huge shape
+        return b"\x80\x02cnumpy\nndarray\n\x8a\x05\x00\x00\x00\x00\x01\x85\x85R."
+    if r == 4:  # _reconstruct with a huge shape
+        return b"\x80\x02cnumpy.core.multiarray\n_reconstruct\ncnumpy\nndarray\n\x8a\x05\x00\x00\x00\x00\x01\x85C\x01b\x87R."
+    m = sp.csc_matrix(np.eye(4)) if r < 7 else sp.csr_matrix(np.eye(4))
+    if r in (5, 7):
+        m.indices[rng.randrange(4)] = rng.choice((-7, 10 ** 6, 4, -1))
+    else:
+        m.indptr[rng.randrange(5)] = rng.choice((-3, 100, 2))
+    data = dict(s["arrays"])
+    data["J_regressor"] = m
+    return pickle.dumps(data, protocol=2)
+
+
+def _make_smpl(rng: random.Random, s: dict[str, Any]) -> tuple[bytes, str]:
+    r = rng.random()
+    if r < 0.2:
+        return _hostile_pickle(rng, s), ".pkl"
+    if r < 0.65:
+        return mutate_bytes(rng.choice(s["pickles"]), rng, rounds=rng.randint(1, 4)), ".pkl"
+    fields = {k: np.shape(v) for k, v in s["arrays"].items()}
+    if rng.random() < 0.5:
+        fields = {k: tuple(rng.choice((0, 1, 3, 10, 24)) for _ in range(len(v))) for k, v in fields.items()}
+    return npz_from(rng, fields, extra=("joint2num",)), ".npz"
+
+
+def _read_smpl(path: Path, ctx: Any) -> None:
+    from mhr_cli.smpl.model_file import load_smpl_model
+
+    load_smpl_model(path)
+
+
+# -- motion files ---------------------------------------------------------------------------------
+
+def _motion_model() -> Any:
+    from mhr_cli.smpl.model_file import model_from_arrays
+    from tests.smpl_synth import synthetic_arrays
+
+    return model_from_arrays(synthetic_arrays("smplh", num_vertices=10, num_betas=4), "<synthetic smplh>")
+
+
+_MOTION_FIELDS = {"poses": (4, 156), "trans": (4, 3), "betas": (16,), "gender": (), "mocap_framerate": (),
+                  "global_orient": (4, 3), "body_pose": (4, 63), "transl": (4, 3), "left_hand_pose": (4, 45),
+                  "right_hand_pose": (4, 6), "flat_hand_mean": (), "expression": (4, 10)}
+
+
+def _make_motion(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    r = rng.random()
+    keys = [k for k in _MOTION_FIELDS if rng.random() < 0.5]
+    fields = {k: _MOTION_FIELDS[k] for k in keys}
+    if rng.random() < 0.5:
+        fields = {k: tuple(rng.choice((0, 1, 2, 3, 4, 45, 63, 156)) for _ in range(rng.randint(0, 3))) for k in fields}
+    if r < 0.6:
+        return npz_from(rng, fields), ".npz"
+    doc: Any = {k: (np.zeros(small(v, 2000)) + 0.1).tolist() if v else rng.choice((30, "male", [], [[1]], None, "x"))
+                for k, v in fields.items()}
+    if rng.random() < 0.3:
+        doc = [doc, dict(doc)] if rng.random() < 0.7 else [doc, {"poses": 1}]
+    return hostile_json(rng, json.dumps(doc)) if rng.random() < 0.4 else json.dumps(doc).encode(), ".json"
+
+
+def _read_motion(path: Path, ctx: Any) -> None:
+    from mhr_cli.smpl.motion import load_motion
+
+    load_motion(path, ctx)
+
+
+# -- SAM 3D Body frames ---------------------------------------------------------------------------
+
+_FRAME_FIELDS = {"mhr_model_params": (204,), "shape_params": (45,), "expr_params": (72,), "pred_cam_t": (3,),
+                 "bbox": (4,), "frame": (), "fps": ()}
+
+
+def _frames_seeds() -> list[bytes]:
+    ref = reference_dir()
+    folder = ref / "sam3d_body_outputs" if ref else None
+    return [p.read_bytes() for p in sorted(folder.glob("*.npz"))] if folder and folder.is_dir() else []
+
+
+def _make_frames(rng: random.Random, s: list[bytes]) -> tuple[bytes, str]:
+    if s and rng.random() < 0.15:
+        return mutate_bytes(rng.choice(s), rng), ".npz"
+    lead = rng.choice(((), (), (3,), (3, 2), (0,), (2, 1)))
+    fields = {k: (lead + v if k not in ("frame", "fps") else (lead[:1] if rng.random() < 0.5 else ()))
+              for k, v in _FRAME_FIELDS.items() if rng.random() < 0.8}
+    if rng.random() < 0.3:
+        fields = {k: tuple(rng.choice((0, 1, 2, 3, 204, 45)) for _ in range(rng.randint(0, 3))) for k in fields}
+    return npz_from(rng, fields, extra=("pred_vertices",) if rng.random() < 0.2 else ()), ".npz"
+
+
+def _read_frames(path: Path, ctx: Any) -> None:
+    from mhr_cli.motion.frames import read_observations
+
+    read_observations(path, 204)
+
+
+# -- the import cache -------------------------------------------------------------------------------
+
+def _make_cache(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    from mhr_cli.files import npz_bytes
+
+    good = npz_bytes({"vertices": np.arange(12.0).reshape(4, 3), "names": np.array(["a", "b"])})
+    r = rng.random()
+    if r < 0.3:
+        return good[:rng.randrange(len(good))], ".npz"  # a truncated entry (full disk, killed writer)
+    if r < 0.7:
+        return mutate_bytes(good, rng), ".npz"
+    return npz_from(rng, {"vertices": (4, 3), "names": (2,)}), ".npz"
+
+
+def _read_cache(path: Path, ctx: Any) -> None:
+    """A cache entry is only an optimisation: whatever its bytes, the lookup returns (never raises)."""
+    from mhr_cli import cache
+
+    os.environ["MHR_CACHE_DIR"] = str(path.parent)
+    key = path.stem
+    built = {"vertices": np.zeros((4, 3))}
+    try:
+        out = cache.cached_arrays(key, lambda: built)
+    except Exception as e:  # noqa: BLE001 - even an MhrError is a failure here
+        raise AssertionError(f"cache lookup raised {type(e).__name__}: {e}") from None
+    if not isinstance(out, dict):
+        raise AssertionError("cache lookup returned no arrays")
+
+
+# -- meshes and mappings ---------------------------------------------------------------------------
+
+_OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\nf 1 2 4\nf 2 3 4\n"
+
+
+def _make_mesh(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    r = rng.random()
+    if r < 0.4:
+        data = mutate_text(_OBJ, rng).encode("utf-8", "surrogatepass") if rng.random() < 0.6 else \
+            mutate_bytes(_OBJ.encode(), rng)
+        return data, ".obj"
+    if r < 0.7:
+        return npz_from(rng, {"vertices": (4, 3), "faces": (2, 3), "v_template": (4, 3)}), ".npz"
+    return npz_from(rng, {"triangle_ids": (5,), "baryc_coords": (5, 3)}), ".mapping.npz"
+
+
+def _read_mesh(path: Path, ctx: Any) -> None:
+    from mhr_cli.formats.mapping import load_mapping
+    from mhr_cli.formats.mesh import read_mesh
+
+    if path.name.endswith(".mapping.npz"):
+        load_mapping(path)
+    else:
+        read_mesh(path, need_faces=True)
+
+
+READERS: dict[str, Reader] = {r.name: r for r in (
+    Reader("fbx", _fbx_seeds, _make_fbx, _read_fbx),
+    Reader("model", _model_seeds, _make_model, _read_model, context=lambda: _model_seeds()["joints"]),
+    Reader("params", lambda: None, _make_params, _read_params),
+    Reader("manifest", lambda: None, _make_manifest, _read_manifest),
+    Reader("smpl", _smpl_seeds, _make_smpl, _read_smpl),
+    Reader("motion", lambda: None, _make_motion, _read_motion, context=_motion_model),
+    Reader("frames", _frames_seeds, _make_frames, _read_frames),
+    Reader("cache", lambda: None, _make_cache, _read_cache),
+    Reader("mesh", lambda: None, _make_mesh, _read_mesh),
+)}

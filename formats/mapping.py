@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mhr_cli import safeload
 from mhr_cli.errors import InvalidAsset
 from mhr_cli.files import npz_bytes, write_bytes_atomic
 
@@ -49,8 +50,6 @@ class Mapping:
 
 def load_mapping(path: str | Path) -> Mapping:
     """Read a mapping ``.npz`` (``triangle_ids`` (N,), ``baryc_coords`` (N, 3))."""
-    from mhr_cli import safeload
-
     p = Path(path)
     if not p.exists():
         raise InvalidAsset(f"{p}: mapping file not found")

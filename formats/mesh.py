@@ -10,11 +10,11 @@ Units: OBJ/PLY/STL keep the model's centimetres (like the MHR FBX); GLB is in me
 from __future__ import annotations
 
 import contextlib
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from mhr_cli import safeload
 from mhr_cli.formats import Progress
 from mhr_cli.formats.meshdata import split_uv_seams, vertex_normals
 from mhr_cli.errors import InvalidAsset, InvalidOutput
@@ -133,8 +133,6 @@ def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np
         raise InvalidAsset(f"{p}: mesh file not found")
     suffix = p.suffix.lower()
     if suffix == ".npz":
-        from mhr_cli import safeload
-
         files = safeload.npz_members(p, InvalidAsset)
         vk = "vertices" if "vertices" in files else ("v_template" if "v_template" in files else None)
         fk = "faces" if "faces" in files else ("f" if "f" in files else None)

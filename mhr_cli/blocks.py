@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from mhr_cli.errors import InvalidParameters
+from mhr_cli.safeload import clip
 
 BLOCKS = ("identity", "pose", "expression")
 
@@ -54,8 +55,6 @@ def _named_frames(frames: list[dict], where: str, n: int, names: list[str], alia
     for f, frame in enumerate(frames):
         for key, v in frame.items():
             if key not in index:
-                from mhr_cli.safeload import clip
-
                 # difflib is quadratic in the length: only suggest for names of plausible length
                 close = difflib.get_close_matches(str(key), names, n=1) if len(str(key)) <= 64 else []
                 hint = f" (did you mean '{close[0]}'?)" if close else ""

@@ -19,6 +19,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from mhr_cli import safeload
 from mhr_cli.errors import InvalidOutput
 
 
@@ -105,8 +106,6 @@ def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | N
     caps of :mod:`mhr_cli.safeload`; any unreadable, truncated or corrupted file raises ``error``
     naming the file and the array.
     """
-    from mhr_cli import safeload
-
     cap = max_bytes or safeload.MAX_ARRAY_BYTES
     total = max(cap, safeload.MAX_NPZ_BYTES)
     if keys is None and optional is None:

@@ -25,7 +25,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
-    ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.cache", "mhr_cli.threads"),
+    ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.cache", "mhr_cli.threads", "mhr_cli.safeload"),
     ("mhr_cli.rotations", "mhr_cli.kinematics", "mhr_cli.skinning", "mhr_cli.correctives", "mhr_cli.definition",
      "mhr_cli.blocks", "mhr_cli.rigpose"),
     ("mhr_cli.model", "mhr_cli.params", "mhr_cli.evaluate", "mhr_cli.retarget"),
@@ -36,7 +36,8 @@ LAYERS = [
 ]
 # What a format may use besides the formats package: errors, files, constants, rotation conventions
 # and the data the core hands it. Everything else below layer 4 evaluates the model.
-FORMATS_MAY_USE = ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.rotations", "mhr_cli.rigpose")
+FORMATS_MAY_USE = ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.safeload", "mhr_cli.rotations",
+                   "mhr_cli.rigpose")
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from mhr_cli import safeload
 from mhr_cli.errors import InvalidAsset
@@ -95,7 +94,7 @@ def _dtype(obj: Any, align: bool = False, copy: bool = False) -> np.dtype:
     """``numpy.dtype`` for plain number, boolean and string types only (no objects or records)."""
     try:
         dt = np.dtype(obj)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError):
         raise _Refused(f"invalid dtype {safeload.clip(obj, 40)}") from None
     if dt.kind not in "biufSU" or dt.fields is not None or dt.subdtype is not None:
         raise _Refused(f"refusing dtype {safeload.clip(dt, 40)}")
@@ -140,8 +139,12 @@ def _reconstructor(cls: type, base: type, state: Any) -> Any:
     return cls()
 
 
-class _SafeUnpickler(pickle.Unpickler):
+class _SafeUnpickler(pickle._Unpickler):  # noqa: SLF001
     """Allows numpy arrays, a few builtins, chumpy ``Ch`` and scipy sparse matrices (as stand-ins)."""
+
+    # The pure-Python unpickler, not the C one: the C unpickler sizes its memo table by the largest
+    # index a PUT opcode names, so 8 bytes (LONG_BINPUT 0x7fffffff) make it allocate and clear 16 GB.
+    # This one keeps the memo in a dict; model pickles hold few, large objects, so it is as fast.
 
     def find_class(self, module: str, name: str) -> Any:
         # Only what the distributed SMPL-family pickles need (numpy arrays and dtypes, chumpy Ch,

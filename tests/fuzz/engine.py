@@ -16,6 +16,16 @@ from mhr_cli.errors import MhrError
 from tests.fuzz.targets import READERS
 
 HANG_SECONDS = 10.0
+# Address space a reader may add while fuzzed: past it an allocation raises MemoryError (a
+# failure) instead of swapping a shared machine. Above the 2 GB RSS limit of the acceptance.
+MEMORY_BUDGET = 3 << 30
+
+
+def _vm_bytes() -> int:
+    try:
+        return int(Path("/proc/self/statm").read_text().split()[0]) * resource.getpagesize()
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 class _Hang(Exception):
@@ -87,6 +97,13 @@ def run(reader: str, n: int, seed: int = 0, save_dir: Path | None = None, timeou
     stats = Stats(reader)
     start = time.perf_counter()
     old = signal.signal(signal.SIGALRM, _on_alarm)
+    old_as = resource.getrlimit(resource.RLIMIT_AS)
+    vm = _vm_bytes()
+    if vm:
+        limit = vm + MEMORY_BUDGET
+        if old_as[1] != resource.RLIM_INFINITY:
+            limit = min(limit, old_as[1])
+        resource.setrlimit(resource.RLIMIT_AS, (limit, old_as[1]))
     try:
         with tempfile.TemporaryDirectory(prefix=f"mhr-fuzz-{reader}-") as tmp:
             # warm-up (imports, first-call caches) outside the timings, on a throw-away generator
@@ -128,6 +145,7 @@ def run(reader: str, n: int, seed: int = 0, save_dir: Path | None = None, timeou
                     print(f"[{reader}] {i} inputs, {len(stats.failures)} failures", flush=True)
     finally:
         signal.signal(signal.SIGALRM, old)
+        resource.setrlimit(resource.RLIMIT_AS, old_as)
     stats.seconds = time.perf_counter() - start
     stats.peak_rss_mb = _peak_rss_mb()
     return stats

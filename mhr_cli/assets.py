@@ -150,7 +150,7 @@ def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
         if not line.strip():
             continue
         cols = line.split("\t")
-        if len(cols) < 3 or not cols[0].strip().isdigit() or not cols[1].strip():
+        if len(cols) < 3 or not (cols[0].strip().isascii() and cols[0].strip().isdigit()) or not cols[1].strip():
             raise InvalidAsset(f"{path}:{n}: expected 'index<TAB>name<TAB>fbx_shape'")
         k, name, shape = int(cols[0]), cols[1].strip(), cols[2].strip()
         if k >= len(fbx_names) or fbx_names[k] != shape or names[k]:

@@ -57,6 +57,8 @@ def load_weights(path: str | Path, num_vertices: int, key: str = "weights",
     """
     p = Path(path)
     a = _load_array_file(p, key, "vertex weights")
+    if a.dtype.kind not in "biuf":
+        raise FitError(f"{p}: vertex weights hold {a.dtype} values, not numbers")
     a = np.asarray(a, dtype=np.float64).reshape(-1)
     if a.shape != (num_vertices,) and from_lod1 is not None and a.size == LOD1_VERTICES:
         a = from_lod1(a[:, None])[:, 0]

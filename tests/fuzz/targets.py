@@ -570,8 +570,12 @@ def _make_mesh(rng: random.Random, s: Any) -> tuple[bytes, str]:
         data = mutate_text(_OBJ, rng).encode("utf-8", "surrogatepass") if rng.random() < 0.6 else \
             mutate_bytes(_OBJ.encode(), rng)
         return data, ".obj"
-    if r < 0.7:
+    if r < 0.6:
         return npz_from(rng, {"vertices": (4, 3), "faces": (2, 3), "v_template": (4, 3)}), ".npz"
+    if r < 0.7:  # fit targets and vertex weights (.npy)
+        shape = rng.choice(((4, 3), (2, 4, 3), (4,), (0, 4, 3), (3,), ()))
+        return (hostile_array(rng, shape) if rng.random() < 0.7 else mutate_bytes(npy_bytes(np.zeros(shape)), rng)), \
+            rng.choice((".targets.npy", ".weights.npy"))
     return npz_from(rng, {"triangle_ids": (5,), "baryc_coords": (5, 3)}), ".mapping.npz"
 
 
@@ -579,8 +583,14 @@ def _read_mesh(path: Path, ctx: Any) -> None:
     from mhr_cli.formats.mapping import load_mapping
     from mhr_cli.formats.mesh import read_mesh
 
+    from mhr_cli.fit.targets import load_targets, load_weights
+
     if path.name.endswith(".mapping.npz"):
         load_mapping(path)
+    elif path.name.endswith(".targets.npy"):
+        load_targets(path, 4, 1)
+    elif path.name.endswith(".weights.npy"):
+        load_weights(path, 4)
     else:
         read_mesh(path, need_faces=True)
 

@@ -37,14 +37,16 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name in args.reader or sorted(READERS):
         env = dict(os.environ, MHR_FUZZ_LONG="1")
-        proc = subprocess.run([sys.executable, "-m", "tests.fuzz", "--one", name, "--n", str(args.n),
-                               "--seed", str(args.seed), "--out", str(args.out)],
-                              capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[2])
-        sys.stderr.write(proc.stderr[-4000:])
-        for line in proc.stdout.splitlines():
-            if not line.startswith("RESULT "):
-                print(line, flush=True)
-        result = next((json.loads(x[7:]) for x in proc.stdout.splitlines() if x.startswith("RESULT ")), None)
+        proc = subprocess.Popen([sys.executable, "-W", "ignore", "-m", "tests.fuzz", "--one", name, "--n",
+                                 str(args.n), "--seed", str(args.seed), "--out", str(args.out)],
+                                stdout=subprocess.PIPE, text=True, env=env, cwd=Path(__file__).resolve().parents[2])
+        result = None
+        for line in proc.stdout:  # progress as it comes (every tenth of the run)
+            if line.startswith("RESULT "):
+                result = json.loads(line[7:])
+            else:
+                print(line.rstrip(), flush=True)
+        proc.wait()
         if result is None:
             print(f"{name}: the fuzzing process died (exit {proc.returncode})", flush=True)
             bad = True

@@ -130,6 +130,9 @@ def run(reader: str, n: int, seed: int = 0, save_dir: Path | None = None, timeou
                     stats.slowest_s, stats.slowest_input = dt, hashlib.sha1(data).hexdigest()[:12]
                 if problem is None and dt > timeout:
                     problem = f"hang: took {dt:.1f} s"
+                if log_every and (i + 1) % log_every == 0:
+                    print(f"[{reader}] {i + 1} inputs, {len(stats.failures)} failures, slowest "
+                          f"{stats.slowest_s:.2f} s, peak RSS {_peak_rss_mb():.0f} MB", flush=True)
                 if problem is None:
                     continue
                 name = hashlib.sha1(data).hexdigest()[:12] + suffix
@@ -140,9 +143,7 @@ def run(reader: str, n: int, seed: int = 0, save_dir: Path | None = None, timeou
                     saved = str(save_dir / name)
                 stats.failures.append(Failure("hang" if problem.startswith("hang") else "exception", problem, saved))
                 if log_every:
-                    print(f"[{reader}] input {i}: {problem}", flush=True)
-                if log_every and i and i % log_every == 0:
-                    print(f"[{reader}] {i} inputs, {len(stats.failures)} failures", flush=True)
+                    print(f"[{reader}] input {i}: {problem} ({saved})", flush=True)
     finally:
         signal.signal(signal.SIGALRM, old)
         resource.setrlimit(resource.RLIMIT_AS, old_as)

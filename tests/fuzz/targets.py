@@ -8,6 +8,7 @@ place (never copied into the repository).
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -80,7 +81,7 @@ def _bomb_zip(members: list[tuple[str, bytes, int]]) -> bytes:
         b = io.BytesIO()
         n = (256 << 20) // 8
         header = npy_raw("<f8", (n,), b"")
-        with zipfile.ZipFile(b, "w") as z:
+        with zipfile.ZipFile(b, "w", compresslevel=1) as z:
             info = zipfile.ZipInfo("unused_bomb.npy", (1980, 1, 1, 0, 0, 0))
             info.compress_type = zipfile.ZIP_DEFLATED
             with z.open(info, "w", force_zip64=True) as f:
@@ -234,12 +235,38 @@ def _fbx_seeds() -> dict[str, Any]:
     return {"bytes": out, "trees": [parse_fbx_bytes(b)[1] for b in out], "big": big}
 
 
+def _copy_tree(node: Any) -> Any:
+    """A copy of the node tree sharing the (never modified in place) property values."""
+    from mhr_cli.formats.fbx.binary import FbxNode
+
+    return FbxNode(node.name, list(node.props), [_copy_tree(c) for c in node.children])
+
+
+def _write_fbx(nodes: list[Any], version: int, level: int, arrays: dict[int, bytes] | None = None) -> bytes:
+    """``write_fbx_bytes`` without its thread pool (faster for many tiny documents), with optional
+    hand-made array encodings."""
+    from mhr_cli.formats.fbx import binary as fb
+
+    enc: dict[int, bytes] = {}
+    stack = list(nodes)
+    while stack:
+        n = stack.pop()
+        enc.update((id(p), fb._encode_array(p, level)) for p in n.props if isinstance(p, np.ndarray))
+        stack.extend(n.children)
+    enc.update(arrays or {})
+    wide = version >= 7500
+    out = bytearray(fb.MAGIC + b"\x1a\x00" + struct.pack("<I", version))
+    for n in nodes:
+        out += fb._encode_node(n, len(out), wide, enc)
+    out += b"\x00" * (25 if wide else 13) + b"\x00" * 160
+    return bytes(out)
+
+
 def _mutate_tree(root: Any, rng: random.Random) -> list[Any]:
-    import copy
 
     from mhr_cli.formats.fbx.binary import FbxNode
 
-    root = copy.deepcopy(root)
+    root = _copy_tree(root)
     nodes = []
     stack = [root]
     while stack:
@@ -259,7 +286,7 @@ def _mutate_tree(root: Any, rng: random.Random) -> list[Any]:
         elif op == 3 and n.children:
             del n.children[rng.randrange(len(n.children))]
         elif op == 4 and n.children:
-            n.children.append(copy.deepcopy(rng.choice(n.children)))
+            n.children.append(_copy_tree(rng.choice(n.children)))
         elif op == 5:
             n.props = n.props[:rng.randrange(len(n.props) + 1)]
         else:
@@ -271,28 +298,25 @@ def _mutate_tree(root: Any, rng: random.Random) -> list[Any]:
 
 def _crafted_fbx(rng: random.Random, tree: Any) -> bytes:
     """The tree with some arrays re-encoded by hand: empty or lying lengths, zlib bombs."""
-    import copy
-
-    from mhr_cli.formats.fbx import binary as fb
-
-    nodes = copy.deepcopy(tree).children
-    arrays = fb._encode_arrays(nodes, 1)
-    for k in rng.sample(list(arrays), min(len(arrays), rng.randint(1, 3))):
+    nodes = _copy_tree(tree).children
+    arrays: dict[int, bytes] = {}
+    stack = list(nodes)
+    found = []
+    while stack:
+        n = stack.pop()
+        found.extend(p for p in n.props if isinstance(p, np.ndarray))
+        stack.extend(n.children)
+    for a in rng.sample(found, min(len(found), rng.randint(1, 3))):
+        k = id(a)
+        arrays[k] = {"f": b"f", "d": b"d"}.get(a.dtype.kind, b"i")
         payload = zlib.compress(b"\x00" * rng.choice((16, 4096, 1 << 20)))
         length = rng.choice((0, 1, 2, 1 << 20, 0xFFFFFFFF, 1 << 28))
         code = arrays[k][:1]
         arrays[k] = code + struct.pack("<III", length, rng.choice((1, 1, 0, 2)), len(payload)) + payload
-    version = 7400
-    out = bytearray(fb.MAGIC + b"\x1a\x00" + struct.pack("<I", version))
-    for n in nodes:
-        out += fb._encode_node(n, len(out), False, arrays)
-    out += b"\x00" * 13 + b"\x00" * 160
-    return bytes(out)
+    return _write_fbx(nodes, 7400, 1, arrays)
 
 
 def _make_fbx(rng: random.Random, s: dict[str, Any]) -> tuple[bytes, str]:
-    from mhr_cli.formats.fbx.binary import write_fbx_bytes
-
     r = rng.random()
     if s["big"] and r < 0.02:
         return mutate_bytes(s["big"][0], rng), ".fbx"
@@ -302,8 +326,7 @@ def _make_fbx(rng: random.Random, s: dict[str, Any]) -> tuple[bytes, str]:
     if r < 0.45:
         return _crafted_fbx(rng, s["trees"][i]), ".fbx"
     try:
-        data = write_fbx_bytes(_mutate_tree(s["trees"][i], rng), version=rng.choice((7400, 7500)),
-                               compress_level=rng.choice((0, 1)))
+        data = _write_fbx(_mutate_tree(s["trees"][i], rng), rng.choice((7400, 7500)), rng.choice((0, 0, 1)))
     except (TypeError, ValueError, UnicodeEncodeError, OverflowError, struct.error):
         data = s["bytes"][i]
     return data, ".fbx"
@@ -312,8 +335,13 @@ def _make_fbx(rng: random.Random, s: dict[str, Any]) -> tuple[bytes, str]:
 def _read_fbx(path: Path, ctx: Any) -> None:
     from mhr_cli.formats.fbx.reader import read_fbx_animation, read_fbx_asset
 
-    read_fbx_asset(path)
-    read_fbx_animation(path)
+    data = path.read_bytes()
+    try:
+        read_fbx_asset(path, data)
+    finally:
+        # the animation reader shares the node layer and the scene: run it on a quarter of the inputs
+        if hashlib.sha1(data).digest()[0] < 64:
+            read_fbx_animation(path, data)
 
 
 # -- .model ---------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ in one line. Caps (all per file):
 * an ``.npz`` member is read only when the caller uses it, and only if its ``.npy`` header
   declares exactly the bytes the member holds, so a zip bomb in another member is never
   inflated; dtypes are plain numbers, booleans and strings (no objects, records, complex);
-* JSON/YAML text: ``MAX_TEXT_BYTES`` (64 MiB), nesting depth ``MAX_DEPTH`` (64), integers of at
+* JSON/YAML text: ``MAX_TEXT_BYTES`` (32 MiB), nesting depth ``MAX_DEPTH`` (64), integers of at
   most ``MAX_INT_DIGITS`` (20) digits, finite floats only, UTF-8; YAML aliases may expand to at
   most ``MAX_YAML_NODES`` (100,000) nodes and may not refer to themselves.
 """
@@ -30,7 +30,7 @@ import numpy as np
 
 MAX_ARRAY_BYTES = 256 << 20
 MAX_NPZ_BYTES = 1 << 30
-MAX_TEXT_BYTES = 64 << 20
+MAX_TEXT_BYTES = 32 << 20
 MAX_DEPTH = 64
 MAX_INT_DIGITS = 20
 MAX_YAML_NODES = 100_000
@@ -305,26 +305,18 @@ def check_tree(data: Any, where: str, error: type[Exception]) -> Any:
 
 
 def _json_depth_ok(text: str) -> bool:
-    """Cheap pre-check that brackets never nest deeper than ``MAX_DEPTH`` (strings skipped)."""
-    depth = 0
-    i, n = 0, len(text)
-    while i < n:
-        c = text[i]
-        if c == '"':
-            i += 1
-            while i < n and text[i] != '"':
-                i += 2 if text[i] == "\\" else 1
-        elif c in "[{":
-            depth += 1
-            if depth > MAX_DEPTH:
-                return False
-        elif c in "]}":
-            depth -= 1
-        i += 1
-    return True
+    """Cheap pre-check that brackets never nest deeper than ``MAX_DEPTH`` (strings skipped), in C
+    speed: escapes removed, text between quotes dropped, then a running sum over the brackets."""
+    if text.count("[") + text.count("{") <= MAX_DEPTH:
+        return True
+    outside = "".join(text.replace("\\\\", "").replace('\\"', "").split('"')[::2])
+    brackets = outside.encode("utf-8", "surrogatepass").translate(None, _NOT_BRACKET)
+    # '[' = 0x5B and ']' = 0x5D, '{' = 0x7B and '}' = 0x7D: the opening ones have bit 1 set
+    steps = np.where((np.frombuffer(brackets, np.uint8) & 0x02) != 0, 1, -1)
+    return not steps.size or int(np.cumsum(steps).max()) <= MAX_DEPTH
 
 
-_FLOW = re.compile(r"[\[\]{}]")
+_NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")  # bytes.translate deletes these
 _SURROGATE = re.compile(r"\\u[dD][89a-fA-F]")
 
 
@@ -393,11 +385,10 @@ def _yaml_events_ok(text: str, where: str, error: type[Exception], yaml: Any) ->
     before the (recursive) composer sees a deep document."""
     # PyYAML's scanner is quadratic in the nesting of flow collections ([[[[…): count brackets first
     # (quotes ignored: this can only over-count, and 64 levels are far beyond any manifest)
-    depth = 0
-    for m in _FLOW.finditer(text):
-        depth += 1 if m.group() in "[{" else -1
-        if depth > MAX_DEPTH:
-            raise error(f"{where}: nested more than {MAX_DEPTH} levels deep")
+    brackets = text.encode("utf-8", "surrogatepass").translate(None, _NOT_BRACKET)
+    steps = np.where((np.frombuffer(brackets, np.uint8) & 0x02) != 0, 1, -1)
+    if steps.size and int(np.cumsum(steps).max()) > MAX_DEPTH:
+        raise error(f"{where}: nested more than {MAX_DEPTH} levels deep")
     depth = events = 0
     for ev in yaml.parse(text, Loader=yaml.SafeLoader):
         events += 1

@@ -187,7 +187,7 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
             raise err(line, "expected 'joint.channel = expression'", s)
         lhs, rhs = (t.strip() for t in s.split("="))
         if lhs.count(".") != 1:
-            raise err(line, f"left side '{lhs}' is not 'joint.channel'", s)
+            raise err(line, f"left side '{clip(lhs, 64)}' is not 'joint.channel'", s)
         jname, ch = lhs.split(".")
         if jname not in jindex:
             raise err(line, f"unknown joint '{clip(jname, 64)}'", s)

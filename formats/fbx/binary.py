@@ -28,11 +28,11 @@ MAGIC = b"Kaydara FBX Binary  \x00"
 _ARRAY_DTYPES = {"f": "<f4", "d": "<f8", "l": "<i8", "i": "<i4", "b": "?"}
 _SCALAR = {"Y": ("<h", 2), "C": ("?", 1), "I": ("<i", 4), "F": ("<f", 4), "D": ("<d", 8), "L": ("<q", 8)}
 _MAX_DEPTH = 64
-# Caps (MHR's lod0.fbx, 10 MB, has 0.4 M nodes and arrays of at most 3 MB): one array inflates to at
-# most 256 MiB, all arrays of a file to at most 1 GiB, and a file holds at most 4 M nodes.
+# Caps (MHR's lod0.fbx, 10 MB, has 4,940 nodes and arrays of at most 3 MB): one array inflates to at
+# most 256 MiB, all arrays of a file to at most 512 MiB, and a file holds at most 1 M nodes (~0.5 GB).
 MAX_ARRAY_BYTES = 256 << 20
-MAX_TOTAL_ARRAY_BYTES = 1 << 30
-MAX_NODES = 4_000_000
+MAX_TOTAL_ARRAY_BYTES = 512 << 20
+MAX_NODES = 1_000_000
 
 
 @dataclass

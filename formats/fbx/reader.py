@@ -22,7 +22,7 @@ from mhr_cli.safeload import clip
 
 MAX_INFLUENCES = 8
 # Dense blendshapes and sampled curves a rig may make (MHR's LOD0: 0.2 GB and a few MB).
-MAX_BLENDSHAPE_BYTES = 1 << 30
+MAX_BLENDSHAPE_BYTES = 512 << 20
 MAX_ANIMATION_SAMPLES = 4_000_000  # frames × joints
 _JOINT_TYPES = ("Root", "LimbNode")
 

@@ -251,7 +251,10 @@ def read_pickle_arrays(path: str | Path) -> dict[str, Any]:
         raise InvalidAsset(f"{p}: truncated or corrupted pickle ({type(e).__name__}: {safeload.clip(e)})") from None
     if not isinstance(obj, dict):
         raise InvalidAsset(f"{p}: the pickle holds a {type(obj).__name__}, expected a dict of model arrays")
-    return {str(k): _plain(v, str(k), p) for k, v in obj.items()}
+    bad = next((k for k in obj if not isinstance(k, str)), None)
+    if bad is not None:  # a nested key would make even str() recurse without bound
+        raise InvalidAsset(f"{p}: the pickle's dict has a {type(bad).__name__} key, expected names")
+    return {k: _plain(v, safeload.clip(k, 60), p) for k, v in obj.items()}
 
 
 def read_model_arrays(path: str | Path) -> dict[str, Any]:
@@ -347,7 +350,7 @@ def _gender_from(raw: dict[str, Any], path: Path) -> str:
             g = (g.decode() if isinstance(g, bytes) else str(g)).lower()
             if g in ("male", "female", "neutral"):
                 return g
-        except (IndexError, TypeError, UnicodeDecodeError):
+        except (IndexError, TypeError, ValueError, UnicodeDecodeError):
             pass
     name = path.name.lower()
     for g in ("female", "male", "neutral"):

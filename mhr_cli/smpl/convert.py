@@ -11,7 +11,6 @@ chained with ``lod_mappings/lod1_to_lod{N}_mapping.npz`` when fitting another LO
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -23,7 +22,7 @@ from mhr_cli.constants import LOD1_VERTICES
 from mhr_cli.errors import FitError, InvalidAsset
 from mhr_cli.files import write_result
 from mhr_cli.fit.fitter import Fitter
-from mhr_cli.fit.options import FitOptions, FitResult
+from mhr_cli.fit.options import FitOptions
 from mhr_cli.formats.mapping import Mapping, load_mapping
 from mhr_cli.formats.mesh import read_mesh
 from mhr_cli.model import Model

@@ -17,7 +17,7 @@ import numpy as np
 from mhr_cli import safeload
 from mhr_cli.formats import Progress
 from mhr_cli.formats.meshdata import split_uv_seams, vertex_normals
-from mhr_cli.errors import InvalidAsset, InvalidOutput
+from mhr_cli.errors import InvalidAsset, InvalidOutput, short_value
 from mhr_cli.files import atomic_path
 from mhr_cli.rigpose import PosedFrames
 
@@ -123,6 +123,9 @@ def write_mesh_glb(path: Path, frames: PosedFrames, progress: Progress | None = 
 
 # -- reading ---------------------------------------------------------------------------
 
+MAX_OBJ_INDEX = 2**31 - 1
+
+
 def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """An OBJ's ``v`` positions in file order and its faces fan-triangulated, on those positions
     (texture and normal indices ignored: the vertex order is the file's, whatever its UV seams)."""
@@ -149,13 +152,20 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
                 try:
                     k = int(token.split("/")[0])
                 except ValueError:
-                    raise InvalidAsset(f"{path}: line {n}: bad face index '{token[:20]}'") from None
+                    raise InvalidAsset(f"{path}: line {n}: bad face index {short_value(token, 20)}") from None
+                if k == 0 or abs(k) > MAX_OBJ_INDEX:
+                    raise InvalidAsset(f"{path}: line {n}: face index {short_value(k, 20)} out of range")
                 idx.append(k - 1 if k > 0 else len(verts) + k)  # 1-based, or relative when negative
             if len(idx) < 3:
                 raise InvalidAsset(f"{path}: line {n}: a face needs 3 vertices")
             faces += [(idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1)]
     v = np.asarray(verts, np.float64).reshape(-1, 3)
+    if not np.isfinite(v).all():
+        raise InvalidAsset(f"{path}: vertex {int(np.flatnonzero(~np.isfinite(v).all(axis=1))[0])} is not finite")
     f = np.asarray(faces, np.int64).reshape(-1, 3) if faces else None
+    if f is not None and ((f < 0) | (f >= len(v))).any():
+        bad = int(np.flatnonzero(((f < 0) | (f >= len(v))).any(axis=1))[0])
+        raise InvalidAsset(f"{path}: face {bad} names a vertex outside the file's {len(v)} vertices")
     return v, f
 
 

@@ -166,12 +166,11 @@ def _sections(text: str, err: _Err) -> dict[str, list[tuple[int, str]]]:
     return out
 
 
-def parse_model_definition(text: str, joint_names: list[str], path: str = "<model>") -> ModelDefinition:
-    """Parse ``.model`` text against a skeleton's joint names."""
-    err = _Err(path)
-    sec = _sections(text, err)
-    jindex = {n: i for i, n in enumerate(joint_names)}
-    nrows = len(joint_names) * PARAMS_PER_JOINT
+def _parameter_transform(rows: list[tuple[int, str]], jindex: dict[str, int], num_joints: int, err: _Err
+                         ) -> tuple[list[str], dict[str, int], np.ndarray, np.ndarray]:
+    """``[ParameterTransform]``: the parameter names (in order of first use), their index, the
+    (joints × 7, parameters) transform and the constant offsets."""
+    nrows = num_joints * PARAMS_PER_JOINT
     names: list[str] = []
     pindex: dict[str, int] = {}
     # row → {parameter column: coefficient}; bounded by rows × parameters whatever the references
@@ -182,7 +181,7 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
         r = terms.setdefault(row, {})
         r[col] = r.get(col, 0.0) + coef
 
-    for line, s in sec.get("ParameterTransform", []):
+    for line, s in rows:
         if s.count("=") != 1:
             raise err(line, "expected 'joint.channel = expression'", s)
         lhs, rhs = (t.strip() for t in s.split("="))
@@ -235,8 +234,13 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
         for c, v in cols.items():
             transform[r, c] += v
 
+    return names, pindex, transform, offsets
+
+
+def _parameter_sets(rows: list[tuple[int, str]], pindex: dict[str, int], err: _Err) -> dict[str, list[str]]:
+    """``[ParameterSets]``: named lists of known parameters."""
     psets: dict[str, list[str]] = {}
-    for line, s in sec.get("ParameterSets", []):
+    for line, s in rows:
         toks = s.split()
         if toks[0] != "parameterset" or len(toks) < 2:
             raise err(line, "expected 'parameterset NAME param ...'", s)
@@ -245,9 +249,15 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
                 raise err(line, f"parameter set '{clip(toks[1], 64)}' names unknown parameter '{clip(t, 64)}'", s)
         psets[toks[1]] = toks[2:]
 
+    return psets
+
+
+def _limits(rows: list[tuple[int, str]], jindex: dict[str, int], pindex: dict[str, int], err: _Err
+            ) -> tuple[list[Limit], list[tuple[int, str]]]:
+    """``[Limits]``: min/max limits on parameters and joint channels, and the other kinds kept as text."""
     limits: list[Limit] = []
     other: list[tuple[int, str]] = []
-    for line, s in sec.get("Limits", []):
+    for line, s in rows:
         # str.split, not a regular expression: no backtracking on long runs of spaces
         toks = s.split(None, 3)
         if len(toks) < 3 or toks[0] != "limit":
@@ -274,8 +284,13 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
             raise err(line, f"limit on unknown parameter '{clip(lname, 64)}'", s)
         limits.append(Limit(lname, lo, hi, w, "minmax", line))
 
+    return limits, other
+
+
+def _pose_constraints(rows: list[tuple[int, str]], pindex: dict[str, int], err: _Err) -> dict[str, dict[str, float]]:
+    """``[PoseConstraints]``: named sets of parameter values."""
     constraints: dict[str, dict[str, float]] = {}
-    for line, s in sec.get("PoseConstraints", []):
+    for line, s in rows:
         toks = s.split()
         if toks[0] != "poseconstraints" or len(toks) < 2:
             raise err(line, "expected 'poseconstraints NAME param=value ...'", s)
@@ -289,6 +304,19 @@ def parse_model_definition(text: str, joint_names: list[str], path: str = "<mode
             values[k] = _number(v, err, line, s, f"the value of '{k}'")
         constraints[toks[1]] = values
 
+    return constraints
+
+
+def parse_model_definition(text: str, joint_names: list[str], path: str = "<model>") -> ModelDefinition:
+    """Parse ``.model`` text against a skeleton's joint names."""
+    err = _Err(path)
+    sec = _sections(text, err)
+    jindex = {n: i for i, n in enumerate(joint_names)}
+    names, pindex, transform, offsets = _parameter_transform(sec.get("ParameterTransform", []), jindex,
+                                                              len(joint_names), err)
+    psets = _parameter_sets(sec.get("ParameterSets", []), pindex, err)
+    limits, other = _limits(sec.get("Limits", []), jindex, pindex, err)
+    constraints = _pose_constraints(sec.get("PoseConstraints", []), pindex, err)
     return ModelDefinition(joint_names=list(joint_names), parameter_names=names, transform=transform,
                            offsets=offsets, parameter_sets=psets, limits=limits, other_limits=other,
                            pose_constraints=constraints, source=path)

@@ -243,6 +243,8 @@ def test_input_detection(tmp_path: Path) -> None:
         find_clips([one, _frames(tmp_path / "x" / "one")])
     with pytest.raises(InvalidParameters, match="the same clip is given twice"):
         find_clips([one, one])
+    with pytest.raises(InvalidParameters, match="'one_seg1' is the name of a segment of clip 'one'"):
+        find_clips([one, _frames(tmp_path / "y" / "one_seg1")])
     with pytest.raises(InvalidParameters, match="--clips takes folders"):
         find_clips([tmp_path / "stacked.npz"], clips_flag=True)
     with pytest.raises(InvalidParameters, match="no .npz files .* and no clip folders"):

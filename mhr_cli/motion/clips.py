@@ -120,6 +120,11 @@ def find_clips(frames: Sequence[Path], clips_flag: bool = False, output: Path | 
             raise InvalidParameters(f"{c.path}: clip name '{c.name}' is also {seen[c.name].path}'s (each clip is "
                                     f"written as OUT/{c.name}.EXT): rename one")
         seen[c.name] = c
+    for c in clips:  # a split clip NAME writes NAME_segK.EXT: another clip of that name would collide
+        base, sep, k = c.name.rpartition("_seg")
+        if sep and k.isdigit() and base in seen:
+            raise InvalidParameters(f"{c.path}: clip name '{c.name}' is the name of a segment of clip '{base}' "
+                                    f"({seen[base].path}) when a long gap splits it: rename one")
     return ClipSet(tuple(clips), collection)
 
 

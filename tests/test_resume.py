@@ -171,7 +171,7 @@ def test_a_dying_pool_worker_is_replaced_and_bounded(tmp_path: Path) -> None:
     results = run_jobs(jobs, Engine("processes", workers=2, retries=2))
     assert [r.status for r in results] == ["ok", "failed", "ok", "ok", "ok"]
     assert "worker process died 3 times" in results[1].error
-    # bounded: at most 1 run + 2 retries (a pool cannot tell which of its processes died, so a
-    # death charges every job that was running; a job may thus be given up after fewer runs)
-    assert 1 <= len((tmp_path / "always").read_text()) <= 3
+    # bounded: 3 deaths of its own (1 run + 2 retries, each alone in the pool), plus at most one
+    # run whose death it shared with another job (a shared death charges nobody: they rerun alone)
+    assert 3 <= len((tmp_path / "always").read_text()) <= 4
     assert [r.details["n"] for r in results[2:]] == [0, 1, 2]

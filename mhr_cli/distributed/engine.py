@@ -237,10 +237,13 @@ class _Processes:
     ticks_inside = False
 
     def __init__(self, workers: int, retries: int):
-        self.capacity = workers
+        self.workers = self.capacity = workers
         self.retries = retries
         self.pool = self._pool()
         self.futures: dict[Any, Job] = {}
+        self.pool_of: dict[Any, Any] = {}               # future → the pool it runs on
+        self.break_size: dict[int, int] = {}            # id(broken pool) → futures in flight when it broke
+        self.quarantine: collections.deque[Job] = collections.deque()
         self.deaths: collections.Counter[str] = collections.Counter()
 
     def _pool(self):  # noqa: ANN202
@@ -259,31 +262,51 @@ class _Processes:
             self._replace()
             future = self.pool.submit(call_job, job.fn, job.payload)
         self.futures[future] = job
+        self.pool_of[future] = self.pool
 
     def _replace(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
         self.pool = self._pool()
 
     def next_done(self) -> tuple[Job, JobResult]:
+        """The next finished job. A pool cannot tell which of its processes died: a death shared by
+        several running jobs charges none of them; they rerun one at a time (the pool's capacity is 1
+        meanwhile), so a death is charged only to the job that ran alone, and a job is given up after
+        ``retries`` + 1 deaths of its own."""
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
         while True:
+            if not self.futures and self.quarantine:
+                self.submit(self.quarantine.popleft())
             done, _ = wait(list(self.futures), return_when=FIRST_COMPLETED)
             for fut in done:
-                job = self.futures.pop(fut)
+                job, pool = self.futures.pop(fut), self.pool_of.pop(fut)
                 try:
-                    return job, fut.result()
+                    result = fut.result()
                 except BrokenProcessPool as e:
-                    self.deaths[job.key] += 1
-                    if self.deaths[job.key] > self.retries:
-                        return job, job.failed(f"worker process died {self.deaths[job.key]} times running "
-                                               f"this job: {e}")
+                    shared = self.break_size.setdefault(id(pool), 1 + sum(p is pool for p in self.pool_of.values()))
+                    if shared == 1:
+                        self.deaths[job.key] += 1
+                        if self.deaths[job.key] > self.retries:
+                            self._release()
+                            return job, job.failed(f"worker process died {self.deaths[job.key]} times running "
+                                                   f"this job: {e}")
                     if getattr(self.pool, "_broken", False):
                         self._replace()
-                    self.submit(job)
+                    self.capacity = 1
+                    self.quarantine.append(job)
+                    continue
                 except Exception as e:  # the job could not be sent or returned (pickling)
+                    self._release()
                     return job, job.failed(f"internal error: {type(e).__name__}: {e}")
+                self._release()
+                return job, result
+
+    def _release(self) -> None:
+        """Back to the full pool once no job that shared a death is waiting or running."""
+        if not self.quarantine and not self.futures:
+            self.capacity = self.workers
 
     def close(self) -> None:
         # interrupted: queued jobs are dropped; running ones finish (atomically)

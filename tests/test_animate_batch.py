@@ -149,7 +149,7 @@ def test_resume_skips_finished_clips_and_redoes_exactly_the_changed_ones(clips: 
 
 
 def test_the_fingerprint_holds_every_frame_file_and_the_options(clips: Path, tmp_path: Path) -> None:
-    from mhr_cli.distributed.animjobs import AnimateSpec, plan_animate
+    from mhr_cli.motion.jobs import AnimateSpec, plan_animate
     from mhr_cli.motion import AnimateOptions
 
     found = find_clips([clips])

@@ -125,7 +125,7 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
         raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
                             "a folder of clip folders, or --clips (a folder of stacked .npz files)")
     if clipset.batch or jobs > 1 or scheduler or shard or resume or journal:
-        from mhr_cli.distributed.animjobs import AnimateSpec, batch_extension, plan_animate
+        from mhr_cli.motion.jobs import AnimateSpec, batch_extension, plan_animate
         from mhr_cli.motion.clips import output_folder
 
         check_report_path(report)

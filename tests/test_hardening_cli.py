@@ -230,7 +230,9 @@ def test_item10_duplicate_listed_with_other_errors(tmp_path: Path) -> None:
 # -- 11. Ctrl-C and SIGTERM: 130 / 143, one line, nothing left -----------------------------------
 
 SLOW_EXPORT = textwrap.dedent("""
-    import sys, time
+    import signal, sys, time
+    # as in a terminal's foreground job: a test runner started in the background inherits SIGINT ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     import mhr_cli.formats.gltf.writer as w
     def slow(path, *a, **k):
         open(path, "wb").write(b"partial")

@@ -219,8 +219,12 @@ def parse_fbx(path: str | Path) -> tuple[int, FbxNode]:
 
 # -- writing ---------------------------------------------------------------------------
 
-# Constants every binary FBX carries (the values Blender's exporter writes); fixed so
-# that the same document always gives the same bytes.
+# Constants every binary FBX carries, fixed so that the same document always gives the same bytes.
+# The Autodesk FBX SDK checks the footer code against the header's FileId and CreationTime (the code
+# is derived from them) and, when they disagree, opens the file as an empty scene without a warning:
+# the three must be a matching set. These are the set Blender's exporter writes.
+FILE_ID = bytes.fromhex("28b32aebb624ccc2bfc8b02aa92bfcf1")
+CREATION_TIME = "1970-01-01 10:00:00:000"
 _FOOT_ID = bytes.fromhex("fabcab09d0c8d466b176fb831cf7267e")
 _FOOT_MAGIC = bytes.fromhex("f85a8c6adef5d97eece90ce3758f290b")
 

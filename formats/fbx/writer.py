@@ -32,7 +32,7 @@ import numpy as np
 from mhr_cli.constants import GENERATOR
 from mhr_cli.files import write_bytes_atomic
 from mhr_cli.formats import Progress
-from mhr_cli.formats.fbx.binary import FbxNode, Int64, write_fbx_bytes
+from mhr_cli.formats.fbx.binary import CREATION_TIME, FILE_ID, FbxNode, Int64, write_fbx_bytes
 from mhr_cli.formats.meshdata import NormalDeltas, vertex_normals
 from mhr_cli.rigpose import RigMesh, RigPose, morph_records
 from mhr_cli.rotations import matrix_to_euler_xyz
@@ -159,7 +159,7 @@ def _header(rig: RigPose, options: FbxOptions) -> list[FbxNode]:
     header = FbxNode("FBXHeaderExtension", [], [
         FbxNode("FBXHeaderVersion", [1003]), FbxNode("FBXVersion", [FBX_VERSION]), FbxNode("EncryptionType", [0]),
         stamp, FbxNode("Creator", [options.creator])])
-    return [header, FbxNode("FileId", [bytes(range(16))]), FbxNode("CreationTime", ["1970-01-01 00:00:00:000"]),
+    return [header, FbxNode("FileId", [FILE_ID]), FbxNode("CreationTime", [CREATION_TIME]),
             FbxNode("Creator", [options.creator])]
 
 

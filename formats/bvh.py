@@ -30,71 +30,16 @@ import numpy as np
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.files import write_bytes_atomic
 from mhr_cli.formats import Progress
-from mhr_cli.rigpose import JointTracks, RigPose
+from mhr_cli.rigpose import RigPose
+from mhr_cli.rotations import EULER_ORDERS as ORDERS
+from mhr_cli.rotations import matrix_to_euler
 
-ORDERS = ("ZXY", "XYZ", "XZY", "YXZ", "YZX", "ZYX")
 DEFAULT_ORDER = "ZXY"
 UNITS = {"cm": 1.0, "m": 0.01}
 STATIC_EPS = 1e-6      # cm: a joint's offset varying less than this over the frames is constant
-AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
-# -- transforms (numpy only) ------------------------------------------------------------
-
-def world_transforms(parents: np.ndarray, tracks: JointTracks) -> tuple[np.ndarray, np.ndarray]:
-    """World rotations ``(F, J, 3, 3)`` and positions ``(F, J, 3)`` of local joint tracks.
-
-    Scales only stretch the children's offsets (``p = p_parent + s_parent R_parent t``), so a
-    joint's world rotation is the product of its and its ancestors' local rotations.
-    """
-    F, J = tracks.scale.shape
-    R = np.empty((F, J, 3, 3))
-    p = np.empty((F, J, 3))
-    s = np.empty((F, J))
-    for j, par in enumerate(parents):
-        if par < 0:
-            R[:, j], p[:, j], s[:, j] = tracks.rotation[:, j], tracks.translation[:, j], tracks.scale[:, j]
-            continue
-        R[:, j] = R[:, par] @ tracks.rotation[:, j]
-        p[:, j] = p[:, par] + s[:, par, None] * np.einsum("fab,fb->fa", R[:, par], tracks.translation[:, j])
-        s[:, j] = s[:, par] * tracks.scale[:, j]
-    return R, p
-
-
-def axis_matrix(axis: int, angle: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` about one axis (0, 1, 2 = X, Y, Z) by ``angle`` radians."""
-    c, s = np.cos(angle), np.sin(angle)
-    out = np.zeros(np.shape(angle) + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    out[..., axis, axis] = 1.0
-    out[..., i, i] = c
-    out[..., j, j] = c
-    out[..., i, j] = -s
-    out[..., j, i] = s
-    return out
-
-
-def euler_to_matrix(angles: np.ndarray, order: str) -> np.ndarray:
-    """``R = R_a(α) · R_b(β) · R_c(γ)`` for ``order`` = "abc" and angles (α, β, γ) radians ``(..., 3)``."""
-    a = np.asarray(angles, np.float64)
-    out = axis_matrix(AXIS[order[0]], a[..., 0])
-    for k in (1, 2):
-        out = out @ axis_matrix(AXIS[order[k]], a[..., k])
-    return out
-
-
-def matrix_to_euler(R: np.ndarray, order: str) -> np.ndarray:
-    """Angles (α, β, γ) radians with ``R = R_a(α) R_b(β) R_c(γ)``, β in [-π/2, π/2] (Tait-Bryan)."""
-    i, j, k = (AXIS[c] for c in order)
-    sign = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
-    R = np.asarray(R, np.float64)
-    sb = np.clip(sign * R[..., i, k], -1.0, 1.0)
-    beta = np.arcsin(sb)
-    lock = np.abs(sb) > 1.0 - 1e-12
-    alpha = np.where(lock, np.arctan2(sign * R[..., k, j], R[..., j, j]), np.arctan2(-sign * R[..., j, k], R[..., k, k]))
-    gamma = np.where(lock, 0.0, np.arctan2(-sign * R[..., i, j], R[..., i, i]))
-    return np.stack([alpha, beta, gamma], axis=-1)
-
+# -- Euler channels ---------------------------------------------------------------------
 
 def unwrap(angles: np.ndarray) -> np.ndarray:
     """Euler triples ``(F, J, 3)`` made continuous along the frames: each frame takes, of the two
@@ -126,8 +71,8 @@ class BvhMotion:
         if len(roots) != 1:
             raise InvalidOutput(f"{rig.source}: BVH holds one hierarchy; the rig has {len(roots)} root joints")
         self.names, self.parents, self.order, self.units = list(rig.joint_names), parents, order, units
-        Rw, pw = world_transforms(parents, rig.pose)
-        Q, _ = world_transforms(parents, rig.rest)
+        Rw, pw = rig.pose.world_rotation, rig.pose.world_translation
+        Q = rig.rest.world_rotation
         G = Rw @ np.swapaxes(Q[:1], -1, -2)                  # rotation relative to the rest, per frame
         F, J = rig.pose.scale.shape
         local = np.empty_like(G)

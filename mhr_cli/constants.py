@@ -13,4 +13,7 @@ DEFAULT_LOD = 1
 LOD_VERTEX_COUNTS = {0: 73639, 1: 18439, 2: 10661, 3: 4899, 4: 2461, 5: 971, 6: 595}   # the official release
 LOD1_VERTICES = LOD_VERTEX_COUNTS[1]   # MHR's masks and SMPL mappings are given on LOD1
 
+EULER_ORDERS = ("ZXY", "XYZ", "XZY", "YXZ", "YZX", "ZYX")   # Tait-Bryan orders Euler-channel writers take (BVH)
+LENGTH_UNITS = ("cm", "m")   # the length units a writer may be asked for (--units)
+
 CORRECTIVE_FIRST_JOINT = 2  # joints 0 (body_world) and 1 (root) place the body; they drive no corrective

@@ -15,9 +15,10 @@ from typing import Any, Iterator
 import numpy as np
 
 from mhr_cli.cache import source_records
+from mhr_cli.constants import LENGTH_UNITS
 from mhr_cli.correctives import pose_features
 from mhr_cli.errors import InvalidParameters, MhrWarning
-from mhr_cli.kinematics import local_transforms
+from mhr_cli.kinematics import compose_world, local_transforms
 from mhr_cli.model import Model, Skeleton
 from mhr_cli.params import Params
 from mhr_cli.rigpose import (CORRECTIVES_BAKED, CORRECTIVES_DROPPED, CORRECTIVES_MORPHS, CORRECTIVES_NONE,
@@ -26,7 +27,6 @@ from mhr_cli.rotations import continuous_quaternions, matrix_to_quaternion
 
 DEFAULT_FPS = 30.0
 MORPH_RANGE_UNIT, MORPH_RANGE_SIGNED = "unit", "signed"
-UNITS = ("cm", "m")
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,9 @@ def joint_tracks(skeleton: Skeleton, joint_params: np.ndarray) -> JointTracks:
     """Local TRS of every joint and frame, with continuous quaternions and the joints' own Euler angles."""
     trs = local_transforms(skeleton.offsets, skeleton.pre_rotations, joint_params, skeleton.rest_scales)
     q = continuous_quaternions(matrix_to_quaternion(trs.rotation))
-    return JointTracks(trs.translation, trs.rotation, q, trs.scale, np.array(joint_params[..., 3:6], np.float64))
+    world = compose_world(np.asarray(skeleton.parents), trs)
+    return JointTracks(trs.translation, trs.rotation, q, trs.scale, np.array(joint_params[..., 3:6], np.float64),
+                       world.rotation, world.translation, world.scale)
 
 
 def _check_bake_identity(model: Model, ident: np.ndarray, pose: np.ndarray, src: str) -> None:
@@ -249,8 +251,8 @@ def pose_rig(models: Model | dict[int, Model], params: Params, options: RigOptio
     elif options.morph_range != MORPH_RANGE_SIGNED:
         raise InvalidParameters(f"morph range must be '{MORPH_RANGE_UNIT}' or '{MORPH_RANGE_SIGNED}', "
                                 f"got {options.morph_range!r}")
-    if options.units is not None and options.units not in UNITS:
-        raise InvalidParameters(f"units must be one of {', '.join(UNITS)}, got {options.units!r}")
+    if options.units is not None and options.units not in LENGTH_UNITS:
+        raise InvalidParameters(f"units must be one of {', '.join(LENGTH_UNITS)}, got {options.units!r}")
     return RigPose(
         name=Path(params.source).stem if params.source else "mhr", source=src, fps=float(options.fps),
         joint_names=list(s.names), parents=s.parents, pre_rotations=s.pre_rotations, bind_world=first.bind_world,

@@ -140,9 +140,9 @@ class World:
         return World(self.R[:, idx], self.p[:, idx], self.s[:, idx])
 
 
-def world_of(parents: np.ndarray, tracks: JointTracks) -> World:
-    st = compose_world(np.asarray(parents), LocalTRS(tracks.translation, tracks.rotation, tracks.scale))
-    return World(st.rotation, st.translation, st.scale)
+def world_of(tracks: JointTracks) -> World:
+    """The world transforms the tracks carry."""
+    return World(tracks.world_rotation, tracks.world_translation, tracks.world_scale)
 
 
 def local_tracks(world: World, parents: np.ndarray, rest_rotation: np.ndarray | None = None) -> JointTracks:
@@ -165,7 +165,7 @@ def local_tracks(world: World, parents: np.ndarray, rest_rotation: np.ndarray | 
         s[:, j] = world.s[:, j] / world.s[:, par]
     pre = R[:1] if rest_rotation is None else rest_rotation[None]
     euler = matrix_to_euler_xyz(np.swapaxes(pre, -1, -2) @ R)
-    return JointTracks(t, R, continuous_quaternions(matrix_to_quaternion(R)), s, euler)
+    return JointTracks(t, R, continuous_quaternions(matrix_to_quaternion(R)), s, euler, world.R, world.p, world.s)
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -331,8 +331,8 @@ def _tpose_rest_world(rig: RigPose, names: list[str], parents: np.ndarray) -> An
     for j in range(len(names)):
         depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
     t = np.where((depth >= 2)[None, :, None], rig.pose.translation[:1], rig.rest.translation)
-    own = dataclasses.replace(rig.rest, translation=t, scale=rig.pose.scale[:1])
-    return tpose(names, parents, world_of(parents, own))
+    own = compose_world(parents, LocalTRS(t, rig.rest.rotation, rig.pose.scale[:1]))
+    return tpose(names, parents, World(own.rotation, own.translation, own.scale))
 
 
 def _folded_meshes(rig: RigPose, pose_world: Any, fold_to: np.ndarray, new_index: np.ndarray
@@ -364,8 +364,8 @@ def retarget(rig: RigPose, skeleton: str = "mhr", rest: str = "model") -> RigPos
     keep = np.array([index[m] for m in smap.mhr_names], np.int64)
     new_parents, nearest = _kept_hierarchy(parents, keep, skeleton, smap.target_names)
     fold_to = _fold_targets(names, nearest, keep, smap.fold)
-    pose_world = world_of(parents, rig.pose)
-    rest_world = _tpose_rest_world(rig, names, parents) if rest == "tpose" else world_of(parents, rig.rest)
+    pose_world = world_of(rig.pose)
+    rest_world = _tpose_rest_world(rig, names, parents) if rest == "tpose" else world_of(rig.rest)
     rest_tracks = local_tracks(rest_world.take(keep), new_parents)
     pose_tracks = local_tracks(pose_world.take(keep), new_parents, rest_tracks.rotation[0])
     new_of = {int(j): k for k, j in enumerate(keep)}

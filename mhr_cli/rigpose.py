@@ -24,13 +24,18 @@ CORRECTIVES_DROPPED = "dropped"  # an animation without --bake-correctives: not 
 
 @dataclass(frozen=True)
 class JointTracks:
-    """Local joint transforms of F frames: Momentum's ``T(offset + t) · Rpre · R(euler) · S``."""
+    """Joint transforms of F frames: the local ones, Momentum's ``T(offset + t) · Rpre · R(euler) · S``,
+    and the world ones they compose to (``p_world = t + s · R · p_local``), evaluated once in the
+    core so no writer computes kinematics."""
 
     translation: np.ndarray  # (F, J, 3) float64, cm
     rotation: np.ndarray     # (F, J, 3, 3) float64, pre-rotation included
     quaternion: np.ndarray   # (F, J, 4) float64 (x, y, z, w) of ``rotation``, continuous along the frames
     scale: np.ndarray        # (F, J) float64, uniform
     euler: np.ndarray        # (F, J, 3) float64, the joint's own Euler angles (rad, Rz·Ry·Rx), without Rpre
+    world_rotation: np.ndarray     # (F, J, 3, 3) float64
+    world_translation: np.ndarray  # (F, J, 3) float64, cm
+    world_scale: np.ndarray        # (F, J) float64
 
     @property
     def num_frames(self) -> int:

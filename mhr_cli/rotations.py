@@ -8,7 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from mhr_cli.constants import EULER_ORDERS
+
 GIMBAL_EPS = 1e-10
+AXIS = {"X": 0, "Y": 1, "Z": 2}
+__all__ = ["EULER_ORDERS", "euler_xyz_to_matrix", "matrix_to_euler_xyz", "axis_matrix", "euler_to_matrix",
+           "matrix_to_euler", "matrix_to_quaternion", "quaternion_to_matrix", "continuous_quaternions"]
 
 
 def euler_xyz_to_matrix(angles: np.ndarray) -> np.ndarray:
@@ -42,6 +47,41 @@ def matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
     ry = np.where(lock, -np.sign(R[..., 2, 0]) * (np.pi / 2), np.arcsin(sy))
     rz = np.where(lock, np.arctan2(-R[..., 0, 1], R[..., 1, 1]), np.arctan2(R[..., 1, 0], R[..., 0, 0]))
     return np.stack([rx, ry, rz], axis=-1)
+
+
+def axis_matrix(axis: int, angle: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` about one axis (0, 1, 2 = X, Y, Z) by ``angle`` radians."""
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.zeros(np.shape(angle) + (3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    out[..., axis, axis] = 1.0
+    out[..., i, i] = c
+    out[..., j, j] = c
+    out[..., i, j] = -s
+    out[..., j, i] = s
+    return out
+
+
+def euler_to_matrix(angles: np.ndarray, order: str) -> np.ndarray:
+    """``R = R_a(α) · R_b(β) · R_c(γ)`` for ``order`` = "abc" and angles (α, β, γ) radians ``(..., 3)``."""
+    a = np.asarray(angles, np.float64)
+    out = axis_matrix(AXIS[order[0]], a[..., 0])
+    for k in (1, 2):
+        out = out @ axis_matrix(AXIS[order[k]], a[..., k])
+    return out
+
+
+def matrix_to_euler(R: np.ndarray, order: str) -> np.ndarray:
+    """Angles (α, β, γ) radians with ``R = R_a(α) R_b(β) R_c(γ)``, β in [-π/2, π/2] (Tait-Bryan)."""
+    i, j, k = (AXIS[c] for c in order)
+    sign = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+    R = np.asarray(R, np.float64)
+    sb = np.clip(sign * R[..., i, k], -1.0, 1.0)
+    beta = np.arcsin(sb)
+    lock = np.abs(sb) > 1.0 - 1e-12
+    alpha = np.where(lock, np.arctan2(sign * R[..., k, j], R[..., j, j]), np.arctan2(-sign * R[..., j, k], R[..., k, k]))
+    gamma = np.where(lock, 0.0, np.arctan2(-sign * R[..., i, j], R[..., i, i]))
+    return np.stack([alpha, beta, gamma], axis=-1)
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:

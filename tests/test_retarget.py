@@ -18,7 +18,8 @@ from mhr_cli.export import write_export
 from mhr_cli.formats import bvh as bvh_format
 from mhr_cli.motion.synthetic import procedural_walk
 from mhr_cli.params import Params, write_params
-from mhr_cli.retarget import MAPS, RESTS, SKELETONS, SMPL_JOINTS, TPOSE_BONES, fold_error, retarget, world_of
+from mhr_cli.kinematics import LocalTRS, compose_world
+from mhr_cli.retarget import MAPS, RESTS, SKELETONS, SMPL_JOINTS, TPOSE_BONES, World, fold_error, retarget, world_of
 from tests.gltf_reader import GltfFile as GltfReader
 from tests.test_bvh_reader import read_bvh
 
@@ -80,8 +81,14 @@ def test_hierarchies(rig) -> None:  # noqa: ANN001
     assert retarget(rig, "mhr", "model") is rig
 
 
+def composed(parents, tracks) -> World:  # noqa: ANN001
+    """World transforms composed afresh from the local tracks (what a reader of the file computes)."""
+    st = compose_world(np.asarray(parents), LocalTRS(tracks.translation, tracks.rotation, tracks.scale))
+    return World(st.rotation, st.translation, st.scale)
+
+
 def world_error(rig, out, names: list[str]) -> float:  # noqa: ANN001
-    a, b = world_of(rig.parents, rig.pose), world_of(out.parents, out.pose)
+    a, b = world_of(rig.pose), composed(out.parents, out.pose)
     idx = [rig.joint_names.index(n) for n in names]
     return max(float(np.abs(a.p[:, idx] - b.p).max()), float(np.abs(a.R[:, idx] - b.R).max()) * 100,
                float(np.abs(a.s[:, idx] - b.s).max()) * 100)
@@ -104,8 +111,8 @@ def test_kept_joints_keep_their_world_transforms(rig, skeleton: str, rest: str) 
 
 def test_tpose_rest(rig) -> None:  # noqa: ANN001
     out = retarget(rig, "mhr", "tpose")
-    rest, orig = world_of(out.parents, out.rest), world_of(rig.parents, rig.rest)
-    first = world_of(rig.parents, rig.pose)   # the bones are the animation's (its first frame)
+    rest, orig = composed(out.parents, out.rest), world_of(rig.rest)
+    first = world_of(rig.pose)   # the bones are the animation's (its first frame)
     idx = {n: i for i, n in enumerate(rig.joint_names)}
     for a, b, direction in TPOSE_BONES:
         bone = rest.p[0, idx[b]] - rest.p[0, idx[a]]
@@ -163,8 +170,8 @@ def test_fold_error_is_the_largest_vertex_difference(rig) -> None:  # noqa: ANN0
     mesh, new = rig.meshes[6], out.meshes[6]
     shape = mesh.points[None] + np.einsum("fm,mvc->fvc", mesh.weights,
                                           np.stack([m.dense(mesh.num_vertices) for m in mesh.morphs]))
-    a = lbs(mesh, world_of(rig.parents, rig.pose), rig.inverse_bind, mesh.skin_indices, mesh.skin_weights, shape)
-    b = lbs(new, world_of(out.parents, out.pose), out.inverse_bind, new.skin_indices, new.skin_weights, shape)
+    a = lbs(mesh, world_of(rig.pose), rig.inverse_bind, mesh.skin_indices, mesh.skin_weights, shape)
+    b = lbs(new, composed(out.parents, out.pose), out.inverse_bind, new.skin_indices, new.skin_weights, shape)
     diff = np.linalg.norm(a - b, axis=-1)
     reported = out.provenance["skeleton"]["max_vertex_error_mm"]
     assert reported == pytest.approx(10 * diff.max(), abs=2e-3)      # float32 weights
@@ -174,7 +181,7 @@ def test_fold_error_is_the_largest_vertex_difference(rig) -> None:  # noqa: ANN0
     # nothing folded that moves: the error is exactly zero
     still = replace(rig, pose=rig.rest, parameters=rig.parameters[:1])
     mesh1 = replace(mesh, weights=mesh.weights[:1])
-    assert fold_error(mesh1, world_of(still.parents, still.pose), still.inverse_bind,
+    assert fold_error(mesh1, world_of(still.pose), still.inverse_bind,
                       np.arange(len(rig.joint_names)))[0] == 0.0
 
 

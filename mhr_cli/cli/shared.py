@@ -7,7 +7,7 @@ from typing import Any, Callable
 
 import click
 
-from mhr_cli.constants import DEFAULT_LOD, LODS
+from mhr_cli.constants import DEFAULT_LOD, EULER_ORDERS, LENGTH_UNITS, LODS
 
 LOD_CHOICES = [str(n) for n in LODS]
 
@@ -41,12 +41,12 @@ def output_option(help: str, required: bool = True, dir_okay: bool = False) -> C
                         help=help)
 
 
-# The choices of mhr_cli.retarget and mhr_cli.formats.bvh, spelled here so ``--help`` loads no numpy
-# (tests/test_retarget.py checks they agree).
+# The choices of mhr_cli.retarget, spelled here so ``--help`` loads no numpy (tests/test_retarget.py
+# checks they agree); units and rotation orders are the project's constants.
 SKELETON_CHOICES = ("mhr", "mixamo", "unity", "smpl")
 REST_CHOICES = ("model", "tpose")
-UNIT_CHOICES = ("cm", "m")
-ORDER_CHOICES = ("ZXY", "XYZ", "XZY", "YXZ", "YZX", "ZYX")
+UNIT_CHOICES = LENGTH_UNITS
+ORDER_CHOICES = EULER_ORDERS
 
 
 def skeleton_options(f: Callable) -> Callable:

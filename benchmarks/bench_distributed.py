@@ -38,7 +38,7 @@ if kind == "export":
     jobs = export_jobs(plan_export(None, out / f"rest_lod{lod}.glb", None, __import__("mhr_cli.export", fromlist=["Options"]).Options(lod=str(lod))))
 else:
     from mhr_cli.assets import load_model
-    from mhr_cli.distributed.fitjobs import FitSpec, plan_fit
+    from mhr_cli.fit.jobs import FitSpec, plan_fit
     from tests.distributed_helpers import target_vertices
     assets = None if sys.argv[4] == "default" else Path(sys.argv[4])
     m = load_model(assets, lod)
@@ -82,7 +82,7 @@ def main() -> None:
     from mhr_cli.assets import load_model
     from mhr_cli.distributed import Engine, run_jobs
     from mhr_cli.distributed.dask_engine import start_local_cluster
-    from mhr_cli.distributed.fitjobs import FitSpec, plan_fit
+    from mhr_cli.fit.jobs import FitSpec, plan_fit
     from mhr_cli.export import plan_export
     from mhr_cli.export.run import export_jobs
     from tests.distributed_helpers import target_vertices, write_params_json

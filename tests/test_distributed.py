@@ -20,7 +20,8 @@ distributed = pytest.importorskip("distributed", reason="the Dask engine needs m
 from mhr_cli.cli import main  # noqa: E402
 from mhr_cli.distributed import Engine, run_jobs  # noqa: E402
 from mhr_cli.distributed.dask_engine import start_local_cluster  # noqa: E402
-from mhr_cli.distributed.fitjobs import ConvertSpec, FitSpec, plan_convert, plan_fit  # noqa: E402
+from mhr_cli.fit.jobs import FitSpec, plan_fit  # noqa: E402
+from mhr_cli.smpl.jobs import ConvertSpec, plan_convert  # noqa: E402
 from mhr_cli.export import plan_export  # noqa: E402
 from mhr_cli.export.run import export_jobs  # noqa: E402
 from tests.distributed_helpers import (combine, export_manifest, hidden, outputs_of, smpl_inputs,  # noqa: E402

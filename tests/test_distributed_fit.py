@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mhr_cli.distributed import Engine, run_jobs
-from mhr_cli.distributed.fitjobs import FitSpec, chunk_ranges, plan_fit
+from mhr_cli.fit.jobs import FitSpec, chunk_ranges, plan_fit
 from mhr_cli.errors import InvalidParameters
 from tests.distributed_helpers import hidden, target_vertices
 

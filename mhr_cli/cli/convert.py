@@ -47,7 +47,7 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     (one job per motion file; see docs/scale.md).
     """
     if motion.is_dir() or jobs > 1 or scheduler or shard or resume or report or journal:
-        from mhr_cli.distributed.fitjobs import ConvertSpec, plan_convert
+        from mhr_cli.smpl.jobs import ConvertSpec, plan_convert
         from mhr_cli.export import check_report_path
 
         check_report_path(report)

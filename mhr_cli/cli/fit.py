@@ -41,7 +41,7 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     batch (one job per file or chunk; see docs/scale.md).
     """
     if vertices.is_dir() or chunk or jobs > 1 or scheduler or shard or resume or report or journal:
-        from mhr_cli.distributed.fitjobs import FitSpec, plan_fit
+        from mhr_cli.fit.jobs import FitSpec, plan_fit
         from mhr_cli.export import check_report_path
 
         check_report_path(report)

@@ -10,8 +10,8 @@ list of them on an :class:`~mhr_cli.distributed.engine.Engine`, with ``--resume`
 keeps a stable 1/N of them; :func:`~mhr_cli.distributed.report.merge_reports` joins the
 shards' reports. See docs/scale.md.
 """
-from mhr_cli.distributed.engine import Engine, engine_for, guarded, run_jobs
-from mhr_cli.distributed.job import FileGroup, Job, JobResult, job_keys, parse_shard, select_shard, shard_of
+from mhr_cli.distributed.engine import Engine, engine_for, run_jobs
+from mhr_cli.distributed.job import FileGroup, Job, JobResult, guarded, job_keys, parse_shard, select_shard, shard_of
 from mhr_cli.distributed.journal import Journal, journal_path
 from mhr_cli.distributed.report import batch_report, batch_section, merge_reports
 

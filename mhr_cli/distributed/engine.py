@@ -14,9 +14,6 @@ from __future__ import annotations
 
 import collections
 import signal
-import time
-import traceback
-import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -24,7 +21,7 @@ from mhr_cli.distributed.dask_engine import DaskBackend
 from mhr_cli.distributed.job import Job, JobResult, Tick, call_job, fingerprint
 from mhr_cli.distributed.journal import Journal, finished
 from mhr_cli.distributed.staging import clean_staging
-from mhr_cli.errors import InvalidOutput, MhrError, one_line, user_facing
+from mhr_cli.errors import InvalidOutput
 
 DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still be run again
 
@@ -55,33 +52,6 @@ def engine_for(jobs: int = 1, scheduler: str | None = None, retries: int = DEFAU
                 raise InvalidOutput(f"--scheduler local:N needs a worker count N >= 1, got {scheduler!r}")
         return Engine("dask", int(scheduler[6:]) if scheduler.startswith("local:") else 0, scheduler, retries)
     return Engine("processes" if jobs > 1 else "serial", max(1, jobs), None, retries)
-
-
-def guarded(index: int, body: Callable[[], tuple[list[dict], dict]]) -> JobResult:
-    """Run ``body`` (→ outputs, details) as job ``index``: errors and warnings go into the result.
-
-    For job functions of any kind: an ``MhrError`` is the job's failure with its exit code, an
-    ``OSError`` a write failure (exit code 5), anything else an internal error with its traceback.
-    """
-    t0 = time.perf_counter()
-    result = JobResult(index, "ok")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            result.outputs, result.details = body()
-        except MhrError as e:
-            result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
-        except OSError as e:
-            result.status, result.exit_code = "failed", InvalidOutput.exit_code
-            result.error = f"{e.filename or 'output'}: cannot write ({e.strerror or e})"
-        except Exception as e:  # a bug in one job must not stop the batch; keep its traceback
-            result.status, result.exit_code = "failed", 1
-            result.error = f"internal error: {type(e).__name__}: {e}"
-            result.traceback = traceback.format_exc()
-    result.warnings = list(dict.fromkeys(one_line(str(w.message)) for w in caught
-                                         if user_facing(w.category, w.filename)))
-    result.seconds = time.perf_counter() - t0
-    return result
 
 
 # -- the scheduling loop --------------------------------------------------------------------

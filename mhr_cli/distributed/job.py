@@ -14,13 +14,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
+import traceback
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from mhr_cli.cache import file_digest
 from mhr_cli.constants import GENERATOR
-from mhr_cli.errors import InvalidOutput
+from mhr_cli.errors import InvalidOutput, MhrError, one_line, user_facing
 
 Tick = Callable[[int], None]
 
@@ -129,6 +132,37 @@ def fingerprint(job: Job) -> dict[str, Any]:
     return {"kind": job.kind, "inputs": input_digests(job.inputs),
             "options": json.loads(json.dumps(job.options, sort_keys=True, default=str)),
             "generator": GENERATOR}
+
+
+def guarded(index: int, body: Callable[[], tuple[list[dict], dict]], output: Path | None = None,
+            notes: list[str] | None = None) -> JobResult:
+    """Run ``body`` (→ outputs, details) as job ``index``: errors and warnings go into the result.
+
+    The one job guard of every job kind: an ``MhrError`` is the job's failure with its exit code,
+    an ``OSError`` a write failure (exit code 5, naming ``output`` or the file), anything else an
+    internal error with its traceback. ``notes`` (filled by ``body``) become the result's notes.
+    """
+    t0 = time.perf_counter()
+    result = JobResult(index, "ok")
+    if notes is not None:
+        result.notes = notes
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            result.outputs, result.details = body()
+        except MhrError as e:
+            result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
+        except OSError as e:
+            result.status, result.exit_code = "failed", InvalidOutput.exit_code
+            result.error = f"{output or e.filename or 'output'}: cannot write ({e.strerror or e})"
+        except Exception as e:  # a bug in one job must not stop the batch; keep its traceback
+            result.status, result.exit_code = "failed", 1
+            result.error = f"internal error: {type(e).__name__}: {e}"
+            result.traceback = traceback.format_exc()
+    result.warnings = list(dict.fromkeys(one_line(str(w.message)) for w in caught
+                                         if user_facing(w.category, w.filename)))
+    result.seconds = time.perf_counter() - t0
+    return result
 
 
 # -- shards ---------------------------------------------------------------------------------

@@ -96,6 +96,11 @@ def publish(staging: Path, folder: Path, files: Iterable[Path]) -> list[dict]:
     return out
 
 
+def publish_record(path: Path) -> dict:
+    """The record of an intermediate file written in place (not counted among a report's outputs)."""
+    return {"path": str(path), "bytes": path.stat().st_size, "sha256": sha256_file(path), "intermediate": True}
+
+
 def clean_staging(folders_and_names: Iterable[tuple[Path, str]]) -> int:
     """Remove the staging folders (``.NAME.mhr-*``) of these outputs; how many were removed."""
     removed = 0
@@ -107,7 +112,3 @@ def clean_staging(folders_and_names: Iterable[tuple[Path, str]]) -> int:
         removed += remove_prefixed(folder, name_prefix(name))
     return removed + clean_stale(f for f, _ in seen)
 
-
-def glob_escape(name: str) -> str:
-    """``name`` with glob metacharacters escaped."""
-    return "".join(f"[{c}]" if c in "*?[" else c for c in name)

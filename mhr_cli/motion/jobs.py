@@ -17,9 +17,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mhr_cli.distributed.engine import guarded
-from mhr_cli.distributed.fitjobs import cached_model, model_inputs
-from mhr_cli.distributed.job import FileGroup, Job, JobResult, job_keys
+from mhr_cli.distributed.cache import cached_model, model_files
+from mhr_cli.distributed.job import FileGroup, Job, JobResult, guarded, job_keys
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.files import sha256_file
@@ -107,13 +106,13 @@ def plan_animate(clips: list[Clip], outputs: list[Path], spec: AnimateSpec) -> l
             raise InvalidOutput(f"{out}: output folder '{folder}' does not exist")
         output_kind(out, spec.fmt)
     cached_model(spec.assets, spec.lod)
-    model_files = model_inputs(spec.assets, spec.lod)
+    inputs_model = model_files(spec.assets, (spec.lod,))
     _, keys = job_keys(outputs)
     jobs = []
     for i, (clip, out, key) in enumerate(zip(clips, outputs, keys)):
         s = replace(spec, clip=clip.path, output=out)
         jobs.append(Job(key, i, str(clip.path), animate_job, s,
-                        inputs=(FileGroup(f"{clip.name} ({len(clip.files)} files)", clip.files), *model_files),
+                        inputs=(FileGroup(f"{clip.name} ({len(clip.files)} files)", clip.files), *inputs_model),
                         options=job_options(s, out.suffix.lower()), steps=1, kind="animate",
                         folders=(out.parent if str(out.parent) else Path("."),), stage_names=(out.name,)))
     return jobs

@@ -11,20 +11,18 @@ chained with ``lod_mappings/lod1_to_lod{N}_mapping.npz`` when fitting another LO
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from mhr_cli.assets import load_model
 from mhr_cli.constants import LOD1_VERTICES
-from mhr_cli.errors import FitError, InvalidAsset
+from mhr_cli.errors import FitError
 from mhr_cli.files import write_result
 from mhr_cli.fit.fitter import Fitter
 from mhr_cli.fit.options import FitOptions
-from mhr_cli.formats.mapping import Mapping, load_mapping
-from mhr_cli.formats.mesh import read_mesh
+from mhr_cli.fit.lodmap import VertexMap, assets_folder, check_mapping, lod1_faces
+from mhr_cli.formats.mapping import load_mapping
 from mhr_cli.model import Model
 from mhr_cli.smpl.body import SmplModel, SmplParams, forward, split_full_pose
 from mhr_cli.smpl.fitter import SmplFitter
@@ -34,44 +32,6 @@ CM = 100.0
 
 def _topology(kind: str) -> str:
     return "smplx" if kind == "smplx" else "smpl"  # SMPL and SMPL+H share a mesh
-
-
-def _assets_folder(model: Model) -> Path | None:
-    a = model.sources.get("assets")
-    return Path(a) if a else None
-
-
-def _lod1_faces(folder: Path) -> np.ndarray:
-    """LOD1 triangles of an assets folder (``lod1.fbx``, else MHR's ``lod1_rest_face_mask.ply``)."""
-    if (folder / "lod1.fbx").is_file():
-        return load_model(folder, 1, correctives=False).faces
-    ply = folder / "lod1_rest_face_mask.ply"
-    if ply.is_file():
-        return read_mesh(ply)[1]
-    raise InvalidAsset(f"{folder}: the mapping targets LOD1, but the folder has no lod1.fbx (or "
-                       "lod1_rest_face_mask.ply) to chain it to another LOD")
-
-
-@dataclass
-class VertexMap:
-    """Source vertices (..., Vs, 3) → target vertices (..., Vt, 3), with unit scaling."""
-
-    steps: list[tuple[Mapping, np.ndarray]]
-    scale: float
-    description: str
-
-    def __call__(self, verts: np.ndarray) -> np.ndarray:
-        out = np.asarray(verts, np.float64)
-        for m, faces in self.steps:
-            out = m.apply(faces, out)
-        return out * self.scale
-
-
-def _check(m: Mapping, path: Path, num_source_faces: int, what: str) -> Mapping:
-    if m.triangle_ids.size and m.triangle_ids.max() >= num_source_faces:
-        raise InvalidAsset(f"{path}: refers to triangle {int(m.triangle_ids.max())} but {what} has "
-                           f"{num_source_faces} triangles (a mapping for another mesh?)")
-    return m
 
 
 def _default_mapping(folder: Path | None, stem: str, what: str, build_args: str) -> Path:
@@ -87,11 +47,11 @@ def _default_mapping(folder: Path | None, stem: str, what: str, build_args: str)
 
 def smpl_to_mhr_map(model: Model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:
     """The map from ``smpl``'s vertices (m) to ``model``'s (cm, at its LOD)."""
-    folder = _assets_folder(model)
+    folder = assets_folder(model)
     topo = _topology(smpl.kind)
     path = Path(mapping) if mapping is not None else _default_mapping(
         folder, f"{topo}2mhr", f"{topo.upper()}→MHR", "SMPL_REST_MESH MHR_REST_MESH")
-    m = _check(load_mapping(path), path, len(smpl.faces), f"the {smpl.kind.upper()} mesh")
+    m = check_mapping(load_mapping(path), path, len(smpl.faces), f"the {smpl.kind.upper()} mesh")
     V = model.mesh.num_vertices
     steps = [(m, smpl.faces)]
     desc = f"{path.name}"
@@ -101,8 +61,8 @@ def smpl_to_mhr_map(model: Model, smpl: SmplModel, mapping: str | Path | None = 
         chain = folder / "lod_mappings" / f"lod1_to_lod{model.lod}_mapping.npz"
         if not chain.is_file():
             raise FitError(f"{path}: maps onto LOD1; fitting LOD{model.lod} needs {chain}")
-        faces1 = _lod1_faces(folder)
-        steps.append((_check(load_mapping(chain), chain, len(faces1), "LOD1"), faces1))
+        faces1 = lod1_faces(folder)
+        steps.append((check_mapping(load_mapping(chain), chain, len(faces1), "LOD1"), faces1))
         desc += f" + {chain.name}"
         if steps[-1][0].num_targets != V:
             raise FitError(f"{chain}: maps onto {steps[-1][0].num_targets} vertices, the LOD{model.lod} model has {V}")
@@ -111,27 +71,14 @@ def smpl_to_mhr_map(model: Model, smpl: SmplModel, mapping: str | Path | None = 
 
 def mhr_to_smpl_map(model: Model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:
     """The map from ``model``'s vertices (cm) to ``smpl``'s (m)."""
-    folder = _assets_folder(model)
+    folder = assets_folder(model)
     topo = _topology(smpl.kind)
     path = Path(mapping) if mapping is not None else _default_mapping(
         folder, f"mhr2{topo}", f"MHR→{topo.upper()}", "MHR_REST_MESH SMPL_REST_MESH")
-    m = _check(load_mapping(path), path, len(model.faces), f"the LOD{model.lod} MHR mesh")
+    m = check_mapping(load_mapping(path), path, len(model.faces), f"the LOD{model.lod} MHR mesh")
     if m.num_targets != smpl.num_vertices:
         raise FitError(f"{path}: maps onto {m.num_targets} vertices but {smpl.source} has {smpl.num_vertices}")
     return VertexMap([(m, model.faces)], 1.0 / CM, path.name)
-
-
-def lod1_to_model_map(model: Model) -> VertexMap | None:
-    """LOD1 values → the model's LOD through the assets folder's ``lod_mappings`` (None if unavailable)."""
-    folder = _assets_folder(model)
-    if folder is None or model.lod == 1:
-        return None
-    chain = folder / "lod_mappings" / f"lod1_to_lod{model.lod}_mapping.npz"
-    if not chain.is_file():
-        return None
-    faces1 = _lod1_faces(folder)
-    m = _check(load_mapping(chain), chain, len(faces1), "LOD1")
-    return VertexMap([(m, faces1)], 1.0, chain.name) if m.num_targets == model.mesh.num_vertices else None
 
 
 def smpl_meshes(smpl: SmplModel, params: SmplParams, chunk: int = 64) -> np.ndarray:

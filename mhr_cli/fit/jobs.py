@@ -1,4 +1,5 @@
-"""Fitting and conversion as batch jobs: one job per file, or a long sequence in chunks.
+"""``mhr fit`` as batch jobs: one job per file, or a long sequence in chunks (``mhr convert``'s
+jobs, in :mod:`mhr_cli.smpl.jobs`, share the file pairs and the writing).
 
 **Chunks with overlapping warm starts.** ``mhr fit`` warm-starts every frame from the one
 before, so a sequence is one chain. ``--chunk C --overlap K`` cuts frames ``[0, F)`` into
@@ -25,24 +26,21 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mhr_cli.assets import find_definition, load_model, resolve_assets
-from mhr_cli.distributed.engine import guarded
-from mhr_cli.distributed.job import Job, JobResult, job_keys
-from mhr_cli.distributed.staging import publish, staged
+from mhr_cli.distributed.cache import cached_model, model_files
+from mhr_cli.distributed.job import Job, JobResult, guarded, job_keys
+from mhr_cli.distributed.staging import publish, publish_record, staged
 from mhr_cli.errors import FitError, InvalidOutput, InvalidParameters
-from mhr_cli.files import npz_bytes, read_npz, sha256_file, write_bytes_atomic
+from mhr_cli.files import npz_bytes, read_npz, write_bytes_atomic
 from mhr_cli.fit.fitter import Fitter
+from mhr_cli.fit.lodmap import lod1_to_model_map
 from mhr_cli.fit.options import FitOptions
 from mhr_cli.fit.targets import load_targets, load_weights
 from mhr_cli.model import Model
 from mhr_cli.params import Params, write_params
-from mhr_cli.smpl.convert import lod1_to_model_map, smpl_to_mhr
-from mhr_cli.smpl.model_file import load_smpl_model
-from mhr_cli.smpl.motion import load_motion
 
 DEFAULT_OVERLAP = 8
 TARGET_SUFFIXES = (".npy", ".npz")
-MOTION_SUFFIXES = (".npz", ".pkl", ".json")
+ERROR_FIELDS = ("vertex_error_mm", "vertex_error_max_mm")
 
 
 @dataclass(frozen=True)
@@ -72,36 +70,14 @@ class StitchSpec:
     overlap: int
 
 
-@dataclass(frozen=True)
-class ConvertSpec:
-    smpl_model: Path
-    motion: Path
-    output: Path
-    assets: Path | None
-    lod: int
-    mapping: Path | None = None
-    single_identity: bool | None = None
-    flat_hand_mean: bool | None = None
-    robust: str = "gm"
-    correctives: bool = True
-
-
-# -- per-process caches (a worker loads each model and builds each fitter once) --------------
+# -- per-process fitters (a worker builds each once; models come from the one model cache) ------
 
 _LOCK = threading.Lock()
-_MODELS: dict[tuple[str, int], Model] = {}
 _FITTERS: dict[tuple, Fitter] = {}
 
 
-def cached_model(assets: Path | None, lod: int) -> Model:
-    key = (str(assets), lod)
-    with _LOCK:
-        if key not in _MODELS:
-            _MODELS[key] = load_model(assets, lod)
-        return _MODELS[key]
-
-
 def cached_fitter(spec: FitSpec) -> Fitter:
+    """The fitter of ``spec``'s model and options, built once per process."""
     key = (str(spec.assets), spec.lod, spec.robust, spec.correctives, str(spec.weights), spec.weights_key)
     model = cached_model(spec.assets, spec.lod)
     with _LOCK:
@@ -152,17 +128,18 @@ def _fit_meta(spec: FitSpec, res: Any, extra: dict | None = None) -> dict[str, A
     return {**meta, **(extra or {})}
 
 
-def _write_fit(spec: FitSpec, model: Model, identity: np.ndarray, pose: np.ndarray, expression: np.ndarray,
-               err: np.ndarray, err_max: np.ndarray, meta: dict[str, Any]) -> list[dict]:
-    folder = spec.output.parent
-    with staged(folder, spec.output.name) as stage:
-        tmp = stage / spec.output.name
-        write_params(tmp, Params(identity, pose, expression, spec.fps), model,
-                     {"vertex_error_mm": err, "vertex_error_max_mm": err_max}, meta)
+def write_fitted(output: Path, model: Model, params: Params, errors: dict[str, np.ndarray],
+                 meta: dict[str, Any]) -> list[dict]:
+    """A fitted parameter file (with its per-frame errors and fit record), staged and published."""
+    folder = output.parent
+    with staged(folder, output.name) as stage:
+        tmp = stage / output.name
+        write_params(tmp, params, model, errors, meta)
         return publish(stage, folder, [tmp])
 
 
-def _errors(err: np.ndarray) -> dict[str, Any]:
+def fit_errors(err: np.ndarray) -> dict[str, Any]:
+    """A fit job's report fields: frames and the mean and worst vertex error (mm)."""
     e = np.asarray(err, np.float64)
     return {"frames": int(len(e)), "vertex_error_mm": {"mean": round(float(e.mean()), 4),
                                                        "max": round(float(e.max()), 4)}}
@@ -185,17 +162,20 @@ def fit_job(spec: FitSpec, tick: Callable[[int], None]) -> JobResult:
             spec.chunk_file.parent.mkdir(exist_ok=True)
             write_bytes_atomic(spec.chunk_file, npz_bytes(arrays))
             rec = publish_record(spec.chunk_file)
-            return [rec], {"chunk": list(spec.keep or (0, len(targets))), **_errors(arrays["vertex_error_mm"])}
-        outputs = _write_fit(spec, model, arrays["identity"], arrays["pose"], arrays["expression"],
-                             arrays["vertex_error_mm"], arrays["vertex_error_max_mm"], _fit_meta(spec, res))
-        return outputs, _errors(arrays["vertex_error_mm"])
+            return [rec], {"chunk": list(spec.keep or (0, len(targets))), **fit_errors(arrays["vertex_error_mm"])}
+        outputs = write_fitted(spec.output, model, _params(arrays, spec.fps), _errors_of(arrays),
+                               _fit_meta(spec, res))
+        return outputs, fit_errors(arrays["vertex_error_mm"])
 
     return guarded(-1, body)
 
 
-def publish_record(path: Path) -> dict[str, Any]:
-    """The record of an intermediate file (not counted among a report's outputs)."""
-    return {"path": str(path), "bytes": path.stat().st_size, "sha256": sha256_file(path), "intermediate": True}
+def _params(arrays: dict[str, np.ndarray], fps: float | None) -> Params:
+    return Params(arrays["identity"], arrays["pose"], arrays["expression"], fps)
+
+
+def _errors_of(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: arrays[k] for k in ERROR_FIELDS}
 
 
 def stitch_job(stitch: StitchSpec, tick: Callable[[int], None]) -> JobResult:  # noqa: ARG001
@@ -210,33 +190,9 @@ def stitch_job(stitch: StitchSpec, tick: Callable[[int], None]) -> JobResult:  #
         meta = {"lod": spec.lod, "single_identity": False, "robust": spec.robust,
                 "correctives": bool(all(bool(p["correctives"]) for p in parts)),
                 "chunks": {"size": stitch.size, "overlap": stitch.overlap}}
-        outputs = _write_fit(spec, model, cat["identity"], cat["pose"], cat["expression"], cat["vertex_error_mm"],
-                             cat["vertex_error_max_mm"], meta)
+        outputs = write_fitted(spec.output, model, _params(cat, spec.fps), _errors_of(cat), meta)
         shutil.rmtree(chunk_folder(spec.output), ignore_errors=True)
-        return outputs, {**_errors(cat["vertex_error_mm"]), "chunks": len(parts)}
-
-    return guarded(-1, body)
-
-
-def convert_job(spec: ConvertSpec, tick: Callable[[int], None]) -> JobResult:  # noqa: ARG001
-    """``smpl2mhr`` of one motion file."""
-
-    def body() -> tuple[list[dict], dict]:
-        smpl = load_smpl_model(spec.smpl_model)
-        params = load_motion(spec.motion, smpl, spec.flat_hand_mean)
-        model = cached_model(spec.assets, spec.lod)
-        shared = params.betas.shape[0] == 1 if spec.single_identity is None else spec.single_identity
-        res, vmap = smpl_to_mhr(model, smpl, params, spec.mapping, shared,
-                                FitOptions(robust=spec.robust, correctives=spec.correctives))
-        folder = spec.output.parent
-        with staged(folder, spec.output.name) as stage:
-            tmp = stage / spec.output.name
-            write_params(tmp, Params(res.identity, res.pose, res.expression, params.fps), model,
-                         {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
-                         {"lod": model.lod, "single_identity": shared, "robust": spec.robust,
-                          "mapping": vmap.description, "source": smpl.kind, "correctives": res.correctives})
-            outputs = publish(stage, folder, [tmp])
-        return outputs, {**_errors(res.vertex_error_mm), "mapping": vmap.description, "source_kind": smpl.kind}
+        return outputs, {**fit_errors(cat["vertex_error_mm"]), "chunks": len(parts)}
 
     return guarded(-1, body)
 
@@ -260,42 +216,37 @@ def chunk_ranges(frames: int, size: int, overlap: int) -> list[tuple[tuple[int, 
     return out
 
 
-def model_inputs(assets: Path | None, lod: int) -> list[Path]:
-    """The model files a job at ``lod`` reads (for its fingerprint)."""
-    folder = resolve_assets(assets)
-    files = [folder / f"lod{lod}.fbx", find_definition(folder)]
-    corr = folder / f"corrective_blendshapes_lod{lod}.npz"
-    return files + ([corr] if corr.is_file() else [])
-
-
-def _files(path: Path, output: Path, suffixes: tuple[str, ...], what: str, out_suffix: str) -> list[tuple[Path, Path]]:
-    """(input, output) pairs: a file → ``output``; a folder → ``output/STEM.npz`` for each file in it."""
+def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, out_suffix: str) -> list[tuple[Path, Path]]:
+    """(input, output) pairs: a file → ``output``; a folder → ``output/STEM.npz`` for each file in it.
+    Every output is a parameter file (``.npz``/``.json``) in an existing folder."""
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
         if not files:
             raise InvalidParameters(f"{path}: no {what} files ({', '.join(suffixes)}) in the folder")
         if not output.is_dir():
             raise InvalidOutput(f"{output}: output folder does not exist (the input {path} is a folder)")
-        return [(p, output / f"{p.stem}{out_suffix}") for p in files]
-    if not path.is_file():
+        pairs = [(p, output / f"{p.stem}{out_suffix}") for p in files]
+    elif not path.is_file():
         raise InvalidParameters(f"{path}: {what} file not found")
-    return [(path, output)]
-
-
-def plan_fit(vertices: Path, output: Path, spec: FitSpec, chunk: int | None = None,
-             overlap: int = DEFAULT_OVERLAP, out_suffix: str = ".npz") -> list[Job]:
-    """The jobs of ``mhr fit`` over a file or a folder of target files (optionally chunked)."""
-    pairs = _files(Path(vertices), Path(output), TARGET_SUFFIXES, "target vertex", out_suffix)
-    if chunk is not None and spec.single_identity:
-        raise InvalidParameters("--chunk splits a sequence into independent chains; --single-identity refines "
-                                "one identity over the whole sequence: use one or the other")
+    else:
+        pairs = [(path, output)]
     for _, out in pairs:
         if out.suffix.lower() not in (".npz", ".json"):
             raise InvalidOutput(f"{out}: unsupported output type '{out.suffix}' (use .npz, .json)")
         if not out.parent.is_dir():
             raise InvalidOutput(f"{out}: output folder '{out.parent}' does not exist")
+    return pairs
+
+
+def plan_fit(vertices: Path, output: Path, spec: FitSpec, chunk: int | None = None,
+             overlap: int = DEFAULT_OVERLAP, out_suffix: str = ".npz") -> list[Job]:
+    """The jobs of ``mhr fit`` over a file or a folder of target files (optionally chunked)."""
+    pairs = file_pairs(Path(vertices), Path(output), TARGET_SUFFIXES, "target vertex", out_suffix)
+    if chunk is not None and spec.single_identity:
+        raise InvalidParameters("--chunk splits a sequence into independent chains; --single-identity refines "
+                                "one identity over the whole sequence: use one or the other")
     model = cached_model(spec.assets, spec.lod)
-    inputs_model = model_inputs(spec.assets, spec.lod)
+    inputs_model = model_files(spec.assets, (spec.lod,))
     _, keys = job_keys([o for _, o in pairs])
     opts = {"lod": spec.lod, "robust": spec.robust, "correctives": spec.correctives,
             "single_identity": spec.single_identity, "fps": spec.fps, "weights_key": spec.weights_key}
@@ -324,22 +275,3 @@ def plan_fit(vertices: Path, output: Path, spec: FitSpec, chunk: int | None = No
                         options={**opts, "chunk": chunk, "overlap": overlap}, steps=0, after=tuple(chunk_keys),
                         **common))
     return jobs
-
-
-def plan_convert(motion: Path, output: Path, spec: ConvertSpec, out_suffix: str = ".npz") -> list[Job]:
-    """The jobs of ``mhr convert smpl2mhr`` over a motion file or a folder of them."""
-    pairs = _files(Path(motion), Path(output), MOTION_SUFFIXES, "motion", out_suffix)
-    for _, out in pairs:
-        if out.suffix.lower() not in (".npz", ".json"):
-            raise InvalidOutput(f"{out}: unsupported output type '{out.suffix}' (use .npz, .json)")
-        if not out.parent.is_dir():
-            raise InvalidOutput(f"{out}: output folder '{out.parent}' does not exist")
-    inputs_model = model_inputs(spec.assets, spec.lod)
-    _, keys = job_keys([o for _, o in pairs])
-    opts = {"lod": spec.lod, "robust": spec.robust, "correctives": spec.correctives,
-            "single_identity": spec.single_identity, "flat_hand_mean": spec.flat_hand_mean}
-    extra = [spec.smpl_model] + ([spec.mapping] if spec.mapping is not None else [])
-    return [Job(key, i, str(src), convert_job, replace(spec, motion=src, output=out),
-                inputs=tuple([src] + extra + inputs_model), options=opts, steps=1, kind="convert",
-                folders=(out.parent,), stage_names=(out.name,))
-            for i, ((src, out), key) in enumerate(zip(pairs, keys))]

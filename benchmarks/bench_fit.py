@@ -1,4 +1,4 @@
-"""Benchmark of ``mhr fit``: the fitter against its version before issue 11's speed work (same run), and Adam.
+"""Benchmark of ``mhr fit``: the fitter beside its recorded figures before issue 11's speed work, and Adam.
 
     python benchmarks/bench_fit.py                      # real LOD6 (../shared/reference/mhr)
     python benchmarks/bench_fit.py --lod 1              # the embedded default model at LOD1
@@ -12,16 +12,17 @@ pose to img_subj01's with a small per-frame jitter of the pose parameters, carry
 real departure from the model (its residual, moved by the skinning); each fitted with per-frame
 and with one shared identity.
 
-Speed is measured against ``benchmarks/fit_baseline`` (a frozen copy of the fitter before the
-speed work) in the same process, runs interleaved, so the ratio holds on a shared machine
-whose speed varies from day to day; reported: medians over ``--runs`` runs, wall time, one
-BLAS thread. The Adam baseline is MHR's PyTorch-style fit: Adam (lr 0.01, 2500 iterations) on
+The fitter before the speed work is no longer in the tree; its figures, measured interleaved with
+today's fitter on the machine the README names, are data (``benchmarks/fit_baseline.json``) and
+printed beside the new numbers (a ratio against them compares different days: read it with the
+load line). Reported: medians over ``--runs`` runs, wall time, one BLAS thread. The Adam baseline is MHR's PyTorch-style fit: Adam (lr 0.01, 2500 iterations) on
 the same objective (squared vertex distances + the same soft limits and priors), from the
 same rigid initialisation, in torch with autograd.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -33,7 +34,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks import fit_baseline  # noqa: E402
 from benchmarks.common import REFERENCE, machine  # noqa: E402
 from mhr_cli.fit import FitOptions, Fitter  # noqa: E402
 from mhr_cli.fit.forward import FitForward as Rig  # noqa: E402
@@ -43,6 +43,7 @@ from mhr_cli.threads import single_blas_thread  # noqa: E402
 
 
 SAM3D = ("img_subj00", "img_subj01")
+BASELINE = json.loads((Path(__file__).with_name("fit_baseline.json")).read_text(encoding="utf-8"))
 
 
 def real_targets(model) -> list[np.ndarray] | None:  # noqa: ANN001
@@ -238,31 +239,41 @@ def joint_error_cm(model, res, k: int) -> float:  # noqa: ANN001
     return float(np.linalg.norm(fitted - truth, axis=1).mean())
 
 
-def compare_fitters(model, fitters: dict, targets: list[np.ndarray], sequences: dict, runs: int,  # noqa: ANN001
+def _recorded(real: bool, lod: int) -> dict | None:
+    """The recorded figures of the fitter before the speed work for this case (None: none recorded)."""
+    return BASELINE["lod6_real"] if real and lod == 6 else BASELINE["lod1_default"] if lod == 1 and not real else None
+
+
+def compare_fitters(model, fitter, targets: list[np.ndarray], sequences: dict, runs: int,  # noqa: ANN001
                     real: bool) -> None:
-    """Tables of the current fitter against the frozen one: single frames, then sequences."""
-    print("| single frame | before (s) | now (s) | speed-up | vertex error before → now (mm) |"
-          + (" joint error before → now (cm) |" if real else ""))
-    print("| --- | ---: | ---: | ---: | --- |" + (" --- |" if real else ""))
+    """Tables of the current fitter beside the recorded one: single frames, then sequences."""
+    rec = _recorded(real, model.lod) or {}
+    na = "n/a"
+    print("| single frame | before, recorded (s) | now (s) | ratio | vertex error before → now (mm) |"
+          + (" joint error now (cm) |" if real else ""))
+    print("| --- | ---: | ---: | ---: | --- |" + (" ---: |" if real else ""))
     for k, tgt in enumerate(targets):
-        out = interleaved({n: (lambda f=f: f.fit_sequence(tgt[None])) for n, f in fitters.items()}, runs)
-        (tb, rb), (tn, rn) = out["before"], out["now"]
-        row = (f"| {SAM3D[k] if real else k} | {tb:.3f} | {tn:.3f} | {tb / tn:.2f}× | "
-               f"{rb.vertex_error_mm[0]:.2f} → {rn.vertex_error_mm[0]:.2f} |")
+        name = SAM3D[k] if real else str(k)
+        tn, rn = interleaved({"now": lambda: fitter.fit_sequence(tgt[None])}, runs)["now"]
+        tb = rec.get("single_frame_s", {}).get(name)
+        eb = rec.get("single_frame_vertex_error_mm", {}).get(name)
+        row = (f"| {name} | {tb if tb is not None else na} | {tn:.3f} | "
+               f"{f'{tb / tn:.2f}×' if tb else na} | {eb if eb is not None else na} → {rn.vertex_error_mm[0]:.2f} |")
         if real:
-            row += f" {joint_error_cm(model, rb, k):.2f} → {joint_error_cm(model, rn, k):.2f} |"
+            row += f" {joint_error_cm(model, rn, k):.2f} |"
         print(row)
     print()
-    print("| sequence | before (frames/s) | now (frames/s) | speed-up | mean (max) vertex error before → now (mm) |")
+    print("| sequence | before, recorded (frames/s) | now (frames/s) | ratio | mean (max) vertex error now (mm) |")
     print("| --- | ---: | ---: | ---: | --- |")
     for name, frames in sequences.items():
         for shared in (False, True):
-            out = interleaved({n: (lambda f=f: f.fit_sequence(frames, single_identity=shared))
-                               for n, f in fitters.items()}, max(1, runs // 2))
-            (tb, rb), (tn, rn) = out["before"], out["now"]
+            tn, rn = interleaved({"now": lambda: fitter.fit_sequence(frames, single_identity=shared)},
+                                 max(1, runs // 2))["now"]
             F = len(frames)
-            print(f"| {name}, {F} frames{', single identity' if shared else ''} | {F / tb:.1f} | {F / tn:.1f} | "
-                  f"{tb / tn:.2f}× | {rb.vertex_error_mm.mean():.2f} ({rb.vertex_error_mm.max():.2f}) → "
+            label = f"{name}{', single identity' if shared else ''}"
+            fb = rec.get("sequence_frames_per_s", {}).get(label)
+            print(f"| {name}, {F} frames{', single identity' if shared else ''} | {fb if fb is not None else na} | "
+                  f"{F / tn:.1f} | {f'{F / tn / fb:.2f}×' if fb else na} | "
                   f"{rn.vertex_error_mm.mean():.2f} ({rn.vertex_error_mm.max():.2f}) |")
 
 
@@ -283,12 +294,9 @@ def main() -> None:
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.2f} at the start")
     print(f"model: {model.sources.get('fbx')} LOD{model.lod}, {model.mesh.num_vertices} vertices, "
           f"correctives {'yes' if model.correctives is not None else 'no'}")
-    setups, fitters = {}, {}
-    for name, cls in (("before", fit_baseline.Fitter), ("now", Fitter)):
-        t0 = time.perf_counter()
-        fitters[name] = cls(model)
-        setups[name] = time.perf_counter() - t0
-    fitter = fitters["now"]
+    t0 = time.perf_counter()
+    fitter = Fitter(model)
+    setup = time.perf_counter() - t0
     rig = fitter.full
     targets = real_targets(model)
     real = targets is not None
@@ -302,17 +310,13 @@ def main() -> None:
     if real:
         sequences["SAM 3D Body person in motion"] = real_motion(model, rig, targets, args.frames)
     with single_blas_thread():
-        first = {}
-        for name, f in fitters.items():  # the first fit also builds the per-stage caches
-            t0 = time.perf_counter()
-            f.fit_sequence(targets[0][None])
-            first[name] = time.perf_counter() - t0
-        print("setup + first fit (cold caches): " + ", ".join(
-            f"{name} {setups[name]:.3f} + {first[name]:.3f} s" for name in fitters))
-        print(f"before = benchmarks/fit_baseline (the fitter before issue 11's speed work); medians of {args.runs} "
-              "interleaved runs (sequences: half as many), wall time, one BLAS thread")
+        t0 = time.perf_counter()
+        fitter.fit_sequence(targets[0][None])   # the first fit also builds the per-stage caches
+        print(f"setup + first fit (cold caches): {setup:.3f} + {time.perf_counter() - t0:.3f} s")
+        print(f"before = the fitter before issue 11's speed work, recorded ({BASELINE['what']}); now: medians of "
+              f"{args.runs} runs (sequences: half as many), wall time, one BLAS thread")
         print()
-        compare_fitters(model, fitters, targets, sequences, args.runs, real)
+        compare_fitters(model, fitter, targets, sequences, args.runs, real)
     if args.no_adam:
         return
     print()

@@ -3,7 +3,7 @@
     python benchmarks/bench_animate.py                       # the default model and (if present) the real LOD6
     python benchmarks/bench_animate.py --frames 600 --runs 5
 
-The motion is a procedural walk with foot contacts and a 120° turn (``mhr_cli.motion.synthetic``),
+The motion is a procedural walk with foot contacts and a 120° turn (``tests.motion_synthetic``),
 seen through SAM 3D Body-like per-frame estimates: 3° of noise on every rotation, 1.5 / 1.5 / 4 cm
 on the camera-frame translation, a noisy identity and skeleton per frame, 4 single-joint spikes of
 50°, one 180° flip of the body and 5 missing frames. Rows:
@@ -47,11 +47,11 @@ from mhr_cli.assets import load_model  # noqa: E402
 from mhr_cli.evaluate import RigOptions  # noqa: E402
 from mhr_cli.motion import AnimateOptions, animate, output_kind, read_observations, write_animation  # noqa: E402
 from mhr_cli.motion.contacts import FeetModel  # noqa: E402
-from mhr_cli.motion.metrics import bone_lengths, foot_slide_mm, jitter, joint_positions, rotation_error_deg  # noqa: E402
+from tests.motion_metrics import bone_lengths, foot_slide_mm, jitter, joint_positions, rotation_error_deg  # noqa: E402
 from mhr_cli.motion.pipeline import CAMERA_TO_MODEL  # noqa: E402
 from mhr_cli.motion.so3 import qangle  # noqa: E402
 from mhr_cli.motion.space import PoseSpace  # noqa: E402
-from mhr_cli.motion.synthetic import noisy_estimates, procedural_walk, write_frames  # noqa: E402
+from tests.motion_synthetic import noisy_estimates, procedural_walk, write_frames  # noqa: E402
 
 
 def raw_input(model, space: PoseSpace, est, F: int) -> np.ndarray:  # noqa: ANN001

@@ -19,7 +19,7 @@ from mhr_cli.distributed.job import fingerprint, shard_of
 from mhr_cli.errors import InvalidParameters
 from mhr_cli.files import write_result
 from mhr_cli.motion.clips import find_clips
-from mhr_cli.motion.synthetic import noisy_estimates, procedural_walk, write_frames
+from tests.motion_synthetic import noisy_estimates, procedural_walk, write_frames
 from tests.distributed_helpers import hidden, outputs_of
 
 # synthetic walks (one with a gap that --max-gap 2 turns into two segments) and clips made of the

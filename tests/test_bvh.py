@@ -15,7 +15,7 @@ from mhr_cli.export import write_export
 from mhr_cli.formats import FORMATS, format_for
 from mhr_cli.formats.bvh import ORDERS, BvhMotion, write_bvh
 from mhr_cli.rotations import euler_to_matrix, matrix_to_euler
-from mhr_cli.motion.synthetic import procedural_walk
+from tests.motion_synthetic import procedural_walk
 from mhr_cli.params import Params, write_params
 from tests.test_bvh_reader import read_bvh
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mhr_cli.params import load_params
-from mhr_cli.motion.synthetic import noisy_estimates, procedural_walk, write_frames
+from tests.motion_synthetic import noisy_estimates, procedural_walk, write_frames
 from tests.gltf_reader import GltfFile
 from tests.test_bvh_reader import read_bvh
 

@@ -16,11 +16,11 @@ import pytest
 
 from mhr_cli.motion import AnimateOptions, SmoothOptions, animate, read_observations
 from mhr_cli.motion.contacts import FeetModel
-from mhr_cli.motion.metrics import bone_lengths, foot_slide_mm, jitter, joint_positions, rotation_error_deg
+from tests.motion_metrics import bone_lengths, foot_slide_mm, jitter, joint_positions, rotation_error_deg
 from mhr_cli.motion.pipeline import CAMERA_TO_MODEL
 from mhr_cli.motion.so3 import qangle
 from mhr_cli.motion.space import PoseSpace
-from mhr_cli.motion.synthetic import noisy_estimates, procedural_walk, write_frames
+from tests.motion_synthetic import noisy_estimates, procedural_walk, write_frames
 
 FRAMES = 150
 

@@ -16,7 +16,7 @@ from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import RigOptions, pose_rig
 from mhr_cli.export import write_export
 from mhr_cli.formats import bvh as bvh_format
-from mhr_cli.motion.synthetic import procedural_walk
+from tests.motion_synthetic import procedural_walk
 from mhr_cli.params import Params, write_params
 from mhr_cli.kinematics import LocalTRS, compose_world
 from mhr_cli.retarget import MAPS, RESTS, SKELETONS, SMPL_JOINTS, TPOSE_BONES, World, fold_error, retarget, world_of

@@ -13,7 +13,8 @@
 The steps are modules of their own: ``frames`` (reading), ``body`` (one identity and skeleton),
 ``timeline`` (gaps, segments), ``outliers``, ``filters`` (SO(3) One-Euro, Savitzky-Golay,
 Gaussian), ``space`` (parameters ↔ joint rotations), ``contacts`` and ``ik`` (foot planting),
-``pipeline`` (all of it), ``output`` (files), ``metrics`` and ``synthetic`` (measuring it).
+``pipeline`` (all of it), ``output`` (files), ``jobs`` (clips as batch jobs); the measuring
+helpers (``tests/motion_metrics.py``, ``tests/motion_synthetic.py``) are test support, not shipped.
 """
 from mhr_cli.motion.contacts import ContactOptions
 from mhr_cli.motion.filters import SmoothOptions

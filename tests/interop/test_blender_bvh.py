@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mhr_cli.motion.synthetic import noisy_estimates, procedural_walk, write_frames
+from tests.motion_synthetic import noisy_estimates, procedural_walk, write_frames
 from mhr_cli.retarget import MAPS
 
 pytestmark = pytest.mark.blender

@@ -229,8 +229,8 @@ def write_frames(folder: str | Path, est: Estimates, prefix: str = "frame_") -> 
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m mhr_cli.motion.synthetic FOLDER``: a demo clip of SAM 3D Body-like per-frame files."""
-    ap = argparse.ArgumentParser(prog="python -m mhr_cli.motion.synthetic",
+    """``python -m tests.motion_synthetic FOLDER``: a demo clip of SAM 3D Body-like per-frame files."""
+    ap = argparse.ArgumentParser(prog="python -m tests.motion_synthetic",
                                  description="Write a procedural walk as SAM 3D Body-like per-frame .npz files "
                                              "(noise, spikes, a flipped frame, a gap), to try mhr animate on.")
     ap.add_argument("folder", type=Path, help="where the frame_NNNN.npz files go (created if missing)")

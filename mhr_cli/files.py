@@ -21,7 +21,7 @@ import numpy as np
 
 from mhr_cli import safeload
 from mhr_cli.errors import InvalidOutput
-from mhr_cli.outputs import check_output as check_writable, short_name
+from mhr_cli.outputs import short_name
 
 
 @contextlib.contextmanager
@@ -118,11 +118,3 @@ def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | N
     return safeload.read_npz_arrays(path, error, wanted, tuple(keys or ()), cap, total)
 
 
-def check_output(path: Path, allowed: tuple[str, ...] = (".npz", ".json")) -> str:
-    """Fail before any work if ``path`` has another suffix or cannot be written
-    (:func:`mhr_cli.outputs.check_output`; a missing folder is made when writing); the suffix."""
-    suffix = path.suffix.lower()
-    if suffix not in allowed:
-        raise InvalidOutput(f"{path}: unsupported output type '{path.suffix}' (use {', '.join(allowed)})")
-    check_writable(path)
-    return suffix

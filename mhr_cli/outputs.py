@@ -18,6 +18,7 @@ from typing import Iterable, Iterator
 
 from mhr_cli.errors import InvalidOutput, short_value
 
+PARAM_SUFFIXES = (".npz", ".json")   # MHR parameter files (what eval, fit, convert and animate write)
 MAX_NAME_BYTES = 255  # a file name's limit on every common file system
 
 
@@ -50,10 +51,13 @@ def _existing_ancestor(folder: Path) -> Path:
     return p
 
 
-def check_output(path: Path, what: str = "output") -> None:
-    """Fail before any work if ``path`` cannot be written: a folder in its place, a file where a
-    folder must be, a folder without write permission (missing folders are made later)."""
+def check_output(path: Path, what: str = "output", suffixes: tuple[str, ...] | None = None) -> None:
+    """Fail before any work if ``path`` cannot be written: another suffix than ``suffixes`` (when
+    given), a folder in its place, a file where a folder must be, a folder without write permission
+    (missing folders are made later)."""
     path = Path(path)
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise InvalidOutput(f"{path}: unsupported output type '{path.suffix}' (use {', '.join(suffixes)})")
     check_path_text(path, what)
     if path.is_dir():
         raise InvalidOutput(f"{path}: is a folder, not a file ({what})")

@@ -1,13 +1,15 @@
 """``mhr animate``: per-frame SAM 3D Body outputs → one animation; the work is in :mod:`mhr_cli.motion`."""
 from __future__ import annotations
 
-import time
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, run_batch
-from mhr_cli.cli.shared import assets_option, lod_option, output_option, skeleton_options
+from mhr_cli.cli.shared import (assets_option, bake_options, clamp_option, correctives_option, format_option,
+                                fps_option, lod_option, output_option, report_option, skeleton_options)
 
 ROOT_CHOICES = ("camera", "centered", "grounded")
 SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
@@ -20,13 +22,11 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
                "NAME_seg1.EXT, …. For a batch of clips: an existing folder (OUT/CLIP.EXT).", dir_okay=True)
 @assets_option
 @lod_option(help="Level of detail of the model (and of an animation file's mesh). [default: 1]")
-@click.option("--format", "fmt", default=None,
-              help="Output format by name (default: from the extension; in a batch npz, i.e. OUT/CLIP.npz).")
+@format_option("Output format by name (default: from the extension; in a batch npz, i.e. OUT/CLIP.npz).")
 @click.option("--clips", "clips_flag", is_flag=True,
               help="Each FRAMES folder is a folder of clips: every subfolder of per-frame .npz files and every "
                    "stacked .npz file in it is a clip (needed when a folder holds both, or only stacked files).")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Frame rate of the video. [default: the input's, else 30]")
+@fps_option("Frame rate of the video. [default: the input's, else 30]")
 @click.option("--person", type=click.IntRange(min=0), default=None,
               help="The person with this number in every frame (stacked index, or the NN of subjNN files).")
 @click.option("--track", type=click.IntRange(min=0), default=None,
@@ -66,25 +66,17 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
               help="Frames over which planting fades in and out around a contact.")
 @click.option("--contact-drag", type=click.FloatRange(min=0, min_open=True), default=6.0, show_default=True,
               help="cm a foot point may be pulled to where it is held; further, its contact ends there.")
-@click.option("--clamp", is_flag=True, help="Project every parameter into the model's [Limits], also those it "
-              "locks (MHR's *_flexible), which by default keep the range the input uses.")
+@clamp_option("Project every parameter into the model's [Limits], also those it locks (MHR's *_flexible), "
+              "which by default keep the range the input uses.")
 @skeleton_options
-@click.option("--bake-identity", is_flag=True, help="Animation files: identity and skeleton baked into the rest.")
-@click.option("--bake-correctives", is_flag=True, help="Animation files: pose correctives as morph targets.")
-@click.option("--no-correctives", is_flag=True, help="Animation files: no pose correctives.")
-@click.option("--report", type=click.Path(path_type=Path), default=None,
-              help="Write a JSON report: segments, gaps, outliers, contacts, outputs, timings (a batch: one "
-                   "entry per clip, as mhr fit and mhr convert).")
+@bake_options("Animation files: identity and skeleton baked into the rest.",
+              "Animation files: pose correctives as morph targets.")
+@correctives_option("Animation files: no pose correctives.")
+@report_option("Write a JSON report: segments, gaps, outliers, contacts, outputs, timings (a batch: one entry per "
+               "clip, as mhr fit and mhr convert).")
 @batch_options
 def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: str, fmt: str | None,
-            clips_flag: bool, fps: float | None,
-            person: int | None, track: int | None, root: str, smooth: str, min_cutoff: float, beta: float,
-            d_cutoff: float, causal: bool, window: int, polyorder: int, sigma: float, max_gap: int,
-            spike_threshold: float, no_outliers: bool, identity_method: str, plant: bool, contact_height: float,
-            contact_speed: float, blend: int, contact_drag: float, clamp: bool, skeleton: str | None, rest: str | None,
-            units: str | None, rotation_order: str | None, bake_identity: bool, bake_correctives: bool,
-            no_correctives: bool, report: Path | None, jobs: int, scheduler: str | None, shard: str | None,
-            resume: bool, journal: Path | None) -> None:
+            clips_flag: bool, person: int | None, track: int | None, **kw: Any) -> None:
     """Turn a video's per-frame SAM 3D Body outputs (a folder of .npz, or one stacked .npz) into one
     clean animation: one body, root motion, filtered rotations, planted feet.
 
@@ -101,85 +93,72 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
       mhr animate clip.npz --track 0 --smooth savgol -o walk.usdc
       mhr animate videos/ -o out/ --jobs 2 --report report.json   # videos/CLIP/frame_*.npz → out/CLIP.npz
     """
-    from mhr_cli.assets import load_model
     from mhr_cli.errors import InvalidOutput, InvalidParameters
-    from mhr_cli.evaluate import RigOptions
-    from mhr_cli.export.report import check_report_path
-    from mhr_cli.motion import (AnimateOptions, ContactOptions, SmoothOptions, animate as run, output_kind,
-                                read_observations, write_animation)
-    from mhr_cli.motion.clips import find_clips
-    from mhr_cli.outputs import OutputRun
+    from mhr_cli.motion import output_kind
+    from mhr_cli.motion.clips import find_clips, output_folder
+    from mhr_cli.motion.jobs import AnimateSpec, batch_extension, clip_report, plan_animate
 
-    t0 = time.perf_counter()
-    options = AnimateOptions(
-        fps=fps, root=root, max_gap=max_gap, outliers=not no_outliers, spike_threshold=spike_threshold,
-        identity=identity_method, plant=plant, clamp=clamp,
-        smooth=SmoothOptions(smooth, min_cutoff, beta, d_cutoff, causal, window, polyorder, sigma),
-        contact=ContactOptions(height=contact_height, speed=contact_speed, blend=blend, drag=contact_drag))
-    rig_flags = dict(skeleton=skeleton, rest=rest, units=units, rotation_order=rotation_order,
-                     bake_identity=bake_identity, bake_correctives=bake_correctives, no_correctives=no_correctives)
+    batch_flags = {k: kw.pop(k) for k in ("jobs", "scheduler", "shard", "resume", "journal", "report")}
+    rig_flags = {k: kw.pop(k) for k in ("skeleton", "rest", "units", "rotation_order", "bake_identity",
+                                        "bake_correctives", "no_correctives")}
+    options = _animate_options(**kw)
     if person is not None and track is not None:
         raise InvalidParameters("choose the person with either --person or --track, not both")
     clipset = find_clips(frames, clips_flag, output)
     if not clipset.batch and output.is_dir():
         raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
                             "a folder of clip folders, or --clips (a folder of stacked .npz files)")
-    if clipset.batch or jobs > 1 or scheduler or shard or resume or journal:
-        from mhr_cli.motion.jobs import AnimateSpec, batch_extension, plan_animate
-        from mhr_cli.motion.clips import output_folder
-
-        check_report_path(report)
-        setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
-        if clipset.batch:
-            ext = batch_extension(fmt)
-            outputs = [output_folder(output) / f"{c.name}{ext}" for c in clipset.clips]
-        else:
-            outputs = [output]
-        # everything about the outputs is checked before any work
-        _check_output(outputs[0], output_kind(outputs[0], fmt), **rig_flags)
-        options.check()
-        spec = AnimateSpec(clipset.clips[0].path, outputs[0], assets, int(lod), fmt, options, person, track,
-                           bake_identity, bake_correctives, not no_correctives, skeleton, rest, units, rotation_order)
-        run_batch("animate", plan_animate(list(clipset.clips), outputs, spec), setup, _clip_description)
-        return
-    # everything about the output is checked before any work
-    kind = output_kind(output, fmt)
-    _check_output(output, kind, **rig_flags)
-    check_report_path(report)
+    setup = batch_setup(**batch_flags)
+    batch = clipset.batch or batch_flags["jobs"] > 1 or any(batch_flags[k] for k in ("scheduler", "shard", "resume",
+                                                                                      "journal"))
+    if not batch:   # one clip: no journal beside its report
+        setup = replace(setup, journal_path=None)
+    if clipset.batch:
+        outputs = [output_folder(output) / f"{c.name}{batch_extension(fmt)}" for c in clipset.clips]
+    else:
+        outputs = [output]
+    # everything about the outputs is checked before any work
+    _check_output(outputs[0], output_kind(outputs[0], fmt), **rig_flags)
     options.check()
-    model = load_model(assets, int(lod))
-    obs = read_observations(clipset.clips[0].path, model.num_parameters, person=person, track=track)
-    t_read = time.perf_counter()
-    anim = run(obs, model, options)
-    t_anim = time.perf_counter()
-    rig = RigOptions(fps=anim.fps, bake_identity=bake_identity, bake_correctives=bake_correctives,
-                     correctives=not no_correctives, skeleton=skeleton or "mhr", rest=rest or "model", units=units,
-                     rotation_order=rotation_order)
-    run_files = OutputRun()
-    with run_files.guard():  # a report that cannot be written takes the animation with it
-        run_files.folder_for(output)
-        files = write_animation(anim, output, {model.lod: model}, kind, rig)
-        run_files.wrote(files)
-        if report is not None:
-            run_files.folder_for(report)
-        _summary(obs, anim, files, output, report, plant, root, identity_method, t0, t_read, t_anim)
+    spec = AnimateSpec(clipset.clips[0].path, outputs[0], assets, int(lod), fmt, options, person, track,
+                       rig_flags["bake_identity"], rig_flags["bake_correctives"], not rig_flags["no_correctives"],
+                       rig_flags["skeleton"], rig_flags["rest"], rig_flags["units"], rig_flags["rotation_order"])
+    jobs = plan_animate(list(clipset.clips), outputs, spec)
+    if batch:
+        run_batch("animate", jobs, setup, _clip_description)
+        return
+    # a single clip is a one-job batch with its own report and summary
+    done = run_batch("animate", jobs, setup, single=True, bar=False,
+                     report=lambda info, js, results, seconds: clip_report(results[0], seconds))
+    _summary(done.jobs[0].label, done.results[0], output, options, done.seconds, setup.report)
 
 
-def _summary(obs, anim, files, output, report, plant, root, identity_method, t0, t_read, t_anim) -> None:  # noqa: ANN001
-    """Print what was read, found and written; write the --report."""
-    from mhr_cli.files import json_bytes, write_bytes_atomic
+def _animate_options(fps: float | None, root: str, smooth: str, min_cutoff: float, beta: float, d_cutoff: float,
+                     causal: bool, window: int, polyorder: int, sigma: float, max_gap: int, spike_threshold: float,
+                     no_outliers: bool, identity_method: str, plant: bool, contact_height: float,
+                     contact_speed: float, blend: int, contact_drag: float, clamp: bool) -> Any:
+    """The motion options of the command line as :class:`mhr_cli.motion.AnimateOptions`."""
+    from mhr_cli.motion import AnimateOptions, ContactOptions, SmoothOptions
+
+    return AnimateOptions(
+        fps=fps, root=root, max_gap=max_gap, outliers=not no_outliers, spike_threshold=spike_threshold,
+        identity=identity_method, plant=plant, clamp=clamp,
+        smooth=SmoothOptions(smooth, min_cutoff, beta, d_cutoff, causal, window, polyorder, sigma),
+        contact=ContactOptions(height=contact_height, speed=contact_speed, blend=blend, drag=contact_drag))
+
+
+def _summary(source: str, r, output: Path, options, seconds: float, report: Path | None) -> None:  # noqa: ANN001
+    """Print what was read, found and written (the files are printed as they are published)."""
     from mhr_cli.motion import segment_paths
     from mhr_cli.motion.contacts import POINTS
 
-    seconds = time.perf_counter() - t0
-
-    n_valid = int(obs.valid.sum())
-    segs = anim.segments
-    click.echo(f"read {obs.num_frames} frames of {obs.source} ({n_valid} with an estimate); "
-               f"{anim.fps:g} fps; {len(segs)} segment{'s' if len(segs) != 1 else ''}")
-    click.echo(f"body: one identity and skeleton from {anim.body.used} frames ({identity_method})")
-    for k, (seg, path) in enumerate(zip(segs, segment_paths(output, len(segs)))):
-        meta = seg.metadata()
+    d, meta_all = r.details, r.details["animate"]
+    frames, segs = d["frames"], meta_all["segment_records"]
+    click.echo(f"read {frames['input']} frames of {source} ({frames['with_estimate']} with an estimate); "
+               f"{d['fps']:g} fps; {len(segs)} segment{'s' if len(segs) != 1 else ''}")
+    click.echo(f"body: one identity and skeleton from {meta_all['identity']['frames']} frames "
+               f"({options.identity})")
+    for k, (meta, path) in enumerate(zip(segs, segment_paths(output, len(segs)))):
         o = meta["outliers"]
         parts = [f"{len(o[key])} {label} ({', '.join(map(str, o[key][:6]))}{' …' if len(o[key]) > 6 else ''})"
                  for key, label in (("flip", "flipped"), ("spike", "root spike"), ("crowd", "bad"),
@@ -188,21 +167,14 @@ def _summary(obs, anim, files, output, report, plant, root, identity_method, t0,
             parts.append(f"{meta['joint_spikes']} joint spike(s)")
         filled = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in meta["filled"][:6])
         contacts = ", ".join(f"{p} {len(meta['contacts'][p])}" for p in POINTS)
-        planted = f"planted, held within {meta['plant_error_mm']:.2f} mm" if plant and root != "centered" \
-            else "not planted"
+        planted = f"planted, held within {meta['plant_error_mm']:.2f} mm" if options.plant and \
+            options.root != "centered" else "not planted"
         click.echo(f"segment {k}: frames {meta['frames'][0]}-{meta['frames'][1]} → {path.name}; outliers: "
                    f"{'; '.join(parts) or 'none'}; filled: {filled or 'none'}; contacts: {contacts} ({planted})")
-    for f in files:
-        click.echo(f"wrote {f} ({f.stat().st_size:,} bytes)")
-    F = sum(s.num_frames for s in segs)
-    click.echo(f"{F} frames in {seconds:.2f} s ({F / max(seconds, 1e-9):.1f} frames/s; reading "
-               f"{t_read - t0:.2f} s, animating {t_anim - t_read:.2f} s, writing {t0 + seconds - t_anim:.2f} s)")
+    st, n = r.stages, frames["output"]
+    click.echo(f"{n} frames in {seconds:.2f} s ({n / max(seconds, 1e-9):.1f} frames/s; reading "
+               f"{st.get('read', 0):.2f} s, animating {st.get('animate', 0):.2f} s, writing {st.get('write', 0):.2f} s)")
     if report is not None:
-        doc = {**anim.metadata(), "outputs": [{"path": str(f), "bytes": f.stat().st_size} for f in files],
-               "seconds": {"read": round(t_read - t0, 4), "animate": round(t_anim - t_read, 4),
-                           "write": round(t0 + seconds - t_anim, 4), "total": round(seconds, 4)},
-               "frames": {"input": obs.num_frames, "with_estimate": n_valid, "output": F}}
-        write_bytes_atomic(report, json_bytes(doc))
         click.echo(f"wrote {report}")
 
 
@@ -213,18 +185,17 @@ def _check_output(output: Path, kind, skeleton: str | None, rest: str | None, un
     from mhr_cli.errors import InvalidOutput
     from mhr_cli.export.manifest import Options
     from mhr_cli.export.plan import check_rig_options
-    from mhr_cli.files import check_output
-    from mhr_cli.outputs import check_output as check_writable
+    from mhr_cli.outputs import PARAM_SUFFIXES, check_output
 
     if kind is None:
-        check_output(output)
+        check_output(output, "output", PARAM_SUFFIXES)
         for flag, value in (("--skeleton", skeleton), ("--rest", rest), ("--units", units),
                             ("--rotation-order", rotation_order), ("--bake-identity", bake_identity or None),
                             ("--bake-correctives", bake_correctives or None)):
             if value is not None:
                 raise InvalidOutput(f"{output}: {flag} applies to animation files, not to a parameter file")
         return
-    check_writable(output)
+    check_output(output)
     check_rig_options(kind, output, Options(skeleton=skeleton, rest=rest, units=units, rotation_order=rotation_order,
                                             bake_identity=bake_identity or None,
                                             bake_correctives=bake_correctives or None))

@@ -2,7 +2,7 @@
 ``--journal``, ``--report``; and how they become an engine, a shard and a journal."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+import sys
 from pathlib import Path
 from typing import Any, Callable
 
@@ -26,49 +26,12 @@ def batch_options(f: Callable) -> Callable:
                         help="Local worker processes for a batch.")(f)
 
 
-@dataclass
-class Batch:
-    """A batch command's engine, shard and journal, from its options."""
-
-    engine: Any
-    shard: tuple[int, int] | None
-    resume: bool
-    journal_path: Path | None
-    report: Path | None
-    journal: Any = None
-
-    def open(self, batch: dict[str, Any]) -> Any:
-        """Open the journal (None without ``--report``/``--journal``)."""
-        from mhr_cli.distributed import Journal
-
-        if self.journal_path is not None:
-            self.journal = Journal(self.journal_path, batch, self.resume, self.report)
-        return self.journal
-
-    def close(self) -> None:
-        if self.journal is not None:
-            self.journal.close()
-
-
 def batch_setup(jobs: int, scheduler: str | None, shard: str | None, resume: bool, journal: Path | None,
-                report: Path | None) -> Batch:
-    """Check the batch options before any work."""
-    from mhr_cli.distributed import engine_for, journal_path, parse_shard
-    from mhr_cli.errors import InvalidOutput
+                report: Path | None) -> Any:
+    """The library's :func:`mhr_cli.distributed.runner.batch_setup` (checked before any work)."""
+    from mhr_cli.distributed.runner import batch_setup as setup
 
-    if scheduler and jobs > 1:
-        raise InvalidOutput("give --jobs N (local processes) or --scheduler ADDRESS (Dask), not both")
-    path = journal_path(report, journal)
-    if resume and path is None:
-        raise InvalidOutput("--resume needs the previous run's --report FILE (its journal FILE.journal records "
-                            "each finished job) or --journal FILE")
-    if path is not None:
-        from mhr_cli.outputs import check_output
-
-        if path.is_dir():
-            raise InvalidOutput(f"{path}: --journal is a folder, not a file")
-        check_output(path, "journal")
-    return Batch(engine_for(jobs, scheduler), parse_shard(shard), resume, path, report)
+    return setup(jobs, scheduler, shard, resume, journal, report)
 
 
 def batch_summary(results: list, seconds: float) -> str:  # noqa: ANN001
@@ -113,49 +76,33 @@ def result_printer(describe: Callable | None = None, errors: bool = True) -> Cal
     return show
 
 
-def run_batch(command: str, jobs: list, setup: Batch, describe: Callable | None = None) -> None:  # noqa: ANN001
-    """Run a batch command's jobs (shard, journal, resume, engine), print a line per job as it
-    ends and a summary, write ``--report``; raise a CliError when any job failed."""
-    import sys
-    import time
-
+def run_batch(command: str, jobs: list, setup: Any, describe: Callable | None = None, single: bool = False,  # noqa: ANN001
+              report: Callable | None = None, bar: bool = True) -> Any:
+    """Run a command's jobs through the library's one runner (:func:`mhr_cli.distributed.runner.run_batch`),
+    printing a line per job as it ends (a live bar on a terminal, when ``bar``) and, for a batch, a
+    summary; raise a CliError when a job failed (``single``: the job's own error and exit code)."""
     from mhr_cli.cli.shared import CliError
-    from mhr_cli.distributed import batch_report, batch_section, run_jobs, select_shard
-    from mhr_cli.export import write_report
-    from mhr_cli.outputs import OutputRun
+    from mhr_cli.distributed import select_shard
+    from mhr_cli.distributed.runner import run_batch as run
 
-    info = batch_section(command, jobs, setup.shard, setup.engine.describe())
+    show = result_printer(describe, errors=not single)
     selected = select_shard(jobs, setup.shard)
-    show = result_printer(describe)
-
-    t0 = time.perf_counter()
-    run = OutputRun()
-    for p in (setup.report, setup.journal_path):
-        if p is not None:
-            run.folder_for(p)
-    fresh_journal = setup.journal_path is not None and not setup.journal_path.exists()
-    try:
-        setup.open(info)
-        if sys.stderr.isatty() and selected:
-            with click.progressbar(length=max(1, sum(j.steps for j in selected)), label=command,
-                                   file=sys.stderr) as bar:
-                results = run_jobs(selected, setup.engine, bar.update, None, setup.journal, setup.resume)
-            for j, r in zip(selected, results):
-                show(j, r)
-        else:
-            results = run_jobs(selected, setup.engine, None, show, setup.journal, setup.resume)
-    finally:
-        setup.close()
-    seconds = time.perf_counter() - t0
-    if setup.report is not None:
-        with run.guard():  # a report that cannot be written takes this run's outputs with it
-            run.wrote(o["path"] for r in results if not r.skipped for o in r.outputs)
-            run.wrote([setup.journal_path] if fresh_journal else [])
-            write_report(setup.report, batch_report(command, info, selected, results, seconds))
-    failed = [r for r in results if not r.ok]
-    click.echo(batch_summary(results, seconds), err=bool(failed))
+    if bar and sys.stderr.isatty() and selected:
+        with click.progressbar(length=max(1, sum(j.steps for j in selected)), label=command, file=sys.stderr) as b:
+            done = run(command, jobs, setup, None, b.update, report)
+        for j, r in zip(done.jobs, done.results):
+            show(j, r)
+    else:  # lines as jobs finish (logs, CI)
+        done = run(command, jobs, setup, show, None, report)
+    failed = done.failed
+    if not single:
+        click.echo(batch_summary(done.results, done.seconds), err=bool(failed))
     if failed:
-        raise CliError(f"{len(failed)} of {len(results)} jobs failed", failed[0].exit_code or 1)
+        first = failed[0]
+        if single:
+            raise CliError(first.error or f"{command} failed", first.exit_code or 1)
+        raise CliError(f"{len(failed)} of {len(done.results)} jobs failed", first.exit_code or 1)
+    return done
 
 
 def fit_description(r) -> str:  # noqa: ANN001

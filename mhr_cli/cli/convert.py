@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_option, output_option, progress_bar
+from mhr_cli.cli.shared import (assets_option, fit_options, fit_summary, lod_option, output_option, params_option,
+                                progress_bar, report_option)
 
 
 @click.group("convert")
@@ -31,8 +32,7 @@ def convert_group() -> None:
               help="Hand poses are absolute (flat) or relative to the model's hand mean. Default: AMASS and "
                    "45-value hand poses flat, PCA hand poses relative to the mean (smplx's defaults).")
 @fit_options
-@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).")
+@report_option()
 @batch_options
 @output_option("OUT.npz or OUT.json MHR parameter file (+ vertex_error_mm per frame); a folder for a folder "
                "of motions.", dir_okay=True)
@@ -46,49 +46,24 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     A folder of motions, --jobs, --scheduler, --shard, --resume or --report make it a batch
     (one job per motion file; see docs/scale.md).
     """
-    if motion.is_dir() or jobs > 1 or scheduler or shard or resume or report or journal:
-        from mhr_cli.smpl.jobs import ConvertSpec, plan_convert
-        from mhr_cli.export import check_report_path
+    from mhr_cli.smpl.jobs import ConvertSpec, plan_convert
 
-        check_report_path(report)
-        setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
-        spec = ConvertSpec(smpl_model, motion, output, assets, int(lod), mapping, single_identity, flat_hand_mean,
-                           robust, not no_correctives)
-        run_batch("convert", plan_convert(motion, output, spec), setup, fit_description)
-        return
-    from mhr_cli.assets import load_model
-    from mhr_cli.files import check_output
-    from mhr_cli.fit import FitOptions
-    from mhr_cli.outputs import OutputRun
-    from mhr_cli.params import Params, write_params
-    from mhr_cli.smpl.convert import smpl_to_mhr
-    from mhr_cli.smpl.model_file import load_smpl_model
-    from mhr_cli.smpl.motion import load_motion
+    setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
+    spec = ConvertSpec(smpl_model, motion, output, assets, int(lod), mapping, single_identity, flat_hand_mean,
+                       robust, not no_correctives)
+    batch = motion.is_dir() or jobs > 1 or scheduler or shard or resume or report or journal
+    run_batch("convert", plan_convert(motion, output, spec), setup, _convert_description if not batch
+              else fit_description, single=not batch)
 
-    check_output(output)
-    smpl = load_smpl_model(smpl_model)
-    params = load_motion(motion, smpl, flat_hand_mean)
-    model = load_model(assets, int(lod))
-    shared = params.betas.shape[0] == 1 if single_identity is None else single_identity
-    t0 = time.perf_counter()
-    bar, tick = progress_bar(params.num_frames, "fitting")
-    with bar:
-        res, vmap = smpl_to_mhr(model, smpl, params, mapping, shared,
-                                FitOptions(robust=robust, correctives=not no_correctives), tick)
-    dt = time.perf_counter() - t0
-    with OutputRun().guard() as run:
-        run.folder_for(output)
-        write_params(output, Params(res.identity, res.pose, res.expression, params.fps), model,
-                     {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
-                     {"lod": model.lod, "single_identity": shared, "robust": robust,
-                      "mapping": vmap.description, "source": smpl.kind, "correctives": res.correctives})
-    click.echo(f"wrote {output}: {smpl.kind.upper()} → MHR LOD{model.lod} via {vmap.description}; "
-               + fit_summary(res.vertex_error_mm, dt))
+
+def _convert_description(r) -> str:  # noqa: ANN001
+    """``KIND → MHR LODn via MAPPING; F frame(s) …``."""
+    d = r.details
+    return f"{d.get('source_kind', '?').upper()} → MHR via {d.get('mapping', '?')}; " + fit_description(r)
 
 
 @convert_group.command("mhr2smpl")
-@click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="MHR parameter file (.json/.npz, or a SAM 3D Body .npz).")
+@params_option("MHR parameter file (.json/.npz, or a SAM 3D Body .npz).", required=True)
 @click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
 @click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -105,14 +80,13 @@ def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, asse
                  output: Path) -> None:
     """MHR parameters → SMPL-family parameters (MHR mesh → mapped SMPL targets → fit)."""
     from mhr_cli.assets import load_model
-    from mhr_cli.files import check_output
     from mhr_cli.fit import FitOptions
-    from mhr_cli.outputs import OutputRun
+    from mhr_cli.outputs import PARAM_SUFFIXES, OutputRun, check_output
     from mhr_cli.params import load_params
     from mhr_cli.smpl.convert import mhr_to_smpl, write_smpl_params
     from mhr_cli.smpl.model_file import load_smpl_model
 
-    check_output(output)
+    check_output(output, "output", PARAM_SUFFIXES)
     smpl = load_smpl_model(smpl_model)
     model = load_model(assets, int(lod))
     p = load_params(params_path, model)

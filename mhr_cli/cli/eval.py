@@ -19,11 +19,11 @@ def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correct
              output: Path) -> None:
     """Evaluate the model: posed vertices, world joint positions and rotations."""
     from mhr_cli.assets import load_model
-    from mhr_cli.files import check_output, write_result
-    from mhr_cli.outputs import OutputRun
+    from mhr_cli.files import write_result
+    from mhr_cli.outputs import PARAM_SUFFIXES, OutputRun, check_output
     from mhr_cli.params import load_params
 
-    check_output(output, (".npz", ".json"))
+    check_output(output, "output", PARAM_SUFFIXES)
     model = load_model(assets, int(lod))
     params = load_params(params_path, model, clamp=clamp)
     posed = model.evaluate(params.identity, params.pose, params.expression, correctives=not no_correctives)

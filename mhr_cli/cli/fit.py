@@ -1,12 +1,12 @@
 """``mhr fit``: fit MHR parameters to target meshes in MHR topology."""
 from __future__ import annotations
 
-import time
 from pathlib import Path
+
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_option, output_option, progress_bar
+from mhr_cli.cli.shared import assets_option, fit_options, fps_option, lod_option, output_option, report_option
 
 
 @click.command("fit")
@@ -20,13 +20,12 @@ from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_opti
               help="Per-vertex weights/mask (V,) as .npy or .npz (key --weights-key).")
 @click.option("--weights-key", default="weights", show_default=True, help="Array name inside a --weights .npz.")
 @fit_options
-@click.option("--fps", type=float, default=None, help="Frame rate written to the output.")
+@fps_option("Frame rate written to the output.")
 @click.option("--chunk", type=click.IntRange(min=1), default=None, metavar="FRAMES",
               help="Split long sequences into jobs of this many frames (stitched into one output).")
 @click.option("--overlap", type=click.IntRange(min=0), default=8, show_default=True, metavar="FRAMES",
               help="Lead-in frames fitted before each chunk (warm start), then discarded.")
-@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).")
+@report_option()
 @batch_options
 @output_option("OUT.npz or OUT.json: identity, pose, expression (+ vertex_error_mm per frame); a folder for a "
                "folder of targets.", dir_okay=True)
@@ -38,44 +37,15 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
 
     \b
     A folder of targets, --chunk, --jobs, --scheduler, --shard, --resume or --report make it a
-    batch (one job per file or chunk; see docs/scale.md).
+    batch (one job per file or chunk; see docs/scale.md); one file is a one-job batch.
     """
-    if vertices.is_dir() or chunk or jobs > 1 or scheduler or shard or resume or report or journal:
-        from mhr_cli.fit.jobs import FitSpec, plan_fit
-        from mhr_cli.export import check_report_path
+    from mhr_cli.fit.jobs import FitSpec, plan_fit
 
-        check_report_path(report)
-        setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
-        spec = FitSpec(vertices, output, assets, int(lod), robust, not no_correctives, single_identity, weights,
-                       weights_key, fps)
-        run_batch("fit", plan_fit(vertices, output, spec, chunk, overlap), setup, fit_description)
-        return
-    from mhr_cli.assets import load_model
-    from mhr_cli.files import check_output
-    from mhr_cli.outputs import OutputRun
-    from mhr_cli.fit import FitOptions, Fitter, load_targets, load_weights
-    from mhr_cli.params import Params, write_params
-    from mhr_cli.smpl.convert import lod1_to_model_map
-
-    check_output(output)
-    model = load_model(assets, int(lod))
-    targets = load_targets(vertices, model.mesh.num_vertices, model.lod)
-    w = None
-    if weights is not None:
-        w = load_weights(weights, model.mesh.num_vertices, weights_key, lod1_to_model_map(model))
-    fitter = Fitter(model, FitOptions(robust=robust, correctives=not no_correctives), w)
-    t0 = time.perf_counter()
-    bar, tick = progress_bar(len(targets), "fitting")
-    with bar:
-        res = fitter.fit_sequence(targets, single_identity=single_identity, progress=tick)
-    dt = time.perf_counter() - t0
-    with OutputRun().guard() as run:
-        run.folder_for(output)
-        write_params(output, Params(res.identity, res.pose, res.expression, fps), model,
-                     {"vertex_error_mm": res.vertex_error_mm, "vertex_error_max_mm": res.vertex_error_max_mm},
-                     {"lod": model.lod, "single_identity": single_identity, "robust": robust,
-                      "correctives": res.correctives})
-    click.echo(f"wrote {output}: " + fit_summary(res.vertex_error_mm, dt))
+    setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
+    spec = FitSpec(vertices, output, assets, int(lod), robust, not no_correctives, single_identity, weights,
+                   weights_key, fps)
+    batch = vertices.is_dir() or chunk or jobs > 1 or scheduler or shard or resume or report or journal
+    run_batch("fit", plan_fit(vertices, output, spec, chunk, overlap), setup, fit_description, single=not batch)
 
 
 COMMANDS = [fit_cmd]

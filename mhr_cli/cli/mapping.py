@@ -26,12 +26,11 @@ def mapping_build(src: Path, dst: Path, output: Path) -> None:
     """
     import numpy as np
 
-    from mhr_cli.files import check_output
     from mhr_cli.formats.mapping import build_mapping, save_mapping
     from mhr_cli.formats.mesh import read_mesh
-    from mhr_cli.outputs import OutputRun
+    from mhr_cli.outputs import OutputRun, check_output
 
-    check_output(output, (".npz",))
+    check_output(output, "output", (".npz",))
     sv, sf = read_mesh(src, need_faces=True)
     dv, _ = read_mesh(dst, need_faces=False)
     t0 = time.perf_counter()

@@ -27,7 +27,7 @@ def merge_cmd(reports: tuple[Path, ...], output: Path, allow_partial: bool) -> N
       mhr report merge r1.json r2.json r3.json -o all.json
     """
     from mhr_cli.distributed import merge_reports
-    from mhr_cli.export import check_report_path, write_report
+    from mhr_cli.distributed.report import check_report_path, write_report
 
     check_report_path(output)
     merged = merge_reports(list(reports))

@@ -29,10 +29,44 @@ def lod_option(default: str | None = str(DEFAULT_LOD), allow_all: bool = False,
 
 
 def params_option(help: str = "Parameter file (.json/.npz, or a SAM 3D Body .npz). "  # noqa: A002
-                  "Default: the neutral rest pose.", dir_okay: bool = False) -> Callable:
-    """``--params FILE``."""
+                  "Default: the neutral rest pose.", dir_okay: bool = False, required: bool = False) -> Callable:
+    """``--params FILE`` (a folder or manifest too where ``dir_okay``)."""
     return click.option("--params", "params_path", type=click.Path(dir_okay=dir_okay, path_type=Path),
-                        default=None, help=help)
+                        default=None, required=required, help=help)
+
+
+def report_option(help: str = "Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).",  # noqa: A002
+                  ) -> Callable:
+    """``--report FILE``."""
+    return click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None, help=help)
+
+
+def fps_option(help: str) -> Callable:  # noqa: A002
+    """``--fps RATE`` (frames per second, > 0)."""
+    return click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None, help=help)
+
+
+def format_option(help: str) -> Callable:  # noqa: A002
+    """``--format NAME``: a format of the registry by name (default: from the output's extension)."""
+    return click.option("--format", "fmt", default=None, help=help)
+
+
+def correctives_option(help: str = "Skip the pose correctives.") -> Callable:  # noqa: A002
+    """``--no-correctives``."""
+    return click.option("--no-correctives", is_flag=True, help=help)
+
+
+def clamp_option(help: str = "Clamp pose values to the model's [Limits].") -> Callable:  # noqa: A002
+    """``--clamp``."""
+    return click.option("--clamp", is_flag=True, help=help)
+
+
+def bake_options(identity: str, correctives: str) -> Callable:
+    """``--bake-identity`` and ``--bake-correctives`` of the rigged formats."""
+    def add(f: Callable) -> Callable:
+        f = click.option("--bake-correctives", is_flag=True, help=correctives)(f)
+        return click.option("--bake-identity", is_flag=True, help=identity)(f)
+    return add
 
 
 def output_option(help: str, required: bool = True, dir_okay: bool = False) -> Callable:  # noqa: A002
@@ -66,8 +100,7 @@ def skeleton_options(f: Callable) -> Callable:
 
 def fit_options(f: Callable) -> Callable:
     """``--robust`` and ``--no-correctives`` of the fitting commands."""
-    f = click.option("--no-correctives", is_flag=True,
-                     help="Fit without the model's pose correctives (faster; they are included by default).")(f)
+    f = correctives_option("Fit without the model's pose correctives (faster; they are included by default).")(f)
     return click.option("--robust", type=click.Choice(["gm", "huber", "none"]), default="gm", show_default=True,
                         help="Robust loss on vertex distances (Geman-McClure, Huber, plain least squares).")(f)
 

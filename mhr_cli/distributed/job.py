@@ -52,6 +52,7 @@ class JobResult:
     details: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)      # what the job measured and reports (e.g. a pruned skin's error)
     skipped: bool = False             # not run: finished by an earlier run (--resume)
+    stages: dict[str, float] = field(default_factory=dict)  # seconds per stage, for the one-line summary (no record)
 
     @property
     def ok(self) -> bool:

@@ -61,7 +61,8 @@ class Journal:
 
     def append(self, job: Job, result: JobResult, finger: dict[str, Any] | None = None) -> None:
         """Record a finished job (durably: the line is on disk when this returns)."""
-        self._write({"key": job.key, "fingerprint": finger or fingerprint(job), "result": asdict(result)})
+        record = {k: v for k, v in asdict(result).items() if k != "stages"}   # wall-clock detail, not a record
+        self._write({"key": job.key, "fingerprint": finger or fingerprint(job), "result": record})
 
     def record_for(self, job: Job) -> dict[str, Any] | None:
         return self.previous.get(job.key)

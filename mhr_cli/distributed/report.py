@@ -8,7 +8,9 @@ from typing import Any, Sequence
 
 from mhr_cli.constants import GENERATOR
 from mhr_cli.distributed.job import Job, JobResult, batch_id, fingerprint
-from mhr_cli.errors import InvalidParameters
+from mhr_cli.errors import InvalidOutput, InvalidParameters
+from mhr_cli.files import write_bytes_atomic
+from mhr_cli.outputs import check_output
 
 
 def batch_section(command: str, all_jobs: Sequence[Job], shard: tuple[int, int] | None,
@@ -48,6 +50,20 @@ def batch_report(kind: str, batch: dict[str, Any], jobs: Sequence[Job], results:
     s = summary(results, seconds)
     return {"format": f"mhr-{kind}-report/1", "generator": GENERATOR, "ok": s["failed"] == 0,
             "batch": batch, **(entry_fields or {}), "jobs": entries, "summary": s}
+
+
+def write_report(path: Path, report: dict[str, Any]) -> None:
+    """Write the report as indented JSON, atomically."""
+    write_bytes_atomic(path, (json.dumps(report, indent=2) + "\n").encode("utf-8"))
+
+
+def check_report_path(path: Path | None) -> None:
+    """Fail before any work if the report cannot be written (a missing folder is made later)."""
+    if path is None:
+        return
+    if Path(path).is_dir():
+        raise InvalidOutput(f"{path}: --report is a folder, not a file")
+    check_output(Path(path), "report")
 
 
 # -- merging shards ---------------------------------------------------------------------------

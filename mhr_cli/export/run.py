@@ -7,54 +7,25 @@ One failing job never stops the others; a batch runs serially or in worker proce
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
-import threading
-import time
-import traceback
-import warnings
 from pathlib import Path
 from typing import Any, Callable
 
-from mhr_cli.assets import find_definition, load_model
 from mhr_cli.cache import source_records
 from mhr_cli.constants import GENERATOR
+from mhr_cli.distributed.cache import cached_model, model_files
 from mhr_cli.distributed.engine import Engine, engine_for, run_jobs
-from mhr_cli.distributed.job import Job
-from mhr_cli.distributed.job import JobResult as BaseResult
+from mhr_cli.distributed.job import Job, JobResult, guarded
 from mhr_cli.distributed.journal import Journal
-from mhr_cli.distributed.staging import staging_prefix
-from mhr_cli.errors import InvalidOutput, MhrError, one_line, user_facing
+from mhr_cli.distributed.staging import publish, staged
+from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import DEFAULT_FPS, RigOptions, posed_frames, pose_rig
 from mhr_cli.export.plan import STEPS, Plan, PlannedJob, Unit
 from mhr_cli.files import sha256_file
-from mhr_cli.outputs import remove_prefixed
 from mhr_cli.formats import RIG, Format, Progress, format_for
 from mhr_cli.model import Model
 from mhr_cli.params import Params, load_params
 from mhr_cli.retarget import retarget
 from mhr_cli.rigpose import PosedFrames, RigPose
-
-
-class JobResult(BaseResult):
-    """An export job's result: the generic :class:`mhr_cli.distributed.JobResult`, whose details
-    hold the parameter file's SHA-256 and the model files used."""
-
-    @property
-    def params_sha256(self) -> str | None:
-        return self.details.get("params_sha256")
-
-    @params_sha256.setter
-    def params_sha256(self, value: str | None) -> None:
-        self.details["params_sha256"] = value
-
-    @property
-    def model(self) -> dict[str, Any]:
-        return self.details.get("model", {})
-
-    @model.setter
-    def model(self, value: dict[str, Any]) -> None:
-        self.details["model"] = value
 
 
 # -- one writer call ----------------------------------------------------------------------
@@ -91,20 +62,6 @@ def write_export(path: str | Path, models: Model | dict[int, Model], params: Par
 
 # -- jobs ---------------------------------------------------------------------------------
 
-_MODELS: dict[tuple[str, int], Model] = {}
-_MODELS_LOCK = threading.Lock()
-
-
-def _model(assets: Path, lod: int) -> Model:
-    """Models are loaded once per process and kept (a batch's jobs on a worker reuse them; a Dask
-    worker with several threads loads each once)."""
-    key = (str(assets), lod)
-    with _MODELS_LOCK:
-        if key not in _MODELS:
-            _MODELS[key] = load_model(assets, lod)
-        return _MODELS[key]
-
-
 def model_records(models: dict[int, Model]) -> dict[str, Any]:
     """The model files used, by LOD: names and SHA-256 (no absolute paths)."""
     return {f"lod{n}": {k: v for k, v in source_records(m.sources).items() if k != "assets"}
@@ -122,39 +79,18 @@ def provenance(job: PlannedJob, models: dict[int, Model], params_sha: str | None
 
 
 def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = None) -> JobResult:
-    """Run one job; never raises for a job's own failure (it is in the result).
+    """Run one job; never raises for a job's own failure (it is in the result; :func:`guarded`).
 
     ``tick(n)`` advances a progress bar by ``n`` steps, :data:`STEPS` per writer call in all.
     """
-    t0 = time.perf_counter()
-    result = JobResult(job.index, "ok")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            result.outputs, result.params_sha256, result.model = _run(job, assets, tick or (lambda n: None),
-                                                                      result.notes)
-        except MhrError as e:
-            result.status, result.error, result.exit_code = "failed", str(e), e.exit_code
-        except OSError as e:  # disk full, permissions, a vanished folder: the output could not be written
-            result.status, result.exit_code = "failed", InvalidOutput.exit_code
-            result.error = f"{job.output}: cannot write ({e.strerror or e})"
-        except Exception as e:  # a bug in one job must not stop the batch; keep its traceback
-            result.status, result.exit_code = "failed", 1
-            result.error = f"internal error: {type(e).__name__}: {e}"
-            result.traceback = traceback.format_exc()
-    seen: list[str] = []
-    for w in caught:
-        text = one_line(str(w.message))
-        if user_facing(w.category, w.filename) and text not in seen:
-            seen.append(text)
-    result.warnings = seen
-    result.seconds = time.perf_counter() - t0
-    return result
+    notes: list[str] = []
+    return guarded(job.index, lambda: _run(job, assets, tick or (lambda n: None), notes), job.output, notes)
 
 
 def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None],
-         notes: list[str]) -> tuple[list[dict[str, Any]], str | None, dict[str, Any]]:
-    models = {n: _model(assets, n) for n in job.lods}
+         notes: list[str]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Evaluate and write every unit of the job into one staging folder, then publish them all."""
+    models = {n: cached_model(assets, n) for n in job.lods}
     params = load_params(job.params, models[job.lods[0]], clamp=job.clamp)
     params_sha = sha256_file(job.params) if job.params else None
     options = RigOptions(fps=job.fps or params.fps or DEFAULT_FPS, bake_identity=job.bake_identity,
@@ -163,11 +99,7 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None],
                          skeleton=job.skeleton, rest=job.rest, rotation_order=job.rotation_order)
     fmt = format_for(name=job.format)
     folder = job.output.parent if str(job.output.parent) else Path(".")
-    # a prefix unique to this run, so the clean-up finds the folder even if a signal lands
-    # between its creation and the ``try``
-    prefix = staging_prefix(job.output.name)
-    try:
-        staging = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+    with staged(folder, job.output.name) as staging:
         written: list[tuple[Path, Unit]] = []
         for unit in job.units:
             unit_models = {n: models[n] for n in unit.lods}
@@ -177,15 +109,9 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None],
                 written.append((f, unit))
             advance(1.0)
         # every file of the job exists: move them into place
-        outputs = []
-        for f, unit in written:
-            final = folder / f.relative_to(staging)
-            os.replace(f, final)
-            outputs.append({"path": str(final), "bytes": final.stat().st_size, "sha256": sha256_file(final),
-                            "lods": list(unit.lods)})
-        return outputs, params_sha, model_records(models)
-    finally:
-        remove_prefixed(folder, prefix)  # no globbing: names may hold [ ] * ?
+        outputs = [{**rec, "lods": list(unit.lods)}
+                   for rec, (_, unit) in zip(publish(staging, folder, [f for f, _ in written]), written)]
+    return outputs, {"params_sha256": params_sha, "model": model_records(models)}
 
 
 def _unit_progress(tick: Callable[[int], None]) -> Progress:
@@ -205,17 +131,6 @@ def export_job(payload: tuple[PlannedJob, Path], tick: Callable[[int], None]) ->
     """The worker side of an export :class:`~mhr_cli.distributed.Job`."""
     job, assets = payload
     return run_job(job, assets, tick)
-
-
-def model_files(assets: Path, lods: tuple[int, ...]) -> list[Path]:
-    """The files of ``assets`` a job at ``lods`` reads (FBX, definition, correctives if present)."""
-    files = [assets / f"lod{n}.fbx" for n in lods]
-    try:
-        files.append(find_definition(assets))
-    except MhrError:
-        pass  # the job reports it
-    files += [p for n in lods if (p := assets / f"corrective_blendshapes_lod{n}.npz").is_file()]
-    return files
 
 
 def export_jobs(plan: Plan) -> list[Job]:

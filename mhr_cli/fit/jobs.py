@@ -36,6 +36,7 @@ from mhr_cli.fit.lodmap import lod1_to_model_map
 from mhr_cli.fit.options import FitOptions
 from mhr_cli.fit.targets import load_targets, load_weights
 from mhr_cli.model import Model
+from mhr_cli.outputs import PARAM_SUFFIXES, check_output
 from mhr_cli.params import Params, write_params
 
 DEFAULT_OVERLAP = 8
@@ -230,11 +231,8 @@ def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, o
         raise InvalidParameters(f"{path}: {what} file not found")
     else:
         pairs = [(path, output)]
-    for _, out in pairs:
-        if out.suffix.lower() not in (".npz", ".json"):
-            raise InvalidOutput(f"{out}: unsupported output type '{out.suffix}' (use .npz, .json)")
-        if not out.parent.is_dir():
-            raise InvalidOutput(f"{out}: output folder '{out.parent}' does not exist")
+    for _, out in pairs:   # a missing folder of a single output is made by the runner
+        check_output(out, "output", PARAM_SUFFIXES)
     return pairs
 
 

@@ -11,6 +11,7 @@ output's bytes and the tool's version.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
@@ -69,20 +70,36 @@ def batch_extension(fmt: str | None) -> str:
 
 def animate_job(spec: AnimateSpec, tick: Callable[[int], None]) -> JobResult:  # noqa: ARG001
     """Animate one clip and write its file(s); never raises for the clip's own failure."""
+    stages: dict[str, float] = {}
 
     def body() -> tuple[list[dict], dict]:
+        t0 = time.perf_counter()
         model = cached_model(spec.assets, spec.lod)
         obs = read_observations(spec.clip, model.num_parameters, person=spec.person, track=spec.track)
+        t1 = time.perf_counter()
         anim = animate(obs, model, spec.options)
+        t2 = time.perf_counter()
         files = write_animation(anim, spec.output, {model.lod: model}, output_kind(spec.output, spec.fmt),
                                 spec.rig(anim.fps))
+        stages.update(read=t1 - t0, animate=t2 - t1, write=time.perf_counter() - t2)
         outputs = [{"path": str(f), "bytes": f.stat().st_size, "sha256": sha256_file(f)} for f in files]
         n_out = sum(s.num_frames for s in anim.segments)
         return outputs, {"frames": {"input": obs.num_frames, "with_estimate": int(np.sum(obs.valid)),
                                     "output": n_out},
                          "fps": anim.fps, "segments": len(anim.segments), "animate": anim.metadata()}
 
-    return guarded(-1, body)
+    result = guarded(-1, body)
+    result.stages = stages
+    return result
+
+
+def clip_report(result: JobResult, total: float) -> dict[str, Any]:
+    """The ``--report`` of a single clip: how it was animated, its files, the time of each stage."""
+    d, s = result.details, result.stages
+    return {**d.get("animate", {}), "outputs": [{"path": o["path"], "bytes": o["bytes"]} for o in result.outputs],
+            "seconds": {"read": round(s.get("read", 0.0), 4), "animate": round(s.get("animate", 0.0), 4),
+                        "write": round(s.get("write", 0.0), 4), "total": round(total, 4)},
+            "frames": d.get("frames", {})}
 
 
 def job_options(spec: AnimateSpec, ext: str) -> dict[str, Any]:

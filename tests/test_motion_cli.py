@@ -41,6 +41,15 @@ def copy_frames(frames: Path, dst: Path, keep=None) -> Path:  # noqa: ANN001
     return dst
 
 
+@pytest.mark.parametrize("suffix", [".npz", ".glb"])
+def test_a_240_byte_output_name(frames: Path, tmp_path: Path, suffix: str) -> None:
+    """A legal long name works: temporary names are derived from a shortened output name."""
+    name = "w" * (240 - len(suffix)) + suffix
+    done = animate(frames, "-o", name, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+
+
 def test_parameter_files(frames: Path, tmp_path: Path, default_model) -> None:  # noqa: ANN001
     done = animate(frames, "-o", "walk.npz", "--report", "report.json", cwd=tmp_path)
     assert done.returncode == 0, done.stderr

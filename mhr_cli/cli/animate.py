@@ -10,15 +10,21 @@ import click
 from mhr_cli.cli.batch import batch_options, batch_setup, run_batch
 from mhr_cli.cli.shared import (assets_option, bake_options, clamp_option, correctives_option, format_option,
                                 fps_option, lod_option, output_option, report_option, skeleton_options)
+from mhr_cli.formats import writable
 
 ROOT_CHOICES = ("camera", "centered", "grounded")
+
+
+def _animation_extensions() -> str:
+    """The registry's animated formats' extensions, for ``--help``."""
+    return "/".join(e for f in writable() if f.animated for e in f.extensions)
 SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 
 
 @click.command("animate")
 @click.argument("frames", nargs=-1, required=True, type=click.Path(path_type=Path))
 @output_option("Output: an MHR parameter file (.npz/.json, what mhr export reads) or an animation "
-               "(.glb/.gltf/.usda/.usdc/.usdz/.fbx/.bvh). A clip split by long gaps gives NAME_seg0.EXT, "
+               f"({_animation_extensions()}). A clip split by long gaps gives NAME_seg0.EXT, "
                "NAME_seg1.EXT, …. For a batch of clips: an existing folder (OUT/CLIP.EXT).", dir_okay=True)
 @assets_option
 @lod_option(help="Level of detail of the model (and of an animation file's mesh). [default: 1]")

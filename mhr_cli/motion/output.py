@@ -18,26 +18,24 @@ so an error leaves nothing behind.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mhr_cli.constants import GENERATOR
+from mhr_cli.distributed.staging import publish, staged
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.export import write_export
 from mhr_cli.export.run import model_records
 from mhr_cli.files import json_bytes, write_bytes_atomic, write_result
-from mhr_cli.formats import FORMATS, Format, format_for
+from mhr_cli.formats import FORMATS, Format, format_for, writable
 from mhr_cli.model import Model
+from mhr_cli.outputs import PARAM_SUFFIXES
 from mhr_cli.motion.pipeline import Animation
 from mhr_cli.params import Params, write_params
 
-PARAM_SUFFIXES = (".npz", ".json")
 SIDECAR = ".motion.json"
 
 
@@ -58,8 +56,9 @@ def output_kind(path: Path, fmt: str | None = None) -> Format | None:
                                 "them") from None
         raise
     if not f.animated:
-        raise InvalidOutput(f"{path}: '{f.name}' holds posed meshes, not an animation (use a parameter file, glb, "
-                            "gltf, usd, fbx or bvh)")
+        animated = ", ".join(g.name for g in writable() if g.animated)
+        raise InvalidOutput(f"{path}: '{f.name}' holds posed meshes, not an animation (use a parameter file, "
+                            f"{animated})")
     if fmt is not None and path.suffix.lower() not in f.extensions:
         raise InvalidOutput(f"{path}: format '{f.name}' writes {'/'.join(f.extensions)} files, not '{path.suffix}'")
     return f
@@ -101,9 +100,8 @@ def write_animation(anim: Animation, output: Path, models: dict[int, Model], fmt
         raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
     targets = segment_paths(output, len(anim.segments))
     model = models[min(models)]
-    staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.mhr-animate-", dir=folder))
     written: list[tuple[Path, Path]] = []
-    try:
+    with staged(folder, output.name) as staging:   # the one staging of every job (short names, cleaned)
         for k, target in enumerate(targets):
             meta = {**anim.metadata(k), "model": model_records(models)}
             params = segment_params(anim, k, str(target))
@@ -124,8 +122,5 @@ def write_animation(anim: Animation, output: Path, models: dict[int, Model], fmt
         for src, dst in written:
             if dst.is_dir():
                 raise InvalidOutput(f"{dst}: is a folder, not a file")
-        for src, dst in written:
-            os.replace(src, dst)
-        return [dst for _, dst in written]
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        publish(staging, folder, [src for src, _ in written])
+    return [dst for _, dst in written]

@@ -36,7 +36,7 @@ def main() -> None:
     ap.add_argument("--generate", action="store_true", help="also time a full regeneration (a few minutes)")
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args()
-    cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
     print(f"machine: {os.cpu_count()} cores, {cpu}")
     env = dict(os.environ, PYTHONPATH=str(ROOT), MHR_CACHE_DIR=tempfile.mkdtemp(prefix="mhr-bench-"))
     ours = load_seconds(None, 1, args.runs, env)

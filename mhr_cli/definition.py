@@ -166,6 +166,21 @@ def _sections(text: str, err: _Err) -> dict[str, list[tuple[int, str]]]:
     return out
 
 
+def _assignment(line: int, s: str, jindex: dict[str, int], err: _Err) -> tuple[int, str]:
+    """A ``joint.channel = expression`` line: the transform row it assigns and the expression."""
+    if s.count("=") != 1:
+        raise err(line, "expected 'joint.channel = expression'", s)
+    lhs, rhs = (t.strip() for t in s.split("="))
+    if lhs.count(".") != 1:
+        raise err(line, f"left side '{clip(lhs, 64)}' is not 'joint.channel'", s)
+    jname, ch = lhs.split(".")
+    if jname not in jindex:
+        raise err(line, f"unknown joint '{clip(jname, 64)}'", s)
+    if ch not in CHANNELS:
+        raise err(line, f"unknown channel '{clip(ch, 64)}' (expected one of {' '.join(CHANNELS)})", s)
+    return jindex[jname] * PARAMS_PER_JOINT + CHANNELS.index(ch), rhs
+
+
 def _parameter_transform(rows: list[tuple[int, str]], jindex: dict[str, int], num_joints: int, err: _Err
                          ) -> tuple[list[str], dict[str, int], np.ndarray, np.ndarray]:
     """``[ParameterTransform]``: the parameter names (in order of first use), their index, the
@@ -182,17 +197,7 @@ def _parameter_transform(rows: list[tuple[int, str]], jindex: dict[str, int], nu
         r[col] = r.get(col, 0.0) + coef
 
     for line, s in rows:
-        if s.count("=") != 1:
-            raise err(line, "expected 'joint.channel = expression'", s)
-        lhs, rhs = (t.strip() for t in s.split("="))
-        if lhs.count(".") != 1:
-            raise err(line, f"left side '{clip(lhs, 64)}' is not 'joint.channel'", s)
-        jname, ch = lhs.split(".")
-        if jname not in jindex:
-            raise err(line, f"unknown joint '{clip(jname, 64)}'", s)
-        if ch not in CHANNELS:
-            raise err(line, f"unknown channel '{clip(ch, 64)}' (expected one of {' '.join(CHANNELS)})", s)
-        row = jindex[jname] * PARAMS_PER_JOINT + CHANNELS.index(ch)
+        row, rhs = _assignment(line, s, jindex, err)
         if not rhs:
             raise err(line, "empty expression", s)
         for term in rhs.split("+"):

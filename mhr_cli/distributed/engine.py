@@ -86,13 +86,7 @@ def run_jobs(jobs: Sequence[Job], engine: Engine = Engine(), progress: Tick | No
             finish(j, r)
 
     todo = [j for j in jobs if j.key not in results]
-    waiting = {j.key: sum(1 for k in j.after if k in keys and k not in results) for j in todo}
-    dependents: dict[str, list[Job]] = collections.defaultdict(list)
-    for j in todo:
-        for k in j.after:
-            if k in keys and k not in results:
-                dependents[k].append(j)
-    ready = collections.deque(j for j in todo if waiting[j.key] == 0)
+    waiting, dependents, ready = _dependencies(todo, keys, results)
     if not todo:
         return [results[j.key] for j in jobs]
 
@@ -121,6 +115,19 @@ def run_jobs(jobs: Sequence[Job], engine: Engine = Engine(), progress: Tick | No
     for j in missing:
         finish(j, j.failed("not run: its dependencies never finished"))
     return [results[j.key] for j in jobs]
+
+
+def _dependencies(todo: list[Job], keys: set[str], results: dict[str, JobResult]
+                  ) -> tuple[dict[str, int], dict[str, list[Job]], collections.deque[Job]]:
+    """For each job to run: how many of its dependencies are still to run, who waits for it, and
+    the jobs that can start now."""
+    waiting = {j.key: sum(1 for k in j.after if k in keys and k not in results) for j in todo}
+    dependents: dict[str, list[Job]] = collections.defaultdict(list)
+    for j in todo:
+        for k in j.after:
+            if k in keys and k not in results:
+                dependents[k].append(j)
+    return waiting, dependents, collections.deque(j for j in todo if waiting[j.key] == 0)
 
 
 def _settle(job: Job, result: JobResult, tick: Tick, finish, dependents, waiting, ready,  # noqa: ANN001

@@ -80,6 +80,23 @@ def _transfer_sparse(X: np.ndarray, M: sp.csr_matrix, eps: float) -> np.ndarray:
     return out
 
 
+def _second_layer(W2: sp.csr_matrix, M: sp.csr_matrix) -> sp.csr_matrix:
+    """The LOD1 second corrective layer ``W2`` (H, 3·V1) carried to a LOD by its mapping ``M`` (Vn, V1),
+    interleaved per vertex and quantised."""
+    H = W2.shape[0]
+    parts = [(W2[:, k::3] @ M.T).tocsr() for k in range(3)]  # (H, Vn) per axis
+    Vn = M.shape[0]
+    dense_rows = sp.hstack(parts).tocsr()  # (H, 3·Vn) blocked by axis; re-interleave below
+    coo = dense_rows.tocoo()
+    axis, vert = coo.col // Vn, coo.col % Vn
+    X = sp.csr_matrix((coo.data, (coo.row, 3 * vert + axis)), shape=(H, 3 * Vn))
+    X.sum_duplicates()
+    q = np.round(X.data / CORRECTIVE_QUANTUM)
+    X.data = (q * CORRECTIVE_QUANTUM).astype(np.float32)
+    X.eliminate_zeros()
+    return X
+
+
 def generate(log: Callable[[str], None] = print) -> SampleData:
     """Build the whole sample model in memory."""
     t0 = time.perf_counter()
@@ -129,19 +146,8 @@ def generate(log: Callable[[str], None] = print) -> SampleData:
     data.report.update(report)
     stamp(f"correctives fitted: rms offset {report['rms_offset_lbs_vs_dqs_cm']:.3f} -> "
           f"{report['rms_offset_after_fit_cm']:.3f} cm")
-    H = W2.shape[0]
     for n, M in maps.items():
-        parts = [(W2[:, k::3] @ M.T).tocsr() for k in range(3)]  # (H, Vn) per axis
-        Vn = M.shape[0]
-        dense_rows = sp.hstack(parts).tocsr()  # (H, 3·Vn) blocked by axis; re-interleave below
-        coo = dense_rows.tocoo()
-        axis, vert = coo.col // Vn, coo.col % Vn
-        X = sp.csr_matrix((coo.data, (coo.row, 3 * vert + axis)), shape=(H, 3 * Vn))
-        X.sum_duplicates()
-        q = np.round(X.data / CORRECTIVE_QUANTUM)
-        X.data = (q * CORRECTIVE_QUANTUM).astype(np.float32)
-        X.eliminate_zeros()
-        data.second_layers[n] = X
+        data.second_layers[n] = _second_layer(W2, M)
     stamp("correctives transferred to every LOD")
     data.report["generation_seconds"] = time.perf_counter() - t0
     return data

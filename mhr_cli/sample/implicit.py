@@ -150,6 +150,29 @@ def _kuhn_tets() -> np.ndarray:
 _TETS = _kuhn_tets()
 
 
+def _mixed_cubes(values: np.ndarray) -> np.ndarray:
+    """Local indices ``(N, 3)`` of the cubes of a block of grid values whose corners change sign."""
+    n = np.array(values.shape) - 1
+    inside = values < 0
+    c = np.stack(np.meshgrid(*[np.arange(m) for m in n], indexing="ij"), -1).reshape(-1, 3)
+    corner_in = np.stack([inside[c[:, 0] + dx, c[:, 1] + dy, c[:, 2] + dz]
+                          for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)], 1)
+    mixed = corner_in.any(1) & ~corner_in.all(1)
+    return c[mixed]
+
+
+def _tetrahedra(values: np.ndarray, c: np.ndarray, origin_idx: np.ndarray, dims: np.ndarray, h: float,
+                grid_origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tetrahedra of cubes ``c``: their corner values ``(Nt, 4)``, global linear grid indices
+    ``(Nt, 4)`` and positions ``(Nt, 4, 3)``."""
+    # Tetrahedra of those cubes: (Nc*6, 4, 3) local grid indices.
+    tv = (c[:, None, None, :] + _TETS[None]).reshape(-1, 4, 3)
+    val = values[tv[..., 0], tv[..., 1], tv[..., 2]]  # (Nt, 4)
+    gidx = tv + origin_idx  # global grid indices
+    lin = (gidx[..., 0] * dims[1] + gidx[..., 1]) * dims[2] + gidx[..., 2]  # (Nt, 4)
+    return val, lin, grid_origin + gidx * h
+
+
 def _march_block(values: np.ndarray, origin_idx: np.ndarray, dims: np.ndarray, h: float, grid_origin: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Marching tetrahedra in one block of grid values ``(n+1, n+1, n+1)``.
@@ -157,24 +180,12 @@ def _march_block(values: np.ndarray, origin_idx: np.ndarray, dims: np.ndarray, h
     Returns triangles as global edge keys ``(T, 3)`` (int64), the key's position per
     triangle corner ``(T, 3, 3)``, and nothing else: vertices are merged by key later.
     """
-    n = np.array(values.shape) - 1
-    inside = values < 0
-    # Cubes with a sign change.
-    c = np.stack(np.meshgrid(*[np.arange(m) for m in n], indexing="ij"), -1).reshape(-1, 3)
-    corner_in = np.stack([inside[c[:, 0] + dx, c[:, 1] + dy, c[:, 2] + dz]
-                          for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)], 1)
-    mixed = corner_in.any(1) & ~corner_in.all(1)
-    c = c[mixed]
+    c = _mixed_cubes(values)
     if len(c) == 0:
         return np.zeros((0, 3), np.int64), np.zeros((0, 3, 3))
-    # Tetrahedra of those cubes: (Nc*6, 4, 3) local grid indices.
-    tv = (c[:, None, None, :] + _TETS[None]).reshape(-1, 4, 3)
-    val = values[tv[..., 0], tv[..., 1], tv[..., 2]]  # (Nt, 4)
+    val, lin, pos = _tetrahedra(values, c, origin_idx, dims, h, grid_origin)
     ins = val < 0
     cnt = ins.sum(1)
-    gidx = tv + origin_idx  # global grid indices
-    lin = (gidx[..., 0] * dims[1] + gidx[..., 1]) * dims[2] + gidx[..., 2]  # (Nt, 4)
-    pos = grid_origin + gidx * h
     tris_key, tris_pos = [], []
 
     def edge(t, i, j):

@@ -3,12 +3,25 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Callable
 
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
 from mhr_cli.cli.shared import (assets_option, fit_options, fit_summary, lod_option, output_option, params_option,
-                                progress_bar, report_option)
+                                progress_bar, report_option, single_identity_option)
+
+
+def smpl_model_option(f: Callable) -> Callable:
+    """``--smpl-model FILE``: an SMPL-family model file."""
+    return click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
+                        help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")(f)
+
+
+def mapping_option(direction: str) -> Callable:
+    """``--mapping FILE``: a topology mapping in ``direction``."""
+    return click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                        help=f"{direction} mapping .npz (default: the assets folder's smpl_mappings/).")
 
 
 @click.group("convert")
@@ -17,17 +30,14 @@ def convert_group() -> None:
 
 
 @convert_group.command("smpl2mhr")
-@click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
+@smpl_model_option
 @click.option("--motion", type=click.Path(path_type=Path), required=True,
               help="AMASS .npz (poses, betas, trans) or per-part .npz/.pkl/.json (global_orient, body_pose, ...); "
                    "a folder: every motion file in it is a job (-o is then a folder).")
-@click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="SMPL(-X)→MHR mapping .npz (default: the assets folder's smpl_mappings/).")
+@mapping_option("SMPL(-X)→MHR")
 @assets_option
 @lod_option()
-@click.option("--single-identity/--per-frame-identity", default=None,
-              help="Share MHR identity and skeleton scale across frames (default: when the motion's betas are shared).")
+@single_identity_option(paired=True)
 @click.option("--flat-hand-mean/--no-flat-hand-mean", default=None,
               help="Hand poses are absolute (flat) or relative to the model's hand mean. Default: AMASS and "
                    "45-value hand poses flat, PCA hand poses relative to the mean (smplx's defaults).")
@@ -64,10 +74,8 @@ def _convert_description(r) -> str:  # noqa: ANN001
 
 @convert_group.command("mhr2smpl")
 @params_option("MHR parameter file (.json/.npz, or a SAM 3D Body .npz).", required=True)
-@click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
-@click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="MHR→SMPL(-X) mapping .npz (default: the assets folder's smpl_mappings/).")
+@smpl_model_option
+@mapping_option("MHR→SMPL(-X)")
 @assets_option
 @lod_option()
 @click.option("--num-betas", type=click.IntRange(1, 400), default=None, help="Shape coefficients to fit (default: all).")

@@ -5,15 +5,16 @@ from pathlib import Path
 
 import click
 
-from mhr_cli.cli.shared import assets_option, lod_option, output_option, params_option
+from mhr_cli.cli.shared import (assets_option, clamp_option, correctives_option, lod_option, output_option,
+                                params_option)
 
 
 @click.command("eval")
 @params_option()
 @assets_option
 @lod_option()
-@click.option("--no-correctives", is_flag=True, help="Skip the pose correctives.")
-@click.option("--clamp", is_flag=True, help="Clamp pose values to the model's [Limits].")
+@correctives_option()
+@clamp_option()
 @output_option("OUT.npz or OUT.json: vertices, joints, joint_rotations, faces (float32, cm).")
 def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correctives: bool, clamp: bool,
              output: Path) -> None:

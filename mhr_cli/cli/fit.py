@@ -6,7 +6,8 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import assets_option, fit_options, fps_option, lod_option, output_option, report_option
+from mhr_cli.cli.shared import (assets_option, fit_options, fps_option, lod_option, output_option, report_option,
+                                single_identity_option)
 
 
 @click.command("fit")
@@ -15,7 +16,7 @@ from mhr_cli.cli.shared import assets_option, fit_options, fps_option, lod_optio
                    "model frame. A folder: every .npy/.npz in it is a job (-o is then a folder).")
 @assets_option
 @lod_option()
-@click.option("--single-identity", is_flag=True, help="Share identity and skeleton scale across all frames.")
+@single_identity_option()
 @click.option("--weights", "weights", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Per-vertex weights/mask (V,) as .npy or .npz (key --weights-key).")
 @click.option("--weights-key", default="weights", show_default=True, help="Array name inside a --weights .npz.")

@@ -5,7 +5,8 @@ from pathlib import Path
 
 import click
 
-from mhr_cli.cli.shared import assets_option, lod_option, output_option, params_option
+from mhr_cli.cli.shared import (assets_option, correctives_option, lod_option, output_option,
+                                params_option)
 
 
 @click.command("preview")
@@ -16,7 +17,7 @@ from mhr_cli.cli.shared import assets_option, lod_option, output_option, params_
 @click.option("--frame", type=int, default=0, show_default=True, help="Frame of a sequence to render.")
 @click.option("--size", type=(int, int), default=(600, 800), show_default=True, help="Width and height in pixels.")
 @click.option("--yaw", type=float, default=20.0, show_default=True, help="Camera angle around the body (degrees).")
-@click.option("--no-correctives", is_flag=True, help="Skip the pose correctives.")
+@correctives_option()
 def preview(params_path: Path | None, output: Path, assets: Path | None, lod: str, frame: int,
             size: tuple[int, int], yaw: float, no_correctives: bool) -> None:
     """Render the model (rest pose, or posed by a parameter file) to a PNG."""

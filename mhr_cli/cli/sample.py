@@ -6,10 +6,12 @@ from pathlib import Path
 
 import click
 
+from mhr_cli.cli.shared import output_option
+
 
 @click.command("sample")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output folder (default: the package's sample_assets/).")
+@output_option("Output folder (default: the package's sample_assets/).", required=False, dir_okay=True,
+               file_okay=False)
 @click.option("-q", "--quiet", is_flag=True, help="Do not print progress.")
 def sample(output: Path | None, quiet: bool) -> None:
     """Regenerate the procedural default model from scratch (the same bytes on every run and machine)."""

@@ -69,10 +69,11 @@ def bake_options(identity: str, correctives: str) -> Callable:
     return add
 
 
-def output_option(help: str, required: bool = True, dir_okay: bool = False) -> Callable:  # noqa: A002
+def output_option(help: str, required: bool = True, dir_okay: bool = False,  # noqa: A002
+                  file_okay: bool = True) -> Callable:
     """``-o/--output PATH``."""
-    return click.option("-o", "--output", type=click.Path(dir_okay=dir_okay, path_type=Path), required=required,
-                        help=help)
+    return click.option("-o", "--output", type=click.Path(dir_okay=dir_okay, file_okay=file_okay, path_type=Path),
+                        required=required, default=None, help=help)
 
 
 # The choices of mhr_cli.retarget, spelled here so ``--help`` loads no numpy (tests/test_retarget.py
@@ -96,6 +97,14 @@ def skeleton_options(f: Callable) -> Callable:
     return click.option("--skeleton", type=click.Choice(SKELETON_CHOICES), default=None,
                         help="Joint names and hierarchy: MHR's, or Mixamo, Unity Humanoid, SMPL (24 joints), the "
                              "other joints folded into them. [default: mhr]")(f)
+
+
+def single_identity_option(paired: bool = False) -> Callable:
+    """``--single-identity`` (``paired``: ``--single-identity/--per-frame-identity``, None when not given)."""
+    text = ("Share MHR identity and skeleton scale across frames (default: when the motion's betas are shared)."
+            if paired else "Share identity and skeleton scale across all frames.")
+    flags = "--single-identity/--per-frame-identity" if paired else "--single-identity"
+    return click.option(flags, is_flag=True, default=None if paired else False, help=text)
 
 
 def fit_options(f: Callable) -> Callable:

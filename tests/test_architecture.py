@@ -7,8 +7,13 @@ The layers (docs/architecture.md), from the bottom:
 3. the model and its evaluation: model, params, evaluate, retarget
 4. formats (readers and writers): they may use layers 1-2's errors, files, constants,
    rotations and the RigPose data, never the model maths that evaluates
-5. assets, pipelines: export, fit, smpl, motion, sample, render, distributed
-6. the click CLI
+5. assets, sample, render, and the job toolkit (distributed: engines, guard, staging, model
+   cache, journal, shards, reports, the one runner)
+6. pipelines, each owning its jobs: export, fit, smpl, motion
+7. the click CLI
+
+Beyond the layers: the format registry is the one list of formats (no literal list of format
+names or extensions elsewhere in the library), and every command-line option is defined once.
 
 Every import statement counts, also inside functions: a function-level import of the project's
 own modules is allowed only in the CLI (it keeps ``mhr --help`` from loading the library).
@@ -31,8 +36,8 @@ LAYERS = [
      "mhr_cli.blocks", "mhr_cli.rigpose"),
     ("mhr_cli.model", "mhr_cli.params", "mhr_cli.evaluate", "mhr_cli.retarget"),
     ("mhr_cli.formats",),
-    ("mhr_cli.assets", "mhr_cli.export", "mhr_cli.fit", "mhr_cli.smpl", "mhr_cli.motion", "mhr_cli.sample",
-     "mhr_cli.render", "mhr_cli.distributed"),
+    ("mhr_cli.assets", "mhr_cli.sample", "mhr_cli.render", "mhr_cli.distributed"),
+    ("mhr_cli.export", "mhr_cli.fit", "mhr_cli.smpl", "mhr_cli.motion"),
     ("mhr_cli.cli",),
 ]
 # What a format may use besides the formats package: errors, files, constants, rotation conventions
@@ -177,6 +182,53 @@ def test_function_level_imports_only_in_the_cli(graph) -> None:  # noqa: ANN001
     lazy = [f"{m} line {line} imports {t} inside a function" for m, edges in graph.items()
             if not m.startswith("mhr_cli.cli") for t, line, fn in edges if fn]
     assert not lazy, "import it at the top (a function-level import hides a cycle):\n" + "\n".join(lazy)
+
+
+def test_the_job_toolkit_imports_no_pipeline(graph) -> None:  # noqa: ANN001
+    """The engines, guard, staging and runner serve every pipeline and know none of them."""
+    pipelines = ("mhr_cli.export", "mhr_cli.fit", "mhr_cli.smpl", "mhr_cli.motion")
+    bad = [f"{m} imports {t} at line {line}" for m, edges in graph.items() if m.startswith("mhr_cli.distributed")
+           for t, line, _ in edges if t.startswith(pipelines)]
+    assert not bad, "\n".join(bad)
+
+
+def format_lists(path: Path, known: set[str]) -> list[str]:
+    """Literal tuples, lists and sets of two or more format names or extensions in a file."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+            names = [e.value for e in node.elts if isinstance(e, ast.Constant) and isinstance(e.value, str)]
+            hits = [n for n in names if n.lower() in known]
+            if len(hits) >= 2:
+                out.append(f"{path.relative_to(ROOT)}:{node.lineno}: {hits}")
+    return out
+
+
+def test_the_registry_is_the_one_list_of_formats() -> None:
+    from mhr_cli.formats import FORMATS
+
+    known = {f.name for f in FORMATS.values()} | {e for f in FORMATS.values() for e in f.extensions}
+    known -= {".npz", ".json"}   # parameter files are not formats of the registry
+    files = [p for p in (ROOT / "mhr_cli").rglob("*.py")]
+    bad = [hit for p in files for hit in format_lists(p, known)]
+    assert not bad, "name formats through mhr_cli.formats (the registry), not in a list:\n" + "\n".join(bad)
+
+
+def option_definitions() -> dict[str, list[str]]:
+    """Every ``click.option("--name", …)`` of the CLI, by option name: where it is defined."""
+    out: dict[str, list[str]] = {}
+    for path in sorted((ROOT / "mhr_cli" / "cli").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", None) == "option":
+                for a in node.args:
+                    if isinstance(a, ast.Constant) and isinstance(a.value, str) and a.value.startswith("--"):
+                        out.setdefault(a.value.split("/")[0], []).append(f"{path.name}:{node.lineno}")
+    return out
+
+
+def test_every_option_is_defined_once() -> None:
+    twice = {name: where for name, where in option_definitions().items() if len(where) > 1}
+    assert not twice, f"define a shared option once in cli/shared.py (or cli/batch.py): {twice}"
 
 
 def test_the_checks_catch_a_bad_house(tmp_path: Path) -> None:

@@ -187,13 +187,13 @@ def test_item07_output_is_a_folder_fails_before_work(tmp_path: Path) -> None:
 
 
 def test_item07_failing_report_removes_the_export(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import mhr_cli.export as export_pkg
+    import mhr_cli.distributed.runner as runner
     from mhr_cli.errors import InvalidOutput
 
     def fail(path, report):  # noqa: ANN001
         raise InvalidOutput(f"{path}: cannot write (disk full)")
 
-    monkeypatch.setattr(export_pkg, "write_report", fail)
+    monkeypatch.setattr(runner, "write_report", fail)
     r = mhr("export", "--lod", "6", "-o", "a.glb", "--report", "rep/report.json", cwd=tmp_path)
     assert r.exit_code == 5
     assert not (tmp_path / "a.glb").exists() and not (tmp_path / "rep").exists()

@@ -77,19 +77,28 @@ def result_printer(describe: Callable | None = None, errors: bool = True) -> Cal
 
 
 def run_batch(command: str, jobs: list, setup: Any, describe: Callable | None = None, single: bool = False,  # noqa: ANN001
-              report: Callable | None = None, bar: bool = True) -> Any:
+              report: Callable | None = None, bar: bool = True, frames: str | None = None) -> Any:
     """Run a command's jobs through the library's one runner (:func:`mhr_cli.distributed.runner.run_batch`),
-    printing a line per job as it ends (a live bar on a terminal, when ``bar``) and, for a batch, a
-    summary; raise a CliError when a job failed (``single``: the job's own error and exit code)."""
+    printing a line per job as it ends (a live bar on a terminal, when ``bar``; ``frames``: the label
+    of a per-frame progress of one file) and, for a batch, a summary; raise a CliError when a job
+    failed (``single``: the job's own error and exit code)."""
     from mhr_cli.cli.shared import CliError
     from mhr_cli.distributed import select_shard
     from mhr_cli.distributed.runner import run_batch as run
 
     show = result_printer(describe, errors=not single)
     selected = select_shard(jobs, setup.shard)
-    if bar and sys.stderr.isatty() and selected:
-        with click.progressbar(length=max(1, sum(j.steps for j in selected)), label=command, file=sys.stderr) as b:
-            done = run(command, jobs, setup, None, b.update, report)
+    if frames is not None:   # one file's frames: a bar on a terminal, else a line per quarter
+        from mhr_cli.cli.shared import progress_bar
+
+        lines, tick = progress_bar(sum(j.steps for j in selected), frames)
+        with lines:
+            done = run(command, jobs, setup, None, lambda n: [tick(None) for _ in range(n)], report)
+        for j, r in zip(done.jobs, done.results):
+            show(j, r)
+    elif bar and sys.stderr.isatty() and selected:
+        with click.progressbar(length=max(1, sum(j.steps for j in selected)), label=command, file=sys.stderr) as pb:
+            done = run(command, jobs, setup, None, pb.update, report)
         for j, r in zip(done.jobs, done.results):
             show(j, r)
     else:  # lines as jobs finish (logs, CI)

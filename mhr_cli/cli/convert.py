@@ -63,7 +63,7 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
                        robust, not no_correctives)
     batch = motion.is_dir() or jobs > 1 or scheduler or shard or resume or report or journal
     run_batch("convert", plan_convert(motion, output, spec), setup, _convert_description if not batch
-              else fit_description, single=not batch)
+              else fit_description, single=not batch, frames=None if batch else "fitting")
 
 
 def _convert_description(r) -> str:  # noqa: ANN001

@@ -46,7 +46,8 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     spec = FitSpec(vertices, output, assets, int(lod), robust, not no_correctives, single_identity, weights,
                    weights_key, fps)
     batch = vertices.is_dir() or chunk or jobs > 1 or scheduler or shard or resume or report or journal
-    run_batch("fit", plan_fit(vertices, output, spec, chunk, overlap), setup, fit_description, single=not batch)
+    run_batch("fit", plan_fit(vertices, output, spec, chunk, overlap), setup, fit_description, single=not batch,
+              frames=None if batch else "fitting")
 
 
 COMMANDS = [fit_cmd]

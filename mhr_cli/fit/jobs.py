@@ -227,9 +227,10 @@ def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, o
         if not output.is_dir():
             raise InvalidOutput(f"{output}: output folder does not exist (the input {path} is a folder)")
         pairs = [(p, output / f"{p.stem}{out_suffix}") for p in files]
-    elif not path.is_file():
-        raise InvalidParameters(f"{path}: {what} file not found")
     else:
+        check_output(output, "output", PARAM_SUFFIXES)   # the output before the input (nothing read yet)
+        if not path.is_file():
+            raise InvalidParameters(f"{path}: {what} file not found")
         pairs = [(path, output)]
     for _, out in pairs:   # a missing folder of a single output is made by the runner
         check_output(out, "output", PARAM_SUFFIXES)

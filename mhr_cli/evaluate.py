@@ -33,7 +33,7 @@ MORPH_RANGE_UNIT, MORPH_RANGE_SIGNED = "unit", "signed"
 class RigOptions:
     """How a rigged export is made (the options shared by every rigged format)."""
 
-    fps: float = DEFAULT_FPS
+    fps: float | None = DEFAULT_FPS  # None only in a plan: the parameter file's fps, resolved before evaluating
     bake_identity: bool = False     # identity + skeleton scale baked in; expressions stay live
     bake_correctives: bool = False  # animations: the pose correctives as morphs driven per frame
     correctives: bool = True        # apply the pose correctives at all

@@ -13,13 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mhr_cli.assets import available_lods, resolve_assets
-from mhr_cli.constants import DEFAULT_LOD
+from mhr_cli.constants import DEFAULT_LOD, EULER_ORDERS
 from mhr_cli.distributed.job import job_keys, shard_of
+from mhr_cli.evaluate import RigOptions
 from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError, UsageError
 from mhr_cli.outputs import check_output, resolved
 from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
 from mhr_cli.formats import Format, format_for, writable
-from mhr_cli.formats.bvh import ORDERS as BVH_ORDERS
 from mhr_cli.retarget import RESTS, SKELETONS
 
 STEPS = 100  # progress steps per writer call (writers of frame sequences report fractions)
@@ -42,17 +42,8 @@ class PlannedJob:
     format: str
     lods: tuple[int, ...]
     units: list[Unit]
-    fps: float | None
-    bake_identity: bool
-    bake_correctives: bool
-    correctives: bool
     clamp: bool
-    morph_range: str = "unit"
-    max_influences: int | None = None
-    length_unit: str = "cm"    # --units, for formats that let one choose (else the format's own)
-    skeleton: str = "mhr"
-    rest: str = "model"
-    rotation_order: str | None = None
+    rig: RigOptions            # how the file is rigged (fps None: the parameter file's, else 30)
     key: str = ""              # identity in the batch: the output relative to the batch's output root
 
 
@@ -138,10 +129,11 @@ def plan_job(index: int, entry: Entry, lods_here: list[int], assets: Path) -> Pl
         for p in [u.path] + fmt.side_paths(u.path):
             if p.is_dir():
                 raise InvalidOutput(f"{p}: is a folder, not a file")
-    return PlannedJob(index, label, entry.params, output, fmt.name, lods, units, opts.fps, bool(opts.bake_identity),
-                      bool(opts.bake_correctives), correctives, bool(opts.clamp), opts.morph_range or "unit",
-                      opts.max_influences, opts.units or fmt.units[0], opts.skeleton or "mhr", opts.rest or "model",
-                      opts.rotation_order)
+    rig = RigOptions(fps=opts.fps, bake_identity=bool(opts.bake_identity), bake_correctives=bool(opts.bake_correctives),
+                     correctives=correctives, morph_range=opts.morph_range or "unit",
+                     max_influences=opts.max_influences, skeleton=opts.skeleton or "mhr", rest=opts.rest or "model",
+                     units=opts.units or fmt.units[0], rotation_order=opts.rotation_order)
+    return PlannedJob(index, label, entry.params, output, fmt.name, lods, units, bool(opts.clamp), rig)
 
 
 def _format(output: Path, opts: Options, label: str) -> tuple[Format, Path]:
@@ -214,8 +206,8 @@ def check_rig_options(fmt: Format, output: Path, opts: Options) -> None:
         if "rotation_order" not in fmt.options:
             takers = ", ".join(f.name for f in writable() if "rotation_order" in f.options) or "none"
             raise InvalidOutput(f"{output}: --rotation-order applies to {takers}, not '{fmt.name}'")
-        if opts.rotation_order not in BVH_ORDERS:
-            raise InvalidOutput(f"{output}: --rotation-order must be one of {', '.join(BVH_ORDERS)}, "
+        if opts.rotation_order not in EULER_ORDERS:
+            raise InvalidOutput(f"{output}: --rotation-order must be one of {', '.join(EULER_ORDERS)}, "
                                 f"got '{opts.rotation_order}'")
     if not fmt.mesh:
         for flag, value in (("--bake-identity", opts.bake_identity), ("--bake-correctives", opts.bake_correctives)):

@@ -23,9 +23,10 @@ def build_report(batch: dict[str, Any] | None, jobs_run: list[Job], results: lis
             "index": j.index, "source": j.label, "params": str(j.params) if j.params else None,
             "params_sha256": r.details.get("params_sha256"), "model": r.details.get("model", {}), "format": j.format, "lods": list(j.lods),
             "output": str(j.output),
-            "options": {"fps": j.fps, "bake_identity": j.bake_identity, "bake_correctives": j.bake_correctives,
-                        "correctives": j.correctives, "clamp": j.clamp, "morph_range": j.morph_range,
-                        "max_influences": j.max_influences, "units": j.length_unit},
+            "options": {"fps": j.rig.fps, "bake_identity": j.rig.bake_identity,
+                        "bake_correctives": j.rig.bake_correctives, "correctives": j.rig.correctives, "clamp": j.clamp,
+                        "morph_range": j.rig.morph_range, "max_influences": j.rig.max_influences,
+                        "units": j.rig.units},
             "status": r.status, "outputs": r.outputs, "seconds": round(r.seconds, 4), "warnings": r.warnings,
             "notes": r.notes,
         }

@@ -70,12 +70,13 @@ def model_records(models: dict[int, Model]) -> dict[str, Any]:
 
 def provenance(job: PlannedJob, models: dict[int, Model], params_sha: str | None) -> dict[str, Any]:
     """What the file's metadata records about its inputs (names and digests, no absolute paths)."""
+    rig = job.rig
     return {"generator": GENERATOR, "model": model_records(models),
             "params": ({"file": job.params.name, "sha256": params_sha} if job.params else None),
-            "options": {"bake_identity": job.bake_identity, "bake_correctives": job.bake_correctives,
-                        "correctives": job.correctives, "clamp": job.clamp, "morph_range": job.morph_range,
-                        "max_influences": job.max_influences, "units": job.length_unit, "skeleton": job.skeleton,
-                        "rest": job.rest, "rotation_order": job.rotation_order}}
+            "options": {"bake_identity": rig.bake_identity, "bake_correctives": rig.bake_correctives,
+                        "correctives": rig.correctives, "clamp": job.clamp, "morph_range": rig.morph_range,
+                        "max_influences": rig.max_influences, "units": rig.units, "skeleton": rig.skeleton,
+                        "rest": rig.rest, "rotation_order": rig.rotation_order}}
 
 
 def run_job(job: PlannedJob, assets: Path, tick: Callable[[int], None] | None = None) -> JobResult:
@@ -93,10 +94,7 @@ def _run(job: PlannedJob, assets: Path, tick: Callable[[int], None],
     models = {n: cached_model(assets, n) for n in job.lods}
     params = load_params(job.params, models[job.lods[0]], clamp=job.clamp)
     params_sha = sha256_file(job.params) if job.params else None
-    options = RigOptions(fps=job.fps or params.fps or DEFAULT_FPS, bake_identity=job.bake_identity,
-                         bake_correctives=job.bake_correctives, correctives=job.correctives,
-                         morph_range=job.morph_range, max_influences=job.max_influences, units=job.length_unit,
-                         skeleton=job.skeleton, rest=job.rest, rotation_order=job.rotation_order)
+    options = dataclasses.replace(job.rig, fps=job.rig.fps or params.fps or DEFAULT_FPS)
     fmt = format_for(name=job.format)
     folder = job.output.parent if str(job.output.parent) else Path(".")
     with staged(folder, job.output.name) as staging:
@@ -137,10 +135,11 @@ def export_jobs(plan: Plan) -> list[Job]:
     """The plan's jobs as engine jobs (key: the output relative to the batch's output root)."""
     out = []
     for j in plan.jobs:
-        options = {"format": j.format, "lods": list(j.lods), "fps": j.fps, "bake_identity": j.bake_identity,
-                   "bake_correctives": j.bake_correctives, "correctives": j.correctives, "clamp": j.clamp,
-                   "morph_range": j.morph_range, "max_influences": j.max_influences, "length_unit": j.length_unit,
-                   "skeleton": j.skeleton, "rest": j.rest, "rotation_order": j.rotation_order,
+        r = j.rig
+        options = {"format": j.format, "lods": list(j.lods), "fps": r.fps, "bake_identity": r.bake_identity,
+                   "bake_correctives": r.bake_correctives, "correctives": r.correctives, "clamp": j.clamp,
+                   "morph_range": r.morph_range, "max_influences": r.max_influences, "length_unit": r.units,
+                   "skeleton": r.skeleton, "rest": r.rest, "rotation_order": r.rotation_order,
                    "units": [u.path.name for u in j.units]}
         inputs = ([j.params] if j.params else []) + model_files(plan.assets, j.lods)
         folder = j.output.parent if str(j.output.parent) else Path(".")

@@ -55,10 +55,7 @@ class Params:
 
 def read_params_file(path: str | Path) -> dict[str, Any]:
     """Raw blocks of a parameter file (``identity``/``pose``/``expression``/``fps``), unvalidated."""
-    p = Path(path)
-    if not p.is_file():
-        raise InvalidParameters(f"{p}: parameter file not found")
-    suffix = p.suffix.lower()
+    p, suffix = safeload.existing_file(path, InvalidParameters, "parameter file")
     if suffix == ".json":
         data = safeload.load_json(p, InvalidParameters, "parameter file")
         if json_kind(data, p) == "manifest":

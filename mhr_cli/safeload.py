@@ -54,6 +54,14 @@ def clip(value: Any, limit: int = MAX_MESSAGE) -> str:
 
 # -- arrays ------------------------------------------------------------------------------------
 
+def existing_file(path: str | Path, error: type[Exception], what: str) -> tuple[Path, str]:
+    """``path`` checked to be a file (else ``error``: "PATH: WHAT not found") and its lower-case suffix."""
+    p = Path(path)
+    if not p.is_file():
+        raise error(f"{p}: {what} not found")
+    return p, p.suffix.lower()
+
+
 def _npy_header(stream: Any, size: int, where: str, error: type[Exception]) -> tuple[tuple[int, ...], bool, np.dtype, int]:
     """(shape, fortran order, dtype, header length) of a ``.npy`` stream, validated."""
     head = stream.read(10)

@@ -459,20 +459,14 @@ class FbxScene:
         return len(self.objects_of(cls, subclass))
 
     def children_of(self, oid: int, cls: str | None = None) -> list[FbxObject]:
-        out = []
-        for c in self._children.get(oid, []):
-            o = self.objects.get(c.child)
-            if o is not None and (cls is None or o.cls == cls):
-                out.append(o)
-        return out
+        return self._linked([c.child for c in self._children.get(oid, [])], cls)
 
     def parents_of(self, oid: int, cls: str | None = None) -> list[FbxObject]:
-        out = []
-        for c in self._parents.get(oid, []):
-            o = self.objects.get(c.parent)
-            if o is not None and (cls is None or o.cls == cls):
-                out.append(o)
-        return out
+        return self._linked([c.parent for c in self._parents.get(oid, [])], cls)
+
+    def _linked(self, ids: list[int], cls: str | None) -> list[FbxObject]:
+        """The objects of ``ids`` that exist (of class ``cls``, if given), in order."""
+        return [o for i in ids if (o := self.objects.get(i)) is not None and (cls is None or o.cls == cls)]
 
     @property
     def id_types(self) -> set[str]:

@@ -217,9 +217,10 @@ def chunk_ranges(frames: int, size: int, overlap: int) -> list[tuple[tuple[int, 
     return out
 
 
-def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, out_suffix: str) -> list[tuple[Path, Path]]:
+def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, out_suffix: str,
+               missing: type[Exception] = InvalidParameters) -> list[tuple[Path, Path]]:
     """(input, output) pairs: a file → ``output``; a folder → ``output/STEM.npz`` for each file in it.
-    Every output is a parameter file (``.npz``/``.json``) in an existing folder."""
+    Every output is a parameter file (``.npz``/``.json``); a missing input file raises ``missing``."""
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in suffixes)
         if not files:
@@ -230,7 +231,7 @@ def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, o
     else:
         check_output(output, "output", PARAM_SUFFIXES)   # the output before the input (nothing read yet)
         if not path.is_file():
-            raise InvalidParameters(f"{path}: {what} file not found")
+            raise missing(f"{path}: {what} file not found")
         pairs = [(path, output)]
     for _, out in pairs:   # a missing folder of a single output is made by the runner
         check_output(out, "output", PARAM_SUFFIXES)
@@ -240,7 +241,7 @@ def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, o
 def plan_fit(vertices: Path, output: Path, spec: FitSpec, chunk: int | None = None,
              overlap: int = DEFAULT_OVERLAP, out_suffix: str = ".npz") -> list[Job]:
     """The jobs of ``mhr fit`` over a file or a folder of target files (optionally chunked)."""
-    pairs = file_pairs(Path(vertices), Path(output), TARGET_SUFFIXES, "target vertex", out_suffix)
+    pairs = file_pairs(Path(vertices), Path(output), TARGET_SUFFIXES, "target vertex", out_suffix, FitError)
     if chunk is not None and spec.single_identity:
         raise InvalidParameters("--chunk splits a sequence into independent chains; --single-identity refines "
                                 "one identity over the whole sequence: use one or the other")

@@ -116,6 +116,23 @@ def solve_damped(H: np.ndarray, damping: np.ndarray, b: np.ndarray) -> np.ndarra
     return x if info == 0 else None
 
 
+def lm_damping(lam: float, nu: float, gain: float, decrease: float) -> tuple[float, float]:
+    """Levenberg-Marquardt's damping after a step of gain ratio ``gain`` (Nielsen's rule): an accepted
+    step (gain > 0) lowers it, a rejected one raises it ever faster."""
+    if gain > 0:
+        return lam * max(decrease, 1 - (2 * gain - 1) ** 3), 2.0
+    return lam * nu, nu * 2
+
+
+def lm_update(lam: float, nu: float, cost: float, new: float, predicted: float, decrease: float
+              ) -> tuple[float, float, float | None]:
+    """A trial step's verdict: the new damping, and the cost's relative decrease if the step is
+    accepted (the cost fell, by the gain ratio against the ``predicted`` decrease), else None."""
+    gain = (cost - new) / predicted if predicted > 0 else -1.0
+    lam, nu = lm_damping(lam, nu, gain, decrease)
+    return lam, nu, ((cost - new) / max(cost, 1e-12) if gain > 0 else None)
+
+
 def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, iterations: int,
                         c: dict | None = None, tolerance: float | None = None) -> tuple[np.ndarray, dict, int]:
     """Minimise the problem over ``x[free]``; returns x, its evaluation and the iterations used.
@@ -136,23 +153,17 @@ def levenberg_marquardt(problem: Problem, x: np.ndarray, free: np.ndarray, itera
         rel = 0.0
         for _ in range(10):
             step = solve_damped(H, lam * diag, -g)
-            if step is None:
-                lam *= nu
-                nu *= 2
+            if step is None:   # not solvable: damp more
+                lam, nu = lm_damping(lam, nu, -1.0, opts.lm_decrease)
                 continue
             predicted = -(2 * g @ step + step @ H @ step)
             xn = problem.retract(x, free, step)
             cn = problem.forward(xn)
             new = problem.cost(cn)
-            gain = (cost - new) / predicted if predicted > 0 else -1.0
-            if gain > 0:
-                rel = (cost - new) / max(cost, 1e-12)
-                x, c, cost = xn, cn, new
-                lam *= max(opts.lm_decrease, 1 - (2 * gain - 1) ** 3)
-                nu = 2.0
+            lam, nu, decrease = lm_update(lam, nu, cost, new, predicted, opts.lm_decrease)
+            if decrease is not None:
+                rel, x, c, cost = decrease, xn, cn, new
                 break
-            lam *= nu
-            nu *= 2
         else:
             break
         if rel < (opts.tolerance if tolerance is None else tolerance):
@@ -210,23 +221,17 @@ def joint_levenberg_marquardt(problems: list, xs: np.ndarray, local: np.ndarray,
         rel = None
         for _ in range(10):
             steps = arrow_step(blocks, damping, lam, len(local))
-            if steps is None:
-                lam *= nu
-                nu *= 2
+            if steps is None:   # not solvable: damp more
+                lam, nu = lm_damping(lam, nu, -1.0, opts.lm_decrease)
                 continue
             predicted = sum(-(2 * g @ st + st @ H @ st) for (H, g), st in zip(blocks, steps))
             new_xs = np.stack([p.retract(x, free, st) for p, x, st in zip(problems, xs, steps)])
             new_cs = [p.forward(x) for p, x in zip(problems, new_xs)]
             new = sum(p.cost(c) for p, c in zip(problems, new_cs))
-            gain = (cost - new) / predicted if predicted > 0 else -1.0
-            if gain > 0:
-                rel = (cost - new) / max(cost, 1e-12)
+            lam, nu, rel = lm_update(lam, nu, cost, new, predicted, opts.lm_decrease)
+            if rel is not None:
                 xs, cs, cost = new_xs, new_cs, new
-                lam *= max(opts.lm_decrease, 1 - (2 * gain - 1) ** 3)
-                nu = 2.0
                 break
-            lam *= nu
-            nu *= 2
         if rel is None or rel < tolerance:
             break
     return xs

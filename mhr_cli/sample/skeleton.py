@@ -107,6 +107,13 @@ def _rot_about(axis: np.ndarray, deg: float) -> np.ndarray:
     return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
 
 
+def _twists(P: dict, R: dict, joint: str, bone: np.ndarray, ks: range, parts: int) -> None:
+    """The twist joints ``JOINT_twist{k}_proc`` along ``bone``: at ``k / parts`` of it, in the joint's frame."""
+    for k in ks:
+        P[f"{joint}_twist{k}_proc"] = P[joint] + bone * k / parts
+        R[f"{joint}_twist{k}_proc"] = R[joint]
+
+
 def _left_and_centre() -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """World positions and frames of the centre-line and left joints."""
     P: dict[str, np.ndarray] = {}
@@ -131,12 +138,8 @@ def _left_and_centre() -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     R["l_subtalar"] = frame_from(P["l_subtalar"] - P["l_transversetarsal"], X)
     R["l_transversetarsal"] = frame_from(P["l_transversetarsal"] - P["l_ball"], X)
     R["l_ball"] = frame_from(-direction(0.0, 80.0), X)  # toes point forward, turned out 10 degrees
-    for k in range(5):
-        P[f"l_upleg_twist{k}_proc"] = P["l_upleg"] + thigh * k / 4
-        R[f"l_upleg_twist{k}_proc"] = R["l_upleg"]
-    for k in range(1, 5):
-        P[f"l_lowleg_twist{k}_proc"] = P["l_lowleg"] + shank * k / 5
-        R[f"l_lowleg_twist{k}_proc"] = R["l_lowleg"]
+    _twists(P, R, "l_upleg", thigh, range(5), 4)
+    _twists(P, R, "l_lowleg", shank, range(1, 5), 5)
 
     # Spine: lumbar lordosis, thoracic kyphosis, neck leaning forward.
     spine = {"c_spine0": (94.5, -3.2), "c_spine1": (105.5, -2.2), "c_spine2": (116.5, -4.4),
@@ -175,12 +178,8 @@ def _left_and_centre() -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     R["l_clavicle"] = frame_from(P["l_uparm"] - P["l_clavicle"], [0.0, -1.0, 0.0])
     R["l_uparm"] = frame_from(upper, elbow_axis)
     R["l_lowarm"] = frame_from(fore, elbow_axis)
-    for k in range(5):
-        P[f"l_uparm_twist{k}_proc"] = P["l_uparm"] + upper * k / 4
-        R[f"l_uparm_twist{k}_proc"] = R["l_uparm"]
-    for k in range(1, 5):
-        P[f"l_lowarm_twist{k}_proc"] = P["l_lowarm"] + fore * k / 5
-        R[f"l_lowarm_twist{k}_proc"] = R["l_lowarm"]
+    _twists(P, R, "l_uparm", upper, range(5), 4)
+    _twists(P, R, "l_lowarm", fore, range(1, 5), 5)
     W = frame_from(direction(-31.0, 45.0), _WRIST_Z)
     R["l_wrist"] = R["l_wrist_twist"] = W
     pw = P["l_wrist"]

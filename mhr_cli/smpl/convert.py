@@ -22,7 +22,7 @@ from mhr_cli.files import write_result
 from mhr_cli.fit.fitter import Fitter
 from mhr_cli.fit.options import FitOptions
 from mhr_cli.fit.lodmap import VertexMap, assets_folder, check_mapping, lod1_faces
-from mhr_cli.formats.mapping import load_mapping
+from mhr_cli.formats.mapping import Mapping, load_mapping
 from mhr_cli.model import Model
 from mhr_cli.smpl.body import SmplModel, SmplParams, forward, split_full_pose
 from mhr_cli.smpl.fitter import SmplFitter
@@ -45,13 +45,25 @@ def _default_mapping(folder: Path | None, stem: str, what: str, build_args: str)
                    f"(build one with: mhr mapping build {build_args} -o FILE)")
 
 
-def smpl_to_mhr_map(model: Model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:
-    """The map from ``smpl``'s vertices (m) to ``model``'s (cm, at its LOD)."""
+def _open_mapping(model: Model, smpl: SmplModel, mapping: str | Path | None, to_mhr: bool
+                  ) -> tuple[Path | None, Path, Mapping]:
+    """The assets folder, the mapping's path (given, or the folder's own) and the mapping, checked
+    against its source mesh (SMPL's for ``to_mhr``, else the model's)."""
     folder = assets_folder(model)
     topo = _topology(smpl.kind)
-    path = Path(mapping) if mapping is not None else _default_mapping(
-        folder, f"{topo}2mhr", f"{topo.upper()}→MHR", "SMPL_REST_MESH MHR_REST_MESH")
-    m = check_mapping(load_mapping(path), path, len(smpl.faces), f"the {smpl.kind.upper()} mesh")
+    if to_mhr:
+        stem, what, args = f"{topo}2mhr", f"{topo.upper()}→MHR", "SMPL_REST_MESH MHR_REST_MESH"
+        faces, mesh = smpl.faces, f"the {smpl.kind.upper()} mesh"
+    else:
+        stem, what, args = f"mhr2{topo}", f"MHR→{topo.upper()}", "MHR_REST_MESH SMPL_REST_MESH"
+        faces, mesh = model.faces, f"the LOD{model.lod} MHR mesh"
+    path = Path(mapping) if mapping is not None else _default_mapping(folder, stem, what, args)
+    return folder, path, check_mapping(load_mapping(path), path, len(faces), mesh)
+
+
+def smpl_to_mhr_map(model: Model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:
+    """The map from ``smpl``'s vertices (m) to ``model``'s (cm, at its LOD)."""
+    folder, path, m = _open_mapping(model, smpl, mapping, to_mhr=True)
     V = model.mesh.num_vertices
     steps = [(m, smpl.faces)]
     desc = f"{path.name}"
@@ -71,11 +83,7 @@ def smpl_to_mhr_map(model: Model, smpl: SmplModel, mapping: str | Path | None = 
 
 def mhr_to_smpl_map(model: Model, smpl: SmplModel, mapping: str | Path | None = None) -> VertexMap:
     """The map from ``model``'s vertices (cm) to ``smpl``'s (m)."""
-    folder = assets_folder(model)
-    topo = _topology(smpl.kind)
-    path = Path(mapping) if mapping is not None else _default_mapping(
-        folder, f"mhr2{topo}", f"MHR→{topo.upper()}", "MHR_REST_MESH SMPL_REST_MESH")
-    m = check_mapping(load_mapping(path), path, len(model.faces), f"the LOD{model.lod} MHR mesh")
+    _, path, m = _open_mapping(model, smpl, mapping, to_mhr=False)
     if m.num_targets != smpl.num_vertices:
         raise FitError(f"{path}: maps onto {m.num_targets} vertices but {smpl.source} has {smpl.num_vertices}")
     return VertexMap([(m, model.faces)], 1.0 / CM, path.name)

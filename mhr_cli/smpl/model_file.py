@@ -259,10 +259,7 @@ def read_pickle_arrays(path: str | Path) -> dict[str, Any]:
 
 def read_model_arrays(path: str | Path) -> dict[str, Any]:
     """Raw arrays of an SMPL-family model file (``.npz`` or ``.pkl``)."""
-    p = Path(path)
-    if not p.is_file():
-        raise InvalidAsset(f"{p}: SMPL model file not found")
-    suffix = p.suffix.lower()
+    p, suffix = safeload.existing_file(path, InvalidAsset, "SMPL model file")
     if suffix == ".pkl":
         return read_pickle_arrays(p)
     if suffix == ".npz":

@@ -45,10 +45,7 @@ class MotionWarning(UserWarning):
 
 def read_motion_file(path: str | Path) -> dict[str, Any]:
     """Raw arrays of a motion file (unvalidated)."""
-    p = Path(path)
-    if not p.is_file():
-        raise InvalidParameters(f"{p}: motion file not found")
-    suffix = p.suffix.lower()
+    p, suffix = safeload.existing_file(path, InvalidParameters, "motion file")
     if suffix == ".npz":
         # only the fields a motion reader uses are inflated
         return read_npz(p, InvalidParameters, optional=USED_KEYS)

@@ -14,14 +14,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from mhr_cli.constants import PARAMS_PER_JOINT
 from mhr_cli.rotations import euler_xyz_to_matrix
 
 
-def apply_parameter_transform(transform: np.ndarray, offsets: np.ndarray, model_params: np.ndarray) -> np.ndarray:
-    """Model parameters ``(F, P)`` → joint parameters ``(F, J, 7)``."""
-    jp = model_params @ transform.T + offsets
+def apply_parameter_transform(transform: np.ndarray | sp.spmatrix, offsets: np.ndarray,
+                              model_params: np.ndarray) -> np.ndarray:
+    """Model parameters ``(F, P)`` → joint parameters ``(F, J, 7)`` (``transform`` dense or sparse ``(7J, P)``)."""
+    if sp.issparse(transform):
+        jp = np.asarray(transform @ np.ascontiguousarray(np.asarray(model_params, np.float64).T)).T + offsets
+    else:
+        jp = model_params @ transform.T + offsets
     return jp.reshape(model_params.shape[0], -1, PARAMS_PER_JOINT)
 
 
@@ -87,9 +92,9 @@ def compose_world(parents: np.ndarray, local: LocalTRS, levels: list[np.ndarray]
         if par[0] < 0:  # roots (a level is either all roots or none: depth 0)
             R[:, group], t[:, group], s[:, group] = local_r[:, group], local_t[:, group], local_s[:, group]
             continue
-        pR, pt, ps = R[:, par], t[:, par], s[:, par]
+        pR, ps = R[:, par], s[:, par]
         R[:, group] = np.matmul(pR, local_r[:, group])
-        t[:, group] = pt + ps[..., None] * np.einsum("fjab,fjb->fja", pR, local_t[:, group])
+        t[:, group] = t[:, par] + ps[..., None] * np.matmul(pR, local_t[:, group, :, None])[..., 0]
         s[:, group] = ps * local_s[:, group]
     return SkeletonState(R, t, s)
 

@@ -165,9 +165,14 @@ class Model:
                                 self.block_aliases)
 
     # -- pieces of the forward pass -------------------------------------------------
+    @functools.cached_property
+    def _sparse_transform(self) -> sp.csr_matrix:
+        # MHR's transform is 889 × 204 with ~1 % non-zeros: sparse is faster and sums in a fixed order
+        return sp.csr_matrix(self.definition.transform)
+
     def joint_parameters(self, pose: np.ndarray) -> np.ndarray:
         """Model parameters ``(F, P)`` → joint parameters ``(F, J, 7)``."""
-        return apply_parameter_transform(self.definition.transform, self.definition.offsets,
+        return apply_parameter_transform(self._sparse_transform, self.definition.offsets,
                                          np.asarray(pose, dtype=np.float64))
 
     def skeleton_state(self, joint_params: np.ndarray) -> SkeletonState:
@@ -203,8 +208,9 @@ class Model:
         m = self.mesh
         V = m.num_vertices
         blocks: dict[str, sp.spmatrix] = {
-            "identity": sp.csr_matrix(m.identity_shapes.reshape(len(m.identity_shapes), 3 * V)),
-            "expression": sp.csr_matrix(m.expression_shapes.reshape(len(m.expression_shapes), 3 * V)),
+            # float64, as the rest shape adds them (exact copies of the float32 shapes)
+            "identity": sp.csr_matrix(m.identity_shapes.reshape(len(m.identity_shapes), 3 * V).astype(np.float64)),
+            "expression": sp.csr_matrix(m.expression_shapes.reshape(len(m.expression_shapes), 3 * V).astype(np.float64)),
         }
         if self.correctives is not None:
             blocks["correctives"] = self.correctives.second

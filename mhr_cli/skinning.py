@@ -1,20 +1,26 @@
-"""Linear blend skinning with blendshapes and pose correctives, evaluated fast.
+"""Linear blend skinning with blendshapes and pose correctives, evaluated fast and exactly.
 
 ``SkinningPlan`` evaluates ``v = Σ_k w_k A_k (x0 + d)`` (the plain form is in the tests'
-``tests/reference.py``) fast: vertices are grouped by their main joint, so each group depends on a
-handful of joints and skinning becomes a few small dense matrix products
-(BLAS) per group instead of per-vertex gathers; the per-frame rest offsets
-(varying blendshapes, correctives) enter through the blended rotation only,
-since LBS is linear in the rest position:
+``tests/reference.py``) as two sparse products per frame, in float64:
 
-    v' = Σ_k w_k A_k (x0 + d) = LBS(x0) + (Σ_k w_k R_k) d
+    M_f  = W · A_f           blended 3×4 transform of every vertex (W: the (V, J) skin, 4 non-zeros a row)
+    d_f  = Σ_b c_fb · B_b    the frame's rest offsets (varying blendshapes, correctives), sparse rows
+    v_f  = M_f · [x0 + d_f; 1]
+
+Everything that does not change between calls (the sparse skin, the offset blocks) is built once
+per model. Each output value is a fixed-order sum (scipy's sparse kernels loop in storage order; no
+BLAS), so a frame's vertices are the same bytes whatever the batch it is evaluated in and whatever the
+thread count, and the float64 arithmetic leaves the float32 result within rounding of the equations.
+Frames go through in blocks, so the memory beyond the output is bounded by the block size.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+
+DEFAULT_FRAME_BLOCK = 64  # frames whose rest offsets are computed together (memory: block × 3V floats a block)
 
 
 @dataclass
@@ -24,12 +30,13 @@ class Chunk:
     vertices: np.ndarray  # (Vc,) int64
     joints: np.ndarray    # (m,) int64
     weights: np.ndarray   # (m, Vc) float32, dense weights of those joints
-    offsets: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
-    # offsets[name] = (columns of that block's coefficient matrix, dense (n, 3·Vc) matrix)
 
 
 def build_chunks(skin_indices: np.ndarray, skin_weights: np.ndarray, max_vertices: int = 4096) -> list[Chunk]:
-    """Group vertices by their heaviest joint, splitting groups larger than ``max_vertices``."""
+    """Group vertices by their heaviest joint, splitting groups larger than ``max_vertices``.
+
+    The grouping writers use to split a skin per joint region; evaluation itself uses ``skin_matrix``.
+    """
     V, K = skin_indices.shape
     main = skin_indices[np.arange(V), np.argmax(skin_weights, axis=1)]
     order = np.argsort(main, kind="stable")
@@ -49,71 +56,73 @@ def build_chunks(skin_indices: np.ndarray, skin_weights: np.ndarray, max_vertice
     return chunks
 
 
-def _block_columns(chunk: Chunk, matrix: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray] | None:
-    """The rows of a (n, 3V) offset matrix that touch a chunk, as a dense (n_c, 3·Vc) block laid out (xyz, vertex)."""
-    cols = (3 * chunk.vertices[None, :] + np.arange(3)[:, None]).ravel()  # (xyz, vertex) order
-    sub = matrix[:, cols]
-    sub.eliminate_zeros()
-    used = np.flatnonzero(np.diff(sub.tocsr().indptr))
-    if used.size == 0:
-        return None
-    return used, np.asarray(sub[used].todense(), dtype=np.float32)
+def skin_matrix(skin_indices: np.ndarray, skin_weights: np.ndarray, num_joints: int | None = None) -> sp.csr_matrix:
+    """The skin as a sparse ``(V, J)`` float64 matrix: row v holds vertex v's non-zero weights, in slot order."""
+    V, K = skin_indices.shape
+    w = np.asarray(skin_weights, np.float64)
+    keep = w > 0
+    counts = keep.sum(axis=1)
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    J = int(skin_indices.max()) + 1 if num_joints is None else int(num_joints)
+    return sp.csr_matrix((w[keep], np.asarray(skin_indices)[keep].astype(np.int64), indptr), shape=(V, J))
 
 
 class SkinningPlan:
-    """Fast batched evaluation of rest offsets + LBS over vertex chunks (see module docstring)."""
+    """Batched evaluation of rest offsets + LBS, precomputed once per model (see module docstring)."""
 
     def __init__(self, skin_indices: np.ndarray, skin_weights: np.ndarray,
                  offset_blocks: dict[str, sp.spmatrix], max_vertices: int = 4096):
+        """``offset_blocks[name]`` is an ``(n, 3V)`` sparse matrix (rows: coefficients; columns: vertex, xyz),
+        evaluated in its own dtype (float64 blendshapes; the correctives' float32 as MHR stores them).
+        ``max_vertices`` is kept for ``build_chunks`` callers; the sparse path has no chunks."""
         self.num_vertices = skin_indices.shape[0]
-        self.chunks = build_chunks(skin_indices, skin_weights, max_vertices)
-        # Chunks are computed into contiguous ranges of a permuted vertex order (slice writes),
-        # then put back in mesh order with one gather per frame block: cheaper than scattering.
-        sizes = [len(c.vertices) for c in self.chunks]
-        self._starts = np.concatenate([[0], np.cumsum(sizes)])
-        self._inverse = np.argsort(np.concatenate([c.vertices for c in self.chunks]))
+        self.skin = skin_matrix(skin_indices, skin_weights)
+        self.max_vertices = max_vertices
+        # CSR, transposed once: ``c @ B`` is then scipy's column-major kernel with a fixed summation order
+        self.blocks = {name: sp.csr_matrix(m) for name, m in offset_blocks.items()}
         self.block_names = list(offset_blocks)
-        for name, m in offset_blocks.items():
-            csc = sp.csc_matrix(m, dtype=np.float32)
-            for c in self.chunks:
-                blk = _block_columns(c, csc)
-                if blk is not None:
-                    c.offsets[name] = blk
+
+    def offsets(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
+        """Per-frame rest offsets ``(F, 3V)`` float64 (None when no block has coefficients)."""
+        d = None
+        for name, B in self.blocks.items():
+            c = coeffs.get(name)
+            if c is None:
+                continue
+            part = np.asarray(B.T @ np.ascontiguousarray(np.asarray(c, B.dtype).T)).T  # (F, 3V), B's dtype
+            d = part.astype(np.float64) if d is None else d + part
+        return d
 
     def evaluate(self, x0: np.ndarray, transforms: np.ndarray, coeffs: dict[str, np.ndarray],
-                 frame_block: int = 256) -> np.ndarray:
+                 frame_block: int = DEFAULT_FRAME_BLOCK) -> np.ndarray:
         """Posed vertices ``(F, V, 3)`` float32.
 
         ``x0`` (V, 3) is the rest shape shared by all frames; ``transforms`` (F, J, 3|4, 4)
         the skinning matrices world·bind⁻¹; ``coeffs[name]`` (F, n) the per-frame
         coefficients of each offset block given at construction (absent = zero).
         """
-        F = transforms.shape[0]
-        out = np.empty((F, self.num_vertices, 3), np.float32)
-        block = np.empty((min(F, frame_block), self.num_vertices, 3), np.float32)
-        xh = np.concatenate([x0, np.ones((len(x0), 1))], axis=1).astype(np.float32).T  # (4, V)
-        A_all = np.ascontiguousarray(transforms[:, :, :3, :], dtype=np.float32)
+        F, J = transforms.shape[:2]
+        V = self.num_vertices
+        W = self.skin if self.skin.shape[1] == J else sp.csr_matrix(
+            (self.skin.data, self.skin.indices, self.skin.indptr), shape=(V, J))
+        out = np.empty((F, V, 3), np.float32)
+        x0 = np.asarray(x0, np.float64)
+        A = np.asarray(transforms[:, :, :3, :], np.float64)
+        x = np.empty((V, 3))
+        acc = np.empty((V, 3))
+        tmp = np.empty((V, 3))
         for f0 in range(0, F, frame_block):
             f1 = min(F, f0 + frame_block)
-            A = A_all[f0:f1]
-            Fb = f1 - f0
-            blocks = {k: v[f0:f1].astype(np.float32) for k, v in coeffs.items() if v is not None}
-            for i, c in enumerate(self.chunks):
-                m, Vc = c.weights.shape
-                Ac = A[:, c.joints]  # (Fb, m, 3, 4)
-                B = (c.weights[:, None, :] * xh[None, :, c.vertices]).reshape(4 * m, Vc)
-                res = (Ac.transpose(0, 2, 1, 3).reshape(Fb * 3, 4 * m) @ B).reshape(Fb, 3, Vc)
-                d = None
-                for name, (cols, D) in c.offsets.items():
-                    X = blocks.get(name)
-                    if X is None:
-                        continue
-                    part = X[:, cols] @ D
-                    d = part if d is None else d + part
-                if d is not None:
-                    d = d.reshape(Fb, 3, Vc)
-                    Rb = (Ac[..., :3].transpose(0, 2, 3, 1).reshape(Fb * 9, m) @ c.weights).reshape(Fb, 3, 3, Vc)
-                    res += np.einsum("fiav,fav->fiv", Rb, d)
-                block[:Fb, self._starts[i]:self._starts[i + 1]] = res.transpose(0, 2, 1)
-            np.take(block[:Fb], self._inverse, axis=1, out=out[f0:f1])
+            d = self.offsets({k: v[f0:f1] for k, v in coeffs.items() if v is not None})
+            for f in range(f0, f1):
+                M = (W @ A[f].reshape(J, 12)).reshape(V, 3, 4)
+                if d is None:
+                    x[...] = x0
+                else:
+                    np.add(x0, d[f - f0].reshape(V, 3), out=x)
+                np.copyto(acc, M[:, :, 3])
+                for b in range(3):  # M · [x; 1], one column at a time (fixed order, no temporaries)
+                    np.multiply(M[:, :, b], x[:, b:b + 1], out=tmp)
+                    acc += tmp
+                out[f] = acc
         return out

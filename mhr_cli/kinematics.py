@@ -81,22 +81,39 @@ class SkeletonState:
 
 
 def compose_world(parents: np.ndarray, local: LocalTRS, levels: list[np.ndarray] | None = None) -> SkeletonState:
-    """Local transforms → world transforms down the hierarchy (``world = parent · local``)."""
-    local_t, local_r, local_s = local.translation, local.rotation, local.scale
-    F, J = local_s.shape
-    R = np.empty((F, J, 3, 3))
-    t = np.empty((F, J, 3))
+    """Local transforms → world transforms down the hierarchy (``world = parent · local``).
+
+    Joints are put in depth order, so each level is one contiguous slice and one 4×4 product
+    (scale folded into the matrices, divided out of the rotation at the end): the Python work is
+    per level, not per joint, and each frame's result is independent of the batch it is in.
+    """
+    parents = np.asarray(parents)
+    levels = levels if levels is not None else depth_levels(parents)
+    order = np.concatenate(levels)
+    pos = np.empty(len(order), np.int64)
+    pos[order] = np.arange(len(order))
+    parent_pos = pos[np.maximum(parents[order], 0)]  # roots' entry unused
+    ls = np.take(local.scale, order, axis=1)
+    F, J = ls.shape
+    L = np.zeros((F, J, 4, 4))
+    np.multiply(np.take(local.rotation, order, axis=1), ls[..., None, None], out=L[..., :3, :3])
+    L[..., :3, 3] = np.take(local.translation, order, axis=1)
+    L[..., 3, 3] = 1.0
+    world = np.empty_like(L)
     s = np.empty((F, J))
-    for group in levels if levels is not None else depth_levels(parents):
-        par = parents[group]
-        if par[0] < 0:  # roots (a level is either all roots or none: depth 0)
-            R[:, group], t[:, group], s[:, group] = local_r[:, group], local_t[:, group], local_s[:, group]
-            continue
-        pR, ps = R[:, par], s[:, par]
-        R[:, group] = np.matmul(pR, local_r[:, group])
-        t[:, group] = t[:, par] + ps[..., None] * np.matmul(pR, local_t[:, group, :, None])[..., 0]
-        s[:, group] = ps * local_s[:, group]
-    return SkeletonState(R, t, s)
+    a = 0
+    for group in levels:
+        b = a + len(group)
+        if parents[group[0]] < 0:  # roots (a level is either all roots or none: depth 0)
+            world[:, a:b], s[:, a:b] = L[:, a:b], ls[:, a:b]
+        else:
+            par = parent_pos[a:b]
+            np.matmul(np.take(world, par, axis=1), L[:, a:b], out=world[:, a:b])
+            np.multiply(np.take(s, par, axis=1), ls[:, a:b], out=s[:, a:b])
+        a = b
+    world = np.take(world, pos, axis=1)
+    s = np.take(s, pos, axis=1)
+    return SkeletonState(world[..., :3, :3] / s[..., None, None], world[..., :3, 3], s)
 
 
 def forward_kinematics(parents: np.ndarray, offsets: np.ndarray, pre_rotations: np.ndarray,

@@ -216,26 +216,36 @@ class Model:
             blocks["correctives"] = self.correctives.second
         return SkinningPlan(m.skin_indices, m.skin_weights, blocks)
 
+    frame_block = 64  # frames whose skinning transforms, correctives and rest offsets are in memory at once
+
     def evaluate(self, identity: np.ndarray | None = None, pose: np.ndarray | None = None,
                  expression: np.ndarray | None = None, correctives: bool = True) -> Posed:
         """MHR forward pass, batched. Any argument may be omitted (zeros) or given for one frame.
 
         identity (45,)|(F,45), pose (204,)|(F,204) model parameters, expression (72,)|(F,72).
+        Frames go through in blocks of ``frame_block``: the memory beyond the result is bounded, and
+        a frame's vertices are the same bytes whatever batch it is evaluated in.
         """
         ident, pose_, expr = self.broadcast(identity, pose, expression)
         jp = self.joint_parameters(pose_)
-        state = self.skeleton_state(jp)
-        A = self.skinning_transforms(state)
-        # Shared identity/expression go into the common rest shape; varying ones are per-frame offsets.
-        coeffs: dict[str, np.ndarray] = {}
+        F, J = jp.shape[:2]
+        state = SkeletonState(np.empty((F, J, 3, 3)), np.empty((F, J, 3)), np.empty((F, J)))
+        # A shared identity/expression goes into the common rest shape; varying ones are per-frame offsets.
         shared_id = ident[0] if np.all(ident == ident[:1]) else None
         shared_ex = expr[0] if np.all(expr == expr[:1]) else None
         x0 = self._shared_rest(shared_id, shared_ex)
-        if shared_id is None:
-            coeffs["identity"] = ident
-        if shared_ex is None:
-            coeffs["expression"] = expr
-        if correctives and self.correctives is not None:
-            coeffs["correctives"] = self.correctives.hidden(pose_features(jp))
-        verts = self._plan.evaluate(x0, A, coeffs)
+        verts = np.empty((F, self.mesh.num_vertices, 3), np.float32)
+        for f0 in range(0, F, self.frame_block):
+            f1 = min(F, f0 + self.frame_block)
+            block = self.skeleton_state(jp[f0:f1])
+            state.rotation[f0:f1], state.translation[f0:f1], state.scale[f0:f1] = \
+                block.rotation, block.translation, block.scale
+            coeffs: dict[str, np.ndarray] = {}
+            if shared_id is None:
+                coeffs["identity"] = ident[f0:f1]
+            if shared_ex is None:
+                coeffs["expression"] = expr[f0:f1]
+            if correctives and self.correctives is not None:
+                coeffs["correctives"] = self.correctives.hidden(pose_features(jp[f0:f1]))
+            self._plan.evaluate(x0, self.skinning_transforms(block), coeffs, out=verts[f0:f1])
         return Posed(verts, state, jp)

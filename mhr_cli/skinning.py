@@ -94,18 +94,19 @@ class SkinningPlan:
         return d
 
     def evaluate(self, x0: np.ndarray, transforms: np.ndarray, coeffs: dict[str, np.ndarray],
-                 frame_block: int = DEFAULT_FRAME_BLOCK) -> np.ndarray:
+                 frame_block: int = DEFAULT_FRAME_BLOCK, out: np.ndarray | None = None) -> np.ndarray:
         """Posed vertices ``(F, V, 3)`` float32.
 
         ``x0`` (V, 3) is the rest shape shared by all frames; ``transforms`` (F, J, 3|4, 4)
         the skinning matrices world·bind⁻¹; ``coeffs[name]`` (F, n) the per-frame
-        coefficients of each offset block given at construction (absent = zero).
+        coefficients of each offset block given at construction (absent = zero); ``out`` an
+        ``(F, V, 3)`` float32 array to write into.
         """
         F, J = transforms.shape[:2]
         V = self.num_vertices
         W = self.skin if self.skin.shape[1] == J else sp.csr_matrix(
             (self.skin.data, self.skin.indices, self.skin.indptr), shape=(V, J))
-        out = np.empty((F, V, 3), np.float32)
+        out = np.empty((F, V, 3), np.float32) if out is None else out
         x0 = np.asarray(x0, np.float64)
         A = np.asarray(transforms[:, :, :3, :], np.float64)
         x = np.empty((V, 3))

@@ -1,0 +1,90 @@
+"""The fast evaluation path: exact to float32 rounding, the same bytes in any batch, bounded memory in blocks."""
+from __future__ import annotations
+
+import tracemalloc
+import warnings
+
+import numpy as np
+import pytest
+
+from mhr_cli.assets import load_model
+from tests.reference import corrective_offsets, linear_blend_skinning
+
+
+@pytest.fixture(scope="module")
+def lod2():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_model(None, lod=2)
+
+
+def _inputs(m, F, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(0, 1, (F, 45)), rng.normal(0, 0.4, (F, m.num_parameters)), rng.random((F, 72))
+
+
+def _reference(m, ident, pose, expr):
+    jp = m.joint_parameters(pose)
+    rest = (m.mesh.vertices + np.einsum("fs,svc->fvc", ident, m.mesh.identity_shapes)
+            + np.einsum("fs,svc->fvc", expr, m.mesh.expression_shapes) + corrective_offsets(m.correctives, jp))
+    return linear_blend_skinning(rest, m.mesh.skin_indices, m.mesh.skin_weights,
+                                 m.skinning_transforms(m.skeleton_state(jp)))
+
+
+def test_vertices_are_the_float64_equations_rounded_to_float32(lod2) -> None:
+    ident, pose, expr = _inputs(lod2, 3)
+    got = lod2.evaluate(ident, pose, expr).vertices
+    want = _reference(lod2, ident, pose, expr)
+    spacing = np.spacing(np.abs(want).astype(np.float32))
+    assert np.all(np.abs(got - want) <= spacing)  # within one float32 step of the exact value
+    assert np.mean(got == want.astype(np.float32)) > 0.999
+
+
+def test_a_frame_is_the_same_bytes_in_any_batch(lod2) -> None:
+    ident, pose, expr = _inputs(lod2, 5, seed=1)
+    together = lod2.evaluate(ident, pose, expr)
+    for f in range(5):
+        alone = lod2.evaluate(ident[f], pose[f], expr[f])
+        assert np.array_equal(alone.vertices[0], together.vertices[f])
+        assert np.array_equal(alone.joints[0], together.joints[f])
+    shared = lod2.evaluate(ident[0], pose)  # one identity: folded into the rest shape, still the same bytes
+    assert np.array_equal(shared.vertices[2], lod2.evaluate(ident[0], pose[2]).vertices[0])
+
+
+def test_a_big_batch_goes_through_blocks_with_identical_results(lod2, monkeypatch) -> None:
+    ident, pose, expr = _inputs(lod2, 11, seed=2)
+    whole = lod2.evaluate(ident, pose, expr)
+    calls = []
+    original = type(lod2._plan).evaluate
+
+    def counted(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        calls.append(args[1].shape[0])
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(lod2._plan), "evaluate", counted)
+    monkeypatch.setattr(lod2, "frame_block", 4)
+    blocked = lod2.evaluate(ident, pose, expr)
+    assert calls == [4, 4, 3]
+    assert np.array_equal(blocked.vertices, whole.vertices)
+    assert np.array_equal(blocked.state.translation, whole.state.translation)
+    assert np.array_equal(blocked.state.rotation, whole.state.rotation)
+
+
+def test_memory_beyond_the_result_does_not_grow_with_the_batch(lod2, monkeypatch) -> None:
+    monkeypatch.setattr(lod2, "frame_block", 8)
+    ident = np.zeros(45)
+    lod2.evaluate(ident, np.zeros(lod2.num_parameters))  # plan and rest shape built
+
+    def beyond(F: int) -> float:
+        pose = np.random.default_rng(F).normal(0, 0.4, (F, lod2.num_parameters))
+        tracemalloc.start()
+        posed = lod2.evaluate(ident, pose)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        result = (posed.vertices.nbytes + posed.state.rotation.nbytes + posed.state.translation.nbytes
+                  + posed.state.scale.nbytes + posed.joint_parameters.nbytes)
+        per_frame_inputs = F * lod2.num_parameters * 8 * 2  # the pose and its broadcast copy
+        return peak - result - per_frame_inputs
+
+    small, big = beyond(16), beyond(128)
+    assert big < small * 1.25 + 2**20, (small, big)

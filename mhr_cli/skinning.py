@@ -80,17 +80,32 @@ class SkinningPlan:
         self.max_vertices = max_vertices
         # CSR, transposed once: ``c @ B`` is then scipy's column-major kernel with a fixed summation order
         self.blocks = {name: sp.csr_matrix(m) for name, m in offset_blocks.items()}
+        self._transposed = {name: sp.csr_matrix(m.T) for name, m in self.blocks.items()}  # (3V, n), for one frame
         self.block_names = list(offset_blocks)
 
     def offsets(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
         """Per-frame rest offsets ``(F, 3V)`` float64 (None when no block has coefficients)."""
+        d = self._offsets_columns(coeffs)
+        return None if d is None else d.T
+
+    def _offsets_columns(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
+        """The rest offsets as ``(3V, F)`` float64 columns, the layout scipy's product returns.
+
+        Each output value is summed over the block's rows in storage order (k ascending) starting from
+        zero, both by the CSC scatter (``Bᵀ`` as a view of the CSR block, faster for several frames) and
+        by the CSR gather of the stored transpose (faster for one frame): the same bytes either way.
+        """
         d = None
         for name, B in self.blocks.items():
             c = coeffs.get(name)
             if c is None:
                 continue
-            part = np.asarray(B.T @ np.ascontiguousarray(np.asarray(c, B.dtype).T)).T  # (F, 3V), B's dtype
-            d = part.astype(np.float64) if d is None else d + part
+            c = np.ascontiguousarray(np.asarray(c, B.dtype).T)  # (n, F)
+            part = self._transposed[name] @ c if c.shape[1] == 1 else B.T @ c  # (3V, F), B's dtype
+            if d is None:
+                d = np.asarray(part, np.float64)
+            else:
+                d += part
         return d
 
     def evaluate(self, x0: np.ndarray, transforms: np.ndarray, coeffs: dict[str, np.ndarray],
@@ -108,21 +123,22 @@ class SkinningPlan:
             (self.skin.data, self.skin.indices, self.skin.indptr), shape=(V, J))
         out = np.empty((F, V, 3), np.float32) if out is None else out
         x0 = np.asarray(x0, np.float64)
-        A = np.asarray(transforms[:, :, :3, :], np.float64)
         x = np.empty((V, 3))
         acc = np.empty((V, 3))
         tmp = np.empty((V, 3))
+        A = np.empty((J, 3, 4))
         for f0 in range(0, F, frame_block):
             f1 = min(F, f0 + frame_block)
-            d = self.offsets({k: v[f0:f1] for k, v in coeffs.items() if v is not None})
+            d = self._offsets_columns({k: v[f0:f1] for k, v in coeffs.items() if v is not None})
             for f in range(f0, f1):
-                M = (W @ A[f].reshape(J, 12)).reshape(V, 3, 4)
+                A[...] = transforms[f, :, :3, :]
+                M = (W @ A.reshape(J, 12)).reshape(V, 3, 4)
                 if d is None:
                     x[...] = x0
                 else:
-                    np.add(x0, d[f - f0].reshape(V, 3), out=x)
+                    np.add(x0, d[:, f - f0].reshape(V, 3), out=x)
                 np.copyto(acc, M[:, :, 3])
-                for b in range(3):  # M · [x; 1], one column at a time (fixed order, no temporaries)
+                for b in range(3):  # M · [x; 1], one column at a time (fixed order, no BLAS, no temporaries)
                     np.multiply(M[:, :, b], x[:, b:b + 1], out=tmp)
                     acc += tmp
                 out[f] = acc

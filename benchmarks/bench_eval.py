@@ -2,15 +2,18 @@
 
 Peer: the ``smplx`` package's SMPL-X forward (torch CPU, 2 threads) on a synthetic SMPL-X model with the
 real array shapes (10475 vertices, 486 pose-corrective inputs), against MHR LOD2 (10661 vertices) with
-its correctives. Rounds of every configuration are interleaved (one call each, in turn) and the best
-time of each is kept, so a busy machine slows all of them alike and the ratios stay comparable.
+its correctives. Rounds of every configuration are interleaved (one timed call each, in turn, after
+warm-up calls that also start torch's thread pool); the best time of each configuration gives the main
+ratios, and the ratio within each round gives their spread (min / median over rounds), so a busy
+machine slows all configurations alike and shows up in the spread rather than in a single ratio.
 
 Also: LOD1 at batch 1 against a bare numpy kernel doing only the same sparse products and
 multiply-adds on random data of the same sizes (the cost of the arithmetic, without the model's
 Python work); MHR-sized correctives (3000 hidden units, a local second layer with ~10 % non-zeros);
-and the peak memory of one batch, each configuration in a fresh process (tracemalloc).
+and the peak memory of one batch, each configuration in a fresh process (tracemalloc). The last lines
+are Markdown rows the README's tables take as they are.
 
-    python benchmarks/bench_eval.py [--assets DIR] [--rounds 7] [--lods 1,2] [--skip-memory]
+    python benchmarks/bench_eval.py [--quick] [--assets DIR] [--rounds 21,11,5] [--lods 1,2] [--skip-memory]
 """
 from __future__ import annotations
 
@@ -99,9 +102,10 @@ def smplx_runner(batch: int) -> Callable[[], object] | None:
 
 
 def bare_kernel(model: Model) -> Callable[[], object]:
-    """Batch-1 arithmetic of the evaluation on random data of the model's sizes: the corrective
-    product ``h · S`` (S: the second layer's shape and non-zero count), the blended transforms
-    ``W · A`` (W: V × J with the skin's non-zeros) and ``M · [x + d; 1]``; nothing else."""
+    """Batch-1 arithmetic of the evaluation on random data of the model's sizes, with the products the
+    model uses: the corrective offsets ``Sᵀ · h`` (Sᵀ: CSR of the second layer's shape and non-zero
+    count), the blended transforms ``W · A`` (W: V × J with the skin's non-zeros) and the in-place
+    multiply-adds of ``M · [x + d; 1]`` into float32; nothing else."""
     rng = np.random.default_rng(3)
     m = model.mesh
     V, J = m.num_vertices, model.skeleton.num_joints
@@ -110,39 +114,59 @@ def bare_kernel(model: Model) -> Callable[[], object]:
                       shape=(V, J))
     second = model.correctives.second if model.correctives is not None else sp.csr_matrix((1, 3 * V))
     H, nnz_s = second.shape[0], max(1, second.nnz)
-    S = sp.csr_matrix((rng.normal(0, 0.1, nnz_s).astype(np.float32),
-                       (rng.integers(0, H, nnz_s), rng.integers(0, 3 * V, nnz_s))), shape=(H, 3 * V))
+    St = sp.csr_matrix((rng.normal(0, 0.1, nnz_s).astype(np.float32),
+                        (rng.integers(0, 3 * V, nnz_s), rng.integers(0, H, nnz_s))), shape=(3 * V, H))
     h = np.maximum(rng.normal(0, 1, (H, 1)), 0).astype(np.float32)
     A = rng.normal(0, 1, (J, 12))
     x0 = rng.normal(0, 50, (V, 3))
+    x, acc, tmp = np.empty((V, 3)), np.empty((V, 3)), np.empty((V, 3))
+    out = np.empty((V, 3), np.float32)
 
     def run() -> np.ndarray:
-        d = np.asarray(S.T @ h).reshape(V, 3)
-        x = x0 + d
+        d = np.asarray(St @ h, np.float64)
+        np.add(x0, d.reshape(V, 3), out=x)
         M = (W @ A).reshape(V, 3, 4)
-        acc = M[:, :, 3] + M[:, :, 0] * x[:, :1]
-        acc += M[:, :, 1] * x[:, 1:2]
-        acc += M[:, :, 2] * x[:, 2:]
-        return acc.astype(np.float32)
+        np.copyto(acc, M[:, :, 3])
+        for b in range(3):
+            np.multiply(M[:, :, b], x[:, b:b + 1], out=tmp)
+            np.add(acc, tmp, out=acc)
+        out[...] = acc
+        return out
     return run
 
 
-def interleaved_best(cases: dict[str, Callable[[], object]], rounds: int, min_seconds: float = 0.02) -> dict[str, float]:
-    """Best seconds per call of each case over ``rounds`` interleaved rounds (one warm-up call each;
-    a round repeats a fast case until ``min_seconds`` so timer resolution does not matter)."""
+def interleaved_rounds(cases: dict[str, Callable[[], object]], rounds: int, warmup_seconds: float = 0.3,
+                       min_seconds: float = 0.02) -> dict[str, list[float]]:
+    """Seconds per call of each case in each of ``rounds`` interleaved rounds.
+
+    Every case is first called for ``warmup_seconds`` (at least twice: caches, lazily built plans and
+    torch's thread pool are warm before timing); a round repeats a fast case until ``min_seconds`` so
+    the timer's resolution does not matter.
+    """
     reps = {}
     for name, fn in cases.items():
-        t = time.perf_counter()
-        fn()
-        reps[name] = max(1, int(min_seconds / max(time.perf_counter() - t, 1e-6)))
-    best = {name: float("inf") for name in cases}
+        t0 = time.perf_counter()
+        n = 0
+        while n < 2 or time.perf_counter() - t0 < warmup_seconds:
+            t = time.perf_counter()
+            fn()
+            last = time.perf_counter() - t
+            n += 1
+        reps[name] = max(1, int(min_seconds / max(last, 1e-6)))
+    times: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(rounds):
         for name, fn in cases.items():
             t = time.perf_counter()
             for _ in range(reps[name]):
                 fn()
-            best[name] = min(best[name], (time.perf_counter() - t) / reps[name])
-    return best
+            times[name].append((time.perf_counter() - t) / reps[name])
+    return times
+
+
+def spread(numerator: list[float], denominator: list[float]) -> tuple[float, float]:
+    """Min and median over rounds of ``numerator[r] / denominator[r]``."""
+    r = np.asarray(numerator) / np.asarray(denominator)
+    return float(r.min()), float(np.median(r))
 
 
 def batch_memory(assets: str | None, lod: int, batch: int, corr: bool = True) -> dict:
@@ -180,11 +204,42 @@ def load_average() -> str:
         return "?"
 
 
+GOAL = "mhr LOD2 + its correctives"
+PEER = "smplx SMPL-X"
+KERNEL = "bare numpy kernel, LOD1 sizes"
+LOD1_CORR = "mhr LOD1 + its correctives"
+SIDE = ("mhr LOD2", "mhr LOD2 + MHR-size correctives")
+
+
+def batch_cases(models: dict[int, Model], F: int, ident: np.ndarray, quick: bool) -> dict[str, Callable[[], object]]:
+    """The configurations timed together at batch ``F`` (``quick``: only those the goals name)."""
+    cases: dict[str, Callable[[], object]] = {}
+    for lod, m in models.items():
+        pose = random_poses(m, F)
+        goal_case = (lod == 2) or (lod == 1 and F == 1)
+        if not quick:
+            cases[f"mhr LOD{lod}"] = lambda m=m, pose=pose: m.evaluate(ident, pose, correctives=False)
+        if m.correctives is not None and (goal_case or not quick):
+            cases[f"mhr LOD{lod} + its correctives"] = lambda m=m, pose=pose: m.evaluate(ident, pose)
+        if not quick:
+            big = Model(m.definition, m.skeleton, m.mesh, m.bind_world, mhr_sized_correctives(m), m.sources)
+            cases[f"mhr LOD{lod} + MHR-size correctives"] = lambda m=big, pose=pose: m.evaluate(ident, pose)
+        if F == 1 and lod == 1:
+            cases[KERNEL] = bare_kernel(m)
+    peer = smplx_runner(F)
+    if peer is not None:
+        cases[PEER] = peer
+    return cases
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--assets", default=None, help="assets folder (default: the embedded model)")
     ap.add_argument("--lods", default="1,2", help="comma-separated LODs (default: 1,2)")
-    ap.add_argument("--rounds", type=int, default=7, help="interleaved rounds (batch 1024: half, at least 3)")
+    ap.add_argument("--rounds", default=None,
+                    help="interleaved rounds at batch 1,64,1024 (default 21,11,5; --quick 9,5,3)")
+    ap.add_argument("--quick", action="store_true",
+                    help="only the configurations the goals name, fewer rounds, no memory processes")
     ap.add_argument("--skip-memory", action="store_true", help="skip the per-batch memory processes")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = ap.parse_args()
@@ -192,53 +247,67 @@ def main() -> None:
     import torch
     from mhr_cli.assets import resolve_assets
 
+    started = time.perf_counter()
+    rounds = [int(x) for x in (args.rounds or ("9,5,3" if args.quick else "21,11,5")).split(",")]
+    if len(rounds) != len(BATCHES):
+        ap.error(f"--rounds takes {len(BATCHES)} comma-separated counts")
     folder = resolve_assets(args.assets)
     lods = [int(x) for x in args.lods.split(",")]
-    print(f"machine: {machine()}, torch {torch.__version__} ({TORCH_THREADS} threads); load average {load_average()}")
+    torch.set_num_threads(TORCH_THREADS)
+    load_before = load_average()
+    print(f"machine: {machine()}, torch {torch.__version__} ({TORCH_THREADS} threads); load average {load_before}")
     models = {lod: load_model(folder, lod) for lod in lods}
     ident = np.random.default_rng(1).normal(0, 1, 45)
     rows: list[dict] = []
-    for F in BATCHES:
-        cases: dict[str, Callable[[], object]] = {}
-        for lod, m in models.items():
-            pose = random_poses(m, F)
-            cases[f"mhr LOD{lod}"] = lambda m=m, pose=pose: m.evaluate(ident, pose, correctives=False)
-            if m.correctives is not None:
-                cases[f"mhr LOD{lod} + its correctives"] = lambda m=m, pose=pose: m.evaluate(ident, pose)
-            big = Model(m.definition, m.skeleton, m.mesh, m.bind_world, mhr_sized_correctives(m), m.sources)
-            cases[f"mhr LOD{lod} + MHR-size correctives"] = lambda m=big, pose=pose: m.evaluate(ident, pose)
-            if F == 1 and lod == 1:
-                cases["bare numpy kernel, LOD1 sizes"] = bare_kernel(m)
-        peer = smplx_runner(F)
-        if peer is not None:
-            cases["smplx SMPL-X"] = peer
-        best = interleaved_best(cases, args.rounds if F < 1024 else max(3, args.rounds // 2))
-        for name, t in best.items():
-            rows.append({"what": name, "batch": F, "seconds": t, "fps": F / t})
-    print(f"load average after the timings: {load_average()}")
-    print(f"\n{'what (best of interleaved rounds)':<38} {'batch':>5} {'ms/batch':>10} {'frames/s':>10}")
+    per_round: dict[tuple[str, int], list[float]] = {}
+    for F, R in zip(BATCHES, rounds):
+        times = interleaved_rounds(batch_cases(models, F, ident, args.quick), R)
+        for name, ts in times.items():
+            per_round[(name, F)] = ts
+            rows.append({"what": name, "batch": F, "seconds": min(ts), "fps": F / min(ts), "rounds": ts})
+    load_after = load_average()
+    print(f"load average after the timings: {load_after}")
+    print(f"\n{'what (best of interleaved rounds)':<38} {'batch':>5} {'rounds':>6} {'ms/batch':>10} {'frames/s':>10}")
     for r in rows:
-        print(f"{r['what']:<38} {r['batch']:>5} {r['seconds'] * 1000:>10.3f} {r['fps']:>10.0f}")
-    fps = {(r["what"], r["batch"]): r["fps"] for r in rows}
-    if any(w == "smplx SMPL-X" for w, _ in fps) and 2 in models:
-        print("\nratio MHR LOD2 / smplx SMPL-X, frames/s (goal with its correctives: >= 3x at every batch):")
-        for what in ("mhr LOD2", "mhr LOD2 + its correctives", "mhr LOD2 + MHR-size correctives"):
-            if (what, 1) in fps:
-                print(f"  {what:<34} " + "  ".join(f"batch {F}: {fps[(what, F)] / fps[('smplx SMPL-X', F)]:.2f}x"
-                                                     for F in BATCHES))
-    if ("bare numpy kernel, LOD1 sizes", 1) in fps:
-        ratio = fps[("bare numpy kernel, LOD1 sizes", 1)] / fps[("mhr LOD1 + its correctives", 1)]
-        print(f"LOD1 batch 1 with its correctives / bare numpy kernel, time: {ratio:.2f}x (goal <= 2x)")
-    if not args.skip_memory:
-        print(f"\npeak memory of one batch with its correctives, each in a fresh process (tracemalloc, MB):")
-        print(f"{'LOD':>3} {'batch':>5} {'peak':>8} {'result':>8} {'beyond result':>14} {'RSS before':>11} {'RSS peak':>9}")
+        print(f"{r['what']:<38} {r['batch']:>5} {len(r['rounds']):>6} {r['seconds'] * 1000:>10.3f} {r['fps']:>10.0f}")
+    best = {k: min(v) for k, v in per_round.items()}
+    cells: dict[str, str] = {}
+    if any(w == PEER for w, _ in best) and 2 in models:
+        print(f"\nratio MHR LOD2 / smplx SMPL-X, frames/s: best of each, and [min, median] of the per-round ratios"
+              f"\n(goal with its correctives: >= 3x at every batch):")
+        for what in (GOAL,) + SIDE:
+            if (what, 1) not in best:
+                continue
+            parts, cell = [], []
+            for F in BATCHES:
+                ratio = best[(PEER, F)] / best[(what, F)]
+                lo, med = spread(per_round[(PEER, F)], per_round[(what, F)])
+                parts.append(f"batch {F}: {ratio:.2f}x [{lo:.2f}, {med:.2f}]")
+                cell.append(f"{ratio:.2f}×")
+            print(f"  {what:<34} " + "  ".join(parts))
+            cells[what] = " · ".join(cell)
+    if (KERNEL, 1) in best and (LOD1_CORR, 1) in best:
+        ratio = best[(LOD1_CORR, 1)] / best[(KERNEL, 1)]
+        lo, med = spread(per_round[(LOD1_CORR, 1)], per_round[(KERNEL, 1)])
+        print(f"LOD1 batch 1 with its correctives / bare numpy kernel, time: {ratio:.2f}x "
+              f"[min {lo:.2f}, median {med:.2f} over rounds] (goal <= 2x)")
+        cells["kernel"] = f"{ratio:.2f}×"
+    if cells:
+        print("\nREADME row (run, load average before -> after | goal ratios | without correctives | MHR-size | kernel):")
+        print(f"| ? ({load_before.split()[0]} → {load_after.split()[0]}) | {cells.get(GOAL, '–')} | "
+              f"{cells.get(SIDE[0], '–')} | {cells.get(SIDE[1], '–')} | {cells.get('kernel', '–')} |")
+    if not (args.skip_memory or args.quick):
+        print(f"\npeak memory of one batch with its correctives, each in a fresh process (tracemalloc, MB),"
+              f" as README rows:")
+        print("| LOD | batch | peak | result | beyond result | process RSS before → peak |")
         for lod, F in MEMORY_CASES:
             if lod not in models:
                 continue
             mem = batch_memory(str(folder), lod, F)
-            print(f"{lod:>3} {F:>5} {mem['peak_mb']:>8.1f} {mem['result_mb']:>8.1f} "
-                  f"{mem['peak_mb'] - mem['result_mb']:>14.1f} {mem['rss_before_mb']:>11.0f} {mem['rss_peak_mb']:>9.0f}")
+            print(f"| {lod} | {F} | {mem['peak_mb']:.1f} | {mem['result_mb']:.1f} | "
+                  f"{mem['peak_mb'] - mem['result_mb']:.1f} | {mem['rss_before_mb']:.0f} → {mem['rss_peak_mb']:.0f} |")
             rows.append({"what": "memory", "lod": lod, "batch": F, **mem})
+    print(f"\n({time.perf_counter() - started:.0f} s)")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -137,11 +137,12 @@ def bare_kernel(model: Model) -> Callable[[], object]:
 
 def interleaved_rounds(cases: dict[str, Callable[[], object]], rounds: int, warmup_seconds: float = 0.3,
                        min_seconds: float = 0.02) -> dict[str, list[float]]:
-    """Seconds per call of each case in each of ``rounds`` interleaved rounds.
+    """Seconds of each case's fastest call in each of ``rounds`` interleaved rounds.
 
     Every case is first called for ``warmup_seconds`` (at least twice: caches, lazily built plans and
-    torch's thread pool are warm before timing); a round repeats a fast case until ``min_seconds`` so
-    the timer's resolution does not matter.
+    torch's thread pool are warm before timing); a round calls a fast case repeatedly for about
+    ``min_seconds`` and keeps its fastest call, so on a loaded machine a round measures the calls the
+    scheduler left alone rather than an average over pre-emptions.
     """
     reps = {}
     for name, fn in cases.items():
@@ -156,10 +157,12 @@ def interleaved_rounds(cases: dict[str, Callable[[], object]], rounds: int, warm
     times: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(rounds):
         for name, fn in cases.items():
-            t = time.perf_counter()
-            for _ in range(reps[name]):
+            fastest = float("inf")
+            for _ in range(reps[name]):  # each call timed alone: a call the scheduler pre-empted is not the best
+                t = time.perf_counter()
                 fn()
-            times[name].append((time.perf_counter() - t) / reps[name])
+                fastest = min(fastest, time.perf_counter() - t)
+            times[name].append(fastest)
     return times
 
 

@@ -80,7 +80,7 @@ class SkinningPlan:
         self.max_vertices = max_vertices
         # CSR, transposed once: ``c @ B`` is then scipy's column-major kernel with a fixed summation order
         self.blocks = {name: sp.csr_matrix(m) for name, m in offset_blocks.items()}
-        self._transposed = {name: sp.csr_matrix(m.T) for name, m in self.blocks.items()}  # (3V, n), for one frame
+        self._transposed: dict[str, sp.csr_matrix] = {}  # (3V, n) copies for one-frame calls, built on first use
         self.block_names = list(offset_blocks)
 
     def offsets(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
@@ -101,7 +101,12 @@ class SkinningPlan:
             if c is None:
                 continue
             c = np.ascontiguousarray(np.asarray(c, B.dtype).T)  # (n, F)
-            part = self._transposed[name] @ c if c.shape[1] == 1 else B.T @ c  # (3V, F), B's dtype
+            if c.shape[1] == 1:
+                if name not in self._transposed:
+                    self._transposed[name] = sp.csr_matrix(B.T)  # column indices sorted: the same order
+                part = self._transposed[name] @ c  # (3V, 1), B's dtype
+            else:
+                part = B.T @ c  # (3V, F), B's dtype
             if d is None:
                 d = np.asarray(part, np.float64)
             else:

@@ -83,6 +83,13 @@ class SkinningPlan:
         self._transposed: dict[str, sp.csr_matrix] = {}  # (3V, n) copies for one-frame calls, built on first use
         self.block_names = list(offset_blocks)
 
+    def _skin_for(self, num_joints: int) -> sp.csr_matrix:
+        """The skin with ``num_joints`` columns (the transforms' count; unused last joints have no weights)."""
+        if self.skin.shape[1] != num_joints:
+            self.skin = sp.csr_matrix((self.skin.data, self.skin.indices, self.skin.indptr),
+                                      shape=(self.num_vertices, num_joints))
+        return self.skin
+
     def offsets(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
         """Per-frame rest offsets ``(F, 3V)`` float64 (None when no block has coefficients)."""
         d = self._offsets_columns(coeffs)
@@ -124,8 +131,7 @@ class SkinningPlan:
         """
         F, J = transforms.shape[:2]
         V = self.num_vertices
-        W = self.skin if self.skin.shape[1] == J else sp.csr_matrix(
-            (self.skin.data, self.skin.indices, self.skin.indptr), shape=(V, J))
+        W = self._skin_for(J)
         out = np.empty((F, V, 3), np.float32) if out is None else out
         x0 = np.asarray(x0, np.float64)
         x = np.empty((V, 3))

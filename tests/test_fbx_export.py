@@ -82,6 +82,10 @@ def test_round_trip_through_both_readers(models, name, frames, tmp_path) -> None
     path = export(model, params, tmp_path / f"{name}.fbx")
     expected = want(model, params)
     ours = own_reader_vertices(path)
+    if frames == 1:  # a single pose's take holds it for one frame: keys at 0 and 1/fps, the same pose
+        assert len(ours) == 2
+        np.testing.assert_array_equal(ours[0], ours[1])
+        ours = ours[:1]
     assert ours.shape == expected.shape
     assert np.abs(ours - expected).max() < TOL_CM
     scene = read_fbx(path)

@@ -138,9 +138,9 @@ def fbx_nodes(rig: RigPose, options: FbxOptions = FbxOptions()) -> list[FbxNode]
     doc = _Document()
     joints = _joint_objects(doc, rig)
     mesh_model, geometry = _mesh_objects(doc, rig, mesh, options)
-    _skin_objects(doc, rig, mesh, joints, geometry)
+    clustered = _skin_objects(doc, rig, mesh, joints, geometry)
     channels = _blendshape_objects(doc, mesh, geometry, options, _unit(rig))
-    _bind_pose(doc, rig, joints, mesh_model)
+    _bind_pose(doc, rig, joints, clustered, mesh_model)
     stack_name = None
     # A single pose with morph weights also gets a one-key take: readers such as assimp give a
     # target's current weight only through animation (its static weight is the target's full weight).
@@ -195,10 +195,18 @@ def _definitions(doc: _Document) -> FbxNode:
                    + [FbxNode("ObjectType", [k], [FbxNode("Count", [counts[k]])]) for k in kinds])
 
 
+def _key_times(rig: RigPose) -> np.ndarray:
+    """KTime of every key: one per frame; a single pose holds for one frame (keys at 0 and 1/fps).
+
+    A take spanning 0..0 is not a valid span: assimp then takes the span from the joint curves,
+    which a pose has none of, and reports a duration of -2e10 ticks."""
+    return ktime(np.arange(max(rig.num_frames, 2)) / rig.fps)
+
+
 def _takes(rig: RigPose, stack_name: str | None) -> FbxNode:
     if stack_name is None:
         return FbxNode("Takes", [], [FbxNode("Current", [""])])
-    stop = Int64(ktime((rig.num_frames - 1) / rig.fps))
+    stop = Int64(_key_times(rig)[-1])
     take = FbxNode("Take", [stack_name], [FbxNode("FileName", [f"{stack_name}.tak"]),
                                           FbxNode("LocalTime", [Int64(0), stop]),
                                           FbxNode("ReferenceTime", [Int64(0), stop])])
@@ -260,7 +268,9 @@ def _mesh_objects(doc: _Document, rig: RigPose, mesh: RigMesh, options: FbxOptio
     meta = json.dumps(_metadata(rig, mesh), sort_keys=True, separators=(",", ":"))
     model = doc.add("Model", "mhr_body", "Model", "Mesh", [
         FbxNode("Version", [232]),
-        _props(_p("DefaultAttributeIndex", "int", "Integer", "", 0), _p("mhr", "KString", "", "U", meta)),
+        # InheritType RSrs, as for the joints: the SDK's default (RrSs) is one FBX2glTF warns it cannot convert
+        _props(_p("InheritType", "enum", "", "", 1), _p("DefaultAttributeIndex", "int", "Integer", "", 0),
+               _p("mhr", "KString", "", "U", meta)),
         FbxNode("Shading", [True]), FbxNode("Culling", ["CullingOff"])])
     doc.link(model, 0)
     poly = np.asarray(mesh.faces, np.int32).copy()
@@ -298,8 +308,8 @@ def _mesh_objects(doc: _Document, rig: RigPose, mesh: RigMesh, options: FbxOptio
     return model, geometry
 
 
-def _skin_objects(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int64], geometry: Int64) -> None:
-    """The Skin and one Cluster per joint that moves a vertex."""
+def _skin_objects(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int64], geometry: Int64) -> list[int]:
+    """The Skin and one Cluster per joint that moves a vertex; returns those joints."""
     skin = doc.add("Deformer", "mhr_skin", "Deformer", "Skin", [
         FbxNode("Version", [101]), FbxNode("Link_DeformAcuracy", [50.0]), FbxNode("SkinningType", ["Linear"])])
     doc.link(skin, geometry)
@@ -311,10 +321,12 @@ def _skin_objects(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int6
     pair_w = np.bincount(slot, weights=sw[live], minlength=len(pair))
     pair_j, pair_v = np.divmod(pair, V)
     bounds = np.searchsorted(pair_j, np.arange(len(rig.joint_names) + 1))
+    clustered = []
     for j, name in enumerate(rig.joint_names):
         a, b = bounds[j], bounds[j + 1]
         if a == b:
             continue
+        clustered.append(j)
         verts, weights = pair_v[a:b], pair_w[a:b]
         cluster = doc.add("Deformer", f"skin_{name}", "SubDeformer", "Cluster", [
             FbxNode("Version", [100]), FbxNode("UserData", ["", ""]),
@@ -324,6 +336,7 @@ def _skin_objects(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int6
             FbxNode("TransformLink", [_col_major(rig.bind_world[j], _unit(rig))])])
         doc.link(cluster, skin)
         doc.link(joints[j], cluster)
+    return clustered
 
 
 def _blendshape_objects(doc: _Document, mesh: RigMesh, geometry: Int64, options: FbxOptions,
@@ -370,12 +383,17 @@ def _blendshape_objects(doc: _Document, mesh: RigMesh, geometry: Int64, options:
     return channels
 
 
-def _bind_pose(doc: _Document, rig: RigPose, joints: list[Int64], mesh_model: Int64) -> None:
-    """The BindPose: every joint at its bind world matrix, the mesh at identity."""
+def _bind_pose(doc: _Document, rig: RigPose, joints: list[Int64], clustered: list[int], mesh_model: Int64) -> None:
+    """The BindPose: the mesh at identity and each joint that has a Cluster at its bind world matrix.
+
+    Only the clustered joints: a loader that finds a joint without a cluster in the BindPose
+    (three.js's FBXLoader, like Blender's importer) resets it there, which would move a posed chain
+    joint (``l_lowarm``, ``r_upleg`` …) back to the bind; a joint left out keeps its ``Lcl`` pose in
+    every reader. The clustered joints' matrices repeat their ``TransformLink``."""
     nodes = [FbxNode("PoseNode", [], [FbxNode("Node", [mesh_model]), FbxNode("Matrix", [_col_major(np.eye(4))])])]
     nodes += [FbxNode("PoseNode", [], [FbxNode("Node", [joints[j]]),
                                        FbxNode("Matrix", [_col_major(rig.bind_world[j], _unit(rig))])])
-              for j in range(len(joints))]
+              for j in clustered]
     doc.add("Pose", "BindPose", "Pose", "BindPose", [
         FbxNode("Type", ["BindPose"]), FbxNode("Version", [100]), FbxNode("NbPoseNodes", [len(nodes)]), *nodes])
 
@@ -412,11 +430,16 @@ def _joint_channels(rig: RigPose) -> Iterator[tuple[int, str, str, np.ndarray, n
                 yield j, prop, name, values, rest_value
 
 
+def _held(values: np.ndarray, extra: int) -> np.ndarray:
+    """Per-frame values with the last frame repeated ``extra`` more times."""
+    return np.concatenate([values, np.repeat(values[-1:], extra, axis=0)]) if extra else values
+
+
 def _animation(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int64], channels: list[Int64],
                stack_name: str) -> None:
     """One stack, one layer; linear curves with a key at every frame."""
-    F = rig.num_frames
-    keys = ktime(np.arange(F) / rig.fps)
+    keys = _key_times(rig)
+    hold = len(keys) - rig.num_frames  # a single pose: its one frame repeated at the second key
     stop = Int64(keys[-1])
     stack = doc.add("AnimationStack", stack_name, "AnimStack", "", [_props(
         _p("LocalStart", "KTime", "Time", "", Int64(0)), _p("LocalStop", "KTime", "Time", "", stop),
@@ -428,7 +451,7 @@ def _animation(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int64],
             *(_p(f"d|{a}", "Number", "", "A", float(values[0, i])) for i, a in enumerate("XYZ")))])
         doc.link(node, layer)
         doc.link(node, joints[j], prop)
-        _curves(doc, node, keys, values, ("d|X", "d|Y", "d|Z"))
+        _curves(doc, node, keys, _held(values, hold), ("d|X", "d|Y", "d|Z"))
     W = 100.0 * mesh.weights
     for k, channel in enumerate(channels):
         if not np.any(W[:, k]):  # a target no key lists has weight 0
@@ -437,4 +460,4 @@ def _animation(doc: _Document, rig: RigPose, mesh: RigMesh, joints: list[Int64],
             _p("d|DeformPercent", "Number", "", "A", float(W[0, k])))])
         doc.link(node, layer)
         doc.link(node, channel, "DeformPercent")
-        _curves(doc, node, keys, W[:, k:k + 1], ("d|DeformPercent",))
+        _curves(doc, node, keys, _held(W[:, k:k + 1], hold), ("d|DeformPercent",))

@@ -1,6 +1,6 @@
-"""What three.js (npm ``three``, pinned in tests/tools/package.json) draws from a glTF file.
+"""What three.js (npm ``three``, pinned in tests/tools/package.json) draws from a glTF or FBX file.
 
-``tests/tools/three_pose.mjs`` loads each file with three's GLTFLoader in plain Node, plays the
+``tests/tools/three_pose.mjs`` loads each file with three's GLTFLoader (``.fbx``: FBXLoader) in plain Node, plays the
 first animation with an AnimationMixer, and reads every SkinnedMesh's vertices back through
 ``getVertexPosition`` (morph targets, then bones — exactly the CPU twin of three's skinning
 shader, which skins with ``skinIndex``/``skinWeight`` = JOINTS_0/WEIGHTS_0 only). One Node
@@ -40,6 +40,7 @@ class ThreeRun:
     times: list[float | None] = field(default_factory=list)
     positions: list[dict[str, np.ndarray]] = field(default_factory=list)  # per time: mesh → (V', 3) m
     morph_influences: list[dict[str, np.ndarray]] = field(default_factory=list)
+    three: str = ""                             # three.REVISION
 
     @property
     def skinned(self) -> dict:
@@ -87,7 +88,8 @@ def three_pose_batch(jobs: Iterable[tuple[str | Path, Sequence[float | None]]]) 
         if "error" in rec:
             runs.append(ThreeRun(path, rec["error"]))
             continue
-        run = ThreeRun(path, None, rec["meshes"], rec["animations"], [p["time"] for p in rec["poses"]])
+        run = ThreeRun(path, None, rec["meshes"], rec["animations"], [p["time"] for p in rec["poses"]],
+                       three=str(rec.get("three", "")))
         for pose in rec["poses"]:
             frame, infl = {}, {}
             for m in pose["meshes"]:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from mhr_cli.formats import Progress
+from mhr_cli.formats.gltf.browser import fit_browser_limits
 from mhr_cli.formats.gltf.buffers import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, GltfBuilder, index_dtype
 from mhr_cli.formats.meshdata import NormalDeltas, SplitTopology, split_uv_seams
 from mhr_cli.constants import GENERATOR
@@ -83,6 +84,7 @@ class GltfScene:
     animation: Animation | None
     extras: dict[str, Any] = field(default_factory=dict)
     name: str = "mhr"          # the animation's name (the parameter file's stem)
+    morph_normals: bool = True  # targets carry NORMAL deltas (off only to fit a browser: formats/gltf/browser.py)
 
 
 # -- the scene ------------------------------------------------------------------------------
@@ -294,8 +296,10 @@ def _primitive(b: GltfBuilder, scene: GltfScene) -> dict[str, Any]:
         prim["targets"] = []
         for t in scene.targets:
             pos = b.sparse_accessor(V, b.sparse_indices(V, t.indices), t.positions, bounds=True)
-            nrm = b.sparse_accessor(V, b.sparse_indices(V, t.normal_indices), t.normals)
-            prim["targets"].append({"POSITION": pos, "NORMAL": nrm})
+            target = {"POSITION": pos}
+            if scene.morph_normals:
+                target["NORMAL"] = b.sparse_accessor(V, b.sparse_indices(V, t.normal_indices), t.normals)
+            prim["targets"].append(target)
     return prim
 
 
@@ -321,7 +325,7 @@ def _fl(a: np.ndarray) -> list[float]:
 
 def write_glb(path: Path, rig: RigPose, progress: Progress | None = None) -> list[Path]:
     """Write a rigged binary glTF (``.glb``) for one LOD."""
-    data = encode(gltf_scene(rig), GENERATOR).glb()
+    data = encode(fit_browser_limits(gltf_scene(rig), path), GENERATOR).glb()
     write_bytes_atomic(path, data)
     return [Path(path)]
 
@@ -332,7 +336,7 @@ def write_gltf(path: Path, rig: RigPose, progress: Progress | None = None) -> li
     bin_path = path.with_suffix(".bin")
     if bin_path == path:
         raise InvalidOutput(f"{path}: a .gltf output needs the .gltf extension (its buffer goes in a .bin)")
-    text, binary = encode(gltf_scene(rig), GENERATOR).gltf(bin_path.name)
+    text, binary = encode(fit_browser_limits(gltf_scene(rig), path), GENERATOR).gltf(bin_path.name)
     try:
         # the .bin is renamed into place first, so a .gltf never points at a missing buffer
         with atomic_path(path) as tmp_gltf, atomic_path(bin_path) as tmp_bin:

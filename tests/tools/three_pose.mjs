@@ -1,4 +1,5 @@
-// Pose glTF/GLB files with three.js as a web viewer would, in plain Node (no browser, no WebGL).
+// Pose glTF/GLB (GLTFLoader) and FBX (FBXLoader) files with three.js as a web viewer would, in plain
+// Node (no browser, no WebGL).
 //
 // Usage: node tests/tools/three_pose.mjs JOBS.json OUT_PREFIX
 //   JOBS.json: [{"file": "a.glb", "times": [0, 0.5]}, ...]   times in seconds; null = no animation
@@ -16,11 +17,17 @@ import path from "node:path";
 import { fileURLToPath, pathToFileURL } from "node:url";
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
+import { FBXLoader } from "three/addons/loaders/FBXLoader.js";
 import { MeshoptDecoder } from "three/addons/libs/meshopt_decoder.module.js";
 
-function parseGlb(file) {
+function parseFile(file) {
   const bytes = fs.readFileSync(file);
   const buffer = bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength);
+  if (file.toLowerCase().endsWith(".fbx")) {
+    // FBXLoader parses synchronously and returns the scene group (animations on it)
+    const group = new FBXLoader().parse(buffer, path.dirname(path.resolve(file)) + "/");
+    return Promise.resolve({ scene: group, animations: group.animations });
+  }
   const loader = new GLTFLoader();
   loader.setMeshoptDecoder(MeshoptDecoder); // what a web viewer sets up for EXT_meshopt_compression
   // .gltf + .bin: external buffers resolve beside the file through a file:// base URL
@@ -81,7 +88,7 @@ function attributeArray(attr) {
 async function run(job, blob) {
   let gltf;
   try {
-    gltf = await parseGlb(job.file);
+    gltf = await parseFile(job.file);
   } catch (e) {
     return { file: job.file, error: String(e && e.message ? e.message : e) };
   }

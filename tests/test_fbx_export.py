@@ -269,3 +269,39 @@ def parse_lcl_rotations(path: Path) -> dict[str, np.ndarray]:
                 if p.props[0] == "Lcl Rotation":
                     out[m.props[1].split("\x00")[0]] = np.array(p.props[4:7], float)
     return out
+
+
+def test_what_the_sdk_and_every_loader_need(models, tmp_path) -> None:  # noqa: ANN001
+    """Issue 15's root causes, pinned: geometry arrays are doubles (the Autodesk FBX SDK crashes on
+    float32 ones), the BindPose lists the mesh and exactly the clustered joints at their TransformLink
+    (FBXLoader and Blender reset a listed joint without a cluster to its bind matrix: single poses
+    1 m off), and a single pose's take spans one frame (0..0 made assimp report -2e10 ticks)."""
+    from mhr_cli.formats.fbx.binary import parse_fbx as parse_nodes
+
+    model = models["real6"]
+    params = random_params(model, 1, seed=4)
+    path = export(model, params, tmp_path / "pose.fbx")
+    from mhr_cli.evaluate import pose_rig
+    from mhr_cli.formats.fbx.writer import FbxOptions, write_fbx
+
+    small = tmp_path / "float32.fbx"  # the sample assets' options: geometry rounded to float32
+    write_fbx(small, pose_rig(model, params, RigOptions()), options=FbxOptions(normals=False, mesh_dtype=np.float32))
+    _, root = parse_nodes(small)
+    vertices = next(root.find("Objects").find_all("Geometry")).find("Vertices").props[0]
+    assert vertices.dtype == np.float64 and np.array_equal(vertices, vertices.astype(np.float32))
+    _, root = parse_nodes(path)
+    objects = root.find("Objects")
+    for geo in objects.find_all("Geometry"):
+        for name in ("Vertices", "Normals", "UV"):
+            for node in [geo.find(name)] + [c.find(name) for c in geo.children if c.name.startswith("LayerElement")]:
+                if node is not None:
+                    assert node.props[0].dtype == np.float64, (name, node.props[0].dtype)
+    scene = read_fbx(path)
+    clustered = {c.link: c.transform_link for c in scene.mesh().clusters}
+    bind = scene.bind_pose()
+    assert set(bind) == set(clustered) | {"mhr_body"} and len(clustered) < len(scene.world_joints())
+    for name, link in clustered.items():
+        np.testing.assert_allclose(bind[name], link, atol=1e-9)
+    (stack,) = [n for n in objects.children if n.name == "AnimationStack"]
+    props = {p.props[0]: p.props[4] for p in stack.find("Properties70").children}
+    assert props["LocalStart"] == 0 and props["LocalStop"] == round(46_186_158_000 / 30.0)

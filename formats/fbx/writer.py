@@ -54,7 +54,8 @@ class FbxOptions:
 
     creator: str = GENERATOR
     normals: bool = True             # write smooth vertex normals of the base shape
-    mesh_dtype: type = np.float64    # vertices and shape deltas (float32 keeps assets small)
+    mesh_dtype: type = np.float64    # precision of vertices, UVs and shape deltas (float32 keeps assets small);
+                                     # always stored as doubles: the FBX SDK crashes on float32 geometry arrays
     compress_level: int = 1          # zlib level of the arrays: 1 is 4× faster than 6 for ~10 % more bytes
 
 
@@ -263,6 +264,15 @@ def _metadata(rig: RigPose, mesh: RigMesh) -> dict[str, Any]:
     return meta
 
 
+def _geometry_array(values: np.ndarray, options: FbxOptions) -> np.ndarray:
+    """Geometry values rounded to ``options.mesh_dtype`` and stored as float64 (FBX type ``d``).
+
+    The Autodesk FBX SDK reads ``Vertices``, ``UV`` and Shape arrays as doubles only: given float32
+    (``f``) arrays it crashes (FBX2glTF: segmentation fault). Values rounded to float32 still
+    compress well as doubles (their low mantissa bits are zero)."""
+    return np.asarray(values, options.mesh_dtype).astype(np.float64).reshape(-1)
+
+
 def _mesh_objects(doc: _Document, rig: RigPose, mesh: RigMesh, options: FbxOptions) -> tuple[Int64, Int64]:
     """The mesh Model (with the MHR metadata as a user property), its Geometry and material: (model, geometry)."""
     meta = json.dumps(_metadata(rig, mesh), sort_keys=True, separators=(",", ":"))
@@ -275,7 +285,7 @@ def _mesh_objects(doc: _Document, rig: RigPose, mesh: RigMesh, options: FbxOptio
     doc.link(model, 0)
     poly = np.asarray(mesh.faces, np.int32).copy()
     poly[:, 2] = -poly[:, 2] - 1  # the last corner of a polygon is stored as -(index + 1)
-    children = [FbxNode("Vertices", [np.asarray(mesh.points * _unit(rig), options.mesh_dtype).reshape(-1)]),
+    children = [FbxNode("Vertices", [_geometry_array(mesh.points * _unit(rig), options)]),
                 FbxNode("PolygonVertexIndex", [poly.reshape(-1)]), FbxNode("GeometryVersion", [124])]
     layer = []
     if options.normals:
@@ -288,7 +298,7 @@ def _mesh_objects(doc: _Document, rig: RigPose, mesh: RigMesh, options: FbxOptio
         children.append(FbxNode("LayerElementUV", [0], [
             FbxNode("Version", [101]), FbxNode("Name", ["map1"]), FbxNode("MappingInformationType", ["ByPolygonVertex"]),
             FbxNode("ReferenceInformationType", ["IndexToDirect"]),
-            FbxNode("UV", [np.asarray(mesh.uvs, options.mesh_dtype).reshape(-1)]),
+            FbxNode("UV", [_geometry_array(mesh.uvs, options)]),
             FbxNode("UVIndex", [np.asarray(mesh.uv_faces, np.int32).reshape(-1)])]))
         layer.append(FbxNode("LayerElement", [], [FbxNode("Type", ["LayerElementUV"]), FbxNode("TypedIndex", [0])]))
     children.append(FbxNode("LayerElementMaterial", [0], [
@@ -366,10 +376,10 @@ def _blendshape_objects(doc: _Document, mesh: RigMesh, geometry: Int64, options:
             full[np.searchsorted(union, nv)] = nd
             indices = union
         children += [FbxNode("Indexes", [indices.astype(np.int32)]),
-                     FbxNode("Vertices", [np.asarray(deltas * unit, options.mesh_dtype).reshape(-1)])]
+                     FbxNode("Vertices", [_geometry_array(deltas * unit, options)])]
         # assimp requires one normal delta per listed vertex: without normals, zeros (they compress away)
         children.append(FbxNode("Normals", [full.reshape(-1) if normals is not None else
-                                            np.zeros(3 * len(indices), options.mesh_dtype)]))
+                                            np.zeros(3 * len(indices))]))
         shape = doc.add("Geometry", m.name, "Geometry", "Shape", children)
         props = [_p("DeformPercent", "Number", "", "A", float(100.0 * mesh.weights[0, k]))]
         if m.source != m.name:

@@ -213,6 +213,8 @@ def test_assimp_poses_fbx_like_mhr_eval(default_model: Model, lod6_model: Model,
         joint_nodes = {c.parent for c in ref.connections if c.prop in ("Lcl Translation", "Lcl Rotation",
                                                                          "Lcl Scaling")}
         assert scene.num_channels == (len(joint_nodes) if F > 1 else 0), name
+        (anim,) = scene.animations  # a single pose's take holds it for one frame (it spanned 0..0: -2e10 ticks)
+        assert anim.duration == (F - 1 if F > 1 else 1.0) and anim.ticks_per_second == (params.fps or 30.0), name
         want = model.evaluate(params.identity, params.pose, params.expression, correctives=F == 1).vertices
         for f in range(F):
             got = scene.pose(f / (params.fps or 30.0), normalize=True)[mesh.name]

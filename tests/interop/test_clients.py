@@ -73,9 +73,10 @@ def fbx_cases(models: dict[int, Model], real6: Model, outputs: dict) -> list[Cli
 
 
 def describe(case: ClientCase) -> str:
-    kind = "pose" if case.frames == 1 else f"{case.frames} frames"
+    kind = ("rest" if "rest" in case.name.split("-") else "pose") if case.frames == 1 else f"{case.frames} frames"
+    model = "real MHR" if "real" in case.name.split("-") else "default"
     opts = " ".join(f"--{k.replace('_', '-')}" + ("" if v is True else f" {v}") for k, v in case.options.items())
-    return f"{case.suffix[1:].upper()} LOD{case.model.lod}, {kind}" + (f", `{opts}`" if opts else "")
+    return f"{case.suffix[1:].upper()}, {model} LOD{case.model.lod}, {kind}" + (f", `{opts}`" if opts else "")
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,8 @@ as Euler numbers:
   |ω̂|``): strong smoothing when still, little lag when fast. It is time-based (``dt`` from the
   frame times). Offline, the default runs it forwards and then backwards over the result, which
   cancels the lag of the causal filter (``causal=True`` keeps the single forward pass).
+* **spline** (the offline default, :mod:`.smoother`): a smoothing spline per joint, its strength from
+  the joint's estimated noise;
 * **Savitzky-Golay** and **Gaussian** windows on hemisphere-continuous quaternions, then
   renormalised: the chordal mean of nearby rotations, which commutes with rotating the whole
   track (left or right), so the result does not depend on any axis convention.
@@ -26,14 +28,14 @@ import numpy as np
 from mhr_cli.motion.so3 import qexp, qlog, qmul, qconj, qnormalize
 from mhr_cli.rotations import continuous_quaternions
 
-METHODS = ("one-euro", "savgol", "gaussian", "none")
+METHODS = ("auto", "spline", "one-euro", "savgol", "gaussian", "none")
 
 
 @dataclass(frozen=True)
 class SmoothOptions:
     """Which filter and its settings (the same settings serve rotations, translations, expressions)."""
 
-    method: str = "one-euro"
+    method: str = "auto"       # auto: the spline smoother offline, One-Euro when causal
     min_cutoff: float = 0.7    # One-Euro: cutoff at rest, Hz
     beta: float = 0.8          # One-Euro: cutoff gained per unit of speed (rad/s, m/s, coefficient/s), Hz
     d_cutoff: float = 1.0      # One-Euro: cutoff of the speed estimate, Hz
@@ -42,10 +44,19 @@ class SmoothOptions:
     polyorder: int = 2         # Savitzky-Golay polynomial order
     sigma: float = 1.5         # Gaussian standard deviation, frames
 
+    @property
+    def kind(self) -> str:
+        """The filter that runs: ``auto`` is ``spline`` offline and ``one-euro`` when causal."""
+        if self.method == "auto":
+            return "one-euro" if self.causal else "spline"
+        return self.method
+
     def check(self) -> None:
         """Raise ``ValueError`` on settings no filter can use (the CLI validates them first)."""
         if self.method not in METHODS:
             raise ValueError(f"unknown smoothing method '{self.method}' (use {', '.join(METHODS)})")
+        if self.causal and self.method != "auto" and self.method != "one-euro":
+            raise ValueError(f"--causal is the One-Euro filter's forward pass; the {self.method} filter is offline")
         for name in ("min_cutoff", "d_cutoff", "sigma"):
             v = getattr(self, name)
             if not math.isfinite(v) or v <= 0:
@@ -135,14 +146,19 @@ def smooth_rotations(q: np.ndarray, times: np.ndarray, options: SmoothOptions) -
     """Filter rotation tracks ``(F, J, 4)`` sampled at ``times`` (seconds); returns unit quaternions."""
     q = continuous_quaternions(qnormalize(q))
     F = q.shape[0]
-    if options.method == "none" or F < 3:
+    kind = options.kind
+    if kind == "none" or F < 3:
         return q
-    if options.method == "one-euro":
+    if kind == "spline":
+        from mhr_cli.motion.smoother import smooth_rotations as spline
+
+        return continuous_quaternions(spline(q).values)
+    if kind == "one-euro":
         out = _one_euro_rotations_pass(q, times, options)
         if not options.causal:
             out = _one_euro_rotations_pass(out[::-1], times[::-1], options)[::-1]
         return continuous_quaternions(out)
-    if options.method == "savgol":
+    if kind == "savgol":
         w = _window(options, F)
         out = q if w is None else savgol(q, w, options.polyorder)
     else:
@@ -154,14 +170,19 @@ def smooth_vectors(x: np.ndarray, times: np.ndarray, options: SmoothOptions, uni
     """Filter vector tracks ``(F, ..., C)``; ``unit`` converts their speed to the unit ``beta`` is in."""
     x = np.asarray(x, np.float64)
     F = x.shape[0]
-    if options.method == "none" or F < 3:
+    kind = options.kind
+    if kind == "none" or F < 3:
         return x.copy()
-    if options.method == "one-euro":
+    if kind == "spline":
+        from mhr_cli.motion.smoother import smooth_vectors as spline
+
+        return spline(x).values
+    if kind == "one-euro":
         out = _one_euro_vectors_pass(x, times, options, unit)
         if not options.causal:
             out = _one_euro_vectors_pass(out[::-1], times[::-1], options, unit)[::-1]
         return np.ascontiguousarray(out)
-    if options.method == "savgol":
+    if kind == "savgol":
         w = _window(options, F)
         return x.copy() if w is None else savgol(x, w, options.polyorder)
     return gaussian(x, options.sigma)

@@ -30,12 +30,17 @@ from mhr_cli.errors import InvalidParameters, MhrWarning
 from mhr_cli.model import Model
 from mhr_cli.motion.body import Body, estimate_body
 from mhr_cli.motion.contacts import POINTS, ContactOptions, FeetModel, contact_spans, detect_contacts, plant_feet
+from mhr_cli.motion import smoother as spline
 from mhr_cli.motion.filters import SmoothOptions, smooth_rotations, smooth_vectors
 from mhr_cli.motion.frames import Observations
+from mhr_cli.motion.quality import Noise, body_parts, noise_record, quality_record
 from mhr_cli.motion.outliers import FLIP, rotation_outliers, translation_outliers
+from mhr_cli.motion.smoother import rotation_noise, vector_noise
+from mhr_cli.motion.so3 import qnormalize
 from mhr_cli.motion.space import PoseSpace
 from mhr_cli.motion.timeline import fill_rotations, fill_vectors, runs, split_segments
 from mhr_cli.params import Params
+from mhr_cli.rotations import continuous_quaternions
 from mhr_cli.threads import single_blas_thread
 
 ROOT_MODES = ("camera", "centered", "grounded")
@@ -87,6 +92,9 @@ class Segment:
     outliers: dict[str, list[int]]     # frame numbers by kind: flip, spike, crowd, translation
     joint_spikes: int                  # single-joint samples replaced
     plant_error_cm: float              # largest distance of a held point from its place (IK residual)
+    noise: dict[str, Any] = field(default_factory=dict)     # the input's estimated noise per body part
+    quality: dict[str, Any] = field(default_factory=dict)   # the output's jitter and foot skate
+    world: dict[str, Any] = field(default_factory=dict)     # camera pitch, roll, floor, trajectory scale
 
     @property
     def num_frames(self) -> int:
@@ -102,6 +110,7 @@ class Segment:
             "joint_spikes": int(self.joint_spikes),
             "contacts": contact_spans(self.contacts, frames),
             "plant_error_mm": round(10.0 * self.plant_error_cm, 4),
+            "noise": self.noise, "quality": self.quality, **({"world": self.world} if self.world else {}),
         }
 
 
@@ -249,14 +258,23 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     q = fill_rotations(q, ok_joint)
     translation = fill_vectors(translation, ok_trans)
     expr = fill_vectors(expr, ok_frame)
-    # filtering
-    q = smooth_rotations(q, times, o.smooth)
-    translation = smooth_vectors(translation, times, o.smooth, unit=0.01)     # speed in m/s
-    expr = smooth_vectors(expr[..., None], times, o.smooth)[..., 0]
+    # filtering (the noise is measured whatever the filter: it goes into the record)
+    q = continuous_quaternions(qnormalize(q))
+    noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
     out = ref.copy()
+    if o.smooth.kind == "spline":
+        q = spline.smooth_rotations(q, ok_joint).values
+        translation = spline.smooth_vectors(translation, ok_trans).values
+        expr = spline.smooth_vectors(expr, ok_frame).values
+        if len(space.other):
+            out[:, space.other] = spline.smooth_vectors(ref[:, space.other], ok_frame).values
+    else:
+        q = smooth_rotations(q, times, o.smooth)
+        translation = smooth_vectors(translation, times, o.smooth, unit=0.01)     # speed in m/s
+        expr = smooth_vectors(expr[..., None], times, o.smooth)[..., 0]
+        if len(space.other):
+            out[:, space.other] = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
     out[:, space.rotation] = space.rotation_parameters(q, ref)
-    if len(space.other):
-        out[:, space.other] = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
     out[:, space.skeleton] = body.skeleton[space.skeleton]
     out[:, space.translation] = space.translation_parameters(translation)
     out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
@@ -278,7 +296,10 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         shift = np.array([-t[0, 0], -level, -t[0, 2]])
         out[:, space.translation] = space.translation_parameters(t + shift)
     params = Params(body.identity[None].copy(), out, expr, fps, "")
-    return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error)
+    final = model.skeleton_state(model.joint_parameters(out)).translation
+    parts = body_parts(model.skeleton.names, model.skeleton.parents, space.joints, space.root)
+    return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
+                   noise_record(noise, parts), quality_record(final, final[:, feet.joints], contacts))
 
 
 __all__ = ["ROOT_MODES", "AnimateOptions", "Animation", "Segment", "animate"]

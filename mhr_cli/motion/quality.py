@@ -1,0 +1,84 @@
+"""What every run of ``mhr animate`` measures about itself: the input's noise, the output's jitter and
+foot skate (no ground truth needed).
+
+* **noise**, estimated from the input (:mod:`.smoother`): per body part the median over its joints of
+  each joint's RMS noise angle (degrees), and the root translation's standard deviation per axis (cm);
+* **jitter**: the output's mean joint acceleration ``|p[f+1] − 2 p[f] + p[f−1]|`` (cm/frame²);
+* **foot skate**: how far the contact points move from one frame to the next while in contact
+  (mm/frame, mean and max).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+# a joint belongs to the part of its nearest ancestor (itself included) named here; else the trunk
+PART_ROOTS = (("l_wrist", "left hand"), ("r_wrist", "right hand"), ("l_clavicle", "left arm"),
+              ("r_clavicle", "right arm"), ("l_upleg", "left leg"), ("r_upleg", "right leg"), ("c_neck", "head"))
+
+
+@dataclass(frozen=True)
+class Noise:
+    """The input's estimated noise: per rotation joint (RMS angle, radians) and per translation axis (cm)."""
+
+    rotation: np.ndarray     # (Jr,) radians
+    translation: np.ndarray  # (3,) cm
+
+
+def body_parts(names: list[str], parents: np.ndarray, joints: np.ndarray, root: int) -> list[str]:
+    """The body part of each of ``joints``: ``root`` for the root, else by its nearest named ancestor."""
+    roots = {n: part for n, part in PART_ROOTS}
+    out = []
+    for j in joints:
+        if int(j) == root:
+            out.append("root")
+            continue
+        k, part = int(j), "trunk"
+        while k >= 0:
+            if names[k] in roots:
+                part = roots[names[k]]
+                break
+            k = int(parents[k])
+        out.append(part)
+    return out
+
+
+def noise_record(noise: Noise, parts: list[str]) -> dict[str, Any]:
+    """JSON-ready noise per body part (degrees) and of the root translation (cm per axis)."""
+    deg = np.degrees(noise.rotation)
+    order = ["root", "trunk", "head", "left arm", "right arm", "left hand", "right hand", "left leg", "right leg"]
+    by_part = {}
+    for p in order + sorted(set(parts) - set(order)):
+        sel = [d for d, q in zip(deg, parts) if q == p]
+        if sel:
+            by_part[p] = round(float(np.median(sel)), 3)
+    return {"rotation_deg": by_part, "translation_cm": [round(float(v), 3) for v in noise.translation]}
+
+
+def jitter(positions: np.ndarray) -> float:
+    """Mean joint acceleration (cm/frame²) of ``(F, J, 3)``; 0 below 3 frames."""
+    if positions.shape[0] < 3:
+        return 0.0
+    acc = positions[2:] - 2 * positions[1:-1] + positions[:-2]
+    return float(np.linalg.norm(acc, axis=-1).mean())
+
+
+def foot_skate_mm(points: np.ndarray, contacts: np.ndarray) -> tuple[float, float]:
+    """Mean and largest step (mm/frame) of contact points ``(F, n, 3)`` cm while in contact at both frames."""
+    both = contacts[1:] & contacts[:-1]
+    if not both.any():
+        return 0.0, 0.0
+    step = np.linalg.norm(np.diff(points, axis=0), axis=-1)[both] * 10.0
+    return float(step.mean()), float(step.max())
+
+
+def quality_record(positions: np.ndarray, points: np.ndarray, contacts: np.ndarray) -> dict[str, Any]:
+    """The output's jitter and foot skate, JSON-ready."""
+    mean, worst = foot_skate_mm(points, contacts)
+    return {"jitter_cm_per_frame2": round(jitter(positions), 4), "foot_skate_mm": {"mean": round(mean, 3),
+                                                                                   "max": round(worst, 3)}}
+
+
+__all__ = ["Noise", "PART_ROOTS", "body_parts", "foot_skate_mm", "jitter", "noise_record", "quality_record"]

@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from mhr_cli.model import Model
+from mhr_cli.motion.contacts import FeetModel
 from mhr_cli.motion.so3 import qmul
 from mhr_cli.motion.space import PoseSpace
-from mhr_cli.motion.synthetic import Estimates, Truth, _anchor_root, _flatten_feet, _set, noisy_estimates, \
-    procedural_walk, write_frames
+from mhr_cli.motion.synthetic import Estimates, Truth, _set, noisy_estimates, procedural_walk, write_frames
 from mhr_cli.motion.world import RootFrame
 from mhr_cli.params import Params
 from mhr_cli.rotations import matrix_to_quaternion
@@ -54,11 +54,37 @@ def standing(model: Model, frames: int = 90, fps: float = 30.0, seed: int = 0,
         _set(pose, names, f"{side}_knee_bend", 0.05)
     _set(pose, names, "head_twist", 0.2 * np.sin(2 * np.pi * 0.25 * t))
     _set(pose, names, "root_ry", 0.3)
-    _flatten_feet(model, pose)
-    stance = np.ones((frames, 2), bool)
-    _anchor_root(model, pose, stance, at)
     identity = rng.normal(0, 0.6, (1, 45))
+    sole = FeetModel(model, np.ones(P, bool)).sole_offsets(identity[0], np.where(scale, pose[0], 0.0))
+    _flat_soles(model, pose, sole)
+    # the root: the feet's soles on y = 0, the body at ``at``
+    space = PoseSpace(model)
+    p = joints(model, pose)[:, [model.skeleton.index(j) - 1 for j in ("l_subtalar", "l_ball", "r_subtalar",
+                                                                      "r_ball")]]
+    t = np.zeros((frames, 3))
+    t[:, 1] = -(p[..., 1] - sole).mean(axis=1)
+    t[:, 0] = at[0] - p[:, :, 0].mean(axis=1)
+    t[:, 2] = at[1] - p[:, :, 2].mean(axis=1)
+    pose[:, space.translation] = space.translation_parameters(space.root_translation(pose) + t)
+    stance = np.ones((frames, 2), bool)
     return Truth(Params(identity, pose, np.zeros((frames, 72)), fps, "standing"), stance, fps)
+
+
+def _flat_soles(model: Model, pose: np.ndarray, sole: np.ndarray) -> None:
+    """Each ankle bent so that the heel's and the toe's soles are at one height (a foot flat on the floor)."""
+    names = model.parameter_names
+    for side, (h, b) in (("l", (0, 1)), ("r", (2, 3))):
+        k = names.index(f"{side}_foot_bend")
+        idx = [model.skeleton.index(f"{side}_subtalar") - 1, model.skeleton.index(f"{side}_ball") - 1]
+        want = sole[b] - sole[h]
+        for _ in range(8):
+            p = joints(model, pose)[:, idx, 1]
+            slope = p[:, 1] - p[:, 0] - want
+            pose2 = pose.copy()
+            pose2[:, k] += 1e-4
+            p2 = joints(model, pose2)[:, idx, 1]
+            d = (p2[:, 1] - p2[:, 0] - want - slope) / 1e-4
+            pose[:, k] -= slope / np.where(np.abs(d) > 1e-9, d, 1.0)
 
 
 # -- cameras ----------------------------------------------------------------------------------------
@@ -155,7 +181,7 @@ def clip(model: Model, name: str) -> Clip:
         truth = procedural_walk(model, 150, seed=2, start=(-150.0, -550.0))
         R, c = camera_pose(pitch=10.0, roll=8.0, centre=(0.0, 120.0, 0.0))
         kw = dict(spikes=2, flips=0, gap=0, seed=8)
-    elif name == "moving":
+    elif name in ("moving", "scaled"):
         F = 150
         truth = standing(model, F, at=(0.0, -400.0))
         u = np.arange(F) / (F - 1)
@@ -278,7 +304,6 @@ def metrics(model: Model, pose: np.ndarray, truth: np.ndarray, stance: np.ndarra
     p, q = joints(model, pose), joints(model, truth)
     err = np.linalg.norm(p - q, axis=-1)                                        # (F, J)
     rr = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1)
-    w = np.linalg.norm(_aligned(p, q[:2].reshape(-1, 3), False) - q, axis=-1) if False else None
     s2, R2, t2 = _similarity(p[:2].reshape(-1, 3), q[:2].reshape(-1, 3), False)
     w = np.linalg.norm(p @ R2.T + t2 - q, axis=-1)
     wa = np.linalg.norm(_aligned(p, q, True) - q, axis=-1)

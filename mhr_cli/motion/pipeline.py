@@ -32,13 +32,16 @@ from mhr_cli.motion.body import Body, estimate_body
 from mhr_cli.motion.contacts import POINTS, ContactOptions, FeetModel, contact_spans, detect_contacts, plant_feet
 from mhr_cli.motion import smoother as spline
 from mhr_cli.motion.filters import SmoothOptions, smooth_rotations, smooth_vectors
+from mhr_cli.motion.camera import Trajectory, estimate_scale
 from mhr_cli.motion.frames import Observations
+from mhr_cli.motion.gravity import Y, camera_tilt, floor_of, level_pose, rotation_between
 from mhr_cli.motion.quality import Noise, body_parts, noise_record, quality_record
 from mhr_cli.motion.outliers import FLIP, rotation_outliers, translation_outliers
 from mhr_cli.motion.smoother import rotation_noise, vector_noise
 from mhr_cli.motion.so3 import qnormalize
 from mhr_cli.motion.space import PoseSpace
 from mhr_cli.motion.timeline import fill_rotations, fill_vectors, runs, split_segments
+from mhr_cli.motion.world import RootFrame
 from mhr_cli.params import Params
 from mhr_cli.rotations import continuous_quaternions
 from mhr_cli.threads import single_blas_thread
@@ -46,6 +49,7 @@ from mhr_cli.threads import single_blas_thread
 ROOT_MODES = ("camera", "centered", "grounded")
 DEFAULT_FPS = 30.0
 CAMERA_TO_MODEL = np.array([1.0, -1.0, -1.0]) * 100.0   # SAM 3D Body camera metres → model cm
+NECK = "c_neck"                     # the body's up runs from the feet to here
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,7 @@ class AnimateOptions:
     plant: bool = True
     contact: ContactOptions = ContactOptions()
     clamp: bool = False                 # strict limits also for the parameters the model locks
+    camera_scale: float | None = 1.0    # a camera trajectory's unit in metres; None: estimated (auto)
 
     def check(self) -> None:
         """``InvalidParameters`` for settings that cannot work."""
@@ -73,6 +78,8 @@ class AnimateOptions:
             raise InvalidParameters(f"unknown root mode '{self.root}' (use {', '.join(ROOT_MODES)})")
         if self.fps is not None and (not math.isfinite(self.fps) or self.fps <= 0):
             raise InvalidParameters(f"fps must be a positive number, got {self.fps}")
+        if self.camera_scale is not None and (not math.isfinite(self.camera_scale) or self.camera_scale <= 0):
+            raise InvalidParameters(f"--camera-scale must be a positive number or auto, got {self.camera_scale}")
         if self.max_gap < 0 or self.outlier_window < 1:
             raise InvalidParameters("max-gap must be ≥ 0 and the outlier window ≥ 1 frame")
         try:
@@ -151,14 +158,16 @@ def _warn(message: str) -> None:
     warnings.warn(message, MhrWarning, stacklevel=3)
 
 
-def animate(obs: Observations, model: Model, options: AnimateOptions = AnimateOptions()) -> Animation:
-    """One animation (in segments) from per-frame estimates of one person."""
+def animate(obs: Observations, model: Model, options: AnimateOptions = AnimateOptions(),
+            camera: Trajectory | None = None) -> Animation:
+    """One animation (in segments) from per-frame estimates of one person; with ``camera``, the moving
+    camera's poses, the body is placed in the trajectory's world."""
     options.check()
     with single_blas_thread():   # small dense solves: BLAS threads only cost here
-        return _animate(obs, model, options)
+        return _animate(obs, model, options, camera)
 
 
-def _animate(obs: Observations, model: Model, options: AnimateOptions) -> Animation:
+def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: Trajectory | None) -> Animation:
     src = obs.source
     if obs.num_frames < 2:
         raise InvalidParameters(f"{obs.label(0) if obs.num_frames else src}: a single frame; an animation needs "
@@ -172,6 +181,17 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions) -> Animat
     for row in np.flatnonzero(body.outliers):
         _warn(f"{obs.label(row)}: a different body (identity and skeleton {body.distance_cm[row]:.1f} cm from the "
               "clip's); treated as a gap")
+    if camera is not None:
+        has_pose, cam_R, cam_c = camera.at(obs.frames, fps)
+        if not has_pose.any():
+            raise InvalidParameters(f"{camera.source}: no camera pose matches a frame of {src} (frames "
+                                    f"{int(obs.frames[0])}-{int(obs.frames[-1])} at {fps:g} fps)")
+        missing = valid & ~has_pose
+        if missing.any():
+            rows = np.flatnonzero(missing)
+            _warn(f"{camera.source}: {len(rows)} frame(s) have no camera pose (first: frame {int(obs.frames[rows[0]])});"
+                  " treated as gaps")
+        valid &= has_pose
     if valid.sum() < 2:
         raise InvalidParameters(f"{src}: fewer than 2 frames share one body")
     first = int(obs.frames[0])
@@ -194,17 +214,38 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions) -> Animat
     cam_t = timeline(obs.cam_t)
     segments, dropped = [], []
     spans = split_segments(valid_t, options.max_gap)
+    views: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(spans)
+    world: dict[str, Any] = {}
+    if camera is not None:
+        R_t = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
+        c_t = np.zeros((T, 3))
+        R_t[at], c_t[at] = cam_R, cam_c
+        views = [(R_t[sp.start:sp.stop], c_t[sp.start:sp.stop]) for sp in spans]
+        scale = options.camera_scale
+        world["camera"] = {"file": camera.source.rsplit("/", 1)[-1], "frames_with_pose": int(has_pose.sum())}
+        if scale is None:
+            long = [(sp, v) for sp, v in zip(spans, views) if sp.length >= 8]
+            if not long:
+                raise InvalidParameters("--camera-scale auto: no stretch of 8 or more frames to find the scale on")
+            feet_cam = [_camera_points(space, feet, body, pose_t[sp.start:sp.stop], cam_t[sp.start:sp.stop],
+                                       valid_t[sp.start:sp.stop]) for sp, _ in long]
+            scale, used = estimate_scale([f[0] for f in feet_cam], [f[1] for f in feet_cam], [v[0] for _, v in long],
+                                         [v[1] for _, v in long], sole, fps, options.contact)
+            world["camera"].update(scale=round(scale, 6), scale_from="auto", scale_contact_frames=used)
+        else:
+            world["camera"].update(scale=scale, scale_from="given")
+        views = [(R, c * scale) for R, c in views]
     for a, b in zip(spans[:-1], spans[1:]):
         _warn(f"{src}: frames {first + a.stop}-{first + b.start - 1} have no estimate ({b.start - a.stop} frames, "
               f"more than --max-gap {options.max_gap}); the animation is split there")
-    for span in spans:
+    for k, span in enumerate(spans):
         if span.length < 2:
             dropped.append([first + span.start, first + span.stop - 1])
             _warn(f"{src}: frame {first + span.start} stands alone between long gaps; left out")
             continue
         sl = slice(span.start, span.stop)
         segments.append(_segment(space, feet, body, sole, np.arange(span.start, span.stop) + first, pose_t[sl],
-                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options))
+                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options, views[k], world))
     if not segments:
         raise InvalidParameters(f"{src}: no stretch of 2 or more frames to animate")
     return Animation(segments, body, fps, src, options, dropped)
@@ -227,13 +268,17 @@ def _limit_envelope(space: PoseSpace, obs: Observations, strict: bool) -> tuple[
 
 def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, frames: np.ndarray,
              pose: np.ndarray, expr: np.ndarray, cam: np.ndarray, ok: np.ndarray, fps: float,
-             lo: np.ndarray, hi: np.ndarray, o: AnimateOptions) -> Segment:
+             lo: np.ndarray, hi: np.ndarray, o: AnimateOptions, view: tuple[np.ndarray, np.ndarray] | None,
+             world: dict[str, Any]) -> Segment:
     F = len(frames)
     times = np.arange(F) / fps
     pose = np.where(space.skeleton, body.skeleton, pose)
     translation = space.root_translation(np.nan_to_num(pose)) + cam * CAMERA_TO_MODEL
     ref = fill_vectors(pose, ok)
     q = space.quaternions(ref)
+    frame = RootFrame.of(space, body.skeleton)
+    if view is not None:   # the body into the moving camera's world, before anything looks at its motion
+        q[:, space.root_row], translation = frame.move(q[:, space.root_row], translation, view[0], view[1])
     outliers: dict[str, list[int]] = {"flip": [], "spike": [], "crowd": [], "translation": []}
     ok_joint = np.repeat(ok[:, None], len(space.joints), axis=1)
     ok_frame, ok_trans = ok.copy(), ok.copy()
@@ -278,8 +323,13 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     out[:, space.skeleton] = body.skeleton[space.skeleton]
     out[:, space.translation] = space.translation_parameters(translation)
     out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
-    # contacts (always from the motion as the camera saw it) and planting
     model = space.model
+    world = dict(world)
+    if o.root == "grounded":   # gravity from the floor: the scene levelled, contacts and planting in it
+        out, world_floor = _level(space, feet, frame, sole, out, fps, o, view)
+        out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
+        world.update(world_floor)
+    # contacts and planting
     points = model.skeleton_state(model.joint_parameters(out)).translation[:, feet.joints]
     contacts, _ = detect_contacts(points, sole, fps, o.contact)
     plant_error = 0.0
@@ -299,7 +349,43 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     final = model.skeleton_state(model.joint_parameters(out)).translation
     parts = body_parts(model.skeleton.names, model.skeleton.parents, space.joints, space.root)
     return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
-                   noise_record(noise, parts), quality_record(final, final[:, feet.joints], contacts))
+                   noise_record(noise, parts), quality_record(final, final[:, feet.joints], contacts), world)
+
+
+def _camera_points(space: PoseSpace, feet: FeetModel, body: Body, pose: np.ndarray, cam: np.ndarray,
+                   ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Contact points ``(F, 4, 3)`` and neck ``(F, 3)`` in the camera frame from the raw estimates (gaps
+    filled, smoothed as points): enough to find contacts and the trajectory's scale before filtering."""
+    model = space.model
+    pose = fill_vectors(np.where(space.skeleton, body.skeleton, pose), ok)
+    pose[:, space.translation] = space.translation_parameters(fill_vectors(cam, ok) * CAMERA_TO_MODEL)
+    joints = model.skeleton_state(model.joint_parameters(pose)).translation
+    neck = model.skeleton.index(NECK) if NECK in model.skeleton.names else space.root
+    pts = np.concatenate([joints[:, feet.joints], joints[:, neck][:, None]], axis=1)
+    pts = spline.smooth_vectors(pts, ok).values
+    return pts[:, :-1], pts[:, -1]
+
+
+def _level(space: PoseSpace, feet: FeetModel, frame: RootFrame, sole: np.ndarray, out: np.ndarray, fps: float,
+           o: AnimateOptions, view: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, dict[str, Any]]:
+    """The motion rotated so that the floor fitted to its contacts is level (+Y up), and the record of it:
+    the camera's pitch and roll (the first frame's, for a moving camera), the floor and its support."""
+    model = space.model
+    joints = model.skeleton_state(model.joint_parameters(out)).translation
+    neck = model.skeleton.index(NECK) if NECK in model.skeleton.names else space.root
+    normal, floor = floor_of(joints[:, feet.joints], joints[:, neck], sole, fps, o.contact)
+    R = rotation_between(normal, Y)
+    cam_R, cam_c = (view[0][0], view[1][0]) if view is not None else (np.eye(3), np.zeros(3))
+    pitch, roll = camera_tilt(cam_R.T @ normal)
+    rec: dict[str, Any] = {"pitch_deg": round(pitch, 3), "roll_deg": round(roll, 3)}
+    if floor is not None:
+        rec["floor"] = {"normal": [round(float(v), 6) for v in floor.normal],
+                        "camera_height_cm": round(float(floor.normal @ cam_c - floor.offset), 3),
+                        "contact_points": floor.points, "inliers": floor.inliers}
+    else:
+        _warn("no floor found under the feet (too few contacts); up is the body's own")
+        rec["floor"] = None
+    return level_pose(space, frame, out, R), rec
 
 
 __all__ = ["ROOT_MODES", "AnimateOptions", "Animation", "Segment", "animate"]

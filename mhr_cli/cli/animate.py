@@ -10,7 +10,22 @@ from mhr_cli.cli.batch import batch_options, batch_setup, run_batch
 from mhr_cli.cli.shared import assets_option, lod_option, output_option, skeleton_options
 
 ROOT_CHOICES = ("camera", "centered", "grounded")
-SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
+SMOOTH_CHOICES = ("auto", "spline", "one-euro", "savgol", "gaussian", "none")
+
+
+def _scale(value: str | None) -> float | None:
+    """``--camera-scale``: a positive number, or ``auto`` (None)."""
+    import math
+
+    if value is None or value == "auto":
+        return None
+    try:
+        s = float(value)
+    except ValueError:
+        raise click.BadParameter(f"'{value}' is neither a positive number nor auto") from None
+    if not math.isfinite(s) or s <= 0:
+        raise click.BadParameter(f"'{value}' is neither a positive number nor auto")
+    return s
 
 
 @click.command("animate")
@@ -34,8 +49,16 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 @click.option("--root", type=click.Choice(ROOT_CHOICES), default="camera", show_default=True,
               help="Root motion: as the (static) camera saw it, none (in place at the origin), or grounded "
                    "(floor at y = 0, first frame over the origin).")
-@click.option("--smooth", type=click.Choice(SMOOTH_CHOICES), default="one-euro", show_default=True,
-              help="Temporal filter of rotations (on SO(3)), translation and expressions.")
+@click.option("--camera", "camera_file", type=click.Path(path_type=Path), default=None,
+              help="The camera's per-frame poses (a moving camera): a TUM trajectory (timestamp tx ty tz qx qy qz qw, "
+                   "camera-to-world, OpenCV axes, metres), a COLMAP images.txt or an .npz with poses (F, 4, 4). "
+                   "The body goes into the trajectory's world.")
+@click.option("--camera-scale", "camera_scale", default="1",
+              help="Metres per unit of the --camera trajectory (monocular SLAM is up to scale), or auto: the scale "
+                   "that keeps planted feet still.  [default: 1]")
+@click.option("--smooth", type=click.Choice(SMOOTH_CHOICES), default="auto", show_default=True,
+              help="Temporal filter of rotations (on SO(3)), translation and expressions: auto is the spline "
+                   "smoother (strength per joint from its estimated noise) offline, One-Euro with --causal.")
 @click.option("--min-cutoff", type=click.FloatRange(min=0, min_open=True), default=0.7, show_default=True,
               help="One-Euro: cutoff frequency at rest (Hz); lower = smoother.")
 @click.option("--beta", type=click.FloatRange(min=0), default=0.8, show_default=True,
@@ -78,7 +101,7 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 @batch_options
 def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: str, fmt: str | None,
             clips_flag: bool, fps: float | None,
-            person: int | None, track: int | None, root: str, smooth: str, min_cutoff: float, beta: float,
+            person: int | None, track: int | None, root: str, camera_file: Path | None, camera_scale: str, smooth: str, min_cutoff: float, beta: float,
             d_cutoff: float, causal: bool, window: int, polyorder: int, sigma: float, max_gap: int,
             spike_threshold: float, no_outliers: bool, identity_method: str, plant: bool, contact_height: float,
             contact_speed: float, blend: int, contact_drag: float, clamp: bool, skeleton: str | None, rest: str | None,
@@ -111,8 +134,12 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     from mhr_cli.outputs import OutputRun
 
     t0 = time.perf_counter()
+    try:
+        scale = _scale(camera_scale)
+    except click.BadParameter as e:
+        raise InvalidParameters(f"--camera-scale: {e.message}") from None
     options = AnimateOptions(
-        fps=fps, root=root, max_gap=max_gap, outliers=not no_outliers, spike_threshold=spike_threshold,
+        fps=fps, root=root, camera_scale=scale, max_gap=max_gap, outliers=not no_outliers, spike_threshold=spike_threshold,
         identity=identity_method, plant=plant, clamp=clamp,
         smooth=SmoothOptions(smooth, min_cutoff, beta, d_cutoff, causal, window, polyorder, sigma),
         contact=ContactOptions(height=contact_height, speed=contact_speed, blend=blend, drag=contact_drag))
@@ -124,6 +151,8 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     if not clipset.batch and output.is_dir():
         raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
                             "a folder of clip folders, or --clips (a folder of stacked .npz files)")
+    if camera_file is not None and (clipset.batch or jobs > 1 or scheduler or shard or resume or journal):
+        raise InvalidParameters(f"{camera_file}: --camera is one clip's camera; it does not apply to a batch")
     if clipset.batch or jobs > 1 or scheduler or shard or resume or journal:
         from mhr_cli.motion.jobs import AnimateSpec, batch_extension, plan_animate
         from mhr_cli.motion.clips import output_folder
@@ -149,8 +178,13 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     options.check()
     model = load_model(assets, int(lod))
     obs = read_observations(clipset.clips[0].path, model.num_parameters, person=person, track=track)
+    trajectory = None
+    if camera_file is not None:
+        from mhr_cli.motion.camera import read_trajectory
+
+        trajectory = read_trajectory(camera_file)
     t_read = time.perf_counter()
-    anim = run(obs, model, options)
+    anim = run(obs, model, options, trajectory)
     t_anim = time.perf_counter()
     rig = RigOptions(fps=anim.fps, bake_identity=bake_identity, bake_correctives=bake_correctives,
                      correctives=not no_correctives, skeleton=skeleton or "mhr", rest=rest or "model", units=units,
@@ -170,6 +204,7 @@ def _summary(obs, anim, files, output, report, plant, root, identity_method, t0,
     from mhr_cli.files import json_bytes, write_bytes_atomic
     from mhr_cli.motion import segment_paths
     from mhr_cli.motion.contacts import POINTS
+    from mhr_cli.motion.quality import describe_world
 
     seconds = time.perf_counter() - t0
 
@@ -192,6 +227,8 @@ def _summary(obs, anim, files, output, report, plant, root, identity_method, t0,
             else "not planted"
         click.echo(f"segment {k}: frames {meta['frames'][0]}-{meta['frames'][1]} → {path.name}; outliers: "
                    f"{'; '.join(parts) or 'none'}; filled: {filled or 'none'}; contacts: {contacts} ({planted})")
+        for line in describe_world(meta):
+            click.echo(f"  {line}")
     for f in files:
         click.echo(f"wrote {f} ({f.stat().st_size:,} bytes)")
     F = sum(s.num_frames for s in segs)

@@ -59,7 +59,7 @@ def neighbour_distance(q: np.ndarray, valid: np.ndarray, window: int) -> np.ndar
 def _rolling_max(x: np.ndarray, window: int) -> np.ndarray:
     F = x.shape[0]
     out = x.copy()
-    for k in range(1, window + 1):
+    for k in range(1, min(window, F - 1) + 1):    # a window wider than the clip reaches its ends only
         out[k:] = np.maximum(out[k:], x[:F - k])
         out[:F - k] = np.maximum(out[:F - k], x[k:])
     return out

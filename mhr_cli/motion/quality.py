@@ -81,4 +81,32 @@ def quality_record(positions: np.ndarray, points: np.ndarray, contacts: np.ndarr
                                                                                    "max": round(worst, 3)}}
 
 
-__all__ = ["Noise", "PART_ROOTS", "body_parts", "foot_skate_mm", "jitter", "noise_record", "quality_record"]
+def describe_world(meta: dict[str, Any]) -> list[str]:
+    """Printable lines of a segment record's noise, quality and world (camera, scale, floor)."""
+    lines = []
+    noise = meta.get("noise") or {}
+    if noise:
+        parts = ", ".join(f"{k} {v:.1f}°" for k, v in noise["rotation_deg"].items())
+        t = "/".join(f"{v:.1f}" for v in noise["translation_cm"])
+        lines.append(f"noise (estimated): {parts}; root translation {t} cm (x/y/z)")
+    q = meta.get("quality") or {}
+    if q:
+        fs = q["foot_skate_mm"]
+        lines.append(f"quality: jitter {q['jitter_cm_per_frame2']:.3f} cm/frame²; foot skate in contacts "
+                     f"{fs['mean']:.2f} mm/frame (max {fs['max']:.2f})")
+    w = meta.get("world") or {}
+    cam = w.get("camera")
+    if cam:
+        how = (f"auto, from {cam['scale_contact_frames']} contact frames" if cam["scale_from"] == "auto" else "given")
+        lines.append(f"camera: {cam['file']}, {cam['frames_with_pose']} frames with a pose; scale {cam['scale']:.4g} "
+                     f"({how})")
+    if "pitch_deg" in w:
+        fl = w.get("floor")
+        where = (f"floor {fl['camera_height_cm'] / 100:.2f} m below the camera, normal "
+                 f"({', '.join(f'{v:.3f}' for v in fl['normal'])}), {fl['inliers']} of {fl['contact_points']} contact "
+                 "points on it" if fl else "no floor found (up from the body)")
+        lines.append(f"gravity: camera pitch {w['pitch_deg']:.1f}° (down), roll {w['roll_deg']:.1f}°; {where}")
+    return lines
+
+
+__all__ = ["Noise", "describe_world", "PART_ROOTS", "body_parts", "foot_skate_mm", "jitter", "noise_record", "quality_record"]

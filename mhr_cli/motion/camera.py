@@ -6,7 +6,7 @@ trajectory's own unit — monocular SLAM is up to scale):
 * **TUM** text (what DPVO, DROID-SLAM and ORB-SLAM write): ``timestamp tx ty tz qx qy qz qw`` per line,
   ``#`` comments; a pose belongs to the frame whose time (frame number ÷ fps) is nearest, within half
   a frame;
-* **COLMAP** ``images.txt``: per image a line ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``
+* **COLMAP** ``images.txt`` (a file name ending in ``images.txt``): per image a line ``IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME``
   (world-to-camera) and a line of 2D points (ignored); the frame is the number in ``NAME``, as for the
   per-frame files (the last group of digits);
 * **.npz**: ``poses`` (F, 4, 4) camera-to-world (or the file's only (F, 4, 4) array), with optional
@@ -20,7 +20,6 @@ is found by least squares over the contacts (:func:`estimate_scale`).
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -208,7 +207,7 @@ def read_trajectory(path: str | Path) -> Trajectory:
     if p.suffix.lower() == ".npz":
         return _read_npz(p)
     text = safeload.read_text(p, InvalidParameters, "camera trajectory")
-    if re.fullmatch(r"images.*\.txt", p.name.lower()):
+    if p.name.lower().endswith("images.txt"):
         return _read_colmap(p, text)
     return _read_tum(p, text)
 

@@ -558,6 +558,40 @@ def _read_frames(path: Path, ctx: Any) -> None:
     read_observations(path, 204)
 
 
+# -- camera trajectories (mhr animate --camera) ------------------------------------------------------
+
+_TUM = ("# timestamp tx ty tz qx qy qz qw\n0.000000 0.1 -0.2 0.3 0 0 0 1\n0.033333 0.12 -0.2 0.31 0.01 0 0 0.99995\n"
+        "0.066667 0.14 -0.21 0.32 0.02 0.01 0 0.9997\n")
+_COLMAP = ("# Image list with two lines of data per image:\n1 1 0 0 0 0.1 0.2 0.3 1 frame_0000.jpg\n1.5 2.5 -1 3 4 7\n"
+           "2 0.99995 0.01 0 0 0.1 0.2 0.31 1 frame_0001.jpg\n\n")
+
+
+def _make_camera(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    r = rng.random()
+    if r < 0.3:
+        base = _TUM if rng.random() < 0.5 else _COLMAP
+        name = ".tum.txt" if base is _TUM else ".images.txt"
+        data = mutate_text(base, rng).encode("utf-8", "surrogatepass") if rng.random() < 0.6 else \
+            mutate_bytes(base.encode(), rng)
+        return data, name
+    if r < 0.45:  # well-formed lines with hostile numbers and counts
+        vals = ("0", "1", "-1", "nan", "inf", "1e308", "-0", "1e-320", "0x10", "", "1,2", "9" * 400)
+        lines = [" ".join(rng.choice(vals) for _ in range(rng.choice((7, 8, 9, 10, 11)))) +
+                 (" frame_%d.jpg" % rng.randrange(5) if rng.random() < 0.5 else "") for _ in range(rng.randint(0, 6))]
+        return "\n".join(lines).encode(), rng.choice((".tum.txt", ".images.txt"))
+    if r < 0.5:
+        return b"0 " * rng.choice((100, 100_000)) + b"\n", rng.choice((".tum.txt", ".images.txt"))
+    F = rng.choice((0, 1, 3))
+    return npz_from(rng, {"poses": (F, 4, 4), "timestamps": (F,), "frame": (F,), "other": (F, 4, 4)}), ".npz"
+
+
+def _read_camera(path: Path, ctx: Any) -> None:
+    from mhr_cli.motion.camera import read_trajectory
+
+    traj = read_trajectory(path)      # a name ending in images.txt is COLMAP's, any other text TUM
+    traj.at(np.arange(4), 30.0)
+
+
 # -- the import cache -------------------------------------------------------------------------------
 
 def _make_cache(rng: random.Random, s: Any) -> tuple[bytes, str]:
@@ -631,6 +665,7 @@ READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("smpl", _smpl_seeds, _make_smpl, _read_smpl),
     Reader("motion", lambda: None, _make_motion, _read_motion, context=_motion_model),
     Reader("frames", _frames_seeds, _make_frames, _read_frames),
+    Reader("camera", lambda: None, _make_camera, _read_camera),
     Reader("cache", lambda: None, _make_cache, _read_cache),
     Reader("mesh", lambda: None, _make_mesh, _read_mesh),
 )}

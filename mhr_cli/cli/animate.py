@@ -85,7 +85,7 @@ def _scale(value: str | None) -> float | None:
               help="cm of sole above the floor below which a slow foot point is in contact.")
 @click.option("--contact-speed", type=click.FloatRange(min=0, min_open=True), default=50.0, show_default=True,
               help="cm/s below which a low foot point is in contact.")
-@click.option("--blend", type=click.IntRange(min=0), default=3, show_default=True,
+@click.option("--blend", type=click.IntRange(min=0), default=5, show_default=True,
               help="Frames over which planting fades in and out around a contact.")
 @click.option("--contact-drag", type=click.FloatRange(min=0, min_open=True), default=6.0, show_default=True,
               help="cm a foot point may be pulled to where it is held; further, its contact ends there.")

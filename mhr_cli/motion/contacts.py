@@ -40,7 +40,7 @@ class ContactOptions:
     height: float = 5.0       # cm of sole above its floor to enter a contact (leaves above twice that)
     speed: float = 50.0       # cm/s to enter a contact (leaves above twice that)
     min_frames: int = 3       # shortest contact (and shortest break between two)
-    blend: int = 3            # frames over which planting fades in and out around a contact
+    blend: int = 5            # frames over which planting fades in and out around a contact
     drag: float = 6.0         # cm a contact point may be moved to its held place; further, the contact ends
     floor_window: float = 2.0  # s, the running window of the floor estimate
 

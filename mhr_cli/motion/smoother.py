@@ -10,9 +10,10 @@ the quaternion's numbers, so rotating the whole track rotates the result.
 The strength ``λ`` is chosen per joint by Stein's unbiased risk estimate (SURE, Mallows' C_p) from
 that joint's **noise**, estimated from the data: the robust scale (a trimmed RMS, 90 % kept) of the
 third differences of its track, which white noise inflates 20-fold in variance while a smooth motion
-hardly moves them. All four numbers of a joint's quaternion share its ``λ``; it is taken twice the
-position-optimal one (the position error is flat around its minimum, the acceleration error — jitter
-— is not). ``λ`` is searched on a grid with the fit, residual and trace of the smoother from one
+hardly moves them. All four numbers of a joint's quaternion share its ``λ``: the smoothest one whose
+risk is within two standard deviations of the least (the risk of a short clip is itself noisy, and a
+noise estimate a little low makes a rougher ``λ`` look best; the position error is flat around its
+minimum, the acceleration error — jitter — is not). ``λ`` is searched on a grid with the fit, residual and trace of the smoother from one
 eigendecomposition of ``D₂ᵀD₂`` per track length (long tracks in overlapping windows). Samples far
 from the fit (more than 2 σ) pull it with a bounded weight (Huber's M-estimate by pseudo-observations),
 which matters at the ends, where the outlier tests cannot look.
@@ -33,8 +34,7 @@ LAMBDAS = 10.0 ** np.arange(-2.0, 9.01, 0.125)
 WINDOW = 480                                # longest track solved at once; longer ones in windows
 OVERLAP = 96                                # frames two windows share (cross-faded)
 DIFF3_GAIN = 20.0                           # variance of white noise's third differences (÷ σ²)
-SMOOTHER = 2.0                              # × the position-optimal λ: the position risk is flat around its
-                                            # minimum, the acceleration's (jitter) is not
+TOL = 2.0                                   # standard deviations of the risk a smoother λ may cost
 HUBER = 2.0                                 # residuals beyond this many standard deviations (of the group) are cut
 TRIM = 0.9                                  # share of the smallest squared differences the noise is measured on
 TRIM_GAIN = 0.6230                          # E[z² | z² in its smallest 90 %] of a standard normal z
@@ -67,7 +67,16 @@ def _choose(Z: np.ndarray, e: np.ndarray, groups: np.ndarray, var: np.ndarray) -
     G = int(groups.max()) + 1
     onehot = np.zeros((Z.shape[1], G))
     onehot[np.arange(Z.shape[1]), groups] = 1.0
-    return SMOOTHER * LAMBDAS[np.argmin(risk_col @ onehot, axis=0)]
+    risk = risk_col @ onehot                                 # (L, G)
+    var_g = var @ onehot                                     # (G,)
+    tr = h.sum(axis=1)
+    best = np.argmin(risk, axis=0)
+    # the smoothest λ whose risk is within TOL standard deviations of the least (the risk of a noisy
+    # clip is itself noisy, and an estimated noise a little low makes a rougher λ look better)
+    slack = TOL * var_g[None] * np.sqrt(2.0 * np.maximum(tr[best][None] - tr[:, None], 0.0))
+    ok = risk <= risk[best, np.arange(G)][None] + slack
+    pick = np.where(ok, np.arange(len(LAMBDAS))[:, None], -1).max(axis=0)
+    return LAMBDAS[pick]
 
 
 def _solve(y: np.ndarray, groups: np.ndarray, var: np.ndarray,

@@ -195,9 +195,15 @@ def test_root_modes(clip, result) -> None:  # noqa: ANN001
     points = joint_positions(model, grounded.params.pose)[:, feet.joints]
     soles = points[..., 1] - sole
     assert abs(float(np.median(soles[grounded.contacts]))) < 0.05     # cm: the floor at y = 0
-    # grounded is the camera motion moved as a whole
-    shift = space.root_translation(grounded.params.pose) - space.root_translation(result.segments[0].params.pose)
-    np.testing.assert_allclose(shift, shift[:1].repeat(len(shift), 0), atol=1e-9)
+    # without planting, grounded is the camera's motion moved as a whole (levelled: rotated, then shifted)
+    a = joint_positions(model, animate(obs, model, AnimateOptions(plant=False)).segments[0].params.pose)[:, 1:]
+    b = joint_positions(model, animate(obs, model, AnimateOptions(root="grounded", plant=False)).segments[0]
+                        .params.pose)[:, 1:]                          # (body_world stays at the origin)
+    A, B = a.reshape(-1, 3) - a.reshape(-1, 3).mean(0), b.reshape(-1, 3) - b.reshape(-1, 3).mean(0)
+    U, _, Vt = np.linalg.svd(B.T @ A)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    np.testing.assert_allclose(A @ R.T, B, atol=1e-6)
+    assert np.degrees(np.arccos((np.trace(R) - 1) / 2)) < 5.0          # the demo camera is level: a small tilt
 
 
 def test_a_long_gap_splits_the_clip(clip, tmp_path: Path) -> None:  # noqa: ANN001

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -276,8 +275,8 @@ def main() -> None:
     best = {k: min(v) for k, v in per_round.items()}
     cells: dict[str, str] = {}
     if any(w == PEER for w, _ in best) and 2 in models:
-        print(f"\nratio MHR LOD2 / smplx SMPL-X, frames/s: best of each, and [min, median] of the per-round ratios"
-              f"\n(goal with its correctives: >= 3x at every batch):")
+        print("\nratio MHR LOD2 / smplx SMPL-X, frames/s: best of each, and [min, median] of the per-round ratios"
+              "\n(goal with its correctives: >= 3x at every batch):")
         for what in (GOAL,) + SIDE:
             if (what, 1) not in best:
                 continue
@@ -300,8 +299,8 @@ def main() -> None:
         print(f"| ? ({load_before.split()[0]} → {load_after.split()[0]}) | {cells.get(GOAL, '–')} | "
               f"{cells.get(SIDE[0], '–')} | {cells.get(SIDE[1], '–')} | {cells.get('kernel', '–')} |")
     if not (args.skip_memory or args.quick):
-        print(f"\npeak memory of one batch with its correctives, each in a fresh process (tracemalloc, MB),"
-              f" as README rows:")
+        print("\npeak memory of one batch with its correctives, each in a fresh process (tracemalloc, MB),"
+              " as README rows:")
         print("| LOD | batch | peak | result | beyond result | process RSS before → peak |")
         for lod, F in MEMORY_CASES:
             if lod not in models:

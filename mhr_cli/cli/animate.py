@@ -18,7 +18,24 @@ ROOT_CHOICES = ("camera", "centered", "grounded")
 def _animation_extensions() -> str:
     """The registry's animated formats' extensions, for ``--help``."""
     return "/".join(e for f in writable() if f.animated for e in f.extensions)
-SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
+
+
+SMOOTH_CHOICES = ("auto", "spline", "one-euro", "savgol", "gaussian", "none")
+
+
+def _scale(value: str | None) -> float | None:
+    """``--camera-scale``: a positive number, or ``auto`` (None)."""
+    import math
+
+    if value is None or value == "auto":
+        return None
+    try:
+        s = float(value)
+    except ValueError:
+        raise click.BadParameter(f"'{value}' is neither a positive number nor auto") from None
+    if not math.isfinite(s) or s <= 0:
+        raise click.BadParameter(f"'{value}' is neither a positive number nor auto")
+    return s
 
 
 @click.command("animate")
@@ -40,8 +57,16 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 @click.option("--root", type=click.Choice(ROOT_CHOICES), default="camera", show_default=True,
               help="Root motion: as the (static) camera saw it, none (in place at the origin), or grounded "
                    "(floor at y = 0, first frame over the origin).")
-@click.option("--smooth", type=click.Choice(SMOOTH_CHOICES), default="one-euro", show_default=True,
-              help="Temporal filter of rotations (on SO(3)), translation and expressions.")
+@click.option("--camera", "camera_file", type=click.Path(path_type=Path), default=None,
+              help="The camera's per-frame poses (a moving camera): a TUM trajectory (timestamp tx ty tz qx qy qz qw, "
+                   "camera-to-world, OpenCV axes, metres), a COLMAP images.txt or an .npz with poses (F, 4, 4). "
+                   "The body goes into the trajectory's world.")
+@click.option("--camera-scale", "camera_scale", default="1",
+              help="Metres per unit of the --camera trajectory (monocular SLAM is up to scale), or auto: the scale "
+                   "that keeps planted feet still.  [default: 1]")
+@click.option("--smooth", type=click.Choice(SMOOTH_CHOICES), default="auto", show_default=True,
+              help="Temporal filter of rotations (on SO(3)), translation and expressions: auto is the spline "
+                   "smoother (strength per joint from its estimated noise) offline, One-Euro with --causal.")
 @click.option("--min-cutoff", type=click.FloatRange(min=0, min_open=True), default=0.7, show_default=True,
               help="One-Euro: cutoff frequency at rest (Hz); lower = smoother.")
 @click.option("--beta", type=click.FloatRange(min=0), default=0.8, show_default=True,
@@ -68,7 +93,7 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
               help="cm of sole above the floor below which a slow foot point is in contact.")
 @click.option("--contact-speed", type=click.FloatRange(min=0, min_open=True), default=50.0, show_default=True,
               help="cm/s below which a low foot point is in contact.")
-@click.option("--blend", type=click.IntRange(min=0), default=3, show_default=True,
+@click.option("--blend", type=click.IntRange(min=0), default=5, show_default=True,
               help="Frames over which planting fades in and out around a contact.")
 @click.option("--contact-drag", type=click.FloatRange(min=0, min_open=True), default=6.0, show_default=True,
               help="cm a foot point may be pulled to where it is held; further, its contact ends there.")
@@ -82,7 +107,8 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
                "clip, as mhr fit and mhr convert).")
 @batch_options
 def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: str, fmt: str | None,
-            clips_flag: bool, person: int | None, track: int | None, **kw: Any) -> None:
+            clips_flag: bool, person: int | None, track: int | None, camera_file: Path | None,
+            camera_scale: str, **kw: Any) -> None:
     """Turn a video's per-frame SAM 3D Body outputs (a folder of .npz, or one stacked .npz) into one
     clean animation: one body, root motion, filtered rotations, planted feet.
 
@@ -107,13 +133,20 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     batch_flags = {k: kw.pop(k) for k in ("jobs", "scheduler", "shard", "resume", "journal", "report")}
     rig_flags = {k: kw.pop(k) for k in ("skeleton", "rest", "units", "rotation_order", "bake_identity",
                                         "bake_correctives", "no_correctives")}
-    options = _animate_options(**kw)
+    try:
+        scale = _scale(camera_scale)
+    except click.BadParameter as e:
+        raise InvalidParameters(f"--camera-scale: {e.message}") from None
+    options = replace(_animate_options(**kw), camera_scale=scale)
     if person is not None and track is not None:
         raise InvalidParameters("choose the person with either --person or --track, not both")
     clipset = find_clips(frames, clips_flag, output)
     if not clipset.batch and output.is_dir():
         raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
                             "a folder of clip folders, or --clips (a folder of stacked .npz files)")
+    if camera_file is not None and (clipset.batch or batch_flags["jobs"] > 1
+                                    or any(batch_flags[k] for k in ("scheduler", "shard", "resume", "journal"))):
+        raise InvalidParameters(f"{camera_file}: --camera is one clip's camera; it does not apply to a batch")
     setup = batch_setup(**batch_flags)
     batch = clipset.batch or batch_flags["jobs"] > 1 or any(batch_flags[k] for k in ("scheduler", "shard", "resume",
                                                                                       "journal"))
@@ -128,7 +161,8 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     options.check()
     spec = AnimateSpec(clipset.clips[0].path, outputs[0], assets, int(lod), fmt, options, person, track,
                        rig_flags["bake_identity"], rig_flags["bake_correctives"], not rig_flags["no_correctives"],
-                       rig_flags["skeleton"], rig_flags["rest"], rig_flags["units"], rig_flags["rotation_order"])
+                       rig_flags["skeleton"], rig_flags["rest"], rig_flags["units"], rig_flags["rotation_order"],
+                       camera_file)
     jobs = plan_animate(list(clipset.clips), outputs, spec)
     if batch:
         run_batch("animate", jobs, setup, _clip_description)
@@ -157,6 +191,7 @@ def _summary(source: str, r, output: Path, options, seconds: float, report: Path
     """Print what was read, found and written (the files are printed as they are published)."""
     from mhr_cli.motion import segment_paths
     from mhr_cli.motion.contacts import POINTS
+    from mhr_cli.motion.quality import describe_world
 
     d, meta_all = r.details, r.details["animate"]
     frames, segs = d["frames"], meta_all["segment_records"]
@@ -177,6 +212,8 @@ def _summary(source: str, r, output: Path, options, seconds: float, report: Path
             options.root != "centered" else "not planted"
         click.echo(f"segment {k}: frames {meta['frames'][0]}-{meta['frames'][1]} → {path.name}; outliers: "
                    f"{'; '.join(parts) or 'none'}; filled: {filled or 'none'}; contacts: {contacts} ({planted})")
+        for line in describe_world(meta):
+            click.echo(f"  {line}")
     st, n = r.stages, frames["output"]
     click.echo(f"{n} frames in {seconds:.2f} s ({n / max(seconds, 1e-9):.1f} frames/s; reading "
                f"{st.get('read', 0):.2f} s, animating {st.get('animate', 0):.2f} s, writing {st.get('write', 0):.2f} s)")

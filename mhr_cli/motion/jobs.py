@@ -24,6 +24,7 @@ from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.files import sha256_file
 from mhr_cli.formats import format_for
+from mhr_cli.motion.camera import read_trajectory
 from mhr_cli.motion.clips import Clip
 from mhr_cli.motion.frames import read_observations
 from mhr_cli.motion.output import output_kind, write_animation
@@ -51,6 +52,7 @@ class AnimateSpec:
     rest: str | None = None
     units: str | None = None
     rotation_order: str | None = None
+    camera: Path | None = None             # the moving camera's trajectory file (one clip only)
 
     def rig(self, fps: float) -> RigOptions:
         """The rig options of an animation file at ``fps``."""
@@ -76,8 +78,9 @@ def animate_job(spec: AnimateSpec, tick: Callable[[int], None]) -> JobResult:  #
         t0 = time.perf_counter()
         model = cached_model(spec.assets, spec.lod)
         obs = read_observations(spec.clip, model.num_parameters, person=spec.person, track=spec.track)
+        trajectory = None if spec.camera is None else read_trajectory(spec.camera)
         t1 = time.perf_counter()
-        anim = animate(obs, model, spec.options)
+        anim = animate(obs, model, spec.options, trajectory)
         t2 = time.perf_counter()
         files = write_animation(anim, spec.output, {model.lod: model}, output_kind(spec.output, spec.fmt),
                                 spec.rig(anim.fps))
@@ -123,7 +126,11 @@ def plan_animate(clips: list[Clip], outputs: list[Path], spec: AnimateSpec) -> l
             raise InvalidOutput(f"{out}: output folder '{folder}' does not exist")
         output_kind(out, spec.fmt)
     cached_model(spec.assets, spec.lod)
+    if spec.camera is not None:   # a bad trajectory fails before any work
+        read_trajectory(spec.camera)
     inputs_model = model_files(spec.assets, (spec.lod,))
+    if spec.camera is not None:
+        inputs_model = [*inputs_model, spec.camera]
     _, keys = job_keys(outputs)
     jobs = []
     for i, (clip, out, key) in enumerate(zip(clips, outputs, keys)):

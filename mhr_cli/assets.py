@@ -25,6 +25,7 @@ from mhr_cli.model import LodMesh, Model, Skeleton
 CACHE_VERSION = 2
 MODEL_FILE = "compact_v6_1.model"
 EXPRESSION_NAMES_FILE = "face_expression_names.tsv"   # MHR's official expression names (release layout)
+OFFICIAL_ASSETS_FOLDER = "assets"   # what the official release's assets.zip unzips into
 
 
 def default_assets_dir() -> Path:
@@ -61,7 +62,14 @@ def resolve_assets(assets: str | Path | None) -> Path:
     if not folder.is_dir():
         raise InvalidAsset(f"{folder}: assets folder ({origin}) does not exist or is not a folder")
     if not available_lods(folder):
-        raise InvalidAsset(f"{folder}: no lod{{N}}.fbx files in the assets folder ({origin})")
+        # the official release unzips into an ``assets/`` folder (facebookresearch/MHR's README:
+        # ``unzip assets.zip``; its ``mhr.io.get_default_asset_folder`` is ``<checkout>/assets``):
+        # the folder it was unzipped in works too
+        inner = folder / OFFICIAL_ASSETS_FOLDER
+        if inner.is_dir() and available_lods(inner):
+            return inner
+        raise InvalidAsset(f"{folder}: no lod{{N}}.fbx files in the assets folder ({origin}), nor in "
+                           f"its {OFFICIAL_ASSETS_FOLDER}/ folder")
     return folder
 
 

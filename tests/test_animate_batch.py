@@ -92,7 +92,7 @@ def test_two_local_workers_give_the_sequential_bytes(clips: Path, sequential: di
 
 
 def test_a_dask_local_cluster_gives_the_sequential_bytes(clips: Path, sequential: dict, tmp_path: Path) -> None:
-    pytest.importorskip("distributed", reason="the Dask engine needs mhr[distributed]")
+    pytest.importorskip("distributed", reason="the Dask engine needs mhr-cli[distributed]")
     out = tmp_path / "out"
     out.mkdir()
     done = _cli("animate", clips, "-o", out, *ARGS, "--scheduler", "local:2", "--report", tmp_path / "r.json")

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-distributed = pytest.importorskip("distributed", reason="the Dask engine needs mhr[distributed]")
+distributed = pytest.importorskip("distributed", reason="the Dask engine needs mhr-cli[distributed]")
 
 from mhr_cli.cli import main  # noqa: E402
 from mhr_cli.distributed import Engine, run_jobs  # noqa: E402

@@ -16,6 +16,7 @@ import click
 from mhr_cli.cli import eval as eval_cmd
 from mhr_cli.cli import animate, convert, export, fit, info, mapping, preview, report, sample
 from mhr_cli.cli.shared import CliError
+from mhr_cli.constants import __version__
 from mhr_cli.errors import Interrupted, MhrError, one_line, reset_notes, user_facing
 
 
@@ -70,7 +71,8 @@ def _install_sigterm() -> Any:
 
 
 @click.group(cls=MhrGroup, context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(package_name="mhr")
+@click.version_option(version=__version__, prog_name="mhr",
+                      message="%(prog)s (mhr-cli) %(version)s")
 def main() -> None:
     """MHR (Momentum Human Rig) assets: evaluate the model and export meshes, glTF, USD and BVH; animate video."""
 

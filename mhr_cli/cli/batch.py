@@ -21,7 +21,7 @@ def batch_options(f: Callable) -> Callable:
                           "matrices and array jobs; join the reports with `mhr report merge`).")(f)
     f = click.option("--scheduler", default=None, envvar="MHR_SCHEDULER", show_envvar=True, metavar="ADDRESS",
                      help="Run the jobs on a Dask scheduler (tcp://host:8786), or 'local:N' for a local Dask "
-                          "cluster of N processes. Needs mhr[distributed].")(f)
+                          "cluster of N processes. Needs mhr-cli[distributed].")(f)
     return click.option("--jobs", "jobs", type=click.IntRange(min=1), default=1, show_default=True,
                         help="Local worker processes for a batch.")(f)
 

@@ -10,7 +10,7 @@ nanny; the scheduler runs the job again on another worker, up to ``allowed-failu
 (set here for ``local:N``; a real cluster's scheduler has its own setting, 3 by default), and
 then reports ``KilledWorker``, which fails that job only.
 
-dask and distributed are an optional extra: ``pip install "mhr[distributed]"``.
+dask and distributed are an optional extra: ``pip install "mhr-cli[distributed]"``.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def _distributed() -> Any:
     try:
         import distributed
     except ImportError:
-        raise InvalidOutput("--scheduler needs Dask distributed: pip install \"mhr[distributed]\" "
+        raise InvalidOutput("--scheduler needs Dask distributed: pip install \"mhr-cli[distributed]\" "
                             "(dask and distributed)") from None
     return distributed
 

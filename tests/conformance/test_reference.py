@@ -52,3 +52,27 @@ def test_cli_eval_on_a_sam3d_file(reference_dir, sam3d_outputs, tmp_path) -> Non
     with np.load(tmp_path / "o.npz") as z:
         joints = z["joints"][0] * np.array([1, -1, -1]) / 100
     assert np.abs(joints - sam3d_outputs["img_subj01"]["pred_joint_coords"]).max() <= 1e-5
+
+
+def test_the_official_unzipped_assets_folder_works_as_assets(reference_dir, tmp_path) -> None:
+    """facebookresearch/MHR's release: ``unzip assets.zip`` makes ``assets/`` (lod?.fbx,
+    compact_v6_1.model, corrective_*.npz, mhr_model.pt) in the current folder, which its
+    ``mhr.io.get_default_asset_folder`` expects beside the package; both that folder and the one
+    it was unzipped in work as ``--assets``. Laid out with symlinks to the reference files."""
+    official = tmp_path / "MHR" / "assets"
+    official.mkdir(parents=True)
+    for name in ("lod6.fbx", "compact_v6_1.model", "corrective_activation.npz"):
+        (official / name).symlink_to(reference_dir / name)
+    (official / "mhr_model.pt").write_bytes(b"PK\x03\x04 torchscript, never read")
+    out = {}
+    for n, assets in enumerate((official, official.parent)):
+        out[n] = tmp_path / f"o{n}.npz"
+        r = CliRunner().invoke(main, ["eval", "--assets", str(assets), "--lod", "6", "-o", str(out[n])])
+        assert r.exit_code == 0, r.output
+    assert out[0].read_bytes() == out[1].read_bytes()
+    r = CliRunner().invoke(main, ["info", "--assets", str(official.parent), "--json"])
+    assert r.exit_code == 0 and str(official) in r.output, r.output
+    empty = tmp_path / "empty"
+    (empty / "assets").mkdir(parents=True)
+    r = CliRunner().invoke(main, ["info", "--assets", str(empty)])
+    assert r.exit_code == 3 and "nor in its assets/ folder" in r.output, r.output

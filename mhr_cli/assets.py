@@ -146,10 +146,9 @@ def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
     Columns ``index`` (the expression's column), ``name`` and ``fbx_shape`` (its FBX channel);
     every row must name the FBX channel at its index, so a file for another release is refused.
     """
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InvalidAsset(f"{path}: cannot read the expression names ({e})") from None
+    from mhr_cli.safeload import clip, read_text
+
+    lines = read_text(path, InvalidAsset, "expression names file", 1 << 20).splitlines()
     header = lines[0].split("\t") if lines else []
     if header[:3] != ["index", "name", "fbx_shape"]:
         raise InvalidAsset(f"{path}:1: expected the columns index, name, fbx_shape")
@@ -158,12 +157,13 @@ def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
         if not line.strip():
             continue
         cols = line.split("\t")
-        if len(cols) < 3 or not (cols[0].strip().isascii() and cols[0].strip().isdigit()) or not cols[1].strip():
+        index = cols[0].strip()
+        if len(cols) < 3 or not (index.isascii() and index.isdigit() and len(index) <= 6) or not cols[1].strip():
             raise InvalidAsset(f"{path}:{n}: expected 'index<TAB>name<TAB>fbx_shape'")
-        k, name, shape = int(cols[0]), cols[1].strip(), cols[2].strip()
+        k, name, shape = int(index), cols[1].strip(), cols[2].strip()
         if k >= len(fbx_names) or fbx_names[k] != shape or names[k]:
-            raise InvalidAsset(f"{path}:{n}: expression {k} ({shape}) does not match the FBX's channel "
-                               f"{fbx_names[k] if k < len(fbx_names) else '(none)'}")
+            raise InvalidAsset(f"{path}:{n}: expression {k} ({clip(shape, 60)}) does not match the FBX's channel "
+                               f"{clip(fbx_names[k], 60) if k < len(fbx_names) else '(none)'}")
         names[k] = name
     if not all(names) or len(set(names)) != len(names):
         raise InvalidAsset(f"{path}: needs one distinct name for each of the {len(fbx_names)} expressions")

@@ -40,11 +40,11 @@ def file_digest(path: str | Path) -> str:
     stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
     memo = cache_dir() / "digests" / (hashlib.sha1(str(p).encode()).hexdigest() + ".json")
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError, RecursionError):
-        rec = json.loads(memo.read_text(encoding="utf-8"))
+        rec = json.loads(safeload.read_text(memo, ValueError, "digest record", 1 << 16))
         if rec["stamp"] == stamp and isinstance(rec["sha256"], str):
             return rec["sha256"]
     digest = sha256_file(p)
-    with contextlib.suppress(OSError):
+    with contextlib.suppress(OSError, InvalidOutput):
         memo.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(memo, json.dumps({"path": str(p), "stamp": stamp, "sha256": digest}).encode())
     return digest

@@ -21,7 +21,7 @@ import numpy as np
 
 from mhr_cli import safeload
 from mhr_cli.errors import InvalidOutput
-from mhr_cli.outputs import check_output as check_writable, short_name
+from mhr_cli.outputs import check_outputs, check_regular_target, short_name
 
 
 @contextlib.contextmanager
@@ -34,6 +34,7 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise InvalidOutput(f"{target}: output folder '{folder}' does not exist")
+    check_regular_target(target)   # never replace a device node, FIFO, socket or symlink
     # the temporary name stays well under 255 bytes whatever the target's length
     ext = suffix or target.suffix
     ext = ext if ext and len(ext.encode("utf-8", "surrogateescape")) <= 16 else ".tmp"
@@ -62,7 +63,7 @@ def write_bytes_atomic(target: str | Path, data: bytes) -> None:
 def sha256_file(path: str | Path) -> str:
     """SHA-256 of a file's content (hex), read in blocks."""
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    with safeload.open_regular(path, OSError) as f:   # a FIFO or device raises OSError, never blocks
         for block in iter(lambda: f.read(1 << 22), b""):
             h.update(block)
     return h.hexdigest()
@@ -118,11 +119,12 @@ def read_npz(path: str | Path, error: type[Exception], keys: tuple[str, ...] | N
     return safeload.read_npz_arrays(path, error, wanted, tuple(keys or ()), cap, total)
 
 
-def check_output(path: Path, allowed: tuple[str, ...] = (".npz", ".json")) -> str:
-    """Fail before any work if ``path`` has another suffix or cannot be written
-    (:func:`mhr_cli.outputs.check_output`; a missing folder is made when writing); the suffix."""
+def check_output(path: Path, allowed: tuple[str, ...] = (".npz", ".json"), inputs: tuple[Path | None, ...] = ()) -> str:
+    """Fail before any work if ``path`` has another suffix, cannot be written
+    (:func:`mhr_cli.outputs.check_output`; a missing folder is made when writing) or is one of
+    ``inputs``; the suffix."""
     suffix = path.suffix.lower()
     if suffix not in allowed:
         raise InvalidOutput(f"{path}: unsupported output type '{path.suffix}' (use {', '.join(allowed)})")
-    check_writable(path)
+    check_outputs([(path, "output")], inputs)
     return suffix

@@ -6,6 +6,12 @@ journals) and calls :func:`check_outputs` before loading anything; :class:`Outpu
 the missing folders, records what the run writes, and on any failure (an error, Ctrl-C, SIGTERM)
 removes the files and the folders this run created, so a failing ``--report`` never leaves the
 export behind.
+
+Outputs are only ever regular files (or folders this run makes): an existing device node, FIFO,
+socket or symbolic link at an output path is refused before any work (run as root, ``--report
+/dev/null`` would otherwise replace the system's ``/dev/null``), no output may be an input, and a
+batch's outputs stay inside its output folder on resolved paths (a symlinked subfolder cannot lead
+them out).
 """
 from __future__ import annotations
 
@@ -13,6 +19,7 @@ import contextlib
 import hashlib
 import os
 import shutil
+import stat
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -50,11 +57,39 @@ def _existing_ancestor(folder: Path) -> Path:
     return p
 
 
+def special_kind(path: Path) -> str | None:
+    """What non-regular thing is at ``path`` (not following a final symlink): 'symbolic link',
+    'device node', 'FIFO', 'socket', or None (a regular file, a folder, or nothing)."""
+    try:
+        mode = os.lstat(path).st_mode
+    except (OSError, ValueError):
+        return None
+    if stat.S_ISLNK(mode):
+        return "symbolic link"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "device node"
+    if stat.S_ISFIFO(mode):
+        return "FIFO"
+    if stat.S_ISSOCK(mode):
+        return "socket"
+    return None
+
+
+def check_regular_target(path: Path, what: str = "output") -> None:
+    """Refuse to replace anything but a regular file (or nothing) at ``path``."""
+    kind = special_kind(Path(path))
+    if kind is not None:
+        raise InvalidOutput(f"{path}: is a {kind}, not a regular file ({what}); outputs are only written as "
+                            "regular files: remove it or choose another name")
+
+
 def check_output(path: Path, what: str = "output") -> None:
     """Fail before any work if ``path`` cannot be written: a folder in its place, a file where a
-    folder must be, a folder without write permission (missing folders are made later)."""
+    folder must be, a folder without write permission (missing folders are made later), or a
+    device node, FIFO, socket or symbolic link in its place."""
     path = Path(path)
     check_path_text(path, what)
+    check_regular_target(path, what)
     if path.is_dir():
         raise InvalidOutput(f"{path}: is a folder, not a file ({what})")
     folder = path.parent if str(path.parent) else Path(".")
@@ -67,15 +102,52 @@ def check_output(path: Path, what: str = "output") -> None:
         raise InvalidOutput(f"{path}: cannot be replaced ({what})")
 
 
-def check_outputs(paths: Iterable[tuple[Path, str]]) -> None:
-    """:func:`check_output` for each ``(path, what)``; two roles on one resolved path are an error."""
+def check_outputs(paths: Iterable[tuple[Path, str]], inputs: Iterable[Path | None] = ()) -> None:
+    """:func:`check_output` for each ``(path, what)``; two roles on one resolved path, or an output
+    that is one of ``inputs`` (also through a hard link), are errors."""
     seen: dict[str, str] = {}
+    ins = [Path(p) for p in inputs if p is not None]
+    keys = {resolved(p): p for p in ins}
     for path, what in paths:
         check_output(path, what)
         key = resolved(path)
         if key in seen and seen[key] != what:
             raise InvalidOutput(f"{path}: is both the {seen[key]} and the {what}")
         seen[key] = what
+        same = keys.get(key) or next((p for p in ins if _same_file(p, path)), None)
+        if same is not None:
+            raise InvalidOutput(f"{path}: the {what} would overwrite the input '{same}'")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except (OSError, ValueError):
+        return False
+
+
+def check_inside(root: Path, path: Path, where: str) -> None:
+    """``path`` must be a file inside the folder ``root`` once symlinks are followed (a symlinked
+    subfolder cannot take it out), and not ``root`` itself."""
+    base, full = resolved(root), resolved(path)
+    if full == base:
+        raise InvalidOutput(f"{where}: output '{path}' is the output folder itself, not a file in it")
+    if not full.startswith(base.rstrip(os.sep) + os.sep):
+        raise InvalidOutput(f"{where}: output '{path}' leaves the output folder '{root}' through a symbolic "
+                            "link (or pass --allow-outside)")
+
+
+def check_output_folder(path: Path, why: str, file_suffixes: Iterable[str]) -> None:
+    """``-o`` of a batch names a folder: a missing one named like a file (``a.glb``) is an error,
+    not a folder made under that name; an existing file, or a device, FIFO, socket there too."""
+    check_path_text(path, "output folder")
+    kind = special_kind(path)
+    if kind is not None and not (kind == "symbolic link" and path.is_dir()):
+        raise InvalidOutput(f"{path}: output folder is a {kind} ({why})")
+    if path.exists() and not path.is_dir():
+        raise InvalidOutput(f"{path}: output folder is a file ({why})")
+    if not path.exists() and path.suffix.lower() in {s.lower() for s in file_suffixes}:
+        raise InvalidOutput(f"{path}: -o names a file ('{path.suffix}'), but {why}: give an output folder")
 
 
 def resolved(path: Path) -> str:

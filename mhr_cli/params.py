@@ -57,7 +57,7 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
     """Raw blocks of a parameter file (``identity``/``pose``/``expression``/``fps``), unvalidated."""
     p = Path(path)
     if not p.is_file():
-        raise InvalidParameters(f"{p}: parameter file not found")
+        raise InvalidParameters(f"{p}: parameter file {safeload.not_a_file(p)}")
     suffix = p.suffix.lower()
     if suffix == ".json":
         data = safeload.load_json(p, InvalidParameters, "parameter file")

@@ -12,14 +12,19 @@ in one line. Caps (all per file):
   inflated; dtypes are plain numbers, booleans and strings (no objects, records, complex);
 * JSON/YAML text: ``MAX_TEXT_BYTES`` (32 MiB), nesting depth ``MAX_DEPTH`` (64), integers of at
   most ``MAX_INT_DIGITS`` (20) digits, finite floats only, UTF-8; YAML aliases may expand to at
-  most ``MAX_YAML_NODES`` (100,000) nodes and may not refer to themselves.
+  most ``MAX_YAML_NODES`` (100,000) nodes and may not refer to themselves;
+* only regular files are read: a FIFO, device node or socket given as an input is refused at
+  once (:func:`open_regular` opens without blocking and checks what it opened).
 """
 from __future__ import annotations
 
+import errno
 import io
 import json
 import math
+import os
 import re
+import stat
 import struct
 import zipfile
 import zlib
@@ -39,6 +44,48 @@ MAX_MESSAGE = 200  # characters of a value echoed in a message
 
 # dtype kinds a project file may hold: bool, signed/unsigned ints, floats, bytes and unicode strings
 _KINDS = "biufSU"
+
+
+def open_regular(path: str | Path, error: type[Exception], what: str = "file") -> io.BufferedReader:
+    """``open(path, "rb")`` for a regular file only: a FIFO (which would block until a writer comes),
+    a device node or a socket raises ``error``; a folder raises ``IsADirectoryError`` and a missing
+    file ``FileNotFoundError``, as ``open`` does, for the caller's own message."""
+    p = Path(path)
+    fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise IsADirectoryError(errno.EISDIR, "Is a directory", str(p))
+        if not stat.S_ISREG(mode):
+            kind = ("FIFO" if stat.S_ISFIFO(mode) else "socket" if stat.S_ISSOCK(mode) else "device node")
+            if issubclass(error, OSError):
+                raise error(errno.EINVAL, f"is a {kind}, not a regular file", str(p))
+            raise error(f"{p}: is a {kind}, not a regular file ({what})")
+    except BaseException:
+        os.close(fd)
+        raise
+    return os.fdopen(fd, "rb")
+
+
+def not_a_file(path: str | Path) -> str:
+    """Why ``path`` is not a readable regular file, for a message: 'not found', 'is a folder', 'is a
+    FIFO, not a regular file' …"""
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return "not found"
+    if stat.S_ISDIR(mode):
+        return "is a folder, not a file"
+    if stat.S_ISREG(mode):
+        return "is a file"
+    kind = "FIFO" if stat.S_ISFIFO(mode) else "socket" if stat.S_ISSOCK(mode) else "device node"
+    return f"is a {kind}, not a regular file"
+
+
+def regular_file_size(path: str | Path, error: type[Exception], what: str = "file") -> int:
+    """The size of a regular file (see :func:`open_regular`), without reading it."""
+    with open_regular(path, error, what) as f:
+        return os.fstat(f.fileno()).st_size
 
 
 class _UnsupportedType(Exception):
@@ -130,7 +177,7 @@ def read_npy(path: str | Path, error: type[Exception], max_bytes: int = MAX_ARRA
     """One ``.npy`` array, bounded (see module doc)."""
     p = Path(path)
     try:
-        with open(p, "rb") as f:
+        with open_regular(p, error, ".npy array") as f:
             size = f.seek(0, io.SEEK_END)
             f.seek(0)
             return _read_array(f, size, str(p), error, max_bytes)
@@ -152,11 +199,12 @@ def _key(name: str) -> str:
 
 def _open_zip(p: Path, error: type[Exception]) -> zipfile.ZipFile:
     try:
-        if not zipfile.is_zipfile(p):
-            with open(p, "rb") as f:
+        with open_regular(p, error, ".npz archive") as f:
+            if not zipfile.is_zipfile(f):
+                f.seek(0)
                 magic = f.read(6)
-            what = "a single .npy array, not an .npz archive" if magic == b"\x93NUMPY" else "not a zip archive"
-            raise error(f"{p}: not a readable .npz ({what})")
+                what = "a single .npy array, not an .npz archive" if magic == b"\x93NUMPY" else "not a zip archive"
+                raise error(f"{p}: not a readable .npz ({what})")
         return zipfile.ZipFile(p)
     except FileNotFoundError:
         raise error(f"{p}: file not found") from None
@@ -233,7 +281,7 @@ def read_text(path: str | Path, error: type[Exception], what: str = "file", max_
     """A UTF-8 text file of at most ``max_bytes``; errors name the byte of bad UTF-8."""
     p = Path(path)
     try:
-        with open(p, "rb") as f:
+        with open_regular(p, error, what) as f:
             data = f.read(max_bytes + 1)
     except FileNotFoundError:
         raise error(f"{p}: cannot read {what} (file not found)") from None

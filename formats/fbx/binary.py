@@ -23,6 +23,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from mhr_cli.errors import InvalidAsset
+from mhr_cli.safeload import open_regular
 
 MAGIC = b"Kaydara FBX Binary  \x00"
 _ARRAY_DTYPES = {"f": "<f4", "d": "<f8", "l": "<i8", "i": "<i4", "b": "?"}
@@ -33,6 +34,7 @@ _MAX_DEPTH = 64
 MAX_ARRAY_BYTES = 256 << 20
 MAX_TOTAL_ARRAY_BYTES = 512 << 20
 MAX_NODES = 1_000_000
+MAX_FILE_BYTES = 1 << 30   # a whole FBX file (the official LOD0 is far below), checked before reading
 
 
 @dataclass
@@ -211,9 +213,16 @@ def parse_fbx(path: str | Path) -> tuple[int, FbxNode]:
     """Read and parse a binary FBX file."""
     p = Path(path)
     try:
-        data = p.read_bytes()
+        with open_regular(p, InvalidAsset, "FBX") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size > MAX_FILE_BYTES:
+                raise InvalidAsset(f"{p}: FBX file of {size / 2**30:.1f} GiB is over the "
+                                   f"{MAX_FILE_BYTES >> 20} MiB limit")
+            data = f.read(MAX_FILE_BYTES + 1)
     except OSError as e:
-        raise InvalidAsset(f"{p}: cannot read FBX ({e.strerror})") from None
+        raise InvalidAsset(f"{p}: cannot read FBX ({e.strerror or e})") from None
+    if len(data) > MAX_FILE_BYTES:   # grew while being read
+        raise InvalidAsset(f"{p}: FBX file is over the {MAX_FILE_BYTES >> 20} MiB limit")
     return parse_fbx_bytes(data, str(p))
 
 

@@ -7,14 +7,14 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, run_batch
-from mhr_cli.cli.shared import assets_option, lod_option, output_option, skeleton_options
+from mhr_cli.cli.shared import SafePath, assets_option, lod_option, output_option, skeleton_options
 
 ROOT_CHOICES = ("camera", "centered", "grounded")
 SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 
 
 @click.command("animate")
-@click.argument("frames", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("frames", nargs=-1, required=True, type=SafePath(path_type=Path))
 @output_option("Output: an MHR parameter file (.npz/.json, what mhr export reads) or an animation "
                "(.glb/.gltf/.usda/.usdc/.usdz/.fbx/.bvh). A clip split by long gaps gives NAME_seg0.EXT, "
                "NAME_seg1.EXT, …. For a batch of clips: an existing folder (OUT/CLIP.EXT).", dir_okay=True)
@@ -72,7 +72,7 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 @click.option("--bake-identity", is_flag=True, help="Animation files: identity and skeleton baked into the rest.")
 @click.option("--bake-correctives", is_flag=True, help="Animation files: pose correctives as morph targets.")
 @click.option("--no-correctives", is_flag=True, help="Animation files: no pose correctives.")
-@click.option("--report", type=click.Path(path_type=Path), default=None,
+@click.option("--report", type=SafePath(path_type=Path), default=None,
               help="Write a JSON report: segments, gaps, outliers, contacts, outputs, timings (a batch: one "
                    "entry per clip, as mhr fit and mhr convert).")
 @batch_options

@@ -8,10 +8,12 @@ from typing import Any, Callable
 
 import click
 
+from mhr_cli.cli.shared import SafePath
+
 
 def batch_options(f: Callable) -> Callable:
     """The batch options (see docs/scale.md)."""
-    f = click.option("--journal", type=click.Path(dir_okay=False, path_type=Path), default=None,
+    f = click.option("--journal", type=SafePath(dir_okay=False, path_type=Path), default=None,
                      help="Journal of finished jobs (JSON lines, fsynced per job). [default: REPORT.journal]")(f)
     f = click.option("--resume", is_flag=True,
                      help="Skip jobs a previous run finished (same input SHA-256, options and mhr version, "

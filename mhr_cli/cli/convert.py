@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_option, output_option, progress_bar
+from mhr_cli.cli.shared import (SafePath, assets_option, check_batch_paths, fit_options, fit_summary, lod_option,
+                               output_option, progress_bar)
 
 
 @click.group("convert")
@@ -16,12 +17,12 @@ def convert_group() -> None:
 
 
 @convert_group.command("smpl2mhr")
-@click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
+@click.option("--smpl-model", type=SafePath(dir_okay=False, path_type=Path), required=True,
               help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
-@click.option("--motion", type=click.Path(path_type=Path), required=True,
+@click.option("--motion", type=SafePath(path_type=Path), required=True,
               help="AMASS .npz (poses, betas, trans) or per-part .npz/.pkl/.json (global_orient, body_pose, ...); "
                    "a folder: every motion file in it is a job (-o is then a folder).")
-@click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--mapping", type=SafePath(dir_okay=False, path_type=Path), default=None,
               help="SMPL(-X)→MHR mapping .npz (default: the assets folder's smpl_mappings/).")
 @assets_option
 @lod_option()
@@ -31,7 +32,7 @@ def convert_group() -> None:
               help="Hand poses are absolute (flat) or relative to the model's hand mean. Default: AMASS and "
                    "45-value hand poses flat, PCA hand poses relative to the mean (smplx's defaults).")
 @fit_options
-@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--report", type=SafePath(dir_okay=False, path_type=Path), default=None,
               help="Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).")
 @batch_options
 @output_option("OUT.npz or OUT.json MHR parameter file (+ vertex_error_mm per frame); a folder for a folder "
@@ -49,12 +50,17 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     if motion.is_dir() or jobs > 1 or scheduler or shard or resume or report or journal:
         from mhr_cli.distributed.fitjobs import ConvertSpec, plan_convert
         from mhr_cli.export import check_report_path
+        from mhr_cli.outputs import check_output_folder
 
         check_report_path(report)
+        if motion.is_dir():
+            check_output_folder(output, f"--motion {motion} is a folder", (".npz", ".json", ".pkl"))
         setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
         spec = ConvertSpec(smpl_model, motion, output, assets, int(lod), mapping, single_identity, flat_hand_mean,
                            robust, not no_correctives)
-        run_batch("convert", plan_convert(motion, output, spec), setup, fit_description)
+        planned = plan_convert(motion, output, spec)
+        check_batch_paths(planned, report, setup.journal_path)
+        run_batch("convert", planned, setup, fit_description)
         return
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output
@@ -65,7 +71,7 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     from mhr_cli.smpl.model_file import load_smpl_model
     from mhr_cli.smpl.motion import load_motion
 
-    check_output(output)
+    check_output(output, inputs=(smpl_model, motion, mapping))
     smpl = load_smpl_model(smpl_model)
     params = load_motion(motion, smpl, flat_hand_mean)
     model = load_model(assets, int(lod))
@@ -87,11 +93,11 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
 
 
 @convert_group.command("mhr2smpl")
-@click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
+@click.option("--params", "params_path", type=SafePath(dir_okay=False, path_type=Path), required=True,
               help="MHR parameter file (.json/.npz, or a SAM 3D Body .npz).")
-@click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
+@click.option("--smpl-model", type=SafePath(dir_okay=False, path_type=Path), required=True,
               help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")
-@click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--mapping", type=SafePath(dir_okay=False, path_type=Path), default=None,
               help="MHR→SMPL(-X) mapping .npz (default: the assets folder's smpl_mappings/).")
 @assets_option
 @lod_option()
@@ -112,7 +118,7 @@ def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, asse
     from mhr_cli.smpl.convert import mhr_to_smpl, write_smpl_params
     from mhr_cli.smpl.model_file import load_smpl_model
 
-    check_output(output)
+    check_output(output, inputs=(params_path, smpl_model, mapping))
     smpl = load_smpl_model(smpl_model)
     model = load_model(assets, int(lod))
     p = load_params(params_path, model)

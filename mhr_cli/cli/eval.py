@@ -23,7 +23,7 @@ def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correct
     from mhr_cli.outputs import OutputRun
     from mhr_cli.params import load_params
 
-    check_output(output, (".npz", ".json"))
+    check_output(output, (".npz", ".json"), inputs=(params_path,))
     model = load_model(assets, int(lod))
     params = load_params(params_path, model, clamp=clamp)
     posed = model.evaluate(params.identity, params.pose, params.expression, correctives=not no_correctives)

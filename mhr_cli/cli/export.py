@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, batch_summary, result_printer
-from mhr_cli.cli.shared import CliError, assets_option, lod_option, output_option, skeleton_options
+from mhr_cli.cli.shared import SafePath, CliError, assets_option, lod_option, output_option, skeleton_options
 from mhr_cli.formats import writable
 
 
@@ -18,7 +18,7 @@ def _format_help() -> str:
 
 
 @click.command("export")
-@click.option("--params", "params", type=click.Path(path_type=Path), default=None,
+@click.option("--params", "params", type=SafePath(path_type=Path), default=None,
               help="Parameter file (.json/.npz, SAM 3D Body .npz), a folder of them, or a manifest "
                    "(.yaml/.yml/.json listing jobs). Default: the neutral model in rest pose.")
 @assets_option
@@ -40,7 +40,7 @@ def _format_help() -> str:
               help="Skin influences per vertex (LOD0 has 8; three.js reads 4): prunes to the heaviest and "
                    "reports the largest vertex error. [default: as the model]")
 @skeleton_options
-@click.option("--report", type=click.Path(path_type=Path), default=None,
+@click.option("--report", type=SafePath(path_type=Path), default=None,
               help="Write a JSON summary (inputs, outputs, sizes, SHA-256, timings, warnings).")
 @batch_options
 @click.option("--allow-outside", is_flag=True,

@@ -6,17 +6,18 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_option, output_option, progress_bar
+from mhr_cli.cli.shared import (SafePath, assets_option, check_batch_paths, fit_options, fit_summary, lod_option,
+                               output_option, progress_bar)
 
 
 @click.command("fit")
-@click.option("--vertices", "vertices", type=click.Path(path_type=Path), required=True,
+@click.option("--vertices", "vertices", type=SafePath(path_type=Path), required=True,
               help="Target vertices in MHR topology at --lod: .npy (F,V,3)|(V,3) or .npz key 'vertices'; cm, "
                    "model frame. A folder: every .npy/.npz in it is a job (-o is then a folder).")
 @assets_option
 @lod_option()
 @click.option("--single-identity", is_flag=True, help="Share identity and skeleton scale across all frames.")
-@click.option("--weights", "weights", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--weights", "weights", type=SafePath(dir_okay=False, path_type=Path), default=None,
               help="Per-vertex weights/mask (V,) as .npy or .npz (key --weights-key).")
 @click.option("--weights-key", default="weights", show_default=True, help="Array name inside a --weights .npz.")
 @fit_options
@@ -25,7 +26,7 @@ from mhr_cli.cli.shared import assets_option, fit_options, fit_summary, lod_opti
               help="Split long sequences into jobs of this many frames (stitched into one output).")
 @click.option("--overlap", type=click.IntRange(min=0), default=8, show_default=True, metavar="FRAMES",
               help="Lead-in frames fitted before each chunk (warm start), then discarded.")
-@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--report", type=SafePath(dir_okay=False, path_type=Path), default=None,
               help="Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).")
 @batch_options
 @output_option("OUT.npz or OUT.json: identity, pose, expression (+ vertex_error_mm per frame); a folder for a "
@@ -43,12 +44,17 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     if vertices.is_dir() or chunk or jobs > 1 or scheduler or shard or resume or report or journal:
         from mhr_cli.distributed.fitjobs import FitSpec, plan_fit
         from mhr_cli.export import check_report_path
+        from mhr_cli.outputs import check_output_folder
 
         check_report_path(report)
+        if vertices.is_dir():
+            check_output_folder(output, f"--vertices {vertices} is a folder", (".npz", ".json", ".npy"))
         setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
         spec = FitSpec(vertices, output, assets, int(lod), robust, not no_correctives, single_identity, weights,
                        weights_key, fps)
-        run_batch("fit", plan_fit(vertices, output, spec, chunk, overlap), setup, fit_description)
+        planned = plan_fit(vertices, output, spec, chunk, overlap)
+        check_batch_paths(planned, report, setup.journal_path)
+        run_batch("fit", planned, setup, fit_description)
         return
     from mhr_cli.assets import load_model
     from mhr_cli.files import check_output
@@ -57,7 +63,7 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     from mhr_cli.params import Params, write_params
     from mhr_cli.smpl.convert import lod1_to_model_map
 
-    check_output(output)
+    check_output(output, inputs=(vertices, weights))
     model = load_model(assets, int(lod))
     targets = load_targets(vertices, model.mesh.num_vertices, model.lod)
     w = None

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from mhr_cli.cli.shared import output_option
+from mhr_cli.cli.shared import SafePath, output_option
 
 
 @click.group("mapping")
@@ -15,8 +15,8 @@ def mapping_group() -> None:
 
 
 @mapping_group.command("build")
-@click.argument("src", type=click.Path(dir_okay=False, path_type=Path))
-@click.argument("dst", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("src", type=SafePath(dir_okay=False, path_type=Path))
+@click.argument("dst", type=SafePath(dir_okay=False, path_type=Path))
 @output_option("Mapping .npz (triangle_ids, baryc_coords): one SRC triangle per DST vertex.")
 def mapping_build(src: Path, dst: Path, output: Path) -> None:
     """Map DST's vertices onto SRC's surface (closest point); both meshes in one rest pose and unit.
@@ -31,7 +31,7 @@ def mapping_build(src: Path, dst: Path, output: Path) -> None:
     from mhr_cli.formats.mesh import read_mesh
     from mhr_cli.outputs import OutputRun
 
-    check_output(output, (".npz",))
+    check_output(output, (".npz",), inputs=(src, dst))
     sv, sf = read_mesh(src, need_faces=True)
     dv, _ = read_mesh(dst, need_faces=False)
     t0 = time.perf_counter()

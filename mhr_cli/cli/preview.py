@@ -22,13 +22,13 @@ def preview(params_path: Path | None, output: Path, assets: Path | None, lod: st
     """Render the model (rest pose, or posed by a parameter file) to a PNG."""
     from mhr_cli.assets import load_model
     from mhr_cli.errors import InvalidOutput, InvalidParameters
-    from mhr_cli.outputs import OutputRun, check_output
+    from mhr_cli.outputs import OutputRun, check_outputs
     from mhr_cli.params import load_params
     from mhr_cli.render import fit_camera, render, write_png
 
     if output.suffix.lower() != ".png":
         raise InvalidOutput(f"{output}: preview writes PNG images (use a .png name)")
-    check_output(output)
+    check_outputs([(output, "output")], inputs=[params_path])
     if not (16 <= size[0] <= 8192 and 16 <= size[1] <= 8192):
         raise InvalidOutput(f"--size {size[0]} {size[1]}: width and height must be between 16 and 8192")
     model = load_model(assets, int(lod))

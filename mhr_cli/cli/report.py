@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from mhr_cli.cli.shared import CliError, output_option
+from mhr_cli.cli.shared import SafePath, CliError, output_option
 
 
 @click.group("report")
@@ -14,7 +14,7 @@ def report_group() -> None:
 
 
 @report_group.command("merge")
-@click.argument("reports", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("reports", nargs=-1, required=True, type=SafePath(dir_okay=False, path_type=Path))
 @output_option("The merged report (JSON).")
 @click.option("--allow-partial", is_flag=True, help="Accept a subset of the shards (the merged report then "
               "says complete: false); by default every shard and job of the batch must be there.")

@@ -6,9 +6,11 @@ from pathlib import Path
 
 import click
 
+from mhr_cli.cli.shared import SafePath
+
 
 @click.command("sample")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
+@click.option("-o", "--output", type=SafePath(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: the package's sample_assets/).")
 @click.option("-q", "--quiet", is_flag=True, help="Do not print progress.")
 def sample(output: Path | None, quiet: bool) -> None:

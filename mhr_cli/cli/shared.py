@@ -10,11 +10,29 @@ import click
 from mhr_cli.constants import DEFAULT_LOD, LODS
 
 LOD_CHOICES = [str(n) for n in LODS]
+MAX_NAME_BYTES = 255   # a file name's limit on every common file system (mhr_cli.outputs says the same)
+
+
+class SafePath(click.Path):
+    """``click.Path`` that refuses, as a usage error, what no file system can hold: a NUL byte or a
+    path component over 255 bytes (the OS would raise ``File name too long`` later, mid-work)."""
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> Any:
+        text = value if isinstance(value, str) else str(value)
+        if "\x00" in text:
+            self.fail("the path contains a NUL byte", param, ctx)
+        for part in text.split("/"):
+            n = len(part.encode("utf-8", "surrogateescape"))
+            if n > MAX_NAME_BYTES:
+                shown = part[:32] + "…"
+                self.fail(f"the name '{shown}' is {n} bytes long, over the file system's {MAX_NAME_BYTES}", param,
+                          ctx)
+        return super().convert(value, param, ctx)
 
 
 def assets_option(f: Callable) -> Callable:
     """``--assets DIR`` (or ``MHR_ASSETS``): an MHR assets folder; default: the embedded model."""
-    return click.option("--assets", type=click.Path(file_okay=False, path_type=Path), default=None,
+    return click.option("--assets", type=SafePath(file_okay=False, path_type=Path), default=None,
                         envvar="MHR_ASSETS", show_envvar=True,
                         help="MHR assets folder (lod{N}.fbx, *.model, correctives). Default: the embedded model.")(f)
 
@@ -31,13 +49,13 @@ def lod_option(default: str | None = str(DEFAULT_LOD), allow_all: bool = False,
 def params_option(help: str = "Parameter file (.json/.npz, or a SAM 3D Body .npz). "  # noqa: A002
                   "Default: the neutral rest pose.", dir_okay: bool = False) -> Callable:
     """``--params FILE``."""
-    return click.option("--params", "params_path", type=click.Path(dir_okay=dir_okay, path_type=Path),
+    return click.option("--params", "params_path", type=SafePath(dir_okay=dir_okay, path_type=Path),
                         default=None, help=help)
 
 
 def output_option(help: str, required: bool = True, dir_okay: bool = False) -> Callable:  # noqa: A002
     """``-o/--output PATH``."""
-    return click.option("-o", "--output", type=click.Path(dir_okay=dir_okay, path_type=Path), required=required,
+    return click.option("-o", "--output", type=SafePath(dir_okay=dir_okay, path_type=Path), required=required,
                         help=help)
 
 
@@ -128,3 +146,14 @@ def fit_summary(errors_mm: Any, seconds: float, what: str = "vertex error") -> s
     return (f"{len(e)} frame(s) in {seconds:.2f} s ({len(e) / max(seconds, 1e-9):.1f} frames/s); {what} "
             f"mean {e.mean():.2f} mm, median {np.median(e):.2f} mm, worst frame {e.max():.2f} mm "
             f"(frame {int(e.argmax())})")
+
+
+def check_batch_paths(jobs: list, report: Path | None, journal: Path | None) -> None:  # noqa: ANN001
+    """Before any work: no output of a batch's jobs (each job's folder and output names) is the
+    report, the journal or any job's input file."""
+    from mhr_cli.outputs import check_outputs
+
+    outputs = dict.fromkeys(Path(f) / n for j in jobs for f in j.folders for n in j.stage_names)
+    inputs = [p for j in jobs for p in j.inputs if isinstance(p, Path)]
+    check_outputs([(p, "output") for p in outputs] + ([(report, "report")] if report else [])
+                  + ([(journal, "journal")] if journal else []), inputs)

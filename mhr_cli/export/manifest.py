@@ -5,15 +5,16 @@ each job's own fields override those (:meth:`Options.over`).
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from mhr_cli import safeload
 from mhr_cli.errors import InvalidOutput, InvalidParameters, UsageError
-from mhr_cli.outputs import check_path_text
+from mhr_cli.outputs import check_inside, check_output_folder, check_path_text
 from mhr_cli.params import json_kind
-from mhr_cli.formats import format_for
+from mhr_cli.formats import format_for, writable
 
 PARAM_SUFFIXES = (".json", ".npz")
 MANIFEST_SUFFIXES = (".yaml", ".yml")
@@ -80,9 +81,8 @@ def output_folder(output: Path | None, why: str) -> Path:
     """``-o`` as the output folder of a batch (made when missing, see :mod:`mhr_cli.outputs`)."""
     if output is None:
         raise UsageError(f"{why}: give the output folder with -o")
-    check_path_text(output, "output folder")
-    if output.exists() and not output.is_dir():
-        raise InvalidOutput(f"{output}: output folder is a file ({why})")
+    file_suffixes = {e for f in writable() for e in f.extensions} | {".json", ".npz", ".yaml", ".yml"}
+    check_output_folder(output, why, file_suffixes)
     return output
 
 
@@ -177,6 +177,11 @@ def _inside(root: Path, output: str, where: str, allow_outside: bool) -> Path:
         if ".." in rel.parts:
             raise InvalidOutput(f"{where}: output '{short_text(output)}' leaves the output folder '{root}' "
                                 "(or pass --allow-outside)")
+    if os.path.normpath(output) in (".", "", os.sep):
+        raise InvalidOutput(f"{where}: output '{short_text(output)}' is the output folder itself; name a file "
+                            "in it")
+    if not allow_outside:
+        check_inside(root, root / rel, where)
     return root / rel
 
 

@@ -12,11 +12,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from mhr_cli import safeload
 from mhr_cli.assets import available_lods, resolve_assets
 from mhr_cli.constants import DEFAULT_LOD
 from mhr_cli.distributed.job import job_keys, shard_of
 from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError, UsageError
-from mhr_cli.outputs import check_output, resolved
+from mhr_cli.outputs import check_outputs, resolved
 from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
 from mhr_cli.formats import Format, format_for, writable
 from mhr_cli.formats.bvh import ORDERS as BVH_ORDERS
@@ -226,12 +227,11 @@ def check_rig_options(fmt: Format, output: Path, opts: Options) -> None:
 def _check_paths(params: Path | None, output: Path) -> None:
     if params is not None:
         if not params.is_file():
-            raise InvalidParameters(f"{params}: parameter file not found" if not params.exists()
-                                    else f"{params}: is not a file")
+            raise InvalidParameters(f"{params}: parameter file {safeload.not_a_file(params)}")
         if params.suffix.lower() not in PARAM_SUFFIXES:
             raise InvalidParameters(f"{params}: unsupported parameter file type '{params.suffix}' "
                                     f"(use {', '.join(PARAM_SUFFIXES)})")
-    check_output(output)
+    check_outputs([(output, "output")], inputs=[params])
 
 
 def planned_paths(job: PlannedJob) -> list[Path]:

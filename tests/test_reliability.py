@@ -1,0 +1,266 @@
+"""Issue 18's reliability round, outside the batch engine: outputs only ever regular files inside
+the output folder, never an input or another role's file; path arguments the file system can hold;
+FIFOs and devices refused as inputs."""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from mhr_cli.cli import main
+
+
+def mhr(*args: str, cwd: Path | None = None) -> "object":
+    """Run the CLI in-process (stderr apart), from ``cwd``."""
+    old = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        return CliRunner().invoke(main, list(args), catch_exceptions=False)
+    finally:
+        os.chdir(old)
+
+
+def error_lines(result) -> list[str]:  # noqa: ANN001
+    return [ln for ln in result.stderr.splitlines() if ln.startswith("error:")]
+
+
+def one_error(result, code: int, text: str) -> None:  # noqa: ANN001
+    assert result.exit_code == code, (result.exit_code, result.stdout, result.stderr)
+    lines = error_lines(result)
+    assert len(lines) == 1 and text in lines[0], result.stderr
+
+
+def pose_file(path: Path) -> Path:
+    path.write_text(json.dumps({"pose": {"l_elbow_bend": 0.3}}))
+    return path
+
+
+def special_files(tmp_path: Path) -> dict[str, Path]:
+    """A FIFO, a socket, a character device (/dev/null's numbers; made as root) and a symlink."""
+    out: dict[str, Path] = {}
+    fifo = tmp_path / "fifo.npz"
+    os.mkfifo(fifo)
+    out["FIFO"] = fifo
+    sock_path = tmp_path / "sock.npz"
+    s = socket.socket(socket.AF_UNIX)
+    s.bind(str(sock_path))
+    s.close()
+    out["socket"] = sock_path
+    dev = tmp_path / "null.npz"
+    os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+    out["device node"] = dev
+    target = tmp_path / "elsewhere.npz"
+    target.write_bytes(b"keep me")
+    link = tmp_path / "link.npz"
+    link.symlink_to(target)
+    out["symbolic link"] = link
+    return out
+
+
+def _unchanged(paths: dict[str, Path]) -> None:
+    for kind, p in paths.items():
+        mode = os.lstat(p).st_mode
+        assert {"FIFO": stat.S_ISFIFO, "socket": stat.S_ISSOCK, "device node": stat.S_ISCHR,
+                "symbolic link": stat.S_ISLNK}[kind](mode), f"{p} was replaced"
+
+
+# -- outputs are regular files: devices, FIFOs, sockets, symlinks refused before work, every option --
+
+def test_every_output_option_refuses_devices_fifos_sockets_and_symlinks(tmp_path: Path, reference_dir: Path) -> None:
+    specials = special_files(tmp_path)
+    pose_file(tmp_path / "p.json")
+    (tmp_path / "frames").mkdir()
+    for k, name in enumerate(("img_subj00", "img_subj01")):
+        (tmp_path / "frames" / f"frame_{k:04d}.npz").symlink_to(reference_dir / "sam3d_body_outputs" / f"{name}.npz")
+    np.save(tmp_path / "t.npy", np.zeros((595, 3), np.float32))
+    for kind, p in specials.items():
+        name = p.name
+        runs = [
+            ("eval", "-o", name),
+            ("export", "--params", "p.json", "--format", "obj", "--report", name, "-o", "x.obj"),
+            ("export", "--params", "p.json", "--format", "obj", "--journal", name, "--report", "r.json",
+             "-o", "y.obj"),
+            ("fit", "--lod", "6", "--vertices", "t.npy", "-o", name),
+            ("fit", "--lod", "6", "--vertices", "t.npy", "--report", name, "-o", "f.npz"),
+            ("report", "merge", "p.json", "-o", name),
+            ("animate", "frames", "--lod", "6", "--report", name, "-o", "a.npz"),
+        ]
+        for args in runs:
+            r = mhr(*args, cwd=tmp_path)
+            one_error(r, 5, f"{name}: is a {kind}, not a regular file")
+    _unchanged(specials)
+    assert (tmp_path / "elsewhere.npz").read_bytes() == b"keep me"
+    assert not [p for p in tmp_path.iterdir() if p.suffix in (".obj", ".glb") or p.name == "r.json"]
+
+
+def test_preview_and_mapping_refuse_a_fifo_output(tmp_path: Path) -> None:
+    os.mkfifo(tmp_path / "o.png")
+    one_error(mhr("preview", "--lod", "6", "-o", "o.png", cwd=tmp_path), 5, "o.png: is a FIFO")
+    r = mhr("export", "--lod", "6", "--format", "obj", "-o", "m.obj", cwd=tmp_path)
+    assert r.exit_code == 0, r.stderr
+    os.mkfifo(tmp_path / "map.npz")
+    one_error(mhr("mapping", "build", "m_0000.obj" if (tmp_path / "m_0000.obj").exists() else "m.obj",
+                  "m.obj", "-o", "map.npz", cwd=tmp_path), 5, "map.npz: is a FIFO")
+    assert stat.S_ISFIFO(os.lstat(tmp_path / "map.npz").st_mode)
+
+
+def test_a_manifest_output_dot_is_refused_not_written_beside_the_folder(tmp_path: Path) -> None:
+    pose_file(tmp_path / "p.json")
+    (tmp_path / "m.yaml").write_text('jobs:\n  - {params: p.json, output: ".", format: glb}\n')
+    one_error(mhr("export", "--params", "m.yaml", "-o", "out", cwd=tmp_path), 5,
+              "output '.' is the output folder itself")
+    (tmp_path / "m.yaml").write_text('jobs:\n  - {params: p.json, output: "sub/..", format: glb}\n')
+    one_error(mhr("export", "--params", "m.yaml", "-o", "out", "--allow-outside", cwd=tmp_path), 5,
+              "is the output folder itself")
+    assert not (tmp_path / "out.glb").exists() and not (tmp_path / "out").exists()
+
+
+def test_a_symlinked_subfolder_cannot_lead_outputs_out_of_the_folder(tmp_path: Path) -> None:
+    pose_file(tmp_path / "p.json")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "out" / "sub").symlink_to(tmp_path / "elsewhere")
+    (tmp_path / "m.yaml").write_text("jobs:\n  - {params: p.json, output: sub/a.glb}\n")
+    one_error(mhr("export", "--params", "m.yaml", "-o", "out", cwd=tmp_path), 5,
+              "leaves the output folder 'out' through a symbolic link")
+    assert not list((tmp_path / "elsewhere").iterdir())
+    # a symlink that stays inside the folder is fine
+    (tmp_path / "out" / "real").mkdir()
+    (tmp_path / "out" / "alias").symlink_to(tmp_path / "out" / "real")
+    (tmp_path / "m.yaml").write_text("jobs:\n  - {params: p.json, output: alias/a.glb, lod: 6}\n")
+    r = mhr("export", "--params", "m.yaml", "-o", "out", cwd=tmp_path)
+    assert r.exit_code == 0, r.stderr
+    assert (tmp_path / "out" / "real" / "a.glb").is_file()
+
+
+# -- outputs never overwrite inputs, each other, reports or journals ---------------------------------
+
+def test_an_output_equal_to_an_input_is_an_error_before_work(tmp_path: Path) -> None:
+    r = mhr("eval", "--lod", "6", "-o", "e.npz", cwd=tmp_path)
+    assert r.exit_code == 0, r.stderr
+    before = (tmp_path / "e.npz").read_bytes()
+    pose = pose_file(tmp_path / "p.json").read_bytes()
+    one_error(mhr("eval", "--lod", "6", "--params", "p.json", "-o", "p.json", cwd=tmp_path), 5,
+              "p.json: the output would overwrite the input 'p.json'")
+    os.link(tmp_path / "p.json", tmp_path / "hard.json")   # the same file under another name
+    one_error(mhr("eval", "--lod", "6", "--params", "p.json", "-o", "hard.json", cwd=tmp_path), 5,
+              "would overwrite the input")
+    (tmp_path / "sub").mkdir()
+    one_error(mhr("eval", "--lod", "6", "--params", "sub/../p.json", "-o", "p.json", cwd=tmp_path), 5,
+              "would overwrite the input")
+    np.save(tmp_path / "t.npy", np.zeros((595, 3), np.float32))
+    one_error(mhr("fit", "--lod", "6", "--vertices", "t.npy", "--weights", "e.npz", "-o", "e.npz",
+                  cwd=tmp_path), 5, "would overwrite the input 'e.npz'")
+    one_error(mhr("export", "--lod", "6", "--params", "e.npz", "--format", "mesh-glb", "-o", "e.npz",
+                  cwd=tmp_path), 5, "")
+    one_error(mhr("mapping", "build", "e.npz", "e.npz", "-o", "e.npz", cwd=tmp_path), 5,
+              "would overwrite the input")
+    assert (tmp_path / "e.npz").read_bytes() == before and (tmp_path / "p.json").read_bytes() == pose
+
+
+def test_fit_report_equal_to_the_output_or_an_input_is_an_error(tmp_path: Path) -> None:
+    np.save(tmp_path / "t.npy", np.zeros((595, 3), np.float32))
+    one_error(mhr("fit", "--lod", "6", "--vertices", "t.npy", "--report", "f.npz", "-o", "f.npz", cwd=tmp_path),
+              5, "f.npz: is both the output and the report")
+    one_error(mhr("fit", "--lod", "6", "--vertices", "t.npy", "--report", "t.npy", "-o", "f.npz", cwd=tmp_path),
+              5, "the report would overwrite the input 't.npy'")
+    one_error(mhr("fit", "--lod", "6", "--vertices", "t.npy", "--report", "r.json", "--journal", "f.npz",
+                  "-o", "f.npz", cwd=tmp_path), 5, "is both the output and the journal")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.npy"]
+
+
+def test_a_batch_output_named_like_a_file_is_an_error(tmp_path: Path) -> None:
+    (tmp_path / "poses").mkdir()
+    pose_file(tmp_path / "poses" / "a.json")
+    one_error(mhr("export", "--params", "poses", "-o", "a.glb", cwd=tmp_path), 5,
+              "a.glb: -o names a file ('.glb'), but --params poses is a folder: give an output folder")
+    (tmp_path / "targets").mkdir()
+    np.save(tmp_path / "targets" / "t.npy", np.zeros((595, 3), np.float32))
+    one_error(mhr("fit", "--lod", "6", "--vertices", "targets", "-o", "fits.npz", cwd=tmp_path), 5,
+              "-o names a file ('.npz')")
+    assert not (tmp_path / "a.glb").exists() and not (tmp_path / "fits.npz").exists()
+    (tmp_path / "a.glb").mkdir()   # an existing folder of that name is the user's choice
+    r = mhr("export", "--params", "poses", "--lod", "6", "-o", "a.glb", cwd=tmp_path)
+    assert r.exit_code == 0, r.stderr
+    assert (tmp_path / "a.glb" / "a.glb").is_file()
+
+
+# -- path arguments: a component over 255 bytes or a NUL byte is a usage error, for every command ----
+
+@pytest.mark.parametrize("args", [
+    ("eval", "--params", "{long}.json", "-o", "e.npz"),
+    ("eval", "-o", "{long}.npz"),
+    ("info", "--assets", "{long}"),
+    ("export", "--params", "{long}/p.json", "-o", "x.glb"),
+    ("export", "--report", "{long}.json", "-o", "x.glb"),
+    ("export", "--journal", "{long}.journal", "--report", "r.json", "-o", "x.glb"),
+    ("fit", "--vertices", "{long}.npy", "-o", "f.npz"),
+    ("fit", "--vertices", "t.npy", "--weights", "{long}.npy", "-o", "f.npz"),
+    ("preview", "-o", "{long}.png"),
+    ("mapping", "build", "{long}.obj", "b.obj", "-o", "m.npz"),
+    ("convert", "smpl2mhr", "--smpl-model", "{long}.npz", "--motion", "m.npz", "-o", "o.npz"),
+    ("convert", "mhr2smpl", "--params", "p.json", "--smpl-model", "s.npz", "--mapping", "{long}.npz",
+     "-o", "o.npz"),
+    ("animate", "{long}", "-o", "a.npz"),
+    ("report", "merge", "{long}.json", "-o", "m.json"),
+    ("sample", "-o", "{long}"),
+])
+def test_path_components_over_255_bytes_are_usage_errors(tmp_path: Path, args: tuple[str, ...]) -> None:
+    long = "é" * 130   # 260 bytes in UTF-8, 130 characters
+    r = mhr(*[a.format(long=long) for a in args], cwd=tmp_path)
+    assert r.exit_code == 2, (r.exit_code, r.stderr)
+    assert "bytes long, over the file system's 255" in r.stderr and "Traceback" not in r.stderr
+    assert not list(tmp_path.iterdir())
+
+
+# -- FIFOs and devices as inputs: refused at once, never a blocked read ------------------------------
+
+def test_fifos_as_model_or_parameter_files_are_refused_not_waited_for(tmp_path: Path, reference_dir: Path) -> None:
+    assets = tmp_path / "assets"
+    assets.mkdir()
+    (assets / "lod6.fbx").symlink_to(reference_dir / "lod6.fbx")
+    os.mkfifo(assets / "compact_v6_1.model")
+    one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+              "compact_v6_1.model: is a FIFO, not a regular file (model definition)")
+    os.mkfifo(tmp_path / "p.npz")
+    one_error(mhr("eval", "--lod", "6", "--params", "p.npz", "-o", "e.npz", cwd=tmp_path), 4,
+              "p.npz: parameter file is a FIFO, not a regular file")
+    from mhr_cli import safeload
+    from mhr_cli.errors import InvalidAsset
+    from mhr_cli.files import sha256_file
+    from mhr_cli.formats.fbx.binary import parse_fbx
+
+    fifo = tmp_path / "p.npz"
+    for read in (lambda p: safeload.read_npz_arrays(p, InvalidAsset), lambda p: safeload.read_npy(p, InvalidAsset),
+                 lambda p: safeload.read_text(p, InvalidAsset), parse_fbx):
+        with pytest.raises(InvalidAsset, match="is a FIFO, not a regular file"):
+            read(fifo)
+    with pytest.raises(OSError, match="is a FIFO"):
+        sha256_file(fifo)
+    with pytest.raises(InvalidAsset, match="is a device node"):
+        safeload.read_text("/dev/zero", InvalidAsset)
+
+
+def test_a_fifo_in_the_cache_is_a_miss_not_a_hang(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli.cache import cached_arrays, file_digest
+
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
+    os.mkfifo(tmp_path / "cache" / "k.npz")
+    got = cached_arrays("k", lambda: {"a": np.arange(3)})
+    assert got["a"].tolist() == [0, 1, 2]
+    assert stat.S_ISFIFO(os.lstat(tmp_path / "cache" / "k.npz").st_mode)   # not replaced either
+    src = tmp_path / "src.bin"
+    src.write_bytes(b"x")
+    digest = file_digest(src)
+    memo = next((tmp_path / "cache" / "digests").iterdir())
+    memo.unlink()
+    os.mkfifo(memo)
+    assert file_digest(src) == digest

@@ -16,6 +16,8 @@ from mhr_cli.errors import InvalidParameters
 from mhr_cli.safeload import clip
 
 BLOCKS = ("identity", "pose", "expression")
+MAX_RESULT = 1e30  # evaluated positions (cm): float32 files hold up to 3.4e38
+MAX_VALUE = 1e6   # any parameter (cm, radians, log2 scales, shape coefficients): far beyond a body
 
 
 def as_block(value: Any, block: str, n: int, src: str, names: list[str],
@@ -45,7 +47,37 @@ def as_block(value: Any, block: str, n: int, src: str, names: list[str],
         what = "NaN" if math.isnan(arr[f, i]) else "infinite"
         label = f" ({names[i]})" if i < len(names) else ""
         raise InvalidParameters(f"{where}[{f}, {i}]{label} is {what} ({int(bad.sum())} non-finite value(s) in all)")
+    big = np.abs(arr) > MAX_VALUE
+    if big.any():
+        f, i = (int(x) for x in np.argwhere(big)[0])
+        label = f" ({names[i]})" if i < len(names) else ""
+        raise InvalidParameters(f"{where}[{f}, {i}]{label} = {arr[f, i]:.3g} is outside ±{MAX_VALUE:g} "
+                                f"({int(big.sum())} such value(s) in all)")
     return arr
+
+
+def check_finite_result(name: str, values: np.ndarray, pose: np.ndarray, src: str, parameter_names: list[str],
+                        scale_mask: np.ndarray | None = None) -> None:
+    """Evaluated ``values`` (F, …) must be finite and within ±``MAX_RESULT`` (float32 files):
+    parameters within the caps can still overflow (a skeleton scale of 200 is 2^200); the error
+    names the first bad frame and its largest pose parameter."""
+    flat = values.reshape(values.shape[0], -1)
+    with np.errstate(invalid="ignore"):
+        finite = (np.abs(flat) <= MAX_RESULT).all(axis=1)   # NaN compares False
+    if finite.all():
+        return
+    f = int(np.argmin(finite))
+    row = np.asarray(pose[min(f, pose.shape[0] - 1)], np.float64)
+    # scales are exponents (2^sc): a large one is the likely cause even when a translation is larger
+    what, weight = "pose parameter", np.abs(row)
+    if scale_mask is not None and np.abs(row[scale_mask]).max(initial=0) > 10:
+        what, weight = "skeleton-scale parameter", np.where(scale_mask, np.abs(row), -1)
+    i = int(np.argmax(weight))
+    label = f" ({parameter_names[i]} = {row[i]:.3g})" if i < len(parameter_names) else ""
+    where = f"{src}: " if src else ""
+    raise InvalidParameters(f"{where}frame {f}: the parameters give non-finite {name} (or beyond ±{MAX_RESULT:g}, "
+                            f"what float32 files hold); its largest {what} is [{i}]{label} "
+                            f"({int((~finite).sum())} frame(s) in all)")
 
 
 def _named_frames(frames: list[dict], where: str, n: int, names: list[str], aliases: dict[str, int]) -> np.ndarray:

@@ -14,3 +14,13 @@ LOD_VERTEX_COUNTS = {0: 73639, 1: 18439, 2: 10661, 3: 4899, 4: 2461, 5: 971, 6: 
 LOD1_VERTICES = LOD_VERTEX_COUNTS[1]   # MHR's masks and SMPL mappings are given on LOD1
 
 CORRECTIVE_FIRST_JOINT = 2  # joints 0 (body_world) and 1 (root) place the body; they drive no corrective
+
+# Frame rates are within [MIN_FPS, MAX_FPS] everywhere one is accepted: a positive rate far below a
+# frame per thousand seconds gives key times that float32 files (glTF, USD) cannot hold.
+MIN_FPS = 1e-3
+MAX_FPS = 1000.0
+
+
+def fps_ok(fps: float) -> bool:
+    """A frame rate the tool accepts: finite, in [0.001, 1000]."""
+    return fps == fps and MIN_FPS <= fps <= MAX_FPS

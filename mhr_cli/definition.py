@@ -37,6 +37,7 @@ _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _SECTION = re.compile(r"\[(\w+)\]")
 # Caps far above MHR's (204 parameters, 31 KB): a hostile file cannot make the dense transform huge.
 MAX_PARAMETERS = 4096
+MAX_NUMBER = 1e6   # coefficients, offsets and limits (MHR's own are at most 10)
 MAX_TEXT_BYTES = 16 << 20
 # Limit kinds momentum knows beyond minmax; kept verbatim so nothing is lost.
 _OTHER_LIMITS = ("minmax_joint", "minmax_passive", "linear", "linear_joint", "halfplane", "ellipsoid", "elliptic")
@@ -118,6 +119,8 @@ def _number(tok: str, err: _Err, line: int, text: str, what: str) -> float:
     v = float(tok)
     if not math.isfinite(v):  # 1e999 parses as inf: refuse it rather than write NaN later
         raise err(line, f"{what} {tok} is not a finite number", text)
+    if abs(v) > MAX_NUMBER:  # 1e308 is finite, but its products overflow into NaN vertices
+        raise err(line, f"{what} {tok} is outside ±{MAX_NUMBER:g}", text)
     return v
 
 

@@ -6,7 +6,7 @@ USD, FBX and BVH writers only encode. ``posed_frames`` is the posed-mesh path (O
 """
 from __future__ import annotations
 
-import math
+import re
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -14,8 +14,10 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from mhr_cli.blocks import check_finite_result
 from mhr_cli.cache import source_records
 from mhr_cli.correctives import pose_features
+from mhr_cli.constants import MAX_FPS, MIN_FPS, fps_ok
 from mhr_cli.errors import InvalidParameters, MhrWarning
 from mhr_cli.kinematics import local_transforms
 from mhr_cli.model import Model, Skeleton
@@ -227,13 +229,17 @@ def pose_rig(models: Model | dict[int, Model], params: Params, options: RigOptio
     lods = sorted(models)
     first = models[lods[0]]
     src = params.source or "parameters"
-    if not math.isfinite(options.fps) or options.fps <= 0:
-        raise InvalidParameters(f"{src}: fps must be a positive number, got {options.fps}")
+    if not fps_ok(options.fps):
+        raise InvalidParameters(f"{src}: fps must be a number in [{MIN_FPS:g}, {MAX_FPS:g}], got {options.fps:.6g}")
     ident, pose, expr = (np.array(a, dtype=np.float64) for a in
                          first.broadcast(params.identity, params.pose, params.expression, params.source))
     if options.bake_identity:
         _check_bake_identity(first, ident, pose, src)
     jp = first.joint_parameters(pose)
+    state = first.skeleton_state(jp)
+    F = pose.shape[0]
+    check_finite_result("joints", np.concatenate([state.translation.reshape(F, -1), state.scale.reshape(F, -1)], 1),
+                        pose, src, first.parameter_names, first.definition.scale_mask())
     mode, hidden = corrective_plan([models[n] for n in lods], jp, options, src)
     rest_pose = scale_only(first, pose[:1]) if options.bake_identity else np.zeros((1, first.num_parameters))
     s = first.skeleton
@@ -263,6 +269,10 @@ def pose_rig(models: Model | dict[int, Model], params: Params, options: RigOptio
         notes=notes)
 
 
+def _shift_frame(message: str, offset: int) -> str:
+    return re.sub(r"frame (\d+):", lambda m: f"frame {int(m.group(1)) + offset}:", message, count=1)
+
+
 def posed_frames(model: Model, params: Params, correctives: bool = True, block: int = 64) -> PosedFrames:
     """The posed mesh of every frame, evaluated ``block`` frames at a time when iterated."""
     p = params
@@ -271,8 +281,11 @@ def posed_frames(model: Model, params: Params, correctives: bool = True, block: 
     def blocks() -> Iterator[np.ndarray]:
         for f0 in range(0, p.num_frames, block):
             f1 = min(p.num_frames, f0 + block)
-            yield model.evaluate(pick(p.identity, f0, f1), pick(p.pose, f0, f1), pick(p.expression, f0, f1),
-                                 correctives=correctives).vertices
+            try:
+                yield model.evaluate(pick(p.identity, f0, f1), pick(p.pose, f0, f1), pick(p.expression, f0, f1),
+                                     correctives=correctives, source=p.source).vertices
+            except InvalidParameters as e:   # frame numbers of the whole sequence, not of the block
+                raise InvalidParameters(_shift_frame(str(e), f0)) from None
 
     m = model.mesh
     return PosedFrames(model.lod, m.num_vertices, m.faces, m.uvs, m.uv_faces, p.num_frames,

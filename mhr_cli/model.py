@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from mhr_cli.blocks import broadcast_blocks
+from mhr_cli.blocks import broadcast_blocks, check_finite_result
 from mhr_cli.correctives import Correctives, pose_features
 from mhr_cli.definition import ModelDefinition
 from mhr_cli.kinematics import SkeletonState, apply_parameter_transform, depth_levels, forward_kinematics
@@ -211,14 +211,18 @@ class Model:
         return SkinningPlan(m.skin_indices, m.skin_weights, blocks)
 
     def evaluate(self, identity: np.ndarray | None = None, pose: np.ndarray | None = None,
-                 expression: np.ndarray | None = None, correctives: bool = True) -> Posed:
+                 expression: np.ndarray | None = None, correctives: bool = True, source: str = "") -> Posed:
         """MHR forward pass, batched. Any argument may be omitted (zeros) or given for one frame.
 
         identity (45,)|(F,45), pose (204,)|(F,204) model parameters, expression (72,)|(F,72).
+        Non-finite joints or vertices (parameters that overflow) raise InvalidParameters naming
+        ``source`` and the frame.
         """
-        ident, pose_, expr = self.broadcast(identity, pose, expression)
+        ident, pose_, expr = self.broadcast(identity, pose, expression, source)
         jp = self.joint_parameters(pose_)
         state = self.skeleton_state(jp)
+        check_finite_result("joints", state.translation, pose_, source, self.parameter_names,
+                            self.definition.scale_mask())
         A = self.skinning_transforms(state)
         # Shared identity/expression go into the common rest shape; varying ones are per-frame offsets.
         coeffs: dict[str, np.ndarray] = {}
@@ -232,4 +236,6 @@ class Model:
         if correctives and self.correctives is not None:
             coeffs["correctives"] = self.correctives.hidden(pose_features(jp))
         verts = self._plan.evaluate(x0, A, coeffs)
+        check_finite_result("vertices", verts, pose_, source, self.parameter_names,
+                            self.definition.scale_mask())
         return Posed(verts, state, jp)

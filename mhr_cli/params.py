@@ -13,7 +13,6 @@ Missing blocks are zero. Every error names the file, the field and the index.
 """
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 
 from mhr_cli import safeload
 from mhr_cli.blocks import BLOCKS, as_block, common_frames
+from mhr_cli.constants import MAX_FPS, MIN_FPS, fps_ok
 from mhr_cli.errors import InvalidParameters, MhrWarning
 from mhr_cli.files import write_result
 from mhr_cli.model import Model
@@ -167,10 +167,10 @@ def _fps(value: Any, src: str) -> float | None:
         return None
     try:
         fps = float(np.asarray(value).reshape(-1)[0])
-    except (TypeError, ValueError, IndexError):
+    except (TypeError, ValueError, IndexError, OverflowError):
         raise InvalidParameters(f"{src}: fps is not a number") from None
-    if not math.isfinite(fps) or fps <= 0:
-        raise InvalidParameters(f"{src}: fps must be a positive number, got {fps}")
+    if not fps_ok(fps):
+        raise InvalidParameters(f"{src}: fps must be a number in [{MIN_FPS:g}, {MAX_FPS:g}], got {fps:.6g}")
     return fps
 
 

@@ -24,6 +24,8 @@ MAX_INFLUENCES = 8
 # Dense blendshapes and sampled curves a rig may make (MHR's LOD0: 0.2 GB and a few MB).
 MAX_BLENDSHAPE_BYTES = 512 << 20
 MAX_ANIMATION_SAMPLES = 4_000_000  # frames × joints
+MAX_COORDINATE = 1e6            # vertex positions (cm) and UVs: beyond it a file is corrupt, not a body
+MIN_JOINT_SCALE = 1e-6           # uniform joint scales within [1e-6, 1e6]
 _JOINT_TYPES = ("Root", "LimbNode")
 
 
@@ -128,6 +130,22 @@ def _array(node: FbxNode | None, key: str, path: str, owner: str) -> np.ndarray 
     if not child.props or not isinstance(child.props[0], np.ndarray):
         raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}' is not an array")
     return child.props[0]
+
+
+def _indices(node: FbxNode | None, key: str, path: str, owner: str) -> np.ndarray | None:
+    """An index array as int64: integers, or floats that are all finite whole numbers within int32
+    (some exporters store indices as doubles); anything else is an error naming the array."""
+    a = _array(node, key, path, owner)
+    if a is None or a.dtype.kind in "iu":
+        return None if a is None else a.astype(np.int64)
+    if a.dtype.kind != "f":
+        raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}' is not an index array ({a.dtype})")
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(a) & (np.abs(a) < 2**31) & (a == np.round(a))
+    if not ok.all():
+        bad = int(np.argmin(ok))
+        raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}'[{bad}] = {a[bad]!r} is not an index")
+    return a.astype(np.int64)
 
 
 def _matrix(node: FbxNode, key: str, path: str, owner: str) -> np.ndarray | None:
@@ -309,6 +327,9 @@ def _joint_rest(scene: _Scene, order: list[int], names: list[str], unit: float
         sc = _vec3(p, "Lcl Scaling", 1.0, path, nm)
         if np.ptp(sc) > 1e-6 * max(1.0, np.abs(sc).max()) or sc[0] <= 0:
             raise InvalidAsset(f"{path}: joint '{_shown(nm)}' has non-uniform or non-positive Lcl Scaling {sc.tolist()}")
+        if not MIN_JOINT_SCALE <= sc[0] <= 1 / MIN_JOINT_SCALE:   # the bind inverse would overflow
+            raise InvalidAsset(f"{path}: joint '{_shown(nm)}' has Lcl Scaling {sc[0]:.3g}, outside "
+                               f"[{MIN_JOINT_SCALE:g}, {1 / MIN_JOINT_SCALE:g}]")
         scales[i] = sc[0]
     return offsets, prerot, scales
 
@@ -331,14 +352,15 @@ def _skinned_geometry(scene: _Scene) -> tuple[int, list[int]]:
 def _mesh(geo: FbxNode, path: str, gname: str, unit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(vertices, PolygonVertexIndex, triangles, polygon-vertex corner of each triangle corner)."""
     verts = _array(geo, "Vertices", path, gname)
-    poly = _array(geo, "PolygonVertexIndex", path, gname)
+    poly = _indices(geo, "PolygonVertexIndex", path, gname)
     if verts is None or poly is None:
         raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' lacks Vertices or PolygonVertexIndex")
     if verts.size % 3 or verts.size == 0:
         raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' Vertices has {verts.size} values, not a multiple of 3")
     vertices = verts.astype(np.float64).reshape(-1, 3) * unit
-    if not np.all(np.isfinite(vertices)):
-        raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' has non-finite vertex positions")
+    if not np.all(np.isfinite(vertices)) or np.abs(vertices).max() > MAX_COORDINATE:
+        raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' has non-finite vertex positions or positions beyond "
+                           f"±{MAX_COORDINATE:g} cm")
     faces, corners = _triangulate(poly, vertices.shape[0], path, f"mesh '{_shown(gname)}'")
     return vertices, poly, faces, corners
 
@@ -354,9 +376,12 @@ def _uvs(geo: FbxNode, poly: np.ndarray, corners: np.ndarray, path: str, gname: 
     ref = _text(le, "ReferenceInformationType")
     if uv is None or not uv.size or uv.size % 2:
         return None, None
-    uvs = uv.astype(np.float32).reshape(-1, 2)
+    uvs = uv.astype(np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(uvs)) or np.abs(uvs).max() > MAX_COORDINATE:
+        raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' has non-finite or absurd UVs")
+    uvs = uvs.astype(np.float32)
     if ref == "IndexToDirect":
-        uvi = _array(le, "UVIndex", path, gname)
+        uvi = _indices(le, "UVIndex", path, gname)
         if uvi is None or uvi.size != poly.size:
             raise InvalidAsset(f"{path}: mesh '{_shown(gname)}' UVIndex has {0 if uvi is None else uvi.size} entries, expected {poly.size}")
         per_corner = uvi.astype(np.int64)
@@ -391,7 +416,7 @@ def _skin(scene: _Scene, skins: list[int], joint_of: dict[int, int], V: int, gna
             xf = _matrix(cl, "Transform", path, cname)
             if xf is not None:
                 geom_xf.append(xf)
-            idx = _array(cl, "Indexes", path, cname)
+            idx = _indices(cl, "Indexes", path, cname)
             if idx is None:
                 continue
             w = _array(cl, "Weights", path, cname)
@@ -436,7 +461,7 @@ def _blendshapes(scene: _Scene, gid: int, V: int, unit: float) -> tuple[list[str
                                        f"when dense ({len(bs_list) + 1} shapes)")
                 sh = scene.byid[sid]
                 sname = _name(sh)
-                si = _array(sh, "Indexes", path, sname)
+                si = _indices(sh, "Indexes", path, sname)
                 sv = _array(sh, "Vertices", path, sname)
                 if si is None or sv is None or sv.size != 3 * si.size:
                     raise InvalidAsset(f"{path}: blendshape '{_shown(sname)}' Indexes/Vertices sizes disagree")

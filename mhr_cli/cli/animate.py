@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, run_batch
-from mhr_cli.cli.shared import SafePath, assets_option, lod_option, output_option, skeleton_options
+from mhr_cli.cli.shared import FPS, SafePath, assets_option, lod_option, output_option, skeleton_options
 
 ROOT_CHOICES = ("camera", "centered", "grounded")
 SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
@@ -25,7 +25,7 @@ SMOOTH_CHOICES = ("one-euro", "savgol", "gaussian", "none")
 @click.option("--clips", "clips_flag", is_flag=True,
               help="Each FRAMES folder is a folder of clips: every subfolder of per-frame .npz files and every "
                    "stacked .npz file in it is a clip (needed when a folder holds both, or only stacked files).")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--fps", type=FPS, default=None,
               help="Frame rate of the video. [default: the input's, else 30]")
 @click.option("--person", type=click.IntRange(min=0), default=None,
               help="The person with this number in every frame (stacked index, or the NN of subjNN files).")

@@ -26,7 +26,8 @@ def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correct
     check_output(output, (".npz", ".json"), inputs=(params_path,))
     model = load_model(assets, int(lod))
     params = load_params(params_path, model, clamp=clamp)
-    posed = model.evaluate(params.identity, params.pose, params.expression, correctives=not no_correctives)
+    posed = model.evaluate(params.identity, params.pose, params.expression, correctives=not no_correctives,
+                           source=str(params_path or ""))
     arrays = posed.arrays(model.faces)
     with OutputRun().guard() as run:
         run.folder_for(output)

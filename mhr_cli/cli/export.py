@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, batch_summary, result_printer
-from mhr_cli.cli.shared import SafePath, CliError, assets_option, lod_option, output_option, skeleton_options
+from mhr_cli.cli.shared import FPS, SafePath, CliError, assets_option, lod_option, output_option, skeleton_options
 from mhr_cli.formats import writable
 
 
@@ -25,7 +25,7 @@ def _format_help() -> str:
 @lod_option(default=None, allow_all=True,
             help="Level of detail, or 'all' (one file per LOD: NAME_lod0.glb …; USD: one file). [default: 1]")
 @click.option("--format", "fmt", default=None, help=_format_help())
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--fps", type=FPS, default=None,
               help="Animation frame rate (rigged formats). [default: the parameter file's, else 30]")
 @click.option("--bake-identity", is_flag=True, help="Bake identity and skeleton scale into the rest shape "
               "and skeleton (a personalised avatar; expressions stay live morph targets).")

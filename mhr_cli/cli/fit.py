@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import (SafePath, assets_option, check_batch_paths, fit_options, fit_summary, lod_option,
+from mhr_cli.cli.shared import (FPS, SafePath, assets_option, check_batch_paths, fit_options, fit_summary, lod_option,
                                output_option, progress_bar)
 
 
@@ -21,7 +21,7 @@ from mhr_cli.cli.shared import (SafePath, assets_option, check_batch_paths, fit_
               help="Per-vertex weights/mask (V,) as .npy or .npz (key --weights-key).")
 @click.option("--weights-key", default="weights", show_default=True, help="Array name inside a --weights .npz.")
 @fit_options
-@click.option("--fps", type=float, default=None, help="Frame rate written to the output.")
+@click.option("--fps", type=FPS, default=None, help="Frame rate written to the output (0 < fps ≤ 1000).")
 @click.option("--chunk", type=click.IntRange(min=1), default=None, metavar="FRAMES",
               help="Split long sequences into jobs of this many frames (stitched into one output).")
 @click.option("--overlap", type=click.IntRange(min=0), default=8, show_default=True, metavar="FRAMES",

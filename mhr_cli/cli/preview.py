@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from mhr_cli.cli.shared import assets_option, lod_option, output_option, params_option
+from mhr_cli.cli.shared import FiniteFloat, assets_option, lod_option, output_option, params_option
 
 
 @click.command("preview")
@@ -15,7 +15,7 @@ from mhr_cli.cli.shared import assets_option, lod_option, output_option, params_
 @lod_option()
 @click.option("--frame", type=int, default=0, show_default=True, help="Frame of a sequence to render.")
 @click.option("--size", type=(int, int), default=(600, 800), show_default=True, help="Width and height in pixels.")
-@click.option("--yaw", type=float, default=20.0, show_default=True, help="Camera angle around the body (degrees).")
+@click.option("--yaw", type=FiniteFloat(), default=20.0, show_default=True, help="Camera angle around the body (degrees).")
 @click.option("--no-correctives", is_flag=True, help="Skip the pose correctives.")
 def preview(params_path: Path | None, output: Path, assets: Path | None, lod: str, frame: int,
             size: tuple[int, int], yaw: float, no_correctives: bool) -> None:
@@ -36,7 +36,8 @@ def preview(params_path: Path | None, output: Path, assets: Path | None, lod: st
     if not 0 <= frame < params.num_frames:
         raise InvalidParameters(f"{params_path}: --frame {frame} is out of range (the file has {params.num_frames} frame(s))")
     p = params.frame(frame)
-    posed = model.evaluate(p.identity, p.pose, p.expression, correctives=not no_correctives)
+    posed = model.evaluate(p.identity, p.pose, p.expression, correctives=not no_correctives,
+                           source=str(params_path or ""))
     verts = posed.vertices[0]
     image = render(verts, model.faces, size[0], size[1], fit_camera(verts, yaw=yaw, aspect=size[0] / size[1]))
     with OutputRun().guard() as run:

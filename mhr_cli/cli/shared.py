@@ -30,6 +30,20 @@ class SafePath(click.Path):
         return super().convert(value, param, ctx)
 
 
+class FiniteFloat(click.FloatRange):
+    """``click.FloatRange`` that also refuses NaN (which compares false with every bound) and ±inf."""
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> Any:
+        v = super().convert(value, param, ctx)
+        if v != v or v in (float("inf"), float("-inf")):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return v
+
+
+#: a frame rate: 0.001 to 1000 frames per second, as everywhere the tool reads one (mhr_cli.constants)
+FPS = FiniteFloat(min=0.001, max=1000)
+
+
 def assets_option(f: Callable) -> Callable:
     """``--assets DIR`` (or ``MHR_ASSETS``): an MHR assets folder; default: the embedded model."""
     return click.option("--assets", type=SafePath(file_okay=False, path_type=Path), default=None,

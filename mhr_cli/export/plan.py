@@ -7,14 +7,13 @@ for formats that hold every LOD in one file).
 from __future__ import annotations
 
 import importlib.util
-import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from mhr_cli import safeload
 from mhr_cli.assets import available_lods, resolve_assets
-from mhr_cli.constants import DEFAULT_LOD
+from mhr_cli.constants import MAX_FPS, MIN_FPS, fps_ok, DEFAULT_LOD
 from mhr_cli.distributed.job import job_keys, shard_of
 from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError, UsageError
 from mhr_cli.outputs import check_outputs, resolved
@@ -191,8 +190,8 @@ def _check_options(fmt: Format, output: Path, opts: Options, label: str) -> bool
     correctives = opts.correctives if opts.correctives is not None else True
     if opts.bake_correctives and not correctives:
         raise InvalidOutput(f"{label}: --bake-correctives contradicts --no-correctives")
-    if opts.fps is not None and (not math.isfinite(opts.fps) or opts.fps <= 0):
-        raise InvalidOutput(f"{label}: fps must be a positive number, got {opts.fps}")
+    if opts.fps is not None and not fps_ok(opts.fps):
+        raise InvalidOutput(f"{label}: fps must be a number in [{MIN_FPS:g}, {MAX_FPS:g}], got {opts.fps:.6g}")
     return correctives
 
 

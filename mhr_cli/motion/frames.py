@@ -17,7 +17,6 @@ without a frame number, duplicate frames) name the file and stop before any work
 """
 from __future__ import annotations
 
-import math
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -26,12 +25,16 @@ from pathlib import Path
 import numpy as np
 
 from mhr_cli import safeload
+from mhr_cli.constants import MAX_FPS, MIN_FPS, fps_ok
 from mhr_cli.errors import InvalidParameters, MhrWarning
 
 REQUIRED = ("mhr_model_params", "shape_params", "pred_cam_t")
 OPTIONAL = ("expr_params", "bbox")
 PERSON_TOKEN = re.compile(r"(?:subj|subject|person|track|pid|id)[_-]?(\d+)", re.IGNORECASE)
 DIGITS = re.compile(r"\d+")
+MAX_FRAME_DIGITS = 12          # frame numbers below 10^12 (an int64 holds 9.2e18)
+SPAN_PER_FRAME, SPAN_SLACK = 10, 10_000   # a clip's span of frame numbers, relative to the frames given
+MAX_VALUE = 1e6                # |values| of a usable estimate (cm, m, radians, coefficients)
 
 
 @dataclass
@@ -69,7 +72,23 @@ def frame_number(path: Path) -> tuple[int, int | None]:
     if not groups:
         raise InvalidParameters(f"{path}: no frame number in the file name (frames are ordered by the digits in "
                                 "their names, e.g. frame_0012.npz)")
+    if len(groups[-1].lstrip("0")) > MAX_FRAME_DIGITS or (m and len(m.group(1).lstrip("0")) > MAX_FRAME_DIGITS):
+        raise InvalidParameters(f"{safeload.clip(path, 120)}: the frame or person number in the file name has more "
+                                f"than {MAX_FRAME_DIGITS} digits")
     return int(groups[-1]), person
+
+
+def check_frame_span(numbers: np.ndarray, where: str) -> None:
+    """Frame numbers may leave gaps, but the clip's span (last - first + 1) is what the timeline
+    allocates: at most ``SPAN_PER_FRAME`` × the frames given + ``SPAN_SLACK``."""
+    if len(numbers) == 0:
+        return
+    lo, hi = int(numbers.min()), int(numbers.max())
+    limit = SPAN_PER_FRAME * len(numbers) + SPAN_SLACK
+    if hi - lo + 1 > limit:
+        raise InvalidParameters(f"{where}: frame numbers {lo}..{hi} span {hi - lo + 1} frames for {len(numbers)} "
+                                f"given (at most {limit}: {SPAN_PER_FRAME} per frame given + {SPAN_SLACK}); split "
+                                "the clip or renumber its frames")
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:
@@ -123,6 +142,7 @@ def _folder_frames(folder: Path, sizes: dict[str, int]) -> list[_Frame]:
     by_frame: dict[int, list[tuple[Path, int | None]]] = {}
     for p, number, person in named:
         by_frame.setdefault(number, []).append((p, person))
+    check_frame_span(np.fromiter(by_frame, np.int64, len(by_frame)), str(folder))
     frames = []
     for number in sorted(by_frame):
         entries = by_frame[number]
@@ -156,19 +176,27 @@ def _file_frames(path: Path, sizes: dict[str, int]) -> tuple[list[_Frame], float
     numbers = np.arange(F)
     if "frame" in raw:
         numbers = np.asarray(raw["frame"]).reshape(-1)
-        if numbers.shape != (F,) or numbers.dtype.kind not in "iu" and not np.all(numbers == np.round(numbers)):
+        if numbers.shape != (F,) or numbers.dtype.kind not in "iuf":
             raise InvalidParameters(f"{path}: frame must be {F} integer frame numbers")
+        with np.errstate(invalid="ignore"):
+            whole = (np.abs(numbers.astype(np.float64)) < 10.0 ** MAX_FRAME_DIGITS) & (numbers == np.round(numbers))
+        if not whole.all():
+            bad = int(np.argmin(whole))
+            raise InvalidParameters(f"{path}: frame[{bad}] = {safeload.clip(numbers[bad], 40)} is not an integer frame "
+                                    f"number below 10^{MAX_FRAME_DIGITS}")
         numbers = numbers.astype(np.int64)
-        if len(np.unique(numbers)) != F:
-            raise InvalidParameters(f"{path}: frame numbers repeat (frame {int(numbers[np.argmax(np.bincount(numbers - numbers.min()))])})")
+        values, counts = np.unique(numbers, return_counts=True)   # never a bincount over the span
+        if len(values) != F:
+            raise InvalidParameters(f"{path}: frame numbers repeat (frame {int(values[np.argmax(counts)])})")
+    check_frame_span(numbers, str(path))
     fps = None
     if "fps" in raw:
         try:
             fps = float(np.asarray(raw["fps"]).reshape(-1)[0])
-        except (TypeError, ValueError, IndexError):
+        except (TypeError, ValueError, IndexError, OverflowError):
             raise InvalidParameters(f"{path}: fps is not a number") from None
-        if not math.isfinite(fps) or fps <= 0:
-            raise InvalidParameters(f"{path}: fps must be a positive number, got {fps}")
+        if not fps_ok(fps):
+            raise InvalidParameters(f"{path}: fps must be a number in [{MIN_FPS:g}, {MAX_FPS:g}], got {fps:.6g}")
     K = next(iter(arrays.values())).shape[1]
     order = np.argsort(numbers, kind="stable")
     frames = [_Frame(int(numbers[f]), f"{path.name}[{int(f)}]",
@@ -255,12 +283,15 @@ def read_observations(path: str | Path, num_parameters: int, person: int | None 
         if np.all(np.isnan(row["expr_params"])):
             no_expression.append(fr.label)
             row["expr_params"] = np.zeros(72)
-        bad = [(k, int(np.flatnonzero(~np.isfinite(row[k]))[0])) for k in
-               ("mhr_model_params", "shape_params", "expr_params", "pred_cam_t") if not np.all(np.isfinite(row[k]))]
+        usable = {k: np.isfinite(row[k]) & (np.abs(row[k]) <= MAX_VALUE)
+                  for k in ("mhr_model_params", "shape_params", "expr_params", "pred_cam_t")}
+        bad = [(k, int(np.argmin(ok))) for k, ok in usable.items() if not ok.all()]
         if bad:
             k, idx = bad[0]
-            warnings.warn(f"{fr.label} (frame {fr.number}): {k}[{idx}] is not a finite number; the frame is "
-                          "treated as a gap", MhrWarning, stacklevel=2)
+            what = "is not a finite number" if not np.isfinite(row[k][idx]) else \
+                f"= {row[k][idx]:.3g} is outside ±{MAX_VALUE:g}"
+            warnings.warn(f"{fr.label} (frame {fr.number}): {k}[{idx}] {what}; the frame is treated as a gap",
+                          MhrWarning, stacklevel=2)
             continue
         pose[i], ident[i], expr[i], cam[i] = row["mhr_model_params"], row["shape_params"], row["expr_params"], \
             row["pred_cam_t"]

@@ -17,7 +17,6 @@ Every error names the file, the field and the expected shape.
 """
 from __future__ import annotations
 
-import math
 import warnings
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from mhr_cli import safeload
+from mhr_cli.constants import MAX_FPS, MIN_FPS, fps_ok
 from mhr_cli.errors import InvalidAsset, InvalidParameters
 from mhr_cli.files import read_npz
 from mhr_cli.smpl.body import NUM_HAND_JOINTS, SmplModel, SmplParams, compose_full_pose
@@ -141,8 +141,8 @@ def _fps(raw: dict[str, Any], src: str) -> float | None:
             if a.size != 1:
                 raise InvalidParameters(f"{src}: {key} must be one positive number (got {a.size} values)")
             v = float(a[0])
-            if not math.isfinite(v) or v <= 0:
-                raise InvalidParameters(f"{src}: {key} must be a positive number, got {v}")
+            if not fps_ok(v):
+                raise InvalidParameters(f"{src}: {key} must be a number in [{MIN_FPS:g}, {MAX_FPS:g}], got {v:.6g}")
             return v
     return None
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import stat
 from pathlib import Path
@@ -264,3 +265,95 @@ def test_a_fifo_in_the_cache_is_a_miss_not_a_hang(tmp_path: Path, monkeypatch: p
     memo.unlink()
     os.mkfifo(memo)
     assert file_digest(src) == digest
+
+
+# -- non-finite and overflowing numbers ----------------------------------------------------------------
+
+def test_parameters_that_overflow_are_errors_naming_file_and_frame(tmp_path: Path) -> None:
+    (tmp_path / "huge.json").write_text(json.dumps({"pose": {"root_tx": 1e38}}))
+    for args in (("eval", "-o", "e.npz"), ("export", "-o", "e.glb"), ("export", "--format", "obj", "-o", "e.obj")):
+        one_error(mhr(*args[:1], "--lod", "6", "--params", "huge.json", *args[1:], cwd=tmp_path), 4,
+                  "huge.json: pose[0, 0] (root_tx) = 1e+38 is outside ±1e+06")
+    # within the cap, a skeleton scale still overflows 2^sc: evaluated joints/vertices are checked
+    (tmp_path / "scale.json").write_text(json.dumps([{"pose": [0.0] * 204}, {"pose": [1e5] * 204}]))
+    for args in (("eval", "-o", "s.npz"), ("export", "-o", "s.glb"), ("export", "-o", "s.usda"),
+                 ("export", "--format", "obj", "-o", "s.obj")):
+        r = mhr(args[0], "--lod", "6", "--params", "scale.json", *args[1:], cwd=tmp_path)
+        one_error(r, 4, "scale.json: frame 1: the parameters give non-finite")
+        assert "largest skeleton-scale parameter" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["huge.json", "scale.json"]
+
+
+def test_model_definition_numbers_are_bounded(tmp_path: Path, reference_dir: Path) -> None:
+    from mhr_cli.definition import load_model_definition
+    from mhr_cli.errors import InvalidAsset
+
+    text = (reference_dir / "compact_v6_1.model").read_text()
+    first = next(ln for ln in text.splitlines() if "* " in ln and "=" in ln and not ln.startswith("#"))
+    lhs, rhs = first.split("=", 1)
+    coef, _, name = rhs.strip().partition("*")
+    bad = text.replace(first, f"{lhs}= 1e308 *{name}", 1)
+    (tmp_path / "bad.model").write_text(bad)
+    from mhr_cli.assets import load_model
+
+    names = load_model(reference_dir, 6).skeleton.names
+    with pytest.raises(InvalidAsset, match=r"bad\.model:\d+: the coefficient .* 1e308 is outside ±1e\+06"):
+        load_model_definition(tmp_path / "bad.model", list(names))
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "1e308", "1e-300", "0", "-5"])
+def test_fps_is_within_0001_and_1000_everywhere(tmp_path: Path, value: str) -> None:
+    r = mhr("export", "--lod", "6", "--fps", value, "-o", "a.glb", cwd=tmp_path)
+    assert r.exit_code == 2 and "--fps" in r.stderr
+    if value in ("1e308", "1e-300", "0", "-5"):
+        (tmp_path / "p.json").write_text(json.dumps({"pose": {}, "fps": float(value)}))
+        one_error(mhr("eval", "--lod", "6", "--params", "p.json", "-o", "e.npz", cwd=tmp_path), 4,
+                  "fps must be a number in [0.001, 1000]")
+    r = mhr("preview", "--lod", "6", "--yaw", "nan", "-o", "p.png", cwd=tmp_path)
+    assert r.exit_code == 2 and "'nan' is not a finite number" in r.stderr
+    assert not (tmp_path / "a.glb").exists() and not (tmp_path / "p.png").exists()
+
+
+def test_fit_targets_and_weights_are_bounded(tmp_path: Path) -> None:
+    np.save(tmp_path / "big.npy", np.full((595, 3), 1e150))
+    np.save(tmp_path / "z.npy", np.zeros((595, 3)))
+    np.save(tmp_path / "w.npy", np.full(595, 1e308))
+    np.save(tmp_path / "s.npy", np.array([["a"] * 3] * 595))
+    one_error(mhr("fit", "--lod", "6", "--vertices", "big.npy", "-o", "f.npz", cwd=tmp_path), 6,
+              "big.npy: vertices[0, 0] is beyond ±1e+06 cm")
+    one_error(mhr("fit", "--lod", "6", "--vertices", "z.npy", "--weights", "w.npy", "-o", "f.npz", cwd=tmp_path), 6,
+              "w.npy: vertex weights must be finite, non-negative and at most 1e+06")
+    one_error(mhr("fit", "--lod", "6", "--vertices", "s.npy", "--chunk", "2", "-o", "f.npz", cwd=tmp_path), 6,
+              "s.npy: vertices are not numbers")
+    assert not (tmp_path / "f.npz").exists()
+
+
+def test_animate_frame_numbers_are_bounded(tmp_path: Path) -> None:
+    from mhr_cli.errors import InvalidParameters
+    from mhr_cli.motion.frames import frame_number, read_observations
+
+    with pytest.raises(InvalidParameters, match="more than 12 digits"):
+        frame_number(Path("frame_" + "9" * 30 + ".npz"))
+    assert frame_number(Path("frame_000000000000012.npz")) == (12, None)
+
+    def stacked(name: str, **extra: np.ndarray) -> Path:
+        F = len(extra.get("frame", np.zeros(4)))
+        arrays = {"mhr_model_params": np.zeros((F, 204)), "shape_params": np.zeros((F, 45)),
+                  "pred_cam_t": np.tile([0.0, 0.0, 3.0], (F, 1)), **extra}
+        np.savez(tmp_path / name, **arrays)
+        return tmp_path / name
+
+    cases = {
+        "apart.npz": (dict(frame=np.array([0, 10**9, 2 * 10**9, 3 * 10**9])), "span 3000000001 frames for 4"),
+        "dup.npz": (dict(frame=np.array([0, 0, 10**11, 5])), "frame numbers repeat (frame 0)"),
+        "inf.npz": (dict(frame=np.array([0.0, np.inf, 2.0, 3.0])), "frame[1] = inf is not an integer"),
+        "text.npz": (dict(frame=np.array(["a", "b", "c", "d"])), "frame must be 4 integer frame numbers"),
+        "fps.npz": (dict(frame=np.arange(4), fps=np.array(1e308)), "fps must be a number in [0.001, 1000]"),
+    }
+    for name, (extra, message) in cases.items():
+        with pytest.raises(InvalidParameters, match=re.escape(message)):
+            read_observations(stacked(name, **extra), 204)
+    path = stacked("huge.npz", frame=np.arange(4), mhr_model_params=np.full((4, 204), 1e300))
+    with pytest.warns(Warning, match=r"mhr_model_params\[0\] = 1e\+300 is outside ±1e\+06"):
+        obs = read_observations(path, 204)
+    assert not obs.valid.any()

@@ -33,7 +33,7 @@ from mhr_cli.errors import FitError, InvalidOutput, InvalidParameters
 from mhr_cli.files import npz_bytes, read_npz, sha256_file, write_bytes_atomic
 from mhr_cli.fit.fitter import Fitter
 from mhr_cli.fit.options import FitOptions
-from mhr_cli.fit.targets import load_targets, load_weights
+from mhr_cli.fit.targets import MAX_TARGET, check_mapped_targets, load_targets, load_weights
 from mhr_cli.model import Model
 from mhr_cli.params import Params, write_params
 from mhr_cli.smpl.convert import lod1_to_model_map, smpl_to_mhr
@@ -122,6 +122,7 @@ def count_frames(path: Path, num_vertices: int, lod: int) -> int:
             a = np.load(path, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError) as e:
             raise FitError(f"{path}: not a readable .npy file ({e})") from None
+        check_mapped_targets(a, path, num_vertices, lod)
         return 1 if a.ndim == 2 else int(a.shape[0])
     return int(load_targets(path, num_vertices, lod).shape[0])
 
@@ -132,15 +133,16 @@ def load_frames(path: Path, num_vertices: int, lod: int, frames: tuple[int, int]
         t = load_targets(path, num_vertices, lod)
         return t if frames is None else t[frames[0]:frames[1]]
     a = np.load(path, mmap_mode="r", allow_pickle=False)
+    check_mapped_targets(a, path, num_vertices, lod)
     if a.ndim == 2:
         a = a[None]
     if a.ndim != 3 or a.shape[1:] != (num_vertices, 3):
         return load_targets(path, num_vertices, lod)[frames[0]:frames[1]]   # its error message
     t = np.asarray(a[frames[0]:frames[1]], np.float64)
-    bad = ~np.isfinite(t)
+    bad = ~(np.abs(t) <= MAX_TARGET)   # NaN, inf, and beyond ±1e6 cm
     if bad.any():
         f, v, _ = (int(i) for i in np.argwhere(bad)[0])
-        raise FitError(f"{path}: vertices[{frames[0] + f}, {v}] is not finite")
+        raise FitError(f"{path}: vertices[{frames[0] + f}, {v}] is not finite or beyond ±{MAX_TARGET:g} cm")
     return t
 
 

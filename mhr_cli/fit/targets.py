@@ -10,6 +10,9 @@ from mhr_cli import safeload
 from mhr_cli.constants import LOD1_VERTICES
 from mhr_cli.errors import FitError
 
+MAX_TARGET = 1e6    # cm: target coordinates (10 km); squared residuals stay far from overflow
+MAX_WEIGHT = 1e6    # per-vertex weights (masks are 0..1; only their relative scale matters)
+
 
 def _load_array_file(path: Path, key: str, what: str) -> np.ndarray:
     """``.npy`` as-is, or one array of an ``.npz`` (``key``, or its only array)."""
@@ -40,12 +43,31 @@ def load_targets(path: str | Path, num_vertices: int, lod: int) -> np.ndarray:
     if a.shape[1] != num_vertices:
         raise FitError(f"{p}: vertices have {a.shape[1]} vertices per frame, the LOD{lod} model has "
                        f"{num_vertices} (map them to this LOD first, or pick the matching --lod)")
-    a = a.astype(np.float64)
+    return checked_targets(a.astype(np.float64), p)
+
+
+def checked_targets(a: np.ndarray, p: Path | str) -> np.ndarray:
+    """Target vertices must be finite and within ±``MAX_TARGET`` cm (1e150 squares to inf)."""
     bad = ~np.isfinite(a)
     if bad.any():
         f, v, _ = (int(i) for i in np.argwhere(bad)[0])
         raise FitError(f"{p}: vertices[{f}, {v}] is not finite ({int(bad.any(2).sum())} vertex value(s) in all)")
+    big = np.abs(a) > MAX_TARGET
+    if big.any():
+        f, v, _ = (int(i) for i in np.argwhere(big)[0])
+        raise FitError(f"{p}: vertices[{f}, {v}] is beyond ±{MAX_TARGET:g} cm ({int(big.any(2).sum())} vertex "
+                       "value(s) in all)")
     return a
+
+
+def check_mapped_targets(a: np.ndarray, p: Path | str, num_vertices: int, lod: int) -> None:
+    """The header of a memory-mapped targets ``.npy`` (dtype, shape), before counting or slicing it."""
+    if not np.issubdtype(a.dtype, np.number):
+        raise FitError(f"{p}: vertices are not numbers (dtype {safeload.clip(a.dtype, 40)})")
+    if a.ndim not in (2, 3) or a.shape[-1] != 3 or a.shape[0] == 0:
+        raise FitError(f"{p}: vertices have shape {a.shape}, expected (F, V, 3) or (V, 3)")
+    if a.shape[-2] != num_vertices:
+        raise FitError(f"{p}: vertices have {a.shape[-2]} vertices per frame, the LOD{lod} model has {num_vertices}")
 
 
 def load_weights(path: str | Path, num_vertices: int, key: str = "weights",
@@ -66,8 +88,8 @@ def load_weights(path: str | Path, num_vertices: int, key: str = "weights",
     a = np.where((a < 0) & (a > -1e-5), 0.0, a)
     if a.shape != (num_vertices,):
         raise FitError(f"{p}: {a.size} vertex weights, the model has {num_vertices} vertices")
-    if not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise FitError(f"{p}: vertex weights must be finite and non-negative")
+    if not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > MAX_WEIGHT):
+        raise FitError(f"{p}: vertex weights must be finite, non-negative and at most {MAX_WEIGHT:g}")
     if a.sum() <= 0:
         raise FitError(f"{p}: vertex weights are all zero")
     return a

@@ -21,6 +21,7 @@ from mhr_cli.errors import InvalidAsset, note_once
 from mhr_cli.formats import format_for
 from mhr_cli.formats.correctives import read_first_layer, read_second_layer
 from mhr_cli.model import LodMesh, Model, Skeleton
+from mhr_cli.safeload import clip, read_text
 
 CACHE_VERSION = 2
 MODEL_FILE = "compact_v6_1.model"
@@ -146,8 +147,6 @@ def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
     Columns ``index`` (the expression's column), ``name`` and ``fbx_shape`` (its FBX channel);
     every row must name the FBX channel at its index, so a file for another release is refused.
     """
-    from mhr_cli.safeload import clip, read_text
-
     lines = read_text(path, InvalidAsset, "expression names file", 1 << 20).splitlines()
     header = lines[0].split("\t") if lines else []
     if header[:3] != ["index", "name", "fbx_shape"]:

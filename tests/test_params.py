@@ -47,7 +47,7 @@ def test_npz_sequences_and_round_trip_json(tmp_path, lod6_model) -> None:
     ({"identity": [[0.0] * 45] * 2, "pose": [[0.0] * 204] * 3}, "identity has 2 frames but another block has 3"),
     ({"pose": {"l_knee_bend": "a"}}, r"\['l_knee_bend'\]: expected a number"),
     ({"poses": []}, r"unknown field\(s\) \['poses'\]"),
-    ({"pose": [0.0] * 204, "fps": -3}, "fps must be a positive number"),
+    ({"pose": [0.0] * 204, "fps": -3}, r"fps must be a number in \[0.001, 1000\]"),
 ])
 def test_json_errors_name_the_field(tmp_path, lod6_model, doc, message) -> None:
     with pytest.raises(InvalidParameters, match=message):

@@ -20,7 +20,10 @@ skinning matrices carries the half rounding (relative ≤ 2.5e-4 for MHR's scale
 """
 from __future__ import annotations
 
+import errno
 import json
+import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +35,7 @@ from mhr_cli.formats import Progress
 from mhr_cli.constants import GENERATOR
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.files import atomic_path
+from mhr_cli.outputs import shown_path
 from mhr_cli.rigpose import Morph, RigMesh, RigPose, morph_records
 
 EXTENSIONS = (".usda", ".usdc", ".usdz")
@@ -407,28 +411,62 @@ def write_usd(path: Path, rig: RigPose, progress: Progress | None = None) -> lis
     if not path.parent.is_dir():  # before any work, not after it
         raise InvalidOutput(f"{path}: output folder '{path.parent}' does not exist")
     layer = build_layer(rig, "usda" if ext == ".usda" else "usdc")
-    try:
-        with atomic_path(path) as tmp:
-            if ext == ".usdz":
-                _package_usdz(layer, tmp, path.stem)
-            elif not layer.Export(str(tmp)):
-                raise InvalidOutput(f"{path}: USD could not write the layer")
-    except PermissionError as e:
-        raise InvalidOutput(f"{path}: cannot write ({e.strerror})") from None
+    with atomic_path(path) as tmp:   # write failures: InvalidOutput naming the path (exit 5)
+        if ext == ".usdz":
+            _package_usdz(layer, tmp, path.stem, path)
+        else:
+            export_layer(layer, tmp, path)
     return [path]
 
 
-def _package_usdz(layer, target: Path, stem: str) -> None:  # noqa: ANN001
+# reasons a failed write gives, as the operating system words them (pxr quotes strerror)
+_SYSTEM_REASONS = tuple(os.strerror(e) for e in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES,
+                                                  errno.EPERM, errno.EFBIG, errno.EIO))
+
+
+def pxr_summary(text: str) -> str:
+    """One line for pxr's diagnostics (often hundreds of ``Error in '…' at line … : '…'`` lines,
+    one per failed buffer flush): the system's reason if one is quoted (``No space left on
+    device``), else the first diagnostic's own words, and how many there were."""
+    quoted = [m.group(1) for m in re.finditer(r":\s*'([^'\n]*)'\s*$", text, re.MULTILINE)]
+    reasons = [r for r in quoted for sys_reason in _SYSTEM_REASONS if sys_reason in r]
+    for sys_reason in _SYSTEM_REASONS:
+        if any(sys_reason in r for r in reasons):
+            return sys_reason[:1].lower() + sys_reason[1:]
+    first = quoted[0] if quoted else " ".join(text.split())
+    first = first if len(first) <= 160 else first[:159] + "…"
+    return first + (f" (and {len(quoted) - 1} more USD diagnostics)" if len(quoted) > 1 else "")
+
+
+def export_layer(layer, file: Path, target: Path) -> None:  # noqa: ANN001
+    """``layer.Export(file)`` with pxr's diagnostics captured (``Tf.Error.Mark``) rather than
+    printed: a failure is one :class:`InvalidOutput` line naming ``target``."""
+    from pxr import Tf
+
+    mark = Tf.Error.Mark()
+    try:
+        ok = layer.Export(str(file))
+    except Tf.ErrorException as e:
+        raise InvalidOutput(f"{shown_path(target)}: cannot write ({pxr_summary(str(e))})") from None
+    finally:
+        errors = [] if mark.IsClean() else list(mark.GetErrors())
+        mark.Clear()
+    if not ok or errors:
+        why = pxr_summary("\n".join(f"Error: '{er.commentary}'" for er in errors)) if errors else "USD refused the layer"
+        raise InvalidOutput(f"{shown_path(target)}: cannot write ({why})")
+
+
+def _package_usdz(layer, target: Path, stem: str, final: Path | None = None) -> None:  # noqa: ANN001
     """A usdz holding one usdc: written first to a private temporary folder, then zipped.
 
     USD's own zip writer stamps the current time into the archive, so the package is written
     here: stored (uncompressed) entries whose data start on 64-byte boundaries, as the usdz
     spec requires, with fixed timestamps so the same asset gives the same bytes.
     """
-    with tempfile.TemporaryDirectory(prefix="mhr-usdz-") as d:
+    # beside the output (not in the system's temporary folder): a full disk names the output
+    with tempfile.TemporaryDirectory(prefix=".mhr-usdz-", dir=Path(target).parent) as d:
         inner = Path(d) / f"{stem or 'mhr'}.usdc"
-        if not layer.Export(str(inner)):
-            raise InvalidOutput(f"{target}: USD could not write the packaged layer")
+        export_layer(layer, inner, final or target)
         write_usdz(target, [(inner.name, inner)])
 
 

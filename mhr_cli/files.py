@@ -8,6 +8,7 @@ input always gives the same bytes.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import io
 import json
@@ -21,14 +22,33 @@ import numpy as np
 
 from mhr_cli import safeload
 from mhr_cli.errors import InvalidOutput
-from mhr_cli.outputs import check_outputs, check_regular_target, short_name
+from mhr_cli.outputs import check_outputs, check_regular_target, short_name, shown_path
+
+
+# errors that mean "this output cannot be written here", whatever the writer: a full disk or quota,
+# a read-only or permission-denied folder, a file-size limit (RLIMIT_FSIZE), a failing device
+WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG,
+                          errno.EIO, errno.ENXIO, errno.ENODEV, errno.ENOENT, errno.ENOTDIR})
+
+
+def is_write_error(e: BaseException) -> bool:
+    """Whether ``e`` is an operating-system failure to write (see :data:`WRITE_ERRNOS`)."""
+    return isinstance(e, OSError) and e.errno in WRITE_ERRNOS
+
+
+def write_error(target: str | Path, e: OSError) -> InvalidOutput:
+    """The one-line error for a failed write of ``target``: its path and the system's reason."""
+    reason = e.strerror or (os.strerror(e.errno) if e.errno else str(e)) or type(e).__name__
+    return InvalidOutput(f"{shown_path(Path(target))}: cannot write ({reason[:1].lower() + reason[1:]})")
 
 
 @contextlib.contextmanager
 def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; rename it over ``target`` only if the block succeeds.
 
-    An error or interruption inside the block leaves no partial file behind.
+    An error or interruption inside the block leaves no partial file behind; a temporary file that
+    cannot be made, a full disk or quota, a read-only folder or a file-size limit while the block
+    writes raise :class:`InvalidOutput` naming ``target`` (exit code 5).
     """
     target = Path(target)
     folder = target.parent if str(target.parent) else Path(".")
@@ -38,26 +58,29 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
     # the temporary name stays well under 255 bytes whatever the target's length
     ext = suffix or target.suffix
     ext = ext if ext and len(ext.encode("utf-8", "surrogateescape")) <= 16 else ".tmp"
-    fd, tmp = tempfile.mkstemp(prefix=f".{short_name(target.name)}.", suffix=ext, dir=folder)
-    os.close(fd)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{short_name(target.name)}.", suffix=ext, dir=folder)
+        os.close(fd)
+    except OSError as e:
+        raise write_error(target, e) from None
     tmp_path = Path(tmp)
     try:
         yield tmp_path
         os.chmod(tmp_path, 0o644)
         os.replace(tmp_path, target)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             tmp_path.unlink()
+        if is_write_error(e):
+            raise write_error(target, e) from None  # type: ignore[arg-type]
         raise
 
 
 def write_bytes_atomic(target: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``target`` atomically."""
-    try:
-        with atomic_path(target) as tmp:
-            tmp.write_bytes(data)
-    except PermissionError as e:
-        raise InvalidOutput(f"{target}: cannot write ({e.strerror})") from None
+    """Write ``data`` to ``target`` atomically (write failures: :class:`InvalidOutput`, see
+    :func:`atomic_path`)."""
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(data)
 
 
 def sha256_file(path: str | Path) -> str:

@@ -50,6 +50,14 @@ def check_path_text(path: Path, what: str = "output") -> None:
                                 f"{MAX_NAME_BYTES} bytes")
 
 
+def shown_path(path: Path) -> Path:
+    """``path`` as the user named it: a private staging folder of the batch engines
+    (``.NAME.mhr-…``, whose contents are published beside it) dropped from it."""
+    parts = Path(path).parts
+    kept = [p for p in parts if not (p.startswith(".") and ".mhr-" in p)]
+    return Path(*kept) if kept and len(kept) != len(parts) else Path(path)
+
+
 def _existing_ancestor(folder: Path) -> Path:
     p = folder
     while not p.exists() and p != p.parent:

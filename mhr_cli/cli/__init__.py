@@ -46,6 +46,15 @@ class MhrGroup(click.Group):
                 return super().invoke(ctx)
         except MhrError as e:
             raise CliError(str(e), e.exit_code) from None
+        except OSError as e:
+            # a write that failed outside the atomic writers (a staging folder on a full disk):
+            # one line naming the path, the output-error exit code; anything else stays a bug
+            from mhr_cli.files import is_write_error, write_error
+
+            if not is_write_error(e) or not e.filename:
+                raise
+            err = write_error(e.filename, e)
+            raise CliError(str(err), err.exit_code) from None
         except KeyboardInterrupt:
             click.echo("error: interrupted; nothing left behind", err=True)
             raise click.exceptions.Exit(130) from None

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import click
@@ -17,16 +18,23 @@ def sample(output: Path | None, quiet: bool) -> None:
     """Regenerate the procedural default model from scratch (the same bytes on every run and machine)."""
     from mhr_cli.assets import default_assets_dir
     from mhr_cli.errors import InvalidOutput
+    from mhr_cli.outputs import OutputRun
     from mhr_cli.sample.generate import run_pinned
 
     out = output or default_assets_dir()
     if out.exists() and not out.is_dir():
         raise InvalidOutput(f"{out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    run = OutputRun()
+    run.folder_for(out / "x")
     if not os.access(out, os.W_OK):
+        run.undo()
         raise InvalidOutput(f"{out}: cannot write (permission denied)")
     code = run_pinned(out, quiet)
     if code:
+        if run.created:   # a folder this run made goes again, with whatever the generator wrote
+            shutil.rmtree(run.created[0], ignore_errors=True)
+        if code in (InvalidOutput.exit_code,):   # the generator said why, in one error: line
+            raise click.exceptions.Exit(code)
         raise InvalidOutput(f"{out}: the generator failed (exit {code})")
 
 

@@ -10,6 +10,7 @@ The journal sits beside the report (``REPORT.journal``) unless ``--journal`` nam
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import asdict
@@ -52,12 +53,23 @@ class Journal:
             self._file = open(self.path, mode, encoding="utf-8")
         except OSError as e:
             raise InvalidOutput(f"{self.path}: cannot write the journal ({e.strerror or e})") from None
-        self._write({"journal": FORMAT, "generator": GENERATOR, "batch": batch, "resume": resume})
+        try:
+            self._write({"journal": FORMAT, "generator": GENERATOR, "batch": batch, "resume": resume})
+        except InvalidOutput:
+            if mode == "w":   # a journal that could not even hold its header is not left behind
+                self.path.unlink(missing_ok=True)
+            raise
 
     def _write(self, record: dict[str, Any]) -> None:
-        self._file.write(json.dumps(record, sort_keys=True) + "\n")
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        try:
+            self._file.write(json.dumps(record, sort_keys=True) + "\n")
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as e:   # a full disk: one line naming the journal, exit code 5
+            with contextlib.suppress(OSError):   # closing flushes the same bytes again
+                self._file.close()
+            reason = e.strerror or str(e)
+            raise InvalidOutput(f"{self.path}: cannot write the journal ({reason[:1].lower()}{reason[1:]})") from None
 
     def append(self, job: Job, result: JobResult, finger: dict[str, Any] | None = None) -> None:
         """Record a finished job (durably: the line is on disk when this returns)."""

@@ -7,6 +7,7 @@ import argparse
 import os
 import sys
 
+from mhr_cli.errors import MhrError, one_line
 from mhr_cli.sample.generate import is_pinned, main, pinned_environment
 
 parser = argparse.ArgumentParser(description=__doc__)
@@ -15,4 +16,8 @@ parser.add_argument("-q", "--quiet", action="store_true", help="do not print pro
 args = parser.parse_args()
 if not is_pinned():
     os.execve(sys.executable, [sys.executable, "-m", "mhr_cli.sample", *sys.argv[1:]], pinned_environment())
-main(args.output, log=(lambda s: None) if args.quiet else (lambda s: print(s, flush=True)))
+try:
+    main(args.output, log=(lambda s: None) if args.quiet else (lambda s: print(s, flush=True)))
+except MhrError as e:  # a full disk, an unwritable folder: one line and the error's exit code
+    print(f"error: {one_line(str(e))}", file=sys.stderr)
+    sys.exit(e.exit_code)

@@ -8,7 +8,7 @@ from typing import Any, Callable
 
 import click
 
-from mhr_cli.cli.shared import SafePath
+from mhr_cli.cli.shared import SafePath, scheduler_option
 
 
 def batch_options(f: Callable) -> Callable:
@@ -22,6 +22,7 @@ def batch_options(f: Callable) -> Callable:
                      help="Run only shard I of N of the batch (a stable split by output path; for CI "
                           "matrices and array jobs; join the reports with `mhr report merge`).")(f)
     f = click.option("--scheduler", default=None, envvar="MHR_SCHEDULER", show_envvar=True, metavar="ADDRESS",
+                     callback=scheduler_option,
                      help="Run the jobs on a Dask scheduler (tcp://host:8786), or 'local:N' for a local Dask "
                           "cluster of N processes. Needs mhr-cli[distributed].")(f)
     return click.option("--jobs", "jobs", type=click.IntRange(min=1), default=1, show_default=True,

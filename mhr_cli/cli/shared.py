@@ -171,3 +171,20 @@ def check_batch_paths(jobs: list, report: Path | None, journal: Path | None) -> 
     inputs = [p for j in jobs for p in j.inputs if isinstance(p, Path)]
     check_outputs([(p, "output") for p in outputs] + ([(report, "report")] if report else [])
                   + ([(journal, "journal")] if journal else []), inputs)
+
+
+def scheduler_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:  # noqa: ARG001
+    """``--scheduler`` (or ``$MHR_SCHEDULER``) checked as it is parsed: a malformed address, or a
+    malformed ``$MHR_SCHEDULER_TIMEOUT`` with one, is a usage error (exit 2) before any work."""
+    if value is None:
+        return None
+    import os
+
+    from mhr_cli.distributed.address import TIMEOUT_VARIABLE, parse_scheduler, parse_timeout
+
+    try:
+        address = parse_scheduler(value)
+        parse_timeout(os.environ.get(TIMEOUT_VARIABLE))
+    except ValueError as e:
+        raise click.BadParameter(str(e), ctx=ctx, param=param) from None
+    return address

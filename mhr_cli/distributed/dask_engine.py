@@ -19,6 +19,7 @@ import itertools
 import warnings
 from typing import Any
 
+from mhr_cli.distributed.address import connect_timeout
 from mhr_cli.distributed.job import Job, JobResult, call_job
 from mhr_cli.errors import InvalidOutput
 
@@ -88,7 +89,7 @@ class DaskBackend:
                 self.cluster = start_local_cluster(int(address[6:]), retries)
                 self.client = dist.Client(self.cluster, set_as_default=False)
             else:
-                self.client = dist.Client(address, timeout="60s", set_as_default=False)
+                self.client = dist.Client(address, timeout=f"{connect_timeout()}s", set_as_default=False)
         except (OSError, TimeoutError) as e:
             self.close()
             raise InvalidOutput(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None

@@ -21,10 +21,12 @@ from mhr_cli.errors import InvalidAsset, note_once
 from mhr_cli.formats import format_for
 from mhr_cli.formats.correctives import read_first_layer, read_second_layer
 from mhr_cli.model import LodMesh, Model, Skeleton
+from mhr_cli.safeload import clip, read_text
 
 CACHE_VERSION = 2
 MODEL_FILE = "compact_v6_1.model"
 EXPRESSION_NAMES_FILE = "face_expression_names.tsv"   # MHR's official expression names (release layout)
+OFFICIAL_ASSETS_FOLDER = "assets"   # what the official release's assets.zip unzips into
 
 
 def default_assets_dir() -> Path:
@@ -61,7 +63,14 @@ def resolve_assets(assets: str | Path | None) -> Path:
     if not folder.is_dir():
         raise InvalidAsset(f"{folder}: assets folder ({origin}) does not exist or is not a folder")
     if not available_lods(folder):
-        raise InvalidAsset(f"{folder}: no lod{{N}}.fbx files in the assets folder ({origin})")
+        # the official release unzips into an ``assets/`` folder (facebookresearch/MHR's README:
+        # ``unzip assets.zip``; its ``mhr.io.get_default_asset_folder`` is ``<checkout>/assets``):
+        # the folder it was unzipped in works too
+        inner = folder / OFFICIAL_ASSETS_FOLDER
+        if inner.is_dir() and available_lods(inner):
+            return inner
+        raise InvalidAsset(f"{folder}: no lod{{N}}.fbx files in the assets folder ({origin}), nor in "
+                           f"its {OFFICIAL_ASSETS_FOLDER}/ folder")
     return folder
 
 
@@ -138,10 +147,7 @@ def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
     Columns ``index`` (the expression's column), ``name`` and ``fbx_shape`` (its FBX channel);
     every row must name the FBX channel at its index, so a file for another release is refused.
     """
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InvalidAsset(f"{path}: cannot read the expression names ({e})") from None
+    lines = read_text(path, InvalidAsset, "expression names file", 1 << 20).splitlines()
     header = lines[0].split("\t") if lines else []
     if header[:3] != ["index", "name", "fbx_shape"]:
         raise InvalidAsset(f"{path}:1: expected the columns index, name, fbx_shape")
@@ -150,12 +156,13 @@ def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
         if not line.strip():
             continue
         cols = line.split("\t")
-        if len(cols) < 3 or not (cols[0].strip().isascii() and cols[0].strip().isdigit()) or not cols[1].strip():
+        index = cols[0].strip()
+        if len(cols) < 3 or not (index.isascii() and index.isdigit() and len(index) <= 6) or not cols[1].strip():
             raise InvalidAsset(f"{path}:{n}: expected 'index<TAB>name<TAB>fbx_shape'")
-        k, name, shape = int(cols[0]), cols[1].strip(), cols[2].strip()
+        k, name, shape = int(index), cols[1].strip(), cols[2].strip()
         if k >= len(fbx_names) or fbx_names[k] != shape or names[k]:
-            raise InvalidAsset(f"{path}:{n}: expression {k} ({shape}) does not match the FBX's channel "
-                               f"{fbx_names[k] if k < len(fbx_names) else '(none)'}")
+            raise InvalidAsset(f"{path}:{n}: expression {k} ({clip(shape, 60)}) does not match the FBX's channel "
+                               f"{clip(fbx_names[k], 60) if k < len(fbx_names) else '(none)'}")
         names[k] = name
     if not all(names) or len(set(names)) != len(names):
         raise InvalidAsset(f"{path}: needs one distinct name for each of the {len(fbx_names)} expressions")

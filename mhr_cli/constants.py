@@ -17,3 +17,13 @@ EULER_ORDERS = ("ZXY", "XYZ", "XZY", "YXZ", "YZX", "ZYX")   # Tait-Bryan orders 
 LENGTH_UNITS = ("cm", "m")   # the length units a writer may be asked for (--units)
 
 CORRECTIVE_FIRST_JOINT = 2  # joints 0 (body_world) and 1 (root) place the body; they drive no corrective
+
+# Frame rates are within [MIN_FPS, MAX_FPS] everywhere one is accepted: a positive rate far below a
+# frame per thousand seconds gives key times that float32 files (glTF, USD) cannot hold.
+MIN_FPS = 1e-3
+MAX_FPS = 1000.0
+
+
+def fps_ok(fps: float) -> bool:
+    """A frame rate the tool accepts: finite, in [0.001, 1000]."""
+    return fps == fps and MIN_FPS <= fps <= MAX_FPS

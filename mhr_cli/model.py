@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from mhr_cli.blocks import broadcast_blocks
+from mhr_cli.blocks import broadcast_blocks, check_finite_result
 from mhr_cli.correctives import Correctives, pose_features
 from mhr_cli.definition import ModelDefinition
 from mhr_cli.kinematics import SkeletonState, apply_parameter_transform, depth_levels, forward_kinematics
@@ -219,14 +219,15 @@ class Model:
     frame_block = 64  # frames whose skinning transforms, correctives and rest offsets are in memory at once
 
     def evaluate(self, identity: np.ndarray | None = None, pose: np.ndarray | None = None,
-                 expression: np.ndarray | None = None, correctives: bool = True) -> Posed:
+                 expression: np.ndarray | None = None, correctives: bool = True, source: str = "") -> Posed:
         """MHR forward pass, batched. Any argument may be omitted (zeros) or given for one frame.
 
         identity (45,)|(F,45), pose (204,)|(F,204) model parameters, expression (72,)|(F,72).
         Frames go through in blocks of ``frame_block``: the memory beyond the result is bounded, and
-        a frame's vertices are the same bytes whatever batch it is evaluated in.
+        a frame's vertices are the same bytes whatever batch it is evaluated in. Non-finite joints
+        or vertices (parameters that overflow) raise InvalidParameters naming ``source`` and the frame.
         """
-        ident, pose_, expr = self.broadcast(identity, pose, expression)
+        ident, pose_, expr = self.broadcast(identity, pose, expression, source)
         jp = self.joint_parameters(pose_)
         F, J = jp.shape[:2]
         state = SkeletonState(np.empty((F, J, 3, 3)), np.empty((F, J, 3)), np.empty((F, J)))
@@ -248,4 +249,8 @@ class Model:
             if correctives and self.correctives is not None:
                 coeffs["correctives"] = self.correctives.hidden(pose_features(jp[f0:f1]))
             self._plan.evaluate(x0, self.skinning_transforms(block), coeffs, out=verts[f0:f1])
+        check_finite_result("joints", state.translation, pose_, source, self.parameter_names,
+                            self.definition.scale_mask)
+        check_finite_result("vertices", verts, pose_, source, self.parameter_names,
+                            self.definition.scale_mask)
         return Posed(verts, state, jp)

@@ -16,6 +16,7 @@ import click
 from mhr_cli.cli import eval as eval_cmd
 from mhr_cli.cli import animate, convert, export, fit, info, mapping, preview, report, sample
 from mhr_cli.cli.shared import CliError
+from mhr_cli.constants import __version__
 from mhr_cli.errors import Interrupted, MhrError, one_line, reset_notes, user_facing
 
 
@@ -45,6 +46,15 @@ class MhrGroup(click.Group):
                 return super().invoke(ctx)
         except MhrError as e:
             raise CliError(str(e), e.exit_code) from None
+        except OSError as e:
+            # a write that failed outside the atomic writers (a staging folder on a full disk):
+            # one line naming the path, the output-error exit code; anything else stays a bug
+            from mhr_cli.files import is_write_error, write_error
+
+            if not is_write_error(e) or not e.filename:
+                raise
+            err = write_error(e.filename, e)
+            raise CliError(str(err), err.exit_code) from None
         except KeyboardInterrupt:
             click.echo("error: interrupted; nothing left behind", err=True)
             raise click.exceptions.Exit(130) from None
@@ -70,7 +80,8 @@ def _install_sigterm() -> Any:
 
 
 @click.group(cls=MhrGroup, context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(package_name="mhr")
+@click.version_option(version=__version__, prog_name="mhr",
+                      message="%(prog)s (mhr-cli) %(version)s")
 def main() -> None:
     """MHR (Momentum Human Rig) assets: evaluate the model and export meshes, glTF, USD and BVH; animate video."""
 

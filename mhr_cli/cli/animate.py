@@ -8,8 +8,9 @@ from typing import Any
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, run_batch
-from mhr_cli.cli.shared import (assets_option, bake_options, clamp_option, correctives_option, format_option,
-                                fps_option, lod_option, output_option, report_option, skeleton_options)
+from mhr_cli.cli.shared import (SafePath, assets_option, bake_options, clamp_option, correctives_option,
+                                format_option, fps_option, lod_option, output_option, report_option,
+                                skeleton_options)
 from mhr_cli.formats import writable
 
 ROOT_CHOICES = ("camera", "centered", "grounded")
@@ -39,7 +40,7 @@ def _scale(value: str | None) -> float | None:
 
 
 @click.command("animate")
-@click.argument("frames", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("frames", nargs=-1, required=True, type=SafePath(path_type=Path))
 @output_option("Output: an MHR parameter file (.npz/.json, what mhr export reads) or an animation "
                f"({_animation_extensions()}). A clip split by long gaps gives NAME_seg0.EXT, "
                "NAME_seg1.EXT, …. For a batch of clips: an existing folder (OUT/CLIP.EXT).", dir_okay=True)
@@ -57,7 +58,7 @@ def _scale(value: str | None) -> float | None:
 @click.option("--root", type=click.Choice(ROOT_CHOICES), default="camera", show_default=True,
               help="Root motion: as the (static) camera saw it, none (in place at the origin), or grounded "
                    "(floor at y = 0, first frame over the origin).")
-@click.option("--camera", "camera_file", type=click.Path(path_type=Path), default=None,
+@click.option("--camera", "camera_file", type=SafePath(path_type=Path), default=None,
               help="The camera's per-frame poses (a moving camera): a TUM trajectory (timestamp tx ty tz qx qy qz qw, "
                    "camera-to-world, OpenCV axes, metres), a COLMAP images.txt or an .npz with poses (F, 4, 4). "
                    "The body goes into the trajectory's world.")

@@ -8,10 +8,12 @@ from typing import Any, Callable
 
 import click
 
+from mhr_cli.cli.shared import SafePath, scheduler_option
+
 
 def batch_options(f: Callable) -> Callable:
     """The batch options (see docs/scale.md)."""
-    f = click.option("--journal", type=click.Path(dir_okay=False, path_type=Path), default=None,
+    f = click.option("--journal", type=SafePath(dir_okay=False, path_type=Path), default=None,
                      help="Journal of finished jobs (JSON lines, fsynced per job). [default: REPORT.journal]")(f)
     f = click.option("--resume", is_flag=True,
                      help="Skip jobs a previous run finished (same input SHA-256, options and mhr version, "
@@ -20,8 +22,9 @@ def batch_options(f: Callable) -> Callable:
                      help="Run only shard I of N of the batch (a stable split by output path; for CI "
                           "matrices and array jobs; join the reports with `mhr report merge`).")(f)
     f = click.option("--scheduler", default=None, envvar="MHR_SCHEDULER", show_envvar=True, metavar="ADDRESS",
+                     callback=scheduler_option,
                      help="Run the jobs on a Dask scheduler (tcp://host:8786), or 'local:N' for a local Dask "
-                          "cluster of N processes. Needs mhr[distributed].")(f)
+                          "cluster of N processes. Needs mhr-cli[distributed].")(f)
     return click.option("--jobs", "jobs", type=click.IntRange(min=1), default=1, show_default=True,
                         help="Local worker processes for a batch.")(f)
 

@@ -8,19 +8,19 @@ from typing import Callable
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import (assets_option, fit_options, fit_summary, lod_option, output_option, params_option,
+from mhr_cli.cli.shared import (SafePath, assets_option, fit_options, fit_summary, lod_option, output_option, params_option,
                                 progress_bar, report_option, single_identity_option)
 
 
 def smpl_model_option(f: Callable) -> Callable:
     """``--smpl-model FILE``: an SMPL-family model file."""
-    return click.option("--smpl-model", type=click.Path(dir_okay=False, path_type=Path), required=True,
+    return click.option("--smpl-model", type=SafePath(dir_okay=False, path_type=Path), required=True,
                         help="SMPL, SMPL+H or SMPL-X model file as distributed (.npz or .pkl).")(f)
 
 
 def mapping_option(direction: str) -> Callable:
     """``--mapping FILE``: a topology mapping in ``direction``."""
-    return click.option("--mapping", type=click.Path(dir_okay=False, path_type=Path), default=None,
+    return click.option("--mapping", type=SafePath(dir_okay=False, path_type=Path), default=None,
                         help=f"{direction} mapping .npz (default: the assets folder's smpl_mappings/).")
 
 
@@ -31,7 +31,7 @@ def convert_group() -> None:
 
 @convert_group.command("smpl2mhr")
 @smpl_model_option
-@click.option("--motion", type=click.Path(path_type=Path), required=True,
+@click.option("--motion", type=SafePath(path_type=Path), required=True,
               help="AMASS .npz (poses, betas, trans) or per-part .npz/.pkl/.json (global_orient, body_pose, ...); "
                    "a folder: every motion file in it is a job (-o is then a folder).")
 @mapping_option("SMPL(-X)→MHR")
@@ -58,7 +58,11 @@ def smpl2mhr_cmd(smpl_model: Path, motion: Path, mapping: Path | None, assets: P
     """
     from mhr_cli.smpl.jobs import ConvertSpec, plan_convert
 
+    from mhr_cli.outputs import check_output_folder
+
     setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
+    if motion.is_dir():
+        check_output_folder(output, f"--motion {motion} is a folder", (".npz", ".json", ".pkl"))
     spec = ConvertSpec(smpl_model, motion, output, assets, int(lod), mapping, single_identity, flat_hand_mean,
                        robust, not no_correctives)
     batch = motion.is_dir() or jobs > 1 or scheduler or shard or resume or report or journal
@@ -94,7 +98,7 @@ def mhr2smpl_cmd(params_path: Path, smpl_model: Path, mapping: Path | None, asse
     from mhr_cli.smpl.convert import mhr_to_smpl, write_smpl_params
     from mhr_cli.smpl.model_file import load_smpl_model
 
-    check_output(output, "output", PARAM_SUFFIXES)
+    check_output(output, "output", PARAM_SUFFIXES, inputs=(params_path, smpl_model, mapping))
     smpl = load_smpl_model(smpl_model)
     model = load_model(assets, int(lod))
     p = load_params(params_path, model)

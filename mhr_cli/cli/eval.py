@@ -24,10 +24,11 @@ def eval_cmd(params_path: Path | None, assets: Path | None, lod: str, no_correct
     from mhr_cli.outputs import PARAM_SUFFIXES, OutputRun, check_output
     from mhr_cli.params import load_params
 
-    check_output(output, "output", PARAM_SUFFIXES)
+    check_output(output, "output", PARAM_SUFFIXES, inputs=(params_path,))
     model = load_model(assets, int(lod))
     params = load_params(params_path, model, clamp=clamp)
-    posed = model.evaluate(params.identity, params.pose, params.expression, correctives=not no_correctives)
+    posed = model.evaluate(params.identity, params.pose, params.expression, correctives=not no_correctives,
+                           source=str(params_path or ""))
     arrays = posed.arrays(model.faces)
     with OutputRun().guard() as run:
         run.folder_for(output)

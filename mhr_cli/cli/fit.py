@@ -6,18 +6,18 @@ from pathlib import Path
 import click
 
 from mhr_cli.cli.batch import batch_options, batch_setup, fit_description, run_batch
-from mhr_cli.cli.shared import (assets_option, fit_options, fps_option, lod_option, output_option, report_option,
-                                single_identity_option)
+from mhr_cli.cli.shared import (SafePath, assets_option, fit_options, fps_option, lod_option, output_option,
+                                report_option, single_identity_option)
 
 
 @click.command("fit")
-@click.option("--vertices", "vertices", type=click.Path(path_type=Path), required=True,
+@click.option("--vertices", "vertices", type=SafePath(path_type=Path), required=True,
               help="Target vertices in MHR topology at --lod: .npy (F,V,3)|(V,3) or .npz key 'vertices'; cm, "
                    "model frame. A folder: every .npy/.npz in it is a job (-o is then a folder).")
 @assets_option
 @lod_option()
 @single_identity_option()
-@click.option("--weights", "weights", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--weights", "weights", type=SafePath(dir_okay=False, path_type=Path), default=None,
               help="Per-vertex weights/mask (V,) as .npy or .npz (key --weights-key).")
 @click.option("--weights-key", default="weights", show_default=True, help="Array name inside a --weights .npz.")
 @fit_options
@@ -41,8 +41,11 @@ def fit_cmd(vertices: Path, assets: Path | None, lod: str, single_identity: bool
     batch (one job per file or chunk; see docs/scale.md); one file is a one-job batch.
     """
     from mhr_cli.fit.jobs import FitSpec, plan_fit
+    from mhr_cli.outputs import check_output_folder
 
     setup = batch_setup(jobs, scheduler, shard, resume, journal, report)
+    if vertices.is_dir():
+        check_output_folder(output, f"--vertices {vertices} is a folder", (".npz", ".json", ".npy"))
     spec = FitSpec(vertices, output, assets, int(lod), robust, not no_correctives, single_identity, weights,
                    weights_key, fps)
     batch = vertices.is_dir() or chunk or jobs > 1 or scheduler or shard or resume or report or journal

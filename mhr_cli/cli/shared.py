@@ -10,11 +10,43 @@ import click
 from mhr_cli.constants import DEFAULT_LOD, EULER_ORDERS, LENGTH_UNITS, LODS
 
 LOD_CHOICES = [str(n) for n in LODS]
+MAX_NAME_BYTES = 255   # a file name's limit on every common file system (mhr_cli.outputs says the same)
+
+
+class SafePath(click.Path):
+    """``click.Path`` that refuses, as a usage error, what no file system can hold: a NUL byte or a
+    path component over 255 bytes (the OS would raise ``File name too long`` later, mid-work)."""
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> Any:
+        text = value if isinstance(value, str) else str(value)
+        if "\x00" in text:
+            self.fail("the path contains a NUL byte", param, ctx)
+        for part in text.split("/"):
+            n = len(part.encode("utf-8", "surrogateescape"))
+            if n > MAX_NAME_BYTES:
+                shown = part[:32] + "…"
+                self.fail(f"the name '{shown}' is {n} bytes long, over the file system's {MAX_NAME_BYTES}", param,
+                          ctx)
+        return super().convert(value, param, ctx)
+
+
+class FiniteFloat(click.FloatRange):
+    """``click.FloatRange`` that also refuses NaN (which compares false with every bound) and ±inf."""
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> Any:
+        v = super().convert(value, param, ctx)
+        if v != v or v in (float("inf"), float("-inf")):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return v
+
+
+#: a frame rate: 0.001 to 1000 frames per second, as everywhere the tool reads one (mhr_cli.constants)
+FPS = FiniteFloat(min=0.001, max=1000)
 
 
 def assets_option(f: Callable) -> Callable:
     """``--assets DIR`` (or ``MHR_ASSETS``): an MHR assets folder; default: the embedded model."""
-    return click.option("--assets", type=click.Path(file_okay=False, path_type=Path), default=None,
+    return click.option("--assets", type=SafePath(file_okay=False, path_type=Path), default=None,
                         envvar="MHR_ASSETS", show_envvar=True,
                         help="MHR assets folder (lod{N}.fbx, *.model, correctives). Default: the embedded model.")(f)
 
@@ -31,19 +63,19 @@ def lod_option(default: str | None = str(DEFAULT_LOD), allow_all: bool = False,
 def params_option(help: str = "Parameter file (.json/.npz, or a SAM 3D Body .npz). "  # noqa: A002
                   "Default: the neutral rest pose.", dir_okay: bool = False, required: bool = False) -> Callable:
     """``--params FILE`` (a folder or manifest too where ``dir_okay``)."""
-    return click.option("--params", "params_path", type=click.Path(dir_okay=dir_okay, path_type=Path),
+    return click.option("--params", "params_path", type=SafePath(dir_okay=dir_okay, path_type=Path),
                         default=None, required=required, help=help)
 
 
 def report_option(help: str = "Write a JSON report of the batch (jobs, outputs, SHA-256, errors, timings).",  # noqa: A002
                   ) -> Callable:
     """``--report FILE``."""
-    return click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None, help=help)
+    return click.option("--report", type=SafePath(dir_okay=False, path_type=Path), default=None, help=help)
 
 
 def fps_option(help: str) -> Callable:  # noqa: A002
-    """``--fps RATE`` (frames per second, > 0)."""
-    return click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None, help=help)
+    """``--fps RATE`` (frames per second, 0.001 to 1000)."""
+    return click.option("--fps", type=FPS, default=None, help=help)
 
 
 def format_option(help: str) -> Callable:  # noqa: A002
@@ -72,7 +104,7 @@ def bake_options(identity: str, correctives: str) -> Callable:
 def output_option(help: str, required: bool = True, dir_okay: bool = False,  # noqa: A002
                   file_okay: bool = True) -> Callable:
     """``-o/--output PATH``."""
-    return click.option("-o", "--output", type=click.Path(dir_okay=dir_okay, file_okay=file_okay, path_type=Path),
+    return click.option("-o", "--output", type=SafePath(dir_okay=dir_okay, file_okay=file_okay, path_type=Path),
                         required=required, default=None, help=help)
 
 
@@ -170,3 +202,20 @@ def fit_summary(errors_mm: Any, seconds: float, what: str = "vertex error") -> s
     return (f"{len(e)} frame(s) in {seconds:.2f} s ({len(e) / max(seconds, 1e-9):.1f} frames/s); {what} "
             f"mean {e.mean():.2f} mm, median {np.median(e):.2f} mm, worst frame {e.max():.2f} mm "
             f"(frame {int(e.argmax())})")
+
+
+def scheduler_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:  # noqa: ARG001
+    """``--scheduler`` (or ``$MHR_SCHEDULER``) checked as it is parsed: a malformed address, or a
+    malformed ``$MHR_SCHEDULER_TIMEOUT`` with one, is a usage error (exit 2) before any work."""
+    if value is None:
+        return None
+    import os
+
+    from mhr_cli.distributed.address import TIMEOUT_VARIABLE, parse_scheduler, parse_timeout
+
+    try:
+        address = parse_scheduler(value)
+        parse_timeout(os.environ.get(TIMEOUT_VARIABLE))
+    except ValueError as e:
+        raise click.BadParameter(str(e), ctx=ctx, param=param) from None
+    return address

@@ -10,7 +10,7 @@ nanny; the scheduler runs the job again on another worker, up to ``allowed-failu
 (set here for ``local:N``; a real cluster's scheduler has its own setting, 3 by default), and
 then reports ``KilledWorker``, which fails that job only.
 
-dask and distributed are an optional extra: ``pip install "mhr[distributed]"``.
+dask and distributed are an optional extra: ``pip install "mhr-cli[distributed]"``.
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ import itertools
 import warnings
 from typing import Any
 
+from mhr_cli.distributed.address import connect_timeout
 from mhr_cli.distributed.job import Job, JobResult, call_job
 from mhr_cli.errors import InvalidOutput
 
@@ -30,7 +31,7 @@ def _distributed() -> Any:
     try:
         import distributed
     except ImportError:
-        raise InvalidOutput("--scheduler needs Dask distributed: pip install \"mhr[distributed]\" "
+        raise InvalidOutput("--scheduler needs Dask distributed: pip install \"mhr-cli[distributed]\" "
                             "(dask and distributed)") from None
     return distributed
 
@@ -88,7 +89,7 @@ class DaskBackend:
                 self.cluster = start_local_cluster(int(address[6:]), retries)
                 self.client = dist.Client(self.cluster, set_as_default=False)
             else:
-                self.client = dist.Client(address, timeout="60s", set_as_default=False)
+                self.client = dist.Client(address, timeout=f"{connect_timeout()}s", set_as_default=False)
         except (OSError, TimeoutError) as e:
             self.close()
             raise InvalidOutput(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None

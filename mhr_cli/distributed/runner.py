@@ -24,7 +24,7 @@ from mhr_cli.distributed.job import Job, JobResult, Tick, parse_shard, select_sh
 from mhr_cli.distributed.journal import Journal, journal_path
 from mhr_cli.distributed.report import batch_report, batch_section, check_report_path, write_report
 from mhr_cli.errors import InvalidOutput
-from mhr_cli.outputs import OutputRun, check_output
+from mhr_cli.outputs import OutputRun, check_output, check_outputs
 
 ReportBuilder = Callable[[dict[str, Any], list[Job], list[JobResult], float], dict[str, Any]]
 
@@ -77,6 +77,15 @@ class BatchRun:
         return [r for r in self.results if not r.ok]
 
 
+def check_paths(jobs: Sequence[Job], report: Path | None, journal: Path | None) -> None:
+    """Before any work: no output of a batch's jobs (each job's folder and output names) is the
+    report, the journal or any job's input file."""
+    outputs = dict.fromkeys(Path(f) / n for j in jobs for f in j.folders for n in j.stage_names)
+    inputs = [p for j in jobs for p in j.inputs if isinstance(p, Path)]
+    check_outputs([(p, "output") for p in outputs] + ([(report, "report")] if report else [])
+                  + ([(journal, "journal")] if journal else []), inputs)
+
+
 def run_batch(command: str, jobs: Sequence[Job], setup: BatchSetup, on_result: Callable[[Job, JobResult], None]
               | None = None, progress: Tick | None = None, report: ReportBuilder | None = None) -> BatchRun:
     """Run ``jobs`` as ``command`` with ``setup`` (see the module); what ran, in job order.
@@ -85,6 +94,7 @@ def run_batch(command: str, jobs: Sequence[Job], setup: BatchSetup, on_result: C
     """
     info = batch_section(command, jobs, setup.shard, setup.engine.describe())
     selected = select_shard(jobs, setup.shard)
+    check_paths(jobs, setup.report, setup.journal_path)
     build = report or (lambda i, js, rs, s: batch_report(command, i, js, rs, s))
     run = OutputRun()
     t0 = time.perf_counter()

@@ -7,17 +7,17 @@ for formats that hold every LOD in one file).
 from __future__ import annotations
 
 import importlib.util
-import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from mhr_cli import safeload
 from mhr_cli.assets import available_lods, resolve_assets
-from mhr_cli.constants import DEFAULT_LOD, EULER_ORDERS
+from mhr_cli.constants import DEFAULT_LOD, EULER_ORDERS, MAX_FPS, MIN_FPS, fps_ok
 from mhr_cli.distributed.job import job_keys, shard_of
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.errors import InvalidAsset, InvalidOutput, InvalidParameters, MhrError, UsageError
-from mhr_cli.outputs import check_output, resolved
+from mhr_cli.outputs import check_outputs, resolved
 from mhr_cli.export.manifest import PARAM_SUFFIXES, Entry, Options, job_entries
 from mhr_cli.formats import Format, format_for, writable
 from mhr_cli.retarget import RESTS, SKELETONS
@@ -182,8 +182,8 @@ def _check_options(fmt: Format, output: Path, opts: Options, label: str) -> bool
     correctives = opts.correctives if opts.correctives is not None else True
     if opts.bake_correctives and not correctives:
         raise InvalidOutput(f"{label}: --bake-correctives contradicts --no-correctives")
-    if opts.fps is not None and (not math.isfinite(opts.fps) or opts.fps <= 0):
-        raise InvalidOutput(f"{label}: fps must be a positive number, got {opts.fps}")
+    if opts.fps is not None and not fps_ok(opts.fps):
+        raise InvalidOutput(f"{label}: fps must be a number in [{MIN_FPS:g}, {MAX_FPS:g}], got {opts.fps:.6g}")
     return correctives
 
 
@@ -218,12 +218,11 @@ def check_rig_options(fmt: Format, output: Path, opts: Options) -> None:
 def _check_paths(params: Path | None, output: Path) -> None:
     if params is not None:
         if not params.is_file():
-            raise InvalidParameters(f"{params}: parameter file not found" if not params.exists()
-                                    else f"{params}: is not a file")
+            raise InvalidParameters(f"{params}: parameter file {safeload.not_a_file(params)}")
         if params.suffix.lower() not in PARAM_SUFFIXES:
             raise InvalidParameters(f"{params}: unsupported parameter file type '{params.suffix}' "
                                     f"(use {', '.join(PARAM_SUFFIXES)})")
-    check_output(output)
+    check_outputs([(output, "output")], inputs=[params])
 
 
 def planned_paths(job: PlannedJob) -> list[Path]:

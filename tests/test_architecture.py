@@ -42,8 +42,9 @@ LAYERS = [
 ]
 # What a format may use besides the formats package: errors, files, constants, rotation conventions
 # and the data the core hands it. Everything else below layer 4 evaluates the model.
-FORMATS_MAY_USE = ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.safeload", "mhr_cli.rotations",
-                   "mhr_cli.rigpose")
+# the shared plumbing (errors, constants, files and outputs, safe loading), rotations and RigPose
+FORMATS_MAY_USE = ("mhr_cli.errors", "mhr_cli.constants", "mhr_cli.files", "mhr_cli.outputs", "mhr_cli.safeload",
+                   "mhr_cli.rotations", "mhr_cli.rigpose")
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:

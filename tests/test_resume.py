@@ -18,7 +18,7 @@ from click.testing import CliRunner
 import mhr_cli.distributed.job as jobmod
 from mhr_cli.cli import main
 from mhr_cli.distributed import Engine, Job, Journal, run_jobs
-from mhr_cli.distributed.journal import read_journal
+from mhr_cli.distributed.journal import journal_records
 from mhr_cli.distributed.staging import clean_staging, staging_prefix
 from mhr_cli.export import plan_export
 from mhr_cli.export.run import export_jobs
@@ -58,7 +58,7 @@ def test_resume_skips_only_matching_finished_jobs(batch, tmp_path: Path, monkeyp
     report = tmp_path / "r.json"
     first = _run(manifest, out, report, resume=False)
     assert all(r.ok and not r.skipped for r in first.values()) and len(first) == 6
-    assert len(list(read_journal(Path(str(report) + ".journal")))) == 6
+    assert len(list(journal_records(Path(str(report) + ".journal")))) == 6
     again = _run(manifest, out, report)
     assert all(r.skipped for r in again.values())
     assert {k: r.outputs for k, r in again.items()} == {k: r.outputs for k, r in first.items()}
@@ -132,7 +132,7 @@ def test_client_sigkill_then_resume_redoes_only_unfinished_jobs(tmp_path: Path, 
     try:
         deadline = time.monotonic() + 600
         while time.monotonic() < deadline and proc.poll() is None:
-            if len(list(read_journal(journal))) >= 3 and any(out.glob(".*.mhr-*")):
+            if len(list(journal_records(journal))) >= 3 and any(out.glob(".*.mhr-*")):
                 os.killpg(proc.pid, signal.SIGKILL)      # the client (serial: it runs the jobs too)
                 proc.wait(60)
                 mid_job = any(out.glob(".*.mhr-*"))     # a job's staging folder was left behind
@@ -145,7 +145,7 @@ def test_client_sigkill_then_resume_redoes_only_unfinished_jobs(tmp_path: Path, 
     assert proc.returncode == -signal.SIGKILL, "the batch ended before it could be killed"
     assert mid_job, "the client was killed while a job was writing"
     assert not report.exists()                             # a killed client writes no report
-    recorded = {r["key"] for r in read_journal(journal)}
+    recorded = {r["key"] for r in journal_records(journal)}
     assert 3 <= len(recorded) < 14
     for p in out.iterdir():                               # only complete files
         if not p.name.startswith("."):

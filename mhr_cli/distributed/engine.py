@@ -151,7 +151,7 @@ def _resumable(jobs: list[Job], journal: Journal, fingers: dict[str, dict[str, A
     out: dict[str, JobResult] = {}
     for j in jobs:
         fingers[j.key] = fingerprint(j)
-        r = finished(journal.record_for(j), fingers[j.key])
+        r = finished(journal.record_for(j), fingers[j.key], j.folders)
         if r is not None:
             r.index = j.index
             out[j.key] = r

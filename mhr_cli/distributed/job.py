@@ -23,7 +23,7 @@ from typing import Any, Callable, Sequence
 
 from mhr_cli.cache import file_digest
 from mhr_cli.constants import GENERATOR
-from mhr_cli.errors import InvalidOutput, MhrError, one_line, user_facing
+from mhr_cli.errors import InvalidOutput, MhrError, one_line, short_value, user_facing
 
 Tick = Callable[[int], None]
 
@@ -168,40 +168,52 @@ def guarded(index: int, body: Callable[[], tuple[list[dict], dict]], output: Pat
 
 # -- shards ---------------------------------------------------------------------------------
 
+MAX_SHARDS = 100_000   # N of --shard I/N (and of the reports mhr report merge joins)
+
+
 def parse_shard(text: str | None) -> tuple[int, int] | None:
-    """``"I/N"`` (1 ≤ I ≤ N) → (I, N); None stays None."""
+    """``"I/N"`` (1 ≤ I ≤ N ≤ ``MAX_SHARDS``) → (I, N); None stays None."""
     if text is None:
         return None
     i, sep, n = str(text).partition("/")
     try:
-        a, b = int(i), int(n)
+        a, b = (int(i), int(n)) if len(i) <= 12 and len(n) <= 12 else (0, 0)
     except ValueError:
         a = b = 0
     if not sep or b < 1 or not 1 <= a <= b:
-        raise InvalidOutput(f"--shard must be I/N with 1 <= I <= N (e.g. 2/8), got {text!r}")
+        raise InvalidOutput(f"--shard must be I/N with 1 <= I <= N (e.g. 2/8), got {short_value(text)}")
+    if b > MAX_SHARDS:
+        raise InvalidOutput(f"--shard {a}/{b}: at most {MAX_SHARDS:,} shards")
     return a, b
 
 
 def shard_of(key: str, count: int) -> int:
     """The shard (1..count) a job key belongs to: a stable hash of the key, independent of the
     batch's ordering and of the machine."""
-    h = int.from_bytes(hashlib.sha256(key.encode("utf-8")).digest()[:8], "big")
+    h = int.from_bytes(hashlib.sha256(key.encode("utf-8", "surrogatepass")).digest()[:8], "big")
     return h % count + 1
 
 
+def shard_groups(jobs: Sequence[tuple[str, Sequence[str]]]) -> dict[str, str]:
+    """For each job (key, keys it runs after), in batch order: the key whose shard it goes to. A job's
+    dependencies land in its shard (by the key of the job at the end of its chain, so a long fit's
+    chunks and stitch stay together)."""
+    keys = {k for k, _ in jobs}
+    group: dict[str, str] = {}
+    for key, after in reversed(list(jobs)):   # a job takes the group of the job that waits for it
+        g = group.setdefault(key, key)
+        for k in after:
+            if k in keys:
+                group.setdefault(k, g)
+    return group
+
+
 def select_shard(jobs: Sequence[Job], shard: tuple[int, int] | None) -> list[Job]:
-    """The jobs of shard ``(I, N)``; a job's dependencies always land in its shard (by the key of the
-    job at the end of its chain, so a long fit's chunks and stitch stay together)."""
+    """The jobs of shard ``(I, N)`` (see :func:`shard_groups`)."""
     if shard is None:
         return list(jobs)
     i, n = shard
-    by_key = {j.key: j for j in jobs}
-    group: dict[str, str] = {}
-    for j in reversed(list(jobs)):   # a job takes the group of the job that waits for it
-        g = group.setdefault(j.key, j.key)
-        for k in j.after:
-            if k in by_key:
-                group.setdefault(k, g)
+    group = shard_groups([(j.key, j.after) for j in jobs])
     return [j for j in jobs if shard_of(group[j.key], n) == i]
 
 

@@ -21,7 +21,7 @@ from typing import Any, Callable, Sequence
 
 from mhr_cli.distributed.engine import Engine, engine_for, run_jobs
 from mhr_cli.distributed.job import Job, JobResult, Tick, parse_shard, select_shard
-from mhr_cli.distributed.journal import Journal, journal_path
+from mhr_cli.distributed.journal import Journal, journal_path, read_previous
 from mhr_cli.distributed.report import batch_report, batch_section, check_report_path, write_report
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.outputs import OutputRun, check_output, check_outputs
@@ -95,6 +95,9 @@ def run_batch(command: str, jobs: Sequence[Job], setup: BatchSetup, on_result: C
     info = batch_section(command, jobs, setup.shard, setup.engine.describe())
     selected = select_shard(jobs, setup.shard)
     check_paths(jobs, setup.report, setup.journal_path)
+    previous = None
+    if setup.resume and setup.journal_path is not None:   # a journal or report of another batch: refused now
+        previous = read_previous(setup.journal_path, setup.report, info, {j.key for j in selected})
     build = report or (lambda i, js, rs, s: batch_report(command, i, js, rs, s))
     run = OutputRun()
     t0 = time.perf_counter()
@@ -105,7 +108,8 @@ def run_batch(command: str, jobs: Sequence[Job], setup: BatchSetup, on_result: C
             if p is not None:
                 run.folder_for(p)
         fresh_journal = setup.journal_path is not None and not setup.journal_path.exists()
-        journal = Journal(setup.journal_path, info, setup.resume, setup.report) if setup.journal_path else None
+        journal = Journal(setup.journal_path, info, setup.resume, setup.report, previous) if setup.journal_path \
+            else None
         try:
             results = run_jobs(selected, setup.engine, progress, on_result, journal, setup.resume)
         finally:

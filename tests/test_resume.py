@@ -175,3 +175,199 @@ def test_a_dying_pool_worker_is_replaced_and_bounded(tmp_path: Path) -> None:
     # run whose death it shared with another job (a shared death charges nobody: they rerun alone)
     assert 3 <= len((tmp_path / "always").read_text()) <= 4
     assert [r.details["n"] for r in results[2:]] == [0, 1, 2]
+
+
+# -- hostile journals and reports: bound to their batch, records checked, one line for what is not a journal --
+
+def _error_lines(output: str) -> list[str]:
+    return [line for line in output.splitlines() if line.startswith("error:")]
+
+
+@pytest.fixture()
+def journaled(tmp_path: Path, default_model):  # noqa: ANN001, ANN201
+    """A finished 3-job export batch with its journal (no report: the journal alone is what --resume reads)."""
+    manifest = export_manifest(default_model, tmp_path, 3)
+    out = tmp_path / "out"
+    out.mkdir()
+    journal = tmp_path / "batch.journal"
+    r = _cli("export", "--params", manifest, "-o", out, "--journal", journal)
+    assert r.exit_code == 0, r.output
+    return manifest, out, journal
+
+
+def _resume(manifest: Path, out: Path, journal: Path):  # noqa: ANN202
+    return _cli("export", "--params", manifest, "-o", out, "--journal", journal, "--resume")
+
+
+def _finished_earlier(output: str) -> int:
+    for line in output.splitlines():
+        if "finished earlier (--resume)" in line:
+            return int(line.split(" ok, ")[1].split(" failed, ")[1].split(" finished")[0])
+    return 0
+
+
+def test_a_journal_of_another_output_folder_is_refused(journaled, tmp_path: Path) -> None:  # noqa: ANN001
+    manifest, out, journal = journaled
+    before = journal.read_bytes()
+    other = tmp_path / "other"
+    other.mkdir()
+    r = _resume(manifest, other, journal)
+    lines = _error_lines(r.output)
+    assert r.exit_code == 5 and len(lines) == 1, r.output
+    assert lines[0].startswith(f"error: {journal}: line 1: the journal of another output folder (")
+    assert list(other.iterdir()) == [] and journal.read_bytes() == before     # nothing done, nothing written
+    assert "Traceback" not in r.output
+    # the same batch in its own folder resumes, from another working directory and spelling of -o
+    r = _resume(manifest, out / ".." / "out", journal)
+    assert r.exit_code == 0 and _finished_earlier(r.output) == 3, r.output
+
+
+def test_a_journal_of_another_batch_or_not_a_journal_is_refused(journaled, tmp_path: Path) -> None:  # noqa: ANN001
+    manifest, out, journal = journaled
+    lines = journal.read_text().splitlines()
+    header = json.loads(lines[0])
+    cases = {
+        "garbage": (b"hello\n" + journal.read_bytes(), "line 1: not an mhr journal (invalid JSON"),
+        "a record first": (("\n".join(lines[1:]) + "\n").encode(), "line 1: not an mhr journal (no mhr-journal/1"),
+        "binary": (b"\xff\xfe\x00\x01" * 10, "line 1: not an mhr journal (not UTF-8 at byte 0)"),
+        "another format": ((json.dumps({**header, "journal": "mhr-journal/9"}) + "\n").encode(),
+                           "line 1: journal format 'mhr-journal/9', not mhr-journal/1"),
+        "another command": ((json.dumps({**header, "batch": {**header["batch"], "command": "fit"}}) + "\n").encode(),
+                            "line 1: the journal of another batch (command 'fit', this run's is 'export')"),
+        "another batch": ((json.dumps({**header, "batch": {**header["batch"], "id": "0" * 32}}) + "\n").encode(),
+                          "line 1: the journal of another batch (batch id"),
+        "a later header of another folder": (
+            journal.read_bytes() + (json.dumps({**header, "batch": {**header["batch"], "output": "/x"}}) +
+                                    "\n").encode(), "line 5: the journal of another output folder ('/x'"),
+        "a batch that is not an object": ((json.dumps({**header, "batch": [1]}) + "\n").encode(),
+                                          "line 1: not an mhr journal (no batch section)"),
+        "deep nesting": (b"[" * 100_000 + b"]" * 100_000 + b"\n", "line 1: not an mhr journal (nested more than"),
+    }
+    for name, (data, message) in cases.items():
+        journal.write_bytes(data)
+        r = _resume(manifest, out, journal)
+        errors = _error_lines(r.output)
+        assert r.exit_code == 5 and len(errors) == 1 and message in errors[0], (name, r.output)
+        assert errors[0].startswith(f"error: {journal}: ") and "Traceback" not in r.output, name
+        assert journal.read_bytes() == data, name                  # refused before any work
+    # a journal that is a folder, a FIFO: one line too
+    journal.unlink()
+    os.mkfifo(journal)
+    r = _resume(manifest, out, journal)
+    assert r.exit_code == 5 and len(_error_lines(r.output)) == 1 and "FIFO" in r.output, r.output
+
+
+def test_journal_size_caps(journaled, tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    import mhr_cli.distributed.journal as jm
+
+    manifest, out, journal = journaled
+    good = journal.read_bytes()
+    big = tmp_path / "big.journal"
+    with open(big, "wb") as f:              # 2.5 GB, sparse: refused by its size, never read
+        f.write(good)
+        f.truncate(2_500_000_000)
+    r = _resume(manifest, out, big)
+    errors = _error_lines(r.output)
+    assert r.exit_code == 5 and len(errors) == 1, r.output
+    assert f"{big}: the journal is 2,500,000,000 bytes, over the 256 MiB limit" in errors[0]
+    # a line over the per-line cap: a record over it is no record (its job reruns), a header over it is refused
+    lines = good.decode().splitlines(keepends=True)
+    longest = max(len(x.encode()) for x in lines[1:])
+    monkeypatch.setattr(jm, "MAX_LINE_BYTES", longest - 1)
+    journal.write_bytes(good)
+    r = _resume(manifest, out, journal)
+    assert r.exit_code == 0 and _finished_earlier(r.output) < 3, r.output
+    monkeypatch.setattr(jm, "MAX_LINE_BYTES", 20)
+    r = _resume(manifest, out, journal)
+    assert r.exit_code == 5 and "line 1: not an mhr journal (a line over the" in r.output, r.output
+
+
+def _records(journal: Path) -> tuple[list[str], list[dict]]:
+    lines = journal.read_text().splitlines()
+    return lines[:1], [json.loads(x) for x in lines[1:] if '"key"' in x and '"journal"' not in x]
+
+
+def test_records_that_do_not_prove_a_finished_job_rerun_it(journaled, tmp_path: Path) -> None:  # noqa: ANN001
+    manifest, out, journal = journaled
+    head, recs = _records(journal)
+    assert len(recs) == 3
+    victim = recs[0]
+    out_file = Path(victim["result"]["outputs"][0]["path"])
+    outside = tmp_path / "outside" / out_file.name
+    outside.parent.mkdir()
+    outside.write_bytes(out_file.read_bytes())
+    same_size = bytearray(out_file.read_bytes())
+    same_size[-1] ^= 1
+    o = victim["result"]["outputs"][0]
+
+    def with_outputs(outputs: list) -> dict:
+        return {**victim, "result": {**victim["result"], "outputs": outputs}}
+
+    variants = {
+        "no outputs": with_outputs([]),
+        "the folder itself": with_outputs([{**o, "path": str(out)}]),
+        "dot": with_outputs([{**o, "path": "."}]),
+        "a file outside the output folder": with_outputs([{**o, "path": str(outside)}]),
+        "a relative escape": with_outputs([{**o, "path": str(out / ".." / "outside" / out_file.name)}]),
+        "a wrong size": with_outputs([{**o, "bytes": o["bytes"] + 1}]),
+        "a wrong SHA-256": with_outputs([{**o, "sha256": "0" * 64}]),
+        "no SHA-256": with_outputs([{k: v for k, v in o.items() if k != "sha256"}]),
+        "a NUL in the path": with_outputs([{**o, "path": str(out_file) + "\x00x"}]),
+        "bytes as text": with_outputs([{**o, "bytes": str(o["bytes"])}]),
+        "a 5000-digit size": None,
+        "an unhashable key": {**victim, "key": [victim["key"]]},
+        "a dict key": {**victim, "key": {"a": 1}},
+        "a failed job": {**victim, "result": {**victim["result"], "status": "failed"}},
+        "status of another type": {**victim, "result": {**victim["result"], "status": ["ok"]}},
+        "outputs not a list": {**victim, "result": {**victim["result"], "outputs": {"path": str(out_file)}}},
+        "a result that is a list": {**victim, "result": [1, 2]},
+        "a fingerprint of another option": {**victim, "fingerprint": {**victim["fingerprint"], "options": {}}},
+        "deep nesting": None,
+        "warnings not text": {**victim, "result": {**victim["result"], "warnings": [1, {"a": []}]}},
+        "an index of 1e30": {**victim, "result": {**victim["result"], "index": 10 ** 30}},
+    }
+    for name, rec in variants.items():
+        if name == "a 5000-digit size":
+            line = json.dumps(with_outputs([{**o, "bytes": 0}])).replace('"bytes": 0', '"bytes": ' + "9" * 5000)
+        elif name == "deep nesting":
+            line = json.dumps({**victim, "result": {**victim["result"], "details": 1}}).replace(
+                '"details": 1', '"details": ' + "[" * 5000 + "]" * 5000)
+        else:
+            line = json.dumps(rec)
+        journal.write_text("\n".join(head + [line] + [json.dumps(r) for r in recs[1:]]) + "\n")
+        out_file.write_bytes(same_size if name == "a wrong SHA-256" else out_file.read_bytes())
+        r = _resume(manifest, out, journal)
+        assert r.exit_code == 0, (name, r.output)
+        assert _finished_earlier(r.output) == 2, (name, r.output)   # the victim ran again
+        assert "Traceback" not in r.output, name
+    # a record whose output was edited in place (same size, other bytes) is not finished either
+    journal.write_text("\n".join(head + [json.dumps(r) for r in recs]) + "\n")
+    out_file.write_bytes(same_size)
+    r = _resume(manifest, out, journal)
+    assert r.exit_code == 0 and _finished_earlier(r.output) == 2, r.output
+    assert out_file.read_bytes() != bytes(same_size)              # rewritten by the rerun
+
+
+def test_a_report_of_another_folder_is_refused_and_a_torn_line_gets_its_own_header(batch, tmp_path: Path) -> None:  # noqa: ANN001
+    manifest, out = batch
+    report = tmp_path / "r.json"
+    assert _cli("export", "--params", manifest, "-o", out, "--report", report).exit_code == 0
+    Path(str(report) + ".journal").unlink()
+    other = tmp_path / "other"
+    r = _cli("export", "--params", manifest, "-o", other, "--report", report, "--resume")
+    assert r.exit_code == 5 and len(_error_lines(r.output)) == 1, r.output
+    assert f"{report}: batch: the report of another output folder" in r.output and not other.exists()
+    report.write_text("[1, 2]")
+    r = _cli("export", "--params", manifest, "-o", out, "--report", report, "--resume")
+    assert r.exit_code == 5 and f"{report}: not an mhr batch report (no jobs list)" in r.output, r.output
+    # a torn last line, then a resume: the new header is a line of its own, and the next resume reads it
+    report.unlink()
+    journal = Path(str(report) + ".journal")
+    assert _cli("export", "--params", manifest, "-o", out, "--report", report).exit_code == 0
+    with open(journal, "a") as f:
+        f.write('{"key": "e00_lod4.obj", "fingerprint": {"kind"')
+    for _ in range(2):
+        r = _cli("export", "--params", manifest, "-o", out, "--report", report, "--resume")
+        assert r.exit_code == 0 and "6 finished earlier" in r.output, r.output
+    headers = [json.loads(x) for x in journal.read_text().splitlines() if x.startswith('{"batch"')]
+    assert len(headers) == 3 and all(h["journal"] == "mhr-journal/1" for h in headers)

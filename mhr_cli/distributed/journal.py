@@ -193,9 +193,8 @@ def _check_batch(found: Any, batch: dict[str, Any], where: str, what: str) -> No
                                 f"this run's is {short_value(batch.get(field), 40)}); --resume needs this batch's "
                                 f"{what}: give another --journal/--report or remove it")
     if found.get("output") != batch.get("output"):
-        raise InvalidOutput(f"{where}: the {what} of another output folder ({short_value(found.get('output'), 80)}, "
-                            f"this run writes {short_value(batch.get('output'), 80)}); give this folder's {what} "
-                            "or remove it")
+        raise InvalidOutput(f"{where}: the {what} of another output folder ({short_value(found.get('output'), 80)}; "
+                            f"this run writes {short_value(batch.get('output'), 80)})")
 
 
 def _check_header(doc: dict[str, Any], batch: dict[str, Any], where: str) -> None:

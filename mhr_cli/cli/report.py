@@ -19,8 +19,9 @@ def report_group() -> None:
 @click.option("--allow-partial", is_flag=True, help="Accept a subset of the shards (the merged report then "
               "says complete: false); by default every shard and job of the batch must be there.")
 def merge_cmd(reports: tuple[Path, ...], output: Path, allow_partial: bool) -> None:
-    """Merge shard reports (``--shard I/N`` runs of one batch): checks that they belong to one
-    batch and that no job or shard appears twice, and sums their summaries.
+    """Merge shard reports (``--shard I/N`` runs of one batch): checks each against the report schema,
+    that they belong to one batch, that no job or shard appears twice and every job is in its shard,
+    and recomputes the summary from the jobs.
 
     \b
     Example:
@@ -28,8 +29,10 @@ def merge_cmd(reports: tuple[Path, ...], output: Path, allow_partial: bool) -> N
     """
     from mhr_cli.distributed import merge_reports
     from mhr_cli.distributed.report import check_report_path, write_report
+    from mhr_cli.outputs import check_outputs
 
     check_report_path(output)
+    check_outputs([(output, "merged report")], reports)   # never over one of the shards' reports
     merged = merge_reports(list(reports))
     b, s = merged["batch"], merged["summary"]
     if not b["complete"] and not allow_partial:

@@ -104,10 +104,7 @@ class Journal:
     def record_for(self, job: Job) -> dict[str, Any] | None:
         """The previous run's checked record of ``job`` (see :func:`valid_record`), or None."""
         raw = self.previous.get(job.key)
-        if raw is None:
-            return None
-        doc = _parse_line(raw)
-        return valid_record(doc) if doc is not None else None
+        return parse_record(raw) if raw is not None else None
 
     def close(self) -> None:
         self._file.close()
@@ -135,6 +132,12 @@ def _parse_line(raw: bytes) -> Any:
         return _parse(raw)
     except _Bad:
         return None
+
+
+def parse_record(raw: bytes) -> dict[str, Any] | None:
+    """A record line (as :func:`read_journal` keeps them) checked by :func:`valid_record`, or None."""
+    doc = _parse_line(raw)
+    return valid_record(doc) if doc is not None else None
 
 
 def _parse(raw: bytes) -> Any:

@@ -23,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from tests.fuzz import batch_targets
 from tests.fuzz.mutate import mutate_bytes, mutate_text
 
 REPO = Path(__file__).resolve().parents[2]
@@ -668,4 +669,8 @@ READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("camera", lambda: None, _make_camera, _read_camera),
     Reader("cache", lambda: None, _make_cache, _read_cache),
     Reader("mesh", lambda: None, _make_mesh, _read_mesh),
+    Reader("journal", batch_targets.journal_seeds, batch_targets.make_journal, batch_targets.read_journal_file,
+           context=batch_targets.world),
+    Reader("shards", batch_targets.shard_seeds, batch_targets.make_shards, batch_targets.read_shards,
+           context=batch_targets.world),
 )}

@@ -52,9 +52,12 @@ def test_dependencies_stay_in_their_shard() -> None:
 
 def test_parse_shard() -> None:
     assert parse_shard("2/8") == (2, 8) and parse_shard(None) is None
-    for bad in ("0/3", "4/3", "3", "a/b", "1/0"):
+    for bad in ("0/3", "4/3", "3", "a/b", "1/0", "1/" + "9" * 5000, "\x00/2"):
         with pytest.raises(InvalidOutput, match="--shard must be I/N"):
             parse_shard(bad)
+    assert parse_shard("100000/100000") == (100_000, 100_000)
+    with pytest.raises(InvalidOutput, match="at most 100,000 shards"):
+        parse_shard("1/100001")
 
 
 def test_three_shards_are_the_whole_batch(tmp_path: Path, default_model) -> None:  # noqa: ANN001

@@ -223,6 +223,10 @@ def test_report_size_cap(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
         f.write(b" " * (2 << 20))
     r = _merge_cli(paths, tmp_path / "all.json")
     assert r.exit_code == 4 and f"error: {paths[2]}: report is over the 1 MiB limit" in r.output, r.output
+    monkeypatch.setattr(rep, "MAX_MERGE_BYTES", 2 << 20)
+    r = _merge_cli(paths, tmp_path / "all.json")
+    assert r.exit_code == 4 and "error: report merge: the reports hold" in r.output, r.output
+    assert "over the 2 MiB limit of one merge" in r.output and not (tmp_path / "all.json").exists()
 
 
 def test_a_summary_that_lies_is_recomputed(tmp_path: Path) -> None:

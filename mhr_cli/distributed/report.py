@@ -2,6 +2,7 @@
 the reports of a batch's shards (``mhr report merge``)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -84,6 +85,7 @@ def check_report_path(path: Path | None) -> None:
 # -- merging shards ---------------------------------------------------------------------------
 
 MAX_REPORT_BYTES = 256 << 20   # one shard's report
+MAX_MERGE_BYTES = 1 << 30      # all the reports of one merge
 MAX_BATCH_JOBS = 100_000_000   # jobs of one batch
 MAX_KEY_CHARS = 4096
 
@@ -253,6 +255,13 @@ def merge_reports(paths: Sequence[Path]) -> dict[str, Any]:
         raise InvalidParameters("report merge: no reports given")
     if len(paths) > MAX_SHARDS:
         raise InvalidParameters(f"report merge: {len(paths)} reports, at most {MAX_SHARDS:,} shards")
+    total_bytes = 0
+    for p in paths:   # sizes first: a merge that would hold too much is refused before reading
+        with contextlib.suppress(OSError, ValueError):
+            total_bytes += os.stat(p).st_size if Path(p).is_file() else 0
+    if total_bytes > MAX_MERGE_BYTES:
+        raise InvalidParameters(f"report merge: the reports hold {total_bytes:,} bytes, over the "
+                                f"{MAX_MERGE_BYTES >> 20} MiB limit of one merge")
     docs = [(Path(p), _read_report(Path(p))) for p in paths]
     first_path, first = docs[0]
     for p, doc in docs:

@@ -1,27 +1,36 @@
-"""Posed-mesh writers (OBJ, PLY, STL, static GLB) through trimesh.
+"""Posed-mesh writers (OBJ, PLY, STL, static GLB).
 
 Each frame of the :class:`~mhr_cli.rigpose.PosedFrames` (evaluated by the core, block by
 block) is written as one file; several frames give numbered files
 ``<stem>_0000<ext>`` … (all of them or none: they are renamed into place together).
-Normals are smooth vertex normals of the posed surface computed on MHR's own topology;
-where the model has UVs, vertices are split on UV seams (OBJ, PLY and GLB carry the UVs).
-Units: OBJ/PLY/STL keep the model's centimetres (like the MHR FBX); GLB is in metres (glTF).
+Normals are smooth vertex normals of the posed surface computed on MHR's own topology.
+
+OBJ and PLY keep MHR's vertices: one position (and normal) per model vertex, in the model's
+order, so a file reads back as ``(V, 3)`` targets (``mhr fit --vertices f.obj``) and its vertex
+``i`` is MHR's vertex ``i``. UVs travel as MHR stores them, per face corner: an OBJ's ``vt``
+list with its own indices (``f v/vt/vn``), a PLY's per-face ``texcoord`` lists (the convention
+of MeshLab, trimesh and assimp). Static GLB (glTF holds one UV per vertex) is split on UV
+seams; STL has no UVs. Units: OBJ/PLY/STL keep the model's centimetres (like the MHR FBX);
+GLB is in metres (glTF).
 """
 from __future__ import annotations
 
 import contextlib
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
 from mhr_cli import safeload
 from mhr_cli.formats import Progress
-from mhr_cli.formats.meshdata import split_uv_seams, vertex_normals
+from mhr_cli.formats.meshdata import SplitTopology, split_uv_seams, vertex_normals
 from mhr_cli.errors import InvalidAsset, InvalidOutput, short_value
 from mhr_cli.files import atomic_path
 from mhr_cli.rigpose import PosedFrames
 
 SKIN_COLOR = [204, 158, 133, 255]
+MATERIAL = "mhr_skin"
 
 
 def frame_paths(path: Path, frames: int) -> list[Path]:
@@ -33,45 +42,133 @@ def frame_paths(path: Path, frames: int) -> list[Path]:
     return [path.with_name(f"{path.stem}_{i:0{digits}d}{path.suffix}") for i in range(frames)]
 
 
-def _meshes(frames: PosedFrames, file_type: str):  # noqa: ANN202
-    """Yield one trimesh per frame (lazily, so long sequences are not all held in memory)."""
+@dataclass
+class Topology:
+    """What every frame of a sequence shares: MHR's faces and its per-corner UVs, with the encoded
+    parts of the files that do not change between frames (built on first use)."""
+
+    faces: np.ndarray             # (T, 3) int
+    uvs: np.ndarray | None        # (U, 2) float32, v up
+    uv_faces: np.ndarray | None   # (T, 3) int
+    num_vertices: int
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def split(self) -> SplitTopology:
+        """One vertex per (vertex, uv) pair: what a per-vertex-UV format (glTF) needs."""
+        if "split" not in self._cache:
+            self._cache["split"] = split_uv_seams(self.faces, self.num_vertices, self.uvs, self.uv_faces)
+        return self._cache["split"]
+
+    def obj_tail(self) -> str:
+        """The OBJ's ``vt`` list, material and faces (``f v/vt/vn``, 1-based)."""
+        if "obj" not in self._cache:
+            f = np.asarray(self.faces, np.int64) + 1
+            parts = []
+            if self.uvs is not None:
+                uv = np.asarray(self.uvs, np.float64)
+                parts.append(("vt %.8f %.8f\n" * len(uv)) % tuple(uv.ravel()))
+                t = np.asarray(self.uv_faces, np.int64) + 1
+                corners = np.stack([f, t, f], axis=2).reshape(len(f), 9)
+                face_fmt = "f %d/%d/%d %d/%d/%d %d/%d/%d\n"
+                parts.append(f"usemtl {MATERIAL}\n")
+            else:
+                corners = np.stack([f, f], axis=2).reshape(len(f), 6)
+                face_fmt = "f %d//%d %d//%d %d//%d\n"
+            parts.append((face_fmt * len(f)) % tuple(corners.ravel().tolist()))
+            self._cache["obj"] = "".join(parts)
+        return self._cache["obj"]
+
+    def ply_faces(self) -> tuple[str, bytes]:
+        """The PLY face element: its header lines and its binary records (indices, per-corner UVs)."""
+        if "ply" not in self._cache:
+            T = len(self.faces)
+            fields = [("n", "u1"), ("vertex_indices", "<i4", (3,))]
+            header = "element face %d\nproperty list uchar int vertex_indices\n" % T
+            if self.uvs is not None:
+                fields += [("m", "u1"), ("texcoord", "<f4", (6,))]
+                header += "property list uchar float texcoord\n"
+            rec = np.zeros(T, dtype=np.dtype(fields))
+            rec["n"] = 3
+            rec["vertex_indices"] = self.faces
+            if self.uvs is not None:
+                rec["m"] = 6
+                rec["texcoord"] = np.asarray(self.uvs, np.float32)[np.asarray(self.uv_faces)].reshape(T, 6)
+            self._cache["ply"] = (header, rec.tobytes())
+        return self._cache["ply"]
+
+
+@dataclass
+class PosedSurface:
+    """One frame: MHR's vertices (cm, float64) and smooth normals, on the sequence's topology."""
+
+    vertices: np.ndarray  # (V, 3)
+    normals: np.ndarray   # (V, 3)
+    topology: Topology
+
+
+def _meshes(frames: PosedFrames, file_type: str) -> Iterator[PosedSurface]:
+    """One surface per frame (lazily, so long sequences are not all held in memory)."""
+    with_uv = file_type != "stl" and frames.uvs is not None and frames.uv_faces is not None
+    topo = Topology(np.asarray(frames.faces), frames.uvs if with_uv else None,
+                    frames.uv_faces if with_uv else None, frames.num_vertices)
+    for v in frames.vertices():
+        v = v.astype(np.float64)
+        yield PosedSurface(v, vertex_normals(v, frames.faces), topo)
+
+
+def _obj(surface: PosedSurface, header: str, mtl_name: str | None) -> tuple[bytes, dict[str, bytes]]:
+    v, n = surface.vertices, surface.normals
+    head = f"# {header}\n" + (f"mtllib {mtl_name}\n" if mtl_name else "")
+    text = (head + ("v %.8f %.8f %.8f\n" * len(v)) % tuple(v.ravel().tolist())
+            + ("vn %.8f %.8f %.8f\n" * len(n)) % tuple(n.ravel().tolist()) + surface.topology.obj_tail())
+    side = {}
+    if mtl_name:
+        kd = " ".join(f"{c / 255:.8f}" for c in SKIN_COLOR[:3])
+        side[mtl_name] = (f"# {header}\n\nnewmtl {MATERIAL}\nKa 0.40000000 0.40000000 0.40000000\nKd {kd}\n"
+                          "Ks 0.40000000 0.40000000 0.40000000\nNs 13.43209877\n").encode("utf-8")
+    return text.encode("utf-8"), side
+
+
+def _ply(surface: PosedSurface, header: str) -> bytes:
+    face_header, face_data = surface.topology.ply_faces()
+    V = len(surface.vertices)
+    head = ("ply\nformat binary_little_endian 1.0\ncomment %s\nelement vertex %d\n" % (header, V)
+            + "".join(f"property float {c}\n" for c in ("x", "y", "z", "nx", "ny", "nz"))
+            + face_header + "end_header\n")
+    verts = np.concatenate([surface.vertices, surface.normals], axis=1).astype("<f4")
+    return head.encode("ascii") + verts.tobytes() + face_data
+
+
+def _trimesh(surface: PosedSurface, file_type: str):  # noqa: ANN202
+    """STL (MHR's vertices) and GLB (split on UV seams, with the UVs) go through trimesh."""
     import trimesh
     from trimesh.visual import TextureVisuals
     from trimesh.visual.material import PBRMaterial
 
-    with_uv = file_type != "stl" and frames.uvs is not None
-    topo = split_uv_seams(frames.faces, frames.num_vertices, frames.uvs if with_uv else None,
-                          frames.uv_faces if with_uv else None)
-    scale = 0.01 if file_type == "glb" else 1.0
-    for v in frames.vertices():
-        v = v.astype(np.float64)
-        n = vertex_normals(v, frames.faces)  # on the unsplit topology: no shading seams at UV seams
-        visual = None
-        if with_uv:
-            material = PBRMaterial(name="mhr_skin", baseColorFactor=SKIN_COLOR, metallicFactor=0.0,
-                                   roughnessFactor=0.6)
-            visual = TextureVisuals(uv=topo.uvs, material=material)
-        yield trimesh.Trimesh(vertices=topo.expand(v) * scale, faces=topo.faces, vertex_normals=topo.expand(n),
-                              visual=visual, process=False, validate=False)
+    topo = surface.topology
+    if file_type == "stl" or topo.uvs is None:
+        return trimesh.Trimesh(vertices=surface.vertices * (0.01 if file_type == "glb" else 1.0), faces=topo.faces,
+                               vertex_normals=surface.normals, process=False, validate=False)
+    split = topo.split()
+    material = PBRMaterial(name=MATERIAL, baseColorFactor=SKIN_COLOR, metallicFactor=0.0, roughnessFactor=0.6)
+    return trimesh.Trimesh(vertices=split.expand(surface.vertices) * 0.01, faces=split.faces,
+                           vertex_normals=split.expand(surface.normals),
+                           visual=TextureVisuals(uv=split.uvs, material=material), process=False, validate=False)
 
 
-def _export(mesh, file_type: str, header: str, mtl_name: str | None = None) -> tuple[bytes, dict[str, bytes]]:  # noqa: ANN001
+def _export(surface: PosedSurface, file_type: str, header: str,
+            mtl_name: str | None = None) -> tuple[bytes, dict[str, bytes]]:
     """The file's bytes and its side files (an OBJ's material library)."""
-    from trimesh.exchange.obj import export_obj
-    from trimesh.exchange.ply import export_ply
-    from trimesh.exchange.stl import export_stl
-
     if file_type == "obj":
-        has_uv = getattr(mesh.visual, "uv", None) is not None
-        text, side = export_obj(mesh, include_normals=True, include_color=False, include_texture=has_uv,
-                                write_texture=False, return_texture=True, mtl_name=mtl_name, header=header)
-        return text.encode("utf-8"), dict(side or {})
+        return _obj(surface, header, mtl_name if surface.topology.uvs is not None else None)
     if file_type == "ply":
-        return export_ply(mesh, encoding="binary", vertex_normal=True), {}
+        return _ply(surface, header), {}
     if file_type == "stl":
-        return export_stl(mesh), {}
+        from trimesh.exchange.stl import export_stl
+
+        return export_stl(_trimesh(surface, "stl")), {}
     if file_type == "glb":
-        return mesh.export(file_type="glb", include_normals=True), {}
+        return _trimesh(surface, "glb").export(file_type="glb", include_normals=True), {}
     raise InvalidOutput(f"unknown mesh file type '{file_type}'")
 
 
@@ -102,12 +199,13 @@ def write_posed(path: Path, frames: PosedFrames, file_type: str, progress: Progr
 
 
 def write_obj(path: Path, frames: PosedFrames, progress: Progress | None = None) -> list[Path]:
-    """Posed Wavefront OBJ (v, vt, vn; centimetres) and its material library ``<stem>.mtl``."""
+    """Posed Wavefront OBJ (MHR's vertices as ``v``/``vn``, UVs as ``vt`` with their own indices;
+    centimetres) and its material library ``<stem>.mtl`` (when the model has UVs)."""
     return write_posed(path, frames, "obj", progress)
 
 
 def write_ply(path: Path, frames: PosedFrames, progress: Progress | None = None) -> list[Path]:
-    """Posed binary PLY (positions, normals, UVs as s/t; centimetres)."""
+    """Posed binary PLY (MHR's vertices with normals, UVs as per-face ``texcoord`` lists; centimetres)."""
     return write_posed(path, frames, "ply", progress)
 
 
@@ -169,6 +267,23 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return v, f
 
 
+def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """A PLY's vertex element in file order and its faces (per-face UVs do not split the vertices)."""
+    from trimesh.exchange.ply import load_ply  # noqa: PLC0415 (heavy; only mesh files need it)
+
+    try:
+        with safeload.open_regular(path, InvalidAsset, "mesh file") as fh:
+            data = load_ply(fh, fix_texture=False)
+    except InvalidAsset:
+        raise
+    except Exception as e:  # noqa: BLE001 (trimesh raises many kinds)
+        raise InvalidAsset(f"{path}: cannot read mesh ({safeload.clip(e, 120)})") from None
+    v = np.asarray(data.get("vertices", np.zeros((0, 3))), np.float64)
+    faces = data.get("faces")
+    f = np.asarray(faces, np.int64) if faces is not None and len(faces) else None
+    return v, f
+
+
 def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Vertices (and faces) of ``.obj``/``.ply`` (trimesh, unprocessed) or ``.npz``.
 
@@ -194,7 +309,9 @@ def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np
             v = v[0]
     elif suffix == ".obj":
         v, f = read_obj(p)  # in file order: trimesh would split vertices on UV seams
-    elif suffix in (".ply", ".off", ".stl", ".glb"):
+    elif suffix == ".ply":
+        v, f = _read_ply(p)
+    elif suffix in (".off", ".stl", ".glb"):
         import trimesh  # noqa: PLC0415 (heavy; only mesh files need it)
 
         try:

@@ -56,15 +56,76 @@ def test_posed_mesh_matches_evaluate(corr_model, tmp_path, kind) -> None:  # noq
     _same_point_sets(_read_points(files[0], kind) / unit, expected, TOL_CM)
 
 
-def test_obj_has_normals_and_uvs(lod6_model, tmp_path) -> None:  # noqa: ANN001
-    path = write_obj(tmp_path / "a.obj", frames(lod6_model, random_params(lod6_model, 1)))[0]
+def _obj_lines(text: str, key: str) -> list[list[str]]:
+    return [line.split()[1:] for line in text.splitlines() if line.startswith(key + " ")]
+
+
+def test_obj_keeps_mhr_vertices_with_separate_uv_indices(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    """One ``v``/``vn`` per model vertex in MHR's order; UVs as MHR stores them, per face corner."""
+    params = random_params(lod6_model, 1)
+    path = write_obj(tmp_path / "a.obj", frames(lod6_model, params))[0]
     text = path.read_text()
-    counts = {k: sum(1 for line in text.splitlines() if line.startswith(k + " ")) for k in ("v", "vt", "vn", "f")}
-    assert counts["f"] == len(lod6_model.faces)
-    assert counts["vt"] == counts["v"] == counts["vn"] > lod6_model.mesh.num_vertices  # split on UV seams
-    assert "mtllib a.mtl" in text and (tmp_path / "a.mtl").is_file()
-    n = np.array([[float(x) for x in line.split()[1:]] for line in text.splitlines() if line.startswith("vn ")])
+    m = lod6_model.mesh
+    v = np.array(_obj_lines(text, "v"), np.float64)
+    expected = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices[0]
+    np.testing.assert_allclose(v, expected, rtol=0, atol=1e-6)   # position i is MHR's vertex i
+    n = np.array(_obj_lines(text, "vn"), np.float64)
+    assert len(n) == m.num_vertices
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    vt = np.array(_obj_lines(text, "vt"), np.float64)
+    np.testing.assert_allclose(vt, m.uvs, rtol=0, atol=1e-7)
+    corners = np.array([[c.split("/") for c in f] for f in _obj_lines(text, "f")], np.int64) - 1  # (T, 3, 3)
+    np.testing.assert_array_equal(corners[..., 0], m.faces)
+    np.testing.assert_array_equal(corners[..., 1], m.uv_faces)
+    np.testing.assert_array_equal(corners[..., 2], m.faces)
+    assert "mtllib a.mtl" in text and "usemtl mhr_skin" in text and "newmtl mhr_skin" in (tmp_path / "a.mtl").read_text()
+
+
+def test_ply_keeps_mhr_vertices_with_per_face_uvs(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    from trimesh.exchange.ply import load_ply
+
+    params = random_params(lod6_model, 1, seed=3)
+    path = write_ply(tmp_path / "a.ply", frames(lod6_model, params))[0]
+    m = lod6_model.mesh
+    with open(path, "rb") as fh:
+        raw = load_ply(fh, fix_texture=False)
+    expected = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices[0]
+    np.testing.assert_array_equal(raw["vertices"], expected)        # float32, MHR's order
+    np.testing.assert_array_equal(raw["faces"], m.faces)
+    with open(path, "rb") as fh:                                     # trimesh's default: split for the UVs
+        split = load_ply(fh)
+    corners_uv = split["visual"].uv[split["faces"]]
+    np.testing.assert_allclose(corners_uv, m.uvs[m.uv_faces], rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(split["vertices"][split["faces"]], expected[m.faces])
+
+
+def test_assimp_reads_obj_and_ply_positions_and_uvs(lod6_model, tmp_path) -> None:  # noqa: ANN001
+    """assimp (the library behind many engines' importers): every OBJ face corner has MHR's position
+    and UV; a PLY keeps MHR's vertex count, with the UVs of every corner off the UV seams (assimp
+    keeps one UV per PLY vertex)."""
+    from tests.interop.assimp_scene import assimp_scene
+
+    params = random_params(lod6_model, 1, seed=4)
+    m = lod6_model.mesh
+    expected = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices[0]
+    obj = write_obj(tmp_path / "a.obj", frames(lod6_model, params))[0]
+    mesh = assimp_scene(obj).meshes[0]
+    tri = mesh.triangles
+    assert len(tri) == len(m.faces) and mesh.uv0 is not None
+    np.testing.assert_allclose(mesh.vertices[tri], expected[m.faces], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(mesh.uv0[tri][..., :2], m.uvs[m.uv_faces], rtol=0, atol=1e-6)
+    ply = write_ply(tmp_path / "a.ply", frames(lod6_model, params))[0]
+    mesh = assimp_scene(ply).meshes[0]
+    tri = mesh.triangles
+    assert len(mesh.vertices) == m.num_vertices and mesh.uv0 is not None
+    np.testing.assert_array_equal(tri, m.faces)
+    np.testing.assert_allclose(mesh.vertices, expected, rtol=0, atol=1e-6)
+    uv_count = np.zeros(m.num_vertices, np.int64)   # distinct UVs per vertex: 1 off the seams
+    pairs = np.unique(np.stack([m.faces.ravel(), m.uv_faces.ravel()], 1), axis=0)
+    np.add.at(uv_count, pairs[:, 0], 1)
+    off_seam = (uv_count[m.faces] == 1)
+    assert off_seam.mean() > 0.5   # LOD6: 71 % of the corners
+    np.testing.assert_allclose(mesh.uv0[tri][off_seam][:, :2], m.uvs[m.uv_faces][off_seam], rtol=0, atol=1e-6)
 
 
 def test_static_glb_is_valid_and_in_metres(lod6_model, tmp_path) -> None:  # noqa: ANN001

@@ -12,8 +12,9 @@ from mhr_cli.cli.shared import (SafePath, assets_option, fit_options, fps_option
 
 @click.command("fit")
 @click.option("--vertices", "vertices", type=SafePath(path_type=Path), required=True,
-              help="Target vertices in MHR topology at --lod: .npy (F,V,3)|(V,3) or .npz key 'vertices'; cm, "
-                   "model frame. A folder: every .npy/.npz in it is a job (-o is then a folder).")
+              help="Target vertices in MHR topology at --lod: .npy (F,V,3)|(V,3), .npz key 'vertices', or one "
+                   "frame as .obj/.ply in MHR's vertex order (as `mhr export` writes them); cm, model frame. "
+                   "A folder: every .npy/.npz/.obj/.ply in it is a job (-o is then a folder).")
 @assets_option
 @lod_option()
 @single_identity_option()

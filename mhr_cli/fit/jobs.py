@@ -34,13 +34,13 @@ from mhr_cli.files import npz_bytes, read_npz, write_bytes_atomic
 from mhr_cli.fit.fitter import Fitter
 from mhr_cli.fit.lodmap import lod1_to_model_map
 from mhr_cli.fit.options import FitOptions
-from mhr_cli.fit.targets import MAX_TARGET, check_mapped_targets, load_targets, load_weights
+from mhr_cli.fit.targets import MAX_TARGET, MESH_SUFFIXES, check_mapped_targets, load_targets, load_weights
 from mhr_cli.model import Model
 from mhr_cli.outputs import PARAM_SUFFIXES, check_output
 from mhr_cli.params import Params, write_params
 
 DEFAULT_OVERLAP = 8
-TARGET_SUFFIXES = (".npy", ".npz")
+TARGET_SUFFIXES = (".npy", ".npz") + MESH_SUFFIXES
 ERROR_FIELDS = ("vertex_error_mm", "vertex_error_max_mm")
 
 

@@ -8,13 +8,18 @@ import numpy as np
 
 from mhr_cli import safeload
 from mhr_cli.constants import LOD1_VERTICES
-from mhr_cli.errors import FitError
+from mhr_cli.errors import FitError, InvalidAsset
+from mhr_cli.formats import FORMATS
+from mhr_cli.formats.mesh import read_mesh
 
 MAX_TARGET = 1e6    # cm: target coordinates (10 km); squared residuals stay far from overflow
 MAX_WEIGHT = 1e6    # per-vertex weights (masks are 0..1; only their relative scale matters)
+# one posed mesh in MHR's vertex order, as `mhr export` writes it
+MESH_SUFFIXES = FORMATS["obj"].extensions + FORMATS["ply"].extensions
+MAX_MESH_BYTES = 256 << 20   # an LOD0 OBJ is about 15 MB
 
 
-def _load_array_file(path: Path, key: str, what: str) -> np.ndarray:
+def _load_array_file(path: Path, key: str, what: str, kinds: str = ".npy or .npz") -> np.ndarray:
     """``.npy`` as-is, or one array of an ``.npz`` (``key``, or its only array)."""
     if not path.is_file():
         raise FitError(f"{path}: {what} file not found")
@@ -27,13 +32,29 @@ def _load_array_file(path: Path, key: str, what: str) -> np.ndarray:
             raise FitError(f"{path}: no '{key}' array (has {safeload.clip(files)})")
         name = key if key in files else files[0]
         return safeload.read_npz_arrays(path, FitError, [name], [name])[name]
-    raise FitError(f"{path}: unsupported {what} file type '{path.suffix}' (use .npy or .npz)")
+    raise FitError(f"{path}: unsupported {what} file type '{safeload.clip(path.suffix, 40)}' (use {kinds})")
+
+
+def _load_mesh_file(path: Path) -> np.ndarray:
+    """An OBJ's ``v`` positions or a PLY's vertex element, in file order: ``(1, V, 3)``."""
+    if not path.is_file():
+        raise FitError(f"{path}: target vertices file {safeload.not_a_file(path)}")
+    size = safeload.regular_file_size(path, FitError, "target mesh")
+    if size > MAX_MESH_BYTES:
+        raise FitError(f"{path}: target mesh of {size} bytes is over the {MAX_MESH_BYTES >> 20} MB limit")
+    try:
+        v, _ = read_mesh(path, need_faces=False)
+    except InvalidAsset as e:
+        raise FitError(str(e)) from None
+    return v[None]
 
 
 def load_targets(path: str | Path, num_vertices: int, lod: int) -> np.ndarray:
-    """Target vertices ``(F, V, 3)`` float64 cm from ``.npy`` or ``.npz`` (key ``vertices``)."""
+    """Target vertices ``(F, V, 3)`` float64 cm from ``.npy`` or ``.npz`` (key ``vertices``), or one
+    frame from an ``.obj``/``.ply`` in MHR's vertex order (as ``mhr export`` writes them)."""
     p = Path(path)
-    a = _load_array_file(p, "vertices", "target vertices")
+    mesh = p.suffix.lower() in MESH_SUFFIXES
+    a = _load_mesh_file(p) if mesh else _load_array_file(p, "vertices", "target vertices", ".npy, .npz, .obj or .ply")
     if not np.issubdtype(a.dtype, np.number):
         raise FitError(f"{p}: vertices are not numbers (dtype {a.dtype})")
     if a.ndim == 2:
@@ -41,8 +62,10 @@ def load_targets(path: str | Path, num_vertices: int, lod: int) -> np.ndarray:
     if a.ndim != 3 or a.shape[2] != 3 or a.shape[0] == 0:
         raise FitError(f"{p}: vertices have shape {a.shape}, expected (F, V, 3) or (V, 3)")
     if a.shape[1] != num_vertices:
+        hint = ("; an OBJ/PLY target needs one vertex per model vertex in MHR's order, as `mhr export` writes "
+                "them (a mesh split on UV seams has more)" if mesh else "")
         raise FitError(f"{p}: vertices have {a.shape[1]} vertices per frame, the LOD{lod} model has "
-                       f"{num_vertices} (map them to this LOD first, or pick the matching --lod)")
+                       f"{num_vertices} (map them to this LOD first, or pick the matching --lod){hint}")
     return checked_targets(a.astype(np.float64), p)
 
 

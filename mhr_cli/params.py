@@ -187,20 +187,26 @@ def load_params(path: str | Path | None, model: Model, clamp: bool = False) -> P
     return Params(blocks["identity"], pose, blocks["expression"], _fps(raw.get("fps"), src), src)
 
 
+LIMIT_TOLERANCE = 1e-4  # parameter units (rad, cm, log2 scale): 0.006°, 1 µm; a fit's soft limits leave ~1e-6
+
+
 def check_limits(model: Model, pose: np.ndarray, src: str = "", clamp: bool = False) -> np.ndarray:
-    """Warn (once, summarised) about values outside the model's ``[Limits]``; clamp them if asked."""
+    """Warn (once, summarised) about values outside the model's ``[Limits]`` by more than
+    ``LIMIT_TOLERANCE`` (MHR's limits are soft penalties: a fit ends a rounding error past one);
+    clamp every value outside them if asked."""
     lo, hi, _ = model.definition.limit_arrays()
-    out = (pose < lo - 1e-9) | (pose > hi + 1e-9)
+    excess = np.maximum(lo - pose, pose - hi)
+    out = excess > LIMIT_TOLERANCE
     if out.any():
         f, i = (int(x) for x in np.argwhere(out)[0])
         name = model.parameter_names[i]
         where = f"{src}: " if src else ""
         action = "clamped" if clamp else "kept (use --clamp to clamp them)"
-        warnings.warn(f"{where}{int(out.sum())} pose value(s) outside the model's [Limits], {action}; first: "
-                      f"pose[{f}, {i}] {name} = {pose[f, i]:.4g} not in [{lo[i]:.4g}, {hi[i]:.4g}]",
-                      MhrWarning, stacklevel=2)
-        if clamp:
-            pose = np.clip(pose, lo, hi)
+        warnings.warn(f"{where}{int(out.sum())} pose value(s) outside the model's [Limits] (by more than "
+                      f"{LIMIT_TOLERANCE:g}), {action}; first: pose[{f}, {i}] {name} = {pose[f, i]:.6g} not in "
+                      f"[{lo[i]:.6g}, {hi[i]:.6g}] ({excess[f, i]:.3g} beyond)", MhrWarning, stacklevel=2)
+    if clamp:
+        pose = np.clip(pose, lo, hi)
     return pose
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -86,9 +87,36 @@ def test_other_errors(tmp_path, lod6_model) -> None:
 
 def test_limits_warn_and_clamp(tmp_path, lod6_model) -> None:
     path = write_json(tmp_path / "l.json", {"pose": {"r_knee_bend": -0.4}})
-    with pytest.warns(MhrWarning, match=r"1 pose value\(s\) outside .* r_knee_bend = -0.4 not in \[0, 2.8\]"):
+    with pytest.warns(MhrWarning, match=r"1 pose value\(s\) outside .* r_knee_bend = -0.4 not in \[0, 2.8\] "
+                                        r"\(0.4 beyond\)"):
         p = load_params(path, lod6_model)
     assert p.pose[0, lod6_model.definition.index("r_knee_bend")] == -0.4
     with pytest.warns(MhrWarning, match="clamped"):
         p = load_params(path, lod6_model, clamp=True)
     assert p.pose[0, lod6_model.definition.index("r_knee_bend")] == 0.0
+
+
+def test_limits_are_compared_with_a_tolerance(tmp_path, lod6_model) -> None:
+    """A fit's soft limits end a rounding error past a limit: no warning; a real excess is shown
+    with digits enough to see it (not `-0.8 not in [-0.8, 0.8]`)."""
+    import warnings
+
+    from mhr_cli.params import LIMIT_TOLERANCE
+
+    d = lod6_model.definition
+    lo, hi, _ = d.limit_arrays()
+    i, j = d.index("spine_twist0"), d.index("r_knee_bend")
+    pose = np.zeros(d.num_parameters)
+    pose[i], pose[j] = lo[i] - 5e-7, hi[j] + LIMIT_TOLERANCE / 2
+    path = write_json(tmp_path / "near.json", {"pose": pose.tolist()})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        p = load_params(path, lod6_model)
+    assert p.pose[0, i] == lo[i] - 5e-7          # kept as given
+    assert load_params(path, lod6_model, clamp=True).pose[0, i] == lo[i]   # --clamp still clamps it
+    pose[i] = lo[i] - 3e-4
+    path = write_json(tmp_path / "past.json", {"pose": pose.tolist()})
+    shown = f"spine_twist0 = {lo[i] - 3e-4:.6g} not in [{lo[i]:.6g}, {hi[i]:.6g}] (0.0003 beyond)"
+    assert f"{lo[i] - 3e-4:.6g}" != f"{lo[i]:.6g}"
+    with pytest.warns(MhrWarning, match=r"1 pose value\(s\) outside .* " + re.escape(shown)):
+        load_params(path, lod6_model)

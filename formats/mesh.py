@@ -277,7 +277,7 @@ def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     except InvalidAsset:
         raise
     except Exception as e:  # noqa: BLE001 (trimesh raises many kinds)
-        raise InvalidAsset(f"{path}: cannot read mesh ({safeload.clip(e, 120)})") from None
+        raise InvalidAsset(f"{path}: not a readable PLY file ({safeload.clip(e, 120)})") from None
     v = np.asarray(data.get("vertices", np.zeros((0, 3))), np.float64)
     faces = data.get("faces")
     f = np.asarray(faces, np.int64) if faces is not None and len(faces) else None

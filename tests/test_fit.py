@@ -321,3 +321,53 @@ def test_single_blas_thread_restores_the_pool():
     with single_blas_thread():
         assert all(get() == 1 for get, _ in handles)
     assert [get() for get, _ in handles] == before
+
+
+def test_cli_fit_reads_its_own_obj_and_ply_exports(tmp_path, default_model):
+    """`mhr export` OBJ/PLY keep MHR's vertices, so `mhr fit` fits them back (LOD1, the embedded model)."""
+    from tests.distributed_helpers import write_params_json
+
+    src = write_params_json(default_model, tmp_path / "p.json", frames=2, seed=7)
+    truth = default_model.evaluate(*(np.asarray(json.loads(src.read_text())[k]) for k in
+                                     ("identity", "pose", "expression"))).vertices
+    for kind in ("obj", "ply"):
+        (tmp_path / kind).mkdir()
+        r = _cli("export", "--params", src, "--format", kind, "-o", tmp_path / kind / f"a.{kind}")
+        assert r.exit_code == 0, r.output
+        files = sorted((tmp_path / kind).glob(f"a_*.{kind}"))
+        assert len(files) == 2
+        r = _cli("fit", "--vertices", files[1], "-o", tmp_path / f"{kind}.json")
+        assert r.exit_code == 0, r.output
+        doc = json.loads((tmp_path / f"{kind}.json").read_text())
+        assert doc["vertex_error_mm"][0] < 1.0, doc["vertex_error_mm"]
+        r = _cli("eval", "--params", tmp_path / f"{kind}.json", "-o", tmp_path / f"{kind}_e.npz")
+        assert r.exit_code == 0 and "[Limits]" not in r.output, r.output   # the fit is within the limits' tolerance
+        with np.load(tmp_path / f"{kind}_e.npz") as z:
+            assert np.linalg.norm(z["vertices"][0] - truth[1], axis=1).mean() * 10 < 1.0
+    (tmp_path / "fits").mkdir()   # a folder of OBJ frames (and their .mtl): one job per frame
+    r = _cli("fit", "--vertices", tmp_path / "obj", "-o", tmp_path / "fits")
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "fits").iterdir()) == ["a_0000.npz", "a_0001.npz"]
+
+
+def test_cli_fit_mesh_target_errors(tmp_path, default_model):
+    from mhr_cli.formats.meshdata import split_uv_seams
+
+    m = default_model.mesh
+    topo = split_uv_seams(m.faces, m.num_vertices, m.uvs, m.uv_faces)   # what exports used to write
+    v = topo.expand(m.vertices)
+    (tmp_path / "split.obj").write_text("".join(f"v {a} {b} {c}\n" for a, b, c in v)
+                                        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in topo.faces))
+    r = _cli("fit", "--vertices", tmp_path / "split.obj", "-o", tmp_path / "o.json")
+    assert r.exit_code == FitError.exit_code and f"have {len(v)} vertices per frame" in r.output
+    assert "split on UV seams" in r.output and len(r.output.strip().splitlines()) == 1
+    (tmp_path / "bad.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99999999\nend_header\n")
+    r = _cli("fit", "--vertices", tmp_path / "bad.ply", "-o", tmp_path / "o.json")
+    assert r.exit_code == FitError.exit_code and "bad.ply" in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1
+    (tmp_path / "nan.obj").write_text("v 0 nan 0\n")
+    r = _cli("fit", "--vertices", tmp_path / "nan.obj", "-o", tmp_path / "o.json")
+    assert r.exit_code == FitError.exit_code and "not finite" in r.output, r.output
+    r = _cli("fit", "--vertices", tmp_path / "x.stl", "-o", tmp_path / "o.json")
+    assert r.exit_code == FitError.exit_code
+    assert not (tmp_path / "o.json").exists()

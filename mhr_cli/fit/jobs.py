@@ -38,6 +38,7 @@ from mhr_cli.fit.targets import MAX_TARGET, MESH_SUFFIXES, check_mapped_targets,
 from mhr_cli.model import Model
 from mhr_cli.outputs import PARAM_SUFFIXES, check_output
 from mhr_cli.params import Params, write_params
+from mhr_cli.safeload import not_a_file
 
 DEFAULT_OVERLAP = 8
 TARGET_SUFFIXES = (".npy", ".npz") + MESH_SUFFIXES
@@ -233,7 +234,7 @@ def file_pairs(path: Path, output: Path, suffixes: tuple[str, ...], what: str, o
     else:
         check_output(output, "output", PARAM_SUFFIXES)   # the output before the input (nothing read yet)
         if not path.is_file():
-            raise missing(f"{path}: {what} file not found")
+            raise missing(f"{path}: {what} file {not_a_file(path)}")
         pairs = [(path, output)]
     for _, out in pairs:   # a missing folder of a single output is made by the runner
         check_output(out, "output", PARAM_SUFFIXES)

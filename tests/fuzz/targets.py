@@ -626,12 +626,38 @@ def _read_cache(path: Path, ctx: Any) -> None:
 _OBJ = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\nf 1 2 4\nf 2 3 4\n"
 
 
+_PLY_HEADER = ("ply\nformat {fmt} 1.0\ncomment MHR\nelement vertex 4\nproperty float x\nproperty float y\n"
+               "property float z\nproperty float nx\nproperty float ny\nproperty float nz\nelement face 3\n"
+               "property list uchar int vertex_indices\nproperty list uchar float texcoord\nend_header\n")
+
+
+def _ply_bytes(ascii_: bool) -> bytes:
+    """A tetrahedron as `mhr export` writes a PLY (MHR's vertices, per-face texcoord lists)."""
+    v = np.hstack([np.eye(4, 3), np.tile([0.0, 1.0, 0.0], (4, 1))]).astype("<f4")
+    f = np.array([[0, 1, 2], [0, 1, 3], [1, 2, 3]])
+    uv = np.linspace(0, 1, 18).reshape(3, 6)
+    if ascii_:
+        body = "".join(" ".join(f"{x:g}" for x in row) + "\n" for row in v)
+        body += "".join(f"3 {a} {b} {c} 6 " + " ".join(f"{x:g}" for x in t) + "\n" for (a, b, c), t in zip(f, uv))
+        return (_PLY_HEADER.format(fmt="ascii") + body).encode()
+    rec = np.zeros(3, np.dtype([("n", "u1"), ("i", "<i4", (3,)), ("m", "u1"), ("t", "<f4", (6,))]))
+    rec["n"], rec["i"], rec["m"], rec["t"] = 3, f, 6, uv
+    return _PLY_HEADER.format(fmt="binary_little_endian").encode() + v.tobytes() + rec.tobytes()
+
+
 def _make_mesh(rng: random.Random, s: Any) -> tuple[bytes, str]:
     r = rng.random()
-    if r < 0.4:
+    target = rng.random() < 0.4   # read as fit targets (load_targets) rather than as a mesh
+    if r < 0.35:
         data = mutate_text(_OBJ, rng).encode("utf-8", "surrogatepass") if rng.random() < 0.6 else \
             mutate_bytes(_OBJ.encode(), rng)
-        return data, ".obj"
+        return data, ".targets.obj" if target else ".obj"
+    if r < 0.5:
+        ascii_ = rng.random() < 0.4
+        good = _ply_bytes(ascii_)
+        data = (mutate_text(good.decode(), rng).encode("utf-8", "surrogatepass") if ascii_ and rng.random() < 0.6
+                else mutate_bytes(good, rng))
+        return data, ".targets.ply" if target else ".ply"
     if r < 0.6:
         return npz_from(rng, {"vertices": (4, 3), "faces": (2, 3), "v_template": (4, 3)}), ".npz"
     if r < 0.7:  # fit targets and vertex weights (.npy)
@@ -649,7 +675,7 @@ def _read_mesh(path: Path, ctx: Any) -> None:
 
     if path.name.endswith(".mapping.npz"):
         load_mapping(path)
-    elif path.name.endswith(".targets.npy"):
+    elif path.name.endswith((".targets.npy", ".targets.obj", ".targets.ply")):
         load_targets(path, 4, 1)
     elif path.name.endswith(".weights.npy"):
         load_weights(path, 4)

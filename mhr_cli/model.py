@@ -193,15 +193,15 @@ class Model:
             x += np.tensordot(np.asarray(expression, np.float64), m.expression_shapes, axes=(0, 0))
         return x
 
-    def _shared_rest(self, identity: np.ndarray | None, expression: np.ndarray | None) -> np.ndarray:
-        """``rest_shape`` memoised for the last (identity, expression): sequences reuse one identity."""
-        key = (None if identity is None else identity.tobytes(), None if expression is None else expression.tobytes())
-        cached = getattr(self, "_rest_memo", None)
+    def _shared_columns(self, shared: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """``SkinningPlan.shared_columns`` memoised for the last coefficients: sequences reuse one identity."""
+        key = {name: c.tobytes() for name, c in shared.items()}
+        cached = getattr(self, "_shared_memo", None)
         if cached is not None and cached[0] == key:
             return cached[1]
-        x0 = self.rest_shape(identity, expression)
-        self._rest_memo = (key, x0)
-        return x0
+        columns = self._plan.shared_columns(shared)
+        self._shared_memo = (key, columns)
+        return columns
 
     @functools.cached_property
     def _plan(self) -> SkinningPlan:
@@ -231,24 +231,28 @@ class Model:
         jp = self.joint_parameters(pose_)
         F, J = jp.shape[:2]
         state = SkeletonState(np.empty((F, J, 3, 3)), np.empty((F, J, 3)), np.empty((F, J)))
-        # A shared identity/expression goes into the common rest shape; varying ones are per-frame offsets.
-        shared_id = ident[0] if np.all(ident == ident[:1]) else None
-        shared_ex = expr[0] if np.all(expr == expr[:1]) else None
-        x0 = self._shared_rest(shared_id, shared_ex)
+        # A shared identity/expression is one offset column for every frame, varying ones are per frame;
+        # both are added to the base shape in the same order, so a frame's bytes never depend on which
+        # blocks the batch it is evaluated in happens to share (zero blocks add nothing).
+        shared: dict[str, np.ndarray] = {}
+        varying: dict[str, np.ndarray] = {}
+        for name, block in (("identity", ident), ("expression", expr)):
+            if not np.all(block == block[:1]):
+                varying[name] = block
+            elif np.any(block[0]):
+                shared[name] = np.array(block[0])
+        columns = self._shared_columns(shared)
+        x0 = self.mesh.vertices.astype(np.float64, copy=False)
         verts = np.empty((F, self.mesh.num_vertices, 3), np.float32)
         for f0 in range(0, F, self.frame_block):
             f1 = min(F, f0 + self.frame_block)
             block = self.skeleton_state(jp[f0:f1])
             state.rotation[f0:f1], state.translation[f0:f1], state.scale[f0:f1] = \
                 block.rotation, block.translation, block.scale
-            coeffs: dict[str, np.ndarray] = {}
-            if shared_id is None:
-                coeffs["identity"] = ident[f0:f1]
-            if shared_ex is None:
-                coeffs["expression"] = expr[f0:f1]
+            coeffs = {name: c[f0:f1] for name, c in varying.items()}
             if correctives and self.correctives is not None:
                 coeffs["correctives"] = self.correctives.hidden(pose_features(jp[f0:f1]))
-            self._plan.evaluate(x0, self.skinning_transforms(block), coeffs, out=verts[f0:f1])
+            self._plan.evaluate(x0, self.skinning_transforms(block), coeffs, out=verts[f0:f1], shared=columns)
         check_finite_result("joints", state.translation, pose_, source, self.parameter_names,
                             self.definition.scale_mask)
         check_finite_result("vertices", verts, pose_, source, self.parameter_names,

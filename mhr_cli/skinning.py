@@ -92,41 +92,62 @@ class SkinningPlan:
 
     def offsets(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
         """Per-frame rest offsets ``(F, 3V)`` float64 (None when no block has coefficients)."""
-        d = self._offsets_columns(coeffs)
+        frames = max((np.asarray(c).shape[0] for c in coeffs.values() if c is not None), default=0)
+        d = self._offsets_columns(coeffs, {}, frames)
         return None if d is None else d.T
 
-    def _offsets_columns(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
-        """The rest offsets as ``(3V, F)`` float64 columns, the layout scipy's product returns.
+    def _product(self, name: str, c: np.ndarray) -> np.ndarray:
+        """``Bᵀ · c`` for coefficients ``c`` (F, n): ``(3V, F)`` in the block's dtype.
 
         Each output value is summed over the block's rows in storage order (k ascending) starting from
         zero, both by the CSC scatter (``Bᵀ`` as a view of the CSR block, faster for several frames) and
         by the CSR gather of the stored transpose (faster for one frame): the same bytes either way.
         """
+        B = self.blocks[name]
+        c = np.ascontiguousarray(np.asarray(c, B.dtype).T)  # (n, F)
+        if c.shape[1] == 1:
+            if name not in self._transposed:
+                self._transposed[name] = sp.csr_matrix(B.T)  # column indices sorted: the same order
+            return self._transposed[name] @ c  # (3V, 1)
+        return B.T @ c  # (3V, F)
+
+    def shared_columns(self, shared: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The offsets of blocks whose coefficients ``(n,)`` every frame shares, ``(3V, 1)`` float64 each."""
+        return {name: np.asarray(self._product(name, np.asarray(c).reshape(1, -1)), np.float64)
+                for name, c in shared.items()}
+
+    def _offsets_columns(self, coeffs: dict[str, np.ndarray], shared: dict[str, np.ndarray],
+                         frames: int) -> np.ndarray | None:
+        """The rest offsets of ``frames`` frames as ``(3V, F)`` float64 columns, the layout scipy's product returns.
+
+        The blocks are added in their fixed order (identity, expression, correctives), starting from
+        the first one present, whether a block's coefficients vary per frame (``coeffs``, (F, n)) or
+        are shared (``shared``, its precomputed column): a frame's offsets are the same bytes
+        whichever of its blocks happen to be shared by the batch it is evaluated in.
+        """
         d = None
-        for name, B in self.blocks.items():
-            c = coeffs.get(name)
-            if c is None:
-                continue
-            c = np.ascontiguousarray(np.asarray(c, B.dtype).T)  # (n, F)
-            if c.shape[1] == 1:
-                if name not in self._transposed:
-                    self._transposed[name] = sp.csr_matrix(B.T)  # column indices sorted: the same order
-                part = self._transposed[name] @ c  # (3V, 1), B's dtype
+        for name in self.blocks:
+            if name in shared:
+                part = shared[name]
+            elif coeffs.get(name) is not None:
+                part = self._product(name, coeffs[name])
             else:
-                part = B.T @ c  # (3V, F), B's dtype
+                continue
             if d is None:
-                d = np.asarray(part, np.float64)
+                d = np.array(np.broadcast_to(np.asarray(part, np.float64), (part.shape[0], frames)))
             else:
                 d += part
         return d
 
     def evaluate(self, x0: np.ndarray, transforms: np.ndarray, coeffs: dict[str, np.ndarray],
-                 frame_block: int = DEFAULT_FRAME_BLOCK, out: np.ndarray | None = None) -> np.ndarray:
+                 frame_block: int = DEFAULT_FRAME_BLOCK, out: np.ndarray | None = None,
+                 shared: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """Posed vertices ``(F, V, 3)`` float32.
 
         ``x0`` (V, 3) is the rest shape shared by all frames; ``transforms`` (F, J, 3|4, 4)
         the skinning matrices world·bind⁻¹; ``coeffs[name]`` (F, n) the per-frame
-        coefficients of each offset block given at construction (absent = zero); ``out`` an
+        coefficients of each offset block given at construction (absent = zero); ``shared[name]``
+        the columns (``shared_columns``) of blocks every frame shares instead; ``out`` an
         ``(F, V, 3)`` float32 array to write into.
         """
         F, J = transforms.shape[:2]
@@ -140,7 +161,8 @@ class SkinningPlan:
         A = np.empty((J, 3, 4))
         for f0 in range(0, F, frame_block):
             f1 = min(F, f0 + frame_block)
-            d = self._offsets_columns({k: v[f0:f1] for k, v in coeffs.items() if v is not None})
+            d = self._offsets_columns({k: v[f0:f1] for k, v in coeffs.items() if v is not None}, shared or {},
+                                      f1 - f0)
             for f in range(f0, f1):
                 A[...] = transforms[f, :, :3, :]
                 M = (W @ A.reshape(J, 12)).reshape(V, 3, 4)

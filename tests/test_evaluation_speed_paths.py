@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mhr_cli.assets import load_model
+from mhr_cli.correctives import pose_features
 from tests.reference import corrective_offsets, linear_blend_skinning
 
 
@@ -49,6 +50,25 @@ def test_a_frame_is_the_same_bytes_in_any_batch(lod2) -> None:
         assert np.array_equal(alone.joints[0], together.joints[f])
     shared = lod2.evaluate(ident[0], pose)  # one identity: folded into the rest shape, still the same bytes
     assert np.array_equal(shared.vertices[2], lod2.evaluate(ident[0], pose[2]).vertices[0])
+
+
+def test_shared_and_varying_blocks_add_up_in_one_order(lod2) -> None:
+    """The float64 rest offsets (before float32 rounding could hide a difference): a block shared by
+    the batch (one column) or given per frame, a frame alone or in a batch, are the same bytes."""
+    plan = lod2._plan
+    ident, pose, expr = _inputs(lod2, 3, seed=5)
+    coeffs = {"expression": expr}
+    if "correctives" in plan.blocks:
+        coeffs["correctives"] = lod2.correctives.hidden(pose_features(lod2.joint_parameters(pose)))
+    assert len(coeffs) == 2, "the case exercises the correctives"
+    per_frame = plan._offsets_columns({"identity": np.repeat(ident[:1], 3, axis=0), **coeffs}, {}, 3)
+    shared = plan._offsets_columns(coeffs, plan.shared_columns({"identity": ident[0]}), 3)
+    assert np.array_equal(per_frame, shared)
+    alone = plan._offsets_columns({"identity": ident[:1], **{k: v[1:2] for k, v in coeffs.items()}}, {}, 1)
+    assert np.array_equal(alone[:, 0], per_frame[:, 1])
+    only_shared = plan._offsets_columns({}, plan.shared_columns({"identity": ident[0], "expression": expr[0]}), 2)
+    together = plan._offsets_columns({"identity": np.repeat(ident[:1], 2, 0), "expression": expr[[0, 0]]}, {}, 2)
+    assert np.array_equal(only_shared, together)
 
 
 def test_a_big_batch_goes_through_blocks_with_identical_results(lod2, monkeypatch) -> None:

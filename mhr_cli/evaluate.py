@@ -132,7 +132,7 @@ def rig_mesh(model: Model, ident: np.ndarray, expr: np.ndarray, corrective_mode:
     morphs: list[Morph] = []
     weights: list[np.ndarray] = []
     if bake_identity:
-        points += np.tensordot(ident[0], m.identity_shapes.astype(np.float64), axes=(0, 0))
+        points += model.block_offsets("identity", ident[0])
     else:
         morphs += _shape_morphs(names["identity"], m.identity_shapes, "identity")
         weights.append(ident)

@@ -193,6 +193,12 @@ class Model:
             x += np.tensordot(np.asarray(expression, np.float64), m.expression_shapes, axes=(0, 0))
         return x
 
+    def block_offsets(self, block: str, coefficients: np.ndarray) -> np.ndarray:
+        """The rest offsets ``(V, 3)`` float64 of one block's coefficients (``identity``, ``expression``,
+        ``correctives``): the sparse fixed-order sum the evaluation adds, so a shape baked into a file
+        is the same bytes as the evaluated one's, at any BLAS thread count."""
+        return self._plan.shared_columns({block: np.asarray(coefficients, np.float64)})[block].reshape(-1, 3)
+
     def _shared_columns(self, shared: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """``SkinningPlan.shared_columns`` memoised for the last coefficients: sequences reuse one identity."""
         key = {name: c.tobytes() for name, c in shared.items()}

@@ -199,8 +199,7 @@ def test_long_sequences_are_evaluated_in_blocks(lod6_model) -> None:  # noqa: AN
     blocks = list(posed.blocks())
     assert [len(b) for b in blocks] == [16, 16, 16, 16, 6]
     whole = lod6_model.evaluate(params.identity, params.pose, params.expression).vertices
-    # float32 results of a 16-frame and a 70-frame batch may differ in the last bit (BLAS blocking)
-    np.testing.assert_allclose(np.concatenate(blocks), whole, rtol=0, atol=1e-4)
+    np.testing.assert_array_equal(np.concatenate(blocks), whole)   # a frame's bytes do not depend on its block
     assert len(list(posed.vertices())) == 70
 
 

@@ -1,7 +1,7 @@
 """Mesh data shared by the writers: smooth normals, normal deltas, UV-seam splitting.
 
-MHR meshes store UVs per face corner (FBX style), while glTF, OBJ-as-trimesh-writes-it
-and PLY need one UV per vertex, so vertices on UV seams are duplicated. Normals are
+MHR meshes store UVs per face corner (FBX style), while glTF needs one UV per vertex, so its
+vertices on UV seams are duplicated (OBJ and PLY keep the corners' UVs and MHR's vertices). Normals are
 always computed on the original (unsplit) topology, so a seam never shows in shading.
 """
 from __future__ import annotations

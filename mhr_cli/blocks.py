@@ -57,10 +57,11 @@ def as_block(value: Any, block: str, n: int, src: str, names: list[str],
 
 
 def check_finite_result(name: str, values: np.ndarray, pose: np.ndarray, src: str, parameter_names: list[str],
-                        scale_mask: np.ndarray | Callable[[], np.ndarray] | None = None) -> None:
+                        scale_mask: np.ndarray | Callable[[], np.ndarray] | None = None, first: int = 0) -> None:
     """Evaluated ``values`` (F, …) must be finite and within ±``MAX_RESULT`` (float32 files):
     parameters within the caps can still overflow (a skeleton scale of 200 is 2^200); the error
-    names the first bad frame and its largest pose parameter."""
+    names the first bad frame (``first`` + its index: ``values`` may be a block of a batch) and its
+    largest pose parameter."""
     flat = values.reshape(values.shape[0], -1)
     with np.errstate(invalid="ignore"):
         finite = (np.abs(flat) <= MAX_RESULT).all(axis=1)   # NaN compares False
@@ -69,7 +70,7 @@ def check_finite_result(name: str, values: np.ndarray, pose: np.ndarray, src: st
     f = int(np.argmin(finite))
     if callable(scale_mask):   # computed only for the message
         scale_mask = scale_mask()
-    row = np.asarray(pose[min(f, pose.shape[0] - 1)], np.float64)
+    row = np.asarray(pose[min(first + f, pose.shape[0] - 1)], np.float64)
     # scales are exponents (2^sc): a large one is the likely cause even when a translation is larger
     what, weight = "pose parameter", np.abs(row)
     if scale_mask is not None and np.abs(row[scale_mask]).max(initial=0) > 10:
@@ -77,9 +78,10 @@ def check_finite_result(name: str, values: np.ndarray, pose: np.ndarray, src: st
     i = int(np.argmax(weight))
     label = f" ({parameter_names[i]} = {row[i]:.3g})" if i < len(parameter_names) else ""
     where = f"{src}: " if src else ""
-    raise InvalidParameters(f"{where}frame {f}: the parameters give non-finite {name} (or beyond ±{MAX_RESULT:g}, "
+    span = "all" if first == 0 and len(finite) == pose.shape[0] else f"frames {first}-{first + len(finite) - 1}"
+    raise InvalidParameters(f"{where}frame {first + f}: the parameters give non-finite {name} (or beyond ±{MAX_RESULT:g}, "
                             f"what float32 files hold); its largest {what} is [{i}]{label} "
-                            f"({int((~finite).sum())} frame(s) in all)")
+                            f"({int((~finite).sum())} frame(s) in {span})")
 
 
 def _named_frames(frames: list[dict], where: str, n: int, names: list[str], aliases: dict[str, int]) -> np.ndarray:

@@ -258,9 +258,10 @@ class Model:
             coeffs = {name: c[f0:f1] for name, c in varying.items()}
             if correctives and self.correctives is not None:
                 coeffs["correctives"] = self.correctives.hidden(pose_features(jp[f0:f1]))
+            check_finite_result("joints", block.translation, pose_, source, self.parameter_names,
+                                self.definition.scale_mask, first=f0)
             self._plan.evaluate(x0, self.skinning_transforms(block), coeffs, out=verts[f0:f1], shared=columns)
-        check_finite_result("joints", state.translation, pose_, source, self.parameter_names,
-                            self.definition.scale_mask)
-        check_finite_result("vertices", verts, pose_, source, self.parameter_names,
-                            self.definition.scale_mask)
+            # checked a block at a time: the check's temporaries stay bounded like the evaluation's
+            check_finite_result("vertices", verts[f0:f1], pose_, source, self.parameter_names,
+                                self.definition.scale_mask, first=f0)
         return Posed(verts, state, jp)

@@ -51,7 +51,7 @@ def start_local_cluster(workers: int, retries: int) -> Any:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")   # its sockets and ports are its own business
             return dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                     dashboard_address=":0", silence_logs=40)
+                                     dashboard_address="127.0.0.1:0", silence_logs=40)
 
 
 def preload_plugin(modules: list[str]) -> Any:

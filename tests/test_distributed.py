@@ -3,9 +3,13 @@ LODs, a conversion and fits (one in chunks) gives the local run's bytes; a worke
 middle of a job costs nothing but a retry; the CLI's --scheduler (an address, local:N, MHR_SCHEDULER)."""
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
 import warnings
@@ -169,8 +173,6 @@ def test_cli_export_on_a_scheduler_address_and_env(cluster, inputs, local_run, t
                  env=env)
         assert r.exit_code == 0, r.output
         assert "16 jobs: 16 ok, 0 failed" in r.output
-        import json
-
         report = json.loads((tmp_path / f"{name}.json").read_text())
         assert report["batch"]["engine"] == f"dask ({cluster.scheduler_address})"
         assert report["summary"]["jobs"] == 16 and report["ok"]
@@ -192,7 +194,91 @@ def test_cli_fit_in_chunks_on_local_cluster(inputs, local_run, tmp_path) -> None
 
 def test_cli_scheduler_errors(tmp_path) -> None:  # noqa: ANN001
     r = _cli("export", "-o", tmp_path / "a.glb", "--scheduler", "local:0")
-    assert r.exit_code == 5 and "local:N needs a worker count" in r.output
+    assert r.exit_code == 2 and r.stderr == "error: --scheduler 'local:0': local:N needs a worker count N from 1 to 1024\n"
     r = _cli("export", "-o", tmp_path / "a.glb", "--scheduler", "local:2", "--jobs", "2")
-    assert r.exit_code == 5 and "not both" in r.output
+    assert r.exit_code == 2 and r.stderr == ("error: give --jobs N (local processes) or --scheduler ADDRESS (Dask), "
+                                             "not both\n")
     assert list(tmp_path.iterdir()) == []
+
+
+# -- unreachable schedulers: loopback only (127.0.0.1), never another address ------------------------
+
+@pytest.fixture()
+def closed_port() -> int:
+    """A port of 127.0.0.1 nothing listens on (bound, then closed: connections are refused)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture()
+def silent_port():  # noqa: ANN201
+    """A listener on 127.0.0.1 that accepts every connection and never says a word."""
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(16)
+    server.settimeout(0.2)
+    accepted: list[socket.socket] = []
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except (socket.timeout, OSError):
+                continue
+            accepted.append(conn)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        yield server.getsockname()[1], accepted
+    finally:
+        stop.set()
+        thread.join(5)
+        for c in accepted:
+            c.close()
+        server.close()
+
+
+def test_probe_honours_the_timeout(closed_port, silent_port) -> None:  # noqa: ANN001
+    """Dask's own connect waits forever for the handshake of a silent listener; the probe gives up
+    after the timeout (plus a 0.5 s margin), whichever way the scheduler is unreachable."""
+    from mhr_cli.distributed.dask_engine import HANDSHAKE_MARGIN, probe_scheduler
+    from mhr_cli.errors import InvalidOutput
+
+    port, accepted = silent_port
+    for address, words in ((f"tcp://127.0.0.1:{closed_port}", "cannot connect to a Dask scheduler within 1.5 s "
+                                                                 "(Connection refused;"),
+                           (f"tcp://127.0.0.1:{port}", "connected, but no Dask scheduler answered within 1.5 s")):
+        t0 = time.monotonic()
+        with pytest.raises(InvalidOutput, match=re.escape(words)):
+            probe_scheduler(address, 1.5)
+        seconds = time.monotonic() - t0
+        assert 1.0 <= seconds <= 1.5 + HANDSHAKE_MARGIN + 1.0, f"{address}: {seconds:.2f} s"
+    assert accepted, "the silent listener saw no connection"
+
+
+@pytest.mark.parametrize("which", ["refused", "silent"])
+def test_cli_unreachable_scheduler_fails_in_seconds(which, closed_port, silent_port, tmp_path) -> None:  # noqa: ANN001
+    """The real command (a batch of 2 exports into a folder): one ``error:`` line, exit 5, nothing
+    written, within the timeout ($MHR_SCHEDULER_TIMEOUT=2) and the interpreter's start."""
+    port = closed_port if which == "refused" else silent_port[0]
+    address = f"tcp://127.0.0.1:{port}"
+    manifest = tmp_path / "jobs.json"
+    manifest.write_text(json.dumps({"jobs": [{"params": None, "output": "a.glb"}, {"params": None, "output": "b.ply"}]}))
+    env = dict(os.environ, MHR_SCHEDULER_TIMEOUT="2")
+    env.pop("MHR_SCHEDULER", None)
+    t0 = time.monotonic()
+    done = subprocess.run([sys.executable, "-m", "mhr_cli.cli", "export", "--params", str(manifest), "-o",
+                           str(tmp_path / "out"), "--report", str(tmp_path / "report.json"), "--scheduler", address],
+                          capture_output=True, text=True, env=env, timeout=120)
+    seconds = time.monotonic() - t0
+    lines = done.stderr.splitlines()
+    assert done.returncode == 5, done.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"error: --scheduler {address}: "), lines
+    assert ("Connection refused" if which == "refused" else "no Dask scheduler answered within 2 s") in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["jobs.json"]      # no out/, no report
+    assert seconds < 2 + 20, f"{seconds:.1f} s"         # the interpreter, numpy and Dask imports: a few seconds

@@ -204,18 +204,17 @@ def fit_summary(errors_mm: Any, seconds: float, what: str = "vertex error") -> s
             f"(frame {int(e.argmax())})")
 
 
-def scheduler_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:  # noqa: ARG001
+def scheduler_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
     """``--scheduler`` (or ``$MHR_SCHEDULER``) checked as it is parsed: a malformed address, or a
-    malformed ``$MHR_SCHEDULER_TIMEOUT`` with one, is a usage error (exit 2) before any work."""
+    malformed ``$MHR_SCHEDULER_TIMEOUT`` with one, is a usage error (one line, exit 2) before any
+    work; the canonical address otherwise."""
     if value is None:
         return None
-    import os
+    from mhr_cli.distributed.address import check_scheduler
 
-    from mhr_cli.distributed.address import TIMEOUT_VARIABLE, parse_scheduler, parse_timeout
-
+    source = ctx.get_parameter_source(param.name or "scheduler")
+    name = "$MHR_SCHEDULER" if source is click.core.ParameterSource.ENVIRONMENT else "--scheduler"
     try:
-        address = parse_scheduler(value)
-        parse_timeout(os.environ.get(TIMEOUT_VARIABLE))
+        return check_scheduler(value, name)[0]
     except ValueError as e:
-        raise click.BadParameter(str(e), ctx=ctx, param=param) from None
-    return address
+        raise CliError(str(e), 2) from None

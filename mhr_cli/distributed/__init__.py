@@ -9,11 +9,27 @@ list of them on an :class:`~mhr_cli.distributed.engine.Engine`, with ``--resume`
 :class:`~mhr_cli.distributed.journal.Journal`; :func:`~mhr_cli.distributed.job.select_shard`
 keeps a stable 1/N of them; :func:`~mhr_cli.distributed.report.merge_reports` joins the
 shards' reports. See docs/scale.md.
-"""
-from mhr_cli.distributed.engine import Engine, engine_for, run_jobs
-from mhr_cli.distributed.job import FileGroup, Job, JobResult, guarded, job_keys, parse_shard, select_shard, shard_of
-from mhr_cli.distributed.journal import Journal, journal_path
-from mhr_cli.distributed.report import batch_report, batch_section, merge_reports
 
-__all__ = ["Engine", "engine_for", "guarded", "run_jobs", "FileGroup", "Job", "JobResult", "job_keys", "parse_shard",
-           "select_shard", "shard_of", "Journal", "journal_path", "batch_report", "batch_section", "merge_reports"]
+The names below are imported on first use, so the command line can check a ``--scheduler``
+(:mod:`mhr_cli.distributed.address`) before it loads numpy or Dask.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "Engine": "engine", "engine_for": "engine", "run_jobs": "engine",
+    "FileGroup": "job", "Job": "job", "JobResult": "job", "guarded": "job", "job_keys": "job", "parse_shard": "job",
+    "select_shard": "job", "shard_of": "job",
+    "Journal": "journal", "journal_path": "journal",
+    "batch_report": "report", "batch_section": "report", "merge_reports": "report",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"mhr_cli.distributed.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'mhr_cli.distributed' has no attribute {name!r}")

@@ -14,17 +14,20 @@ dask and distributed are an optional extra: ``pip install "mhr-cli[distributed]"
 """
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import hashlib
 import itertools
 import warnings
 from typing import Any
 
-from mhr_cli.distributed.address import connect_timeout
+from mhr_cli.distributed.address import TIMEOUT_VARIABLE, check_scheduler
 from mhr_cli.distributed.job import Job, JobResult, call_job
-from mhr_cli.errors import InvalidOutput
+from mhr_cli.errors import InvalidOutput, UsageError
 
 IN_FLIGHT = 10000       # jobs handed to the scheduler at once; the rest wait on the client
 _TOKENS = itertools.count()
+HANDSHAKE_MARGIN = 0.5    # s: a connected scheduler's handshake, beyond the connection timeout
 
 
 def _distributed() -> Any:
@@ -75,21 +78,62 @@ def preload_plugin(modules: list[str]) -> Any:
     return MhrPreload(modules)
 
 
+def probe_scheduler(address: str, timeout: float) -> None:
+    """Connect to a scheduler and exchange Dask's handshake, all within ``timeout`` seconds, or
+    ``InvalidOutput`` saying why not. Dask's own connect retries a refused port until its timeout
+    but then waits for the handshake without one: a listener that accepts and never answers (a
+    wrong port, a firewall's proxy) would hang the client forever."""
+    dist = _distributed()
+
+    async def attempt() -> None:
+        args = dist.Security().get_connection_args("client")
+        # connect() gives up on a refused or silent port after ``timeout``; the margin lets it say so
+        comm = await asyncio.wait_for(dist.comm.connect(address, timeout=timeout, **args), timeout + HANDSHAKE_MARGIN)
+        await comm.close()
+
+    hint = f"${TIMEOUT_VARIABLE} sets the seconds to wait"
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mhr-probe") as pool:
+        try:   # its own event loop, in its own thread: also from a caller inside a running loop
+            pool.submit(asyncio.run, attempt()).result()
+        except TimeoutError:
+            raise InvalidOutput(f"--scheduler {address}: connected, but no Dask scheduler answered within "
+                                f"{timeout:g} s ({hint})") from None
+        except Exception as e:  # noqa: BLE001 - refused, unreachable, unknown host, a comm backend missing
+            raise InvalidOutput(f"--scheduler {address}: cannot connect to a Dask scheduler within {timeout:g} s "
+                                f"({_reason(e)}; {hint})") from None
+
+
+def _reason(error: BaseException) -> str:
+    """The first cause of a failed connection, in words (``Connection refused``), not Dask's wrappers."""
+    seen = set()
+    while id(error) not in seen and (error.__cause__ or error.__context__) is not None:
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    if isinstance(error, OSError) and error.strerror:
+        return error.strerror
+    return f"{type(error).__name__}: {error}"
+
+
 class DaskBackend:
     """Submits jobs to a Dask scheduler and yields their results as they complete."""
 
     ticks_inside = False
     capacity = IN_FLIGHT
 
-    def __init__(self, address: str, retries: int, modules: list[str] | None = None):
+    def __init__(self, address: str, retries: int, modules: list[str] | None = None, timeout: float | None = None):
         dist = _distributed()
         self.cluster = None
+        try:
+            address, seconds = check_scheduler(address, timeout=timeout)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
         try:
             if address.startswith("local:"):
                 self.cluster = start_local_cluster(int(address[6:]), retries)
                 self.client = dist.Client(self.cluster, set_as_default=False)
             else:
-                self.client = dist.Client(address, timeout=f"{connect_timeout()}s", set_as_default=False)
+                probe_scheduler(address, seconds)
+                self.client = dist.Client(address, timeout=f"{seconds}s", set_as_default=False)
         except (OSError, TimeoutError) as e:
             self.close()
             raise InvalidOutput(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None

@@ -17,11 +17,12 @@ import signal
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+from mhr_cli.distributed.address import check_scheduler
 from mhr_cli.distributed.dask_engine import DaskBackend
 from mhr_cli.distributed.job import Job, JobResult, Tick, call_job, fingerprint
 from mhr_cli.distributed.journal import Journal, finished
 from mhr_cli.distributed.staging import clean_staging
-from mhr_cli.errors import InvalidOutput
+from mhr_cli.errors import UsageError
 
 DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still be run again
 
@@ -29,12 +30,14 @@ DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still b
 @dataclass(frozen=True)
 class Engine:
     """``serial``, ``processes`` (``workers`` local processes) or ``dask`` (``address``: a scheduler
-    such as ``tcp://host:8786``, or ``local:N`` for a LocalCluster of N processes started here)."""
+    such as ``tcp://host:8786``, or ``local:N`` for a LocalCluster of N processes started here;
+    ``timeout``: seconds to wait for it, ``$MHR_SCHEDULER_TIMEOUT`` when None)."""
 
     kind: str = "serial"
     workers: int = 1
     address: str | None = None
     retries: int = DEFAULT_RETRIES
+    timeout: float | None = None
 
     def describe(self) -> str:
         if self.kind == "dask":
@@ -43,14 +46,15 @@ class Engine:
 
 
 def engine_for(jobs: int = 1, scheduler: str | None = None, retries: int = DEFAULT_RETRIES) -> Engine:
-    """The engine of ``--jobs N`` / ``--scheduler ADDRESS`` (``local:N`` starts a LocalCluster)."""
-    if scheduler:
-        scheduler = scheduler.strip()
-        if scheduler.startswith("local:"):
-            n = scheduler.partition(":")[2]
-            if not n.isdigit() or int(n) < 1:
-                raise InvalidOutput(f"--scheduler local:N needs a worker count N >= 1, got {scheduler!r}")
-        return Engine("dask", int(scheduler[6:]) if scheduler.startswith("local:") else 0, scheduler, retries)
+    """The engine of ``--jobs N`` / ``--scheduler ADDRESS`` (``local:N`` starts a LocalCluster).
+    A malformed address or ``$MHR_SCHEDULER_TIMEOUT`` is a ``UsageError`` here, before any work."""
+    if scheduler is not None:
+        try:
+            address, timeout = check_scheduler(scheduler)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        workers = int(address[6:]) if address.startswith("local:") else 0
+        return Engine("dask", workers, address, retries, timeout)
     return Engine("processes" if jobs > 1 else "serial", max(1, jobs), None, retries)
 
 
@@ -292,7 +296,7 @@ class _Processes:
 
 def _backend(engine: Engine, tick: Tick, count: int, modules: list[str]):  # noqa: ANN202
     if engine.kind == "dask":
-        return DaskBackend(engine.address or "", engine.retries, modules)
+        return DaskBackend(engine.address or "", engine.retries, modules, engine.timeout)
     if engine.kind == "processes" and engine.workers > 1 and count > 1:
         return _Processes(min(engine.workers, count), engine.retries)
     return _Serial(tick)

@@ -23,7 +23,7 @@ from mhr_cli.distributed.engine import Engine, engine_for, run_jobs
 from mhr_cli.distributed.job import Job, JobResult, Tick, parse_shard, select_shard
 from mhr_cli.distributed.journal import Journal, journal_path
 from mhr_cli.distributed.report import batch_report, batch_section, check_report_path, write_report
-from mhr_cli.errors import InvalidOutput
+from mhr_cli.errors import InvalidOutput, UsageError
 from mhr_cli.outputs import OutputRun, check_output, check_outputs
 
 ReportBuilder = Callable[[dict[str, Any], list[Job], list[JobResult], float], dict[str, Any]]
@@ -50,8 +50,9 @@ def batch_setup(jobs: int = 1, scheduler: str | None = None, shard: str | None =
     """The batch options (``--jobs``, ``--scheduler``, ``--shard``, ``--resume``, ``--journal``,
     ``--report``) checked before any work."""
     check_report_path(report)
-    if scheduler and jobs > 1:
-        raise InvalidOutput("give --jobs N (local processes) or --scheduler ADDRESS (Dask), not both")
+    engine = engine_for(jobs, scheduler)      # a malformed --scheduler: UsageError
+    if scheduler is not None and jobs > 1:
+        raise UsageError("give --jobs N (local processes) or --scheduler ADDRESS (Dask), not both")
     path = journal_path(report, journal)
     if resume and path is None:
         raise InvalidOutput("--resume needs the previous run's --report FILE (its journal FILE.journal records "
@@ -60,7 +61,7 @@ def batch_setup(jobs: int = 1, scheduler: str | None = None, shard: str | None =
         if path.is_dir():
             raise InvalidOutput(f"{path}: --journal is a folder, not a file")
         check_output(path, "journal")
-    return BatchSetup(engine_for(jobs, scheduler), parse_shard(shard), resume, path, report)
+    return BatchSetup(engine, parse_shard(shard), resume, path, report)
 
 
 @dataclass
@@ -106,8 +107,19 @@ def run_batch(command: str, jobs: Sequence[Job], setup: BatchSetup, on_result: C
                 run.folder_for(p)
         fresh_journal = setup.journal_path is not None and not setup.journal_path.exists()
         journal = Journal(setup.journal_path, info, setup.resume, setup.report) if setup.journal_path else None
+        ended = [0]
+
+        def count(job: Job, result: JobResult) -> None:
+            ended[0] += 1
+            if on_result is not None:
+                on_result(job, result)
+
         try:
-            results = run_jobs(selected, setup.engine, progress, on_result, journal, setup.resume)
+            results = run_jobs(selected, setup.engine, progress, count, journal, setup.resume)
+        except BaseException:
+            if fresh_journal and not ended[0]:   # no job ended (a scheduler never reached): no journal
+                run.wrote([setup.journal_path])
+            raise
         finally:
             if journal is not None:
                 journal.close()

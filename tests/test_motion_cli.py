@@ -192,3 +192,53 @@ def test_help_lists_the_options() -> None:
     for opt in ("--root", "--smooth", "--min-cutoff", "--max-gap", "--plant", "--skeleton", "--rest", "--units",
                 "--rotation-order", "--person", "--track", "--fps"):
         assert opt in done.stdout
+
+
+def stack(frames: Path, count: int = 10) -> dict[str, np.ndarray]:
+    """The first ``count`` per-frame files as one stacked clip's arrays."""
+    files = sorted(frames.iterdir())[:count]
+    rows = [dict(np.load(p)) for p in files]
+    return {k: np.stack([r[k] for r in rows]).astype(np.float64) for k in ("mhr_model_params", "shape_params",
+                                                                            "expr_params", "pred_cam_t", "bbox")}
+
+
+def test_hostile_frames_give_one_error_line_and_no_output(frames: Path, tmp_path: Path) -> None:
+    """The issue's hostile frame inputs through the command: exit 4, one ``error:`` line naming the
+    file and field, no traceback, nothing written (no output, no staging folder)."""
+    from click.testing import CliRunner
+
+    from mhr_cli.cli import main
+
+    base = stack(frames)
+    far = {**base, "pred_cam_t": base["pred_cam_t"].copy(), "mhr_model_params": base["mhr_model_params"].copy()}
+    far["mhr_model_params"][:, 0] = 9.999e5      # within the reader's caps; the camera's 900 m push it beyond
+    far["pred_cam_t"][:] = [900.0, 0.0, 5.0]
+    stacked = {"inf_frame": ({**base, "frame": np.r_[0.0, 1.0, np.inf, np.arange(3.0, 10.0)]},
+                             "inf_frame.npz: frame[2] = inf is not an integer frame number"),
+               "text_frame": ({**base, "frame": np.array([str(i) for i in range(10)])},
+                              "text_frame.npz: frame must be 10 integer frame numbers"),
+               "apart": ({**base, "frame": np.arange(10) * 10 ** 8}, "apart.npz: frame numbers 0..900000000 span"),
+               "fps_big": ({**base, "fps": np.array(1e308)}, "fps_big.npz: fps must be a number in [0.001, 1000]"),
+               "fps_tiny": ({**base, "fps": np.array(1e-300)}, "fps_tiny.npz: fps must be a number in [0.001, 1000]"),
+               "huge": ({**base, "mhr_model_params": np.full_like(base["mhr_model_params"], 1e300)},
+                        "huge.npz: 0 of 10 frames have a usable estimate"),
+               "far": (far, "far.npz: the animation for out.npz: pose[0, 0] (root_tx) = 1.01e+06 is outside ±1e+06")}
+    clips = []
+    for name, (arrays, words) in stacked.items():
+        np.savez(tmp_path / f"{name}.npz", **arrays)
+        clips.append((tmp_path / f"{name}.npz", words))
+    wide = copy_frames(frames, tmp_path / "wide", keep=lambda f: f < 3)
+    shutil.copy(wide / "frame_0002.npz", wide / "frame_1000000000.npz")
+    clips.append((wide, "wide: frame numbers 0..1000000000 span 1000000001 frames for 4 given"))
+    digits = copy_frames(frames, tmp_path / "digits", keep=lambda f: f < 3)
+    shutil.copy(digits / "frame_0002.npz", digits / ("frame_" + "9" * 25 + ".npz"))
+    clips.append((digits, "frame_" + "9" * 25 + ".npz: the frame or person number in the file name has more than 12"))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    for clip, words in clips:
+        out = tmp_path / "out.npz"
+        r = CliRunner().invoke(main, ["animate", str(clip), "-o", str(out), "--lod", "6"], catch_exceptions=False)
+        errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+        assert r.exit_code == 4, (clip, r.stderr)
+        assert len(errors) == 1 and words in errors[0], (clip, errors)
+        assert "Traceback" not in r.stderr
+        assert sorted(p.name for p in tmp_path.iterdir()) == before, clip

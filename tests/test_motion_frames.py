@@ -1,7 +1,9 @@
 """Reading per-frame SAM 3D Body outputs: folders, stacked files, people, and every way they go wrong."""
 from __future__ import annotations
 
+import re
 import shutil
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -150,3 +152,93 @@ def test_nan_and_missing_expressions_are_warned_about(tmp_path: Path) -> None:
     assert any("frame_3.npz: no expr_params (1 frame(s)); expressions are zero there" in t for t in text), text
     assert obs.valid.tolist() == [True, True, False, True]
     assert np.all(obs.expression[3] == 0)
+
+
+# -- hostile inputs (issue 18): one clear error naming the file and field, or a gap with a warning -----
+
+def stacked_clip(folder: Path, name: str, F: int = 4, **over: np.ndarray) -> Path:
+    rng = np.random.default_rng(5)
+    arrays = {k: v.reshape((F,) + v.shape[1:]) for k, v in frame(rng, people=F).items()}
+    arrays.update(over)
+    return write(folder, name, arrays)
+
+
+def test_frame_numbers_beyond_int64_in_file_names(tmp_path: Path) -> None:
+    rng = np.random.default_rng(6)
+    for name in ("frame_" + "9" * 30 + ".npz", "frame_0001_subj" + "7" * 25 + ".npz"):
+        folder = tmp_path / name[:12]
+        write(folder, "frame_0000.npz", frame(rng))
+        write(folder, name, frame(rng))
+        with pytest.raises(InvalidParameters, match=re.escape(name) + ": the frame or person number in the file "
+                                                                      "name has more than 12 digits"):
+            read_observations(folder, P)
+    write(tmp_path / "zeros", "frame_" + "0" * 40 + "3.npz", frame(rng))   # leading zeros are no digits
+    assert read_observations(tmp_path / "zeros", P).frames.tolist() == [3]
+
+
+@pytest.mark.parametrize("names,message", [
+    (["f_0.npz", "f_1000000.npz", "f_1000000000.npz", "f_5.npz"], "frame numbers 0..1000000000 span 1000000001 "
+                                                                 "frames for 4 given (at most 10040"),
+    (["a_0.npz", "b_0.npz", "c_999999999.npz"], "frame numbers 0..999999999 span 1000000000 frames for 2 given"),
+    (["a_7.npz", "b_7.npz", "c_8.npz"], "frame 7 appears in several files (a_7.npz, b_7.npz)")])
+def test_frame_spans_are_capped_before_anything_is_allocated(tmp_path: Path, names: list[str], message: str) -> None:
+    rng = np.random.default_rng(7)
+    for n in names:
+        write(tmp_path, n, frame(rng))
+    tracemalloc.start()
+    try:
+        with pytest.raises(InvalidParameters, match=re.escape(f"{tmp_path}: {message}")):
+            read_observations(tmp_path, P)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20 << 20, f"{peak / 1e6:.0f} MB for {len(names)} files"
+
+
+@pytest.mark.parametrize("over,message", [
+    ({"frame": np.array([0.0, 1.0, np.inf, 3.0])}, "frame[2] = inf is not an integer frame number below 10^12"),
+    ({"frame": np.array([0.0, np.nan, 2.0, 3.0])}, "frame[1] = nan is not an integer frame number"),
+    ({"frame": np.array([0.0, 1.5, 2.0, 3.0])}, "frame[1] = 1.5 is not an integer frame number"),
+    ({"frame": np.array([0, 1, 2, 2 ** 64 - 1], np.uint64)}, "frame[3] = 18446744073709551615 is not an integer"),
+    ({"frame": np.array(["0", "1", "2", "3"])}, "frame must be 4 integer frame numbers"),
+    ({"frame": np.array([b"0", b"1", b"2", b"3"])}, "frame must be 4 integer frame numbers"),
+    ({"frame": np.array([True, False, True, False])}, "frame must be 4 integer frame numbers"),
+    ({"frame": np.array([0, 1, 2])}, "frame must be 4 integer frame numbers"),
+    ({"frame": np.array([0, 10 ** 6, 10 ** 9, 10 ** 11])}, "frame numbers 0..100000000000 span 100000000001 frames"),
+    ({"frame": np.array([0, 0, 10 ** 9, 5])}, "frame numbers repeat (frame 0)"),
+    ({"fps": np.array(1e308)}, "fps must be a number in [0.001, 1000], got 1e+308"),
+    ({"fps": np.array(1e-300)}, "fps must be a number in [0.001, 1000], got 1e-300"),
+    ({"fps": np.array(np.inf)}, "fps must be a number in [0.001, 1000], got inf"),
+    ({"fps": np.array(np.nan)}, "fps must be a number in [0.001, 1000], got nan"),
+    ({"fps": np.array(2 ** 63 - 1)}, "fps must be a number in [0.001, 1000], got 9.22337e+18"),
+    ({"fps": np.array("30")}, "fps must be one number (frames per second), got 1 <U2 value(s)"),
+    ({"fps": np.array([30.0, 1e308])}, "fps must be one number (frames per second), got 2 float64 value(s)"),
+    ({"fps": np.zeros(0)}, "fps must be one number (frames per second), got 0 float64 value(s)"),
+    ({"fps": np.array(True)}, "fps must be one number (frames per second), got 1 bool value(s)"),
+    ({"mhr_model_params": np.full((4, P), "0.1")}, "mhr_model_params holds <U3 values, not numbers"),
+])
+def test_hostile_stacked_files_name_file_and_field(tmp_path: Path, over: dict, message: str) -> None:
+    path = stacked_clip(tmp_path, "clip.npz", **over)
+    with pytest.raises(InvalidParameters, match="^" + re.escape(f"{path}: {message}")):
+        read_observations(path, P)
+
+
+@pytest.mark.parametrize("key,index,value,words", [
+    ("mhr_model_params", 5, np.inf, "mhr_model_params[5] is not a finite number"),
+    ("mhr_model_params", 0, 1e300, "mhr_model_params[0] = 1e+300 is outside ±1e+06"),
+    ("shape_params", 3, -1e300, "shape_params[3] = -1e+300 is outside ±1e+06"),
+    ("expr_params", 1, np.nan, "expr_params[1] is not a finite number"),
+    ("pred_cam_t", 2, 1e300, "pred_cam_t[2] = 1e+300 is outside ±1000 m"),
+    ("pred_cam_t", 0, 5e4, "pred_cam_t[0] = 5e+04 is outside ±1000 m"),
+])
+def test_non_finite_and_huge_values_are_gaps(tmp_path: Path, key: str, index: int, value: float, words: str) -> None:
+    """Such a frame is no estimate (a gap, warned about with file, frame and field): never a value
+    written into a parameter file."""
+    rng = np.random.default_rng(8)
+    arrays = {k: v.reshape((4,) + v.shape[1:]).astype(np.float64) for k, v in frame(rng, people=4).items()}
+    arrays[key][2, index] = value
+    path = write(tmp_path, "clip.npz", arrays)
+    with pytest.warns(MhrWarning, match=re.escape(f"clip.npz[2] (frame 2): {words}; the frame is treated as a gap")):
+        obs = read_observations(path, P)
+    assert obs.valid.tolist() == [True, True, False, True]
+    assert np.isnan(obs.pose[2]).all() and np.isfinite(obs.pose[[0, 1, 3]]).all()

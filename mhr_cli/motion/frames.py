@@ -34,7 +34,9 @@ PERSON_TOKEN = re.compile(r"(?:subj|subject|person|track|pid|id)[_-]?(\d+)", re.
 DIGITS = re.compile(r"\d+")
 MAX_FRAME_DIGITS = 12          # frame numbers below 10^12 (an int64 holds 9.2e18)
 SPAN_PER_FRAME, SPAN_SLACK = 10, 10_000   # a clip's span of frame numbers, relative to the frames given
-MAX_VALUE = 1e6                # |values| of a usable estimate (cm, m, radians, coefficients)
+MAX_VALUE = 1e6                # |values| of a usable estimate (cm, radians, coefficients)
+MAX_CAMERA_M = 1e3             # |pred_cam_t| (metres from the camera): 1 km, in cm far inside ±MAX_VALUE
+LIMITS = {"pred_cam_t": MAX_CAMERA_M}
 
 
 @dataclass
@@ -191,10 +193,12 @@ def _file_frames(path: Path, sizes: dict[str, int]) -> tuple[list[_Frame], float
     check_frame_span(numbers, str(path))
     fps = None
     if "fps" in raw:
-        try:
-            fps = float(np.asarray(raw["fps"]).reshape(-1)[0])
-        except (TypeError, ValueError, IndexError, OverflowError):
-            raise InvalidParameters(f"{path}: fps is not a number") from None
+        value = np.asarray(raw["fps"])
+        if value.size != 1 or value.dtype.kind not in "fiu":
+            raise InvalidParameters(f"{path}: fps must be one number (frames per second), got "
+                                    f"{value.size} {value.dtype} value(s)")
+        with np.errstate(over="ignore", invalid="ignore"):
+            fps = float(value.reshape(-1)[0].astype(np.float64))
         if not fps_ok(fps):
             raise InvalidParameters(f"{path}: fps must be a number in [{MIN_FPS:g}, {MAX_FPS:g}], got {fps:.6g}")
     K = next(iter(arrays.values())).shape[1]
@@ -283,13 +287,13 @@ def read_observations(path: str | Path, num_parameters: int, person: int | None 
         if np.all(np.isnan(row["expr_params"])):
             no_expression.append(fr.label)
             row["expr_params"] = np.zeros(72)
-        usable = {k: np.isfinite(row[k]) & (np.abs(row[k]) <= MAX_VALUE)
+        usable = {k: np.isfinite(row[k]) & (np.abs(row[k]) <= LIMITS.get(k, MAX_VALUE))
                   for k in ("mhr_model_params", "shape_params", "expr_params", "pred_cam_t")}
         bad = [(k, int(np.argmin(ok))) for k, ok in usable.items() if not ok.all()]
         if bad:
             k, idx = bad[0]
             what = "is not a finite number" if not np.isfinite(row[k][idx]) else \
-                f"= {row[k][idx]:.3g} is outside ±{MAX_VALUE:g}"
+                f"= {row[k][idx]:.3g} is outside ±{LIMITS.get(k, MAX_VALUE):g}" + (" m" if k in LIMITS else "")
             warnings.warn(f"{fr.label} (frame {fr.number}): {k}[{idx}] {what}; the frame is treated as a gap",
                           MhrWarning, stacklevel=2)
             continue

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from mhr_cli.blocks import BLOCKS, as_block
 from mhr_cli.constants import GENERATOR
 from mhr_cli.distributed.staging import publish, staged
 from mhr_cli.errors import InvalidOutput
@@ -77,6 +78,16 @@ def segment_params(anim: Animation, k: int, source: str) -> Params:
     return Params(p.identity, p.pose, p.expression, anim.fps, source)
 
 
+def check_segment(anim: Animation, k: int, model: Model, target: Path) -> None:
+    """Before anything is written: the segment's parameters are what ``mhr export`` reads back
+    (finite, within ±1e6), or ``InvalidParameters`` naming the clip, the segment and the value (far
+    but finite estimates, a camera trajectory far away, filters overshooting such values)."""
+    p = anim.segments[k].params
+    where = f"{anim.source}: the animation for {target.name}"
+    for block in BLOCKS:
+        as_block(getattr(p, block), block, model.block_sizes[block], where, model.block_names[block])
+
+
 def write_parameter_file(path: Path, params: Params, model: Model, meta: dict[str, Any], frames: np.ndarray,
                          contacts: np.ndarray) -> None:
     """A parameter file ``mhr export`` reads, with the record of how it was made."""
@@ -100,6 +111,8 @@ def write_animation(anim: Animation, output: Path, models: dict[int, Model], fmt
         raise InvalidOutput(f"{output}: output folder '{folder}' does not exist")
     targets = segment_paths(output, len(anim.segments))
     model = models[min(models)]
+    for k, target in enumerate(targets):
+        check_segment(anim, k, model, target)
     written: list[tuple[Path, Path]] = []
     with staged(folder, output.name) as staging:   # the one staging of every job (short names, cleaned)
         for k, target in enumerate(targets):

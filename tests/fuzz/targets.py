@@ -14,6 +14,7 @@ import json
 import os
 import pickle
 import random
+import re
 import struct
 import zipfile
 import zlib
@@ -558,6 +559,246 @@ def _read_frames(path: Path, ctx: Any) -> None:
     read_observations(path, 204)
 
 
+# -- mhr animate clips: per-frame files (a folder) and stacked files, through read_observations ----------
+
+_SAM_SIZES = {"mhr_model_params": 204, "shape_params": 45, "expr_params": 72, "pred_cam_t": 3, "bbox": 4}
+_HOSTILE_NUMBERS = (np.inf, -np.inf, np.nan, 1e300, -1e300, 1e308, 1e6, 1e6 + 1, 5e4, -0.0, 1e-320)
+_HOSTILE_FRAMES = (0, 1, 2, 3, 10 ** 6, 10 ** 9, 10 ** 11, 10 ** 12, 10 ** 12 - 1, -1, -10 ** 11, 2 ** 62, 2 ** 63 - 1)
+_FRAME_FOLDER = ".frames.zip"     # a folder of per-frame files, carried as a zip of them
+
+
+def _sam_frame(rng: np.random.Generator, lead: tuple[int, ...] = ()) -> dict[str, np.ndarray]:
+    """A valid SAM 3D Body output (float32, keys and sizes as tests/motion_synthetic.write_frames)."""
+    out = {k: rng.normal(0, 0.1 if k != "shape_params" else 1.0, lead + (n,)).astype(np.float32)
+           for k, n in _SAM_SIZES.items()}
+    out["pred_cam_t"] = (np.array([0.1, 0.9, 5.0]) + rng.normal(0, 0.02, lead + (3,))).astype(np.float32)
+    return out
+
+
+def _animate_seeds() -> dict[str, Any]:
+    from mhr_cli.files import npz_bytes
+
+    rng = np.random.default_rng(18)
+    frames = [_sam_frame(rng) for _ in range(4)]
+    two = _sam_frame(rng, (2,))                                  # two people in one file
+    stacked = _sam_frame(rng, (6,))
+    stacked.update(frame=np.array([3, 4, 5, 7, 8, 9]), fps=np.array(30.0))
+    people = _sam_frame(rng, (5, 2))
+    people.update(frame=np.arange(5), fps=np.array(25.0))
+    return {"frames": frames, "two": two, "stacked": stacked, "people": people,
+            "bytes": [npz_bytes(frames[0]), npz_bytes(stacked)]}
+
+
+def _hostile_value(rng: random.Random, arrays: dict[str, np.ndarray]) -> None:
+    """One edit of a well-formed file's arrays: a value, a dtype, a shape, a key, the frame numbers or fps."""
+    op = rng.randrange(9)
+    keys = sorted(arrays)
+    key = rng.choice(keys) if keys else "mhr_model_params"
+    a = arrays.get(key)
+    if op <= 2 and a is not None and a.size and a.dtype.kind == "f":   # hostile numbers at random places
+        a = a.astype(np.float64 if rng.random() < 0.5 else a.dtype)
+        flat = a.reshape(-1)
+        with np.errstate(over="ignore"):   # 1e300 into float32 is inf: hostile too
+            for _ in range(rng.choice((1, 1, 3, flat.size))):
+                flat[rng.randrange(flat.size)] = rng.choice(_HOSTILE_NUMBERS)
+        arrays[key] = a
+    elif op == 3 and a is not None:                                        # another dtype
+        kind = rng.choice(("<U8", "|S8", "|b1", "<c16", "<f2", "|i1", "<u8", ">f8", "<i8", "<m8"))
+        try:
+            arrays[key] = a.astype(kind)
+        except (TypeError, ValueError, OverflowError):
+            arrays[key] = np.zeros(a.shape, kind)
+    elif op == 4 and a is not None:                                        # another shape
+        shapes = [a.shape[:-1], a.shape + (1,), a.shape[::-1], (0,) + a.shape[1:], (1,) * (a.ndim + 2),
+                  a.shape[:-1] + (a.shape[-1] + 1,) if a.ndim else (2,), ()]
+        arrays[key] = np.zeros(rng.choice(shapes), a.dtype)
+    elif op == 5:                                                          # a key gone, or one more
+        if rng.random() < 0.5 and keys:
+            del arrays[key]
+        else:
+            arrays[rng.choice(("pred_vertices", "frame", "fps", "person", "images"))] = np.zeros((2, 3))
+    elif op in (6, 7):                                                     # the frame numbers
+        F = next((v.shape[0] for v in arrays.values() if v.ndim >= 2), 1)
+        pick = rng.randrange(6)
+        if pick == 0:
+            arrays["frame"] = np.array([rng.choice(_HOSTILE_FRAMES) for _ in range(F)], np.int64)
+        elif pick == 1:
+            arrays["frame"] = np.full(F, rng.choice(_HOSTILE_FRAMES), np.int64)            # duplicates
+        elif pick == 2:
+            arrays["frame"] = np.array([rng.choice((0.5, np.inf, np.nan, 1e300, 2.0)) for _ in range(F)])
+        elif pick == 3:
+            arrays["frame"] = np.array([str(i) for i in range(F)])
+        elif pick == 4:
+            arrays["frame"] = np.array([2 ** 64 - 1] * F, np.uint64)
+        else:
+            arrays["frame"] = np.arange(rng.choice((0, 1, F + 1, 3 * F))) * rng.choice((1, 10 ** 5, 10 ** 9))
+    else:                                                                  # the frame rate
+        arrays["fps"] = rng.choice((np.array(1e308), np.array(1e-300), np.array(0.0), np.array(-30.0),
+                                    np.array(np.nan), np.array(np.inf), np.array("30"), np.array([30.0, 60.0]),
+                                    np.zeros(0), np.array(True), np.array(1000.0), np.array(1e-3), np.array(2 ** 63)))
+
+
+def _frame_name(rng: random.Random, k: int, hostile: bool) -> str:
+    if not hostile:
+        return rng.choice(("frame_{:04d}.npz", "img{:06d}.npz", "shot3_{:05d}.npz")).format(k)
+    number = rng.choice((k, k, 0, 10 ** 6 + k, 10 ** 9 + k, 10 ** 11, 10 ** 12 + k))
+    digits = str(number).zfill(4) if rng.random() < 0.8 else rng.choice(("9" * 30, "0" * 40 + "1", "1" * 13))
+    name = rng.choice(("frame_{}", "img{}", "{}", "shot3_{}", "frame_{}_subj01", "frame_{}_person2",
+                       "track{}", "cover", "frame_{}_id" + "9" * 20)).format(digits)
+    return name + rng.choice((".npz",) * 8 + (".NPZ", ".npz.bak"))
+
+
+def _make_animate(rng: random.Random, s: dict[str, Any]) -> tuple[bytes, str]:
+    from mhr_cli.files import npz_bytes
+
+    r = rng.random()
+    if r < 0.1:                                     # byte-level: the zip and its members
+        return mutate_bytes(rng.choice(s["bytes"]), rng, other=rng.choice(s["bytes"])), ".npz"
+    if r < 0.45:                                    # one stacked file, edited
+        arrays = {k: np.array(v) for k, v in s["stacked" if rng.random() < 0.7 else "people"].items()}
+        for _ in range(rng.randint(1, 3)):
+            _hostile_value(rng, arrays)
+        return npz_bytes(arrays), ".npz"
+    members = []                                    # a folder of per-frame files, some edited, hostile names
+    hostile_names = rng.random() < 0.25
+    for k in range(rng.randint(1, 6)):
+        base = s["two"] if rng.random() < 0.1 else s["frames"][k % len(s["frames"])]
+        arrays = {key: np.array(v) for key, v in base.items()}
+        if rng.random() < 0.3:
+            for _ in range(rng.randint(1, 2)):
+                _hostile_value(rng, arrays)
+        data = npz_bytes(arrays)
+        if rng.random() < 0.05:
+            data = mutate_bytes(data, rng)
+        name = _frame_name(rng, k, hostile_names and rng.random() < 0.5)
+        if all(name != m[0] for m in members):
+            members.append((name, data, zipfile.ZIP_STORED))
+    return zip_bytes(members), _FRAME_FOLDER
+
+
+def _read_animate(path: Path, ctx: Any) -> None:
+    import shutil
+
+    from mhr_cli.motion.frames import read_observations
+
+    data = path.read_bytes()
+    choice = hashlib.sha1(data).digest()[0]
+    who = {"person": 0} if choice < 40 else {"track": 1} if choice < 80 else {}
+    if not path.name.endswith(_FRAME_FOLDER):
+        read_observations(path, 204, **who)
+        return
+    folder = path.with_name(path.name[: -len(_FRAME_FOLDER)] + ".d")
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir()
+    with zipfile.ZipFile(path) as z:   # the harness's own container (names kept, paths dropped)
+        for info in z.infolist():
+            name = os.path.basename(info.filename)
+            if name and name not in (".", ".."):
+                (folder / name).write_bytes(z.read(info))
+    read_observations(folder, 204, **who)
+
+
+# -- --scheduler addresses (pure parsing: never the network) ----------------------------------------------
+
+_ADDRESSES = ("local:2", "local:1", "LOCAL:04", "tcp://127.0.0.1:8786", "127.0.0.1:8786", "localhost:8786",
+              "tls://[::1]:8786", "ws://mhr-scheduler:8787/", "tcp://sched.example.org:8786", "banana", "local2",
+              "local:²", "tcp://127.0.0.1", "wss://a-b.c:1")
+_ADDRESS_PIECES = ("local", ":", "://", "tcp", "TLS", "ucx", "ftp", "[", "]", "::1", "127.0.0.1", "999.1.1.1",
+                   "1.2.3", "-", ".", "/", "//", "0", "65535", "65536", "8786", "9" * 30, "1024", "1025", "0" * 9,
+                   "\u00b2", "\uff12", "\u0662", "\u200b", "\u202e", "\x00", "\t", " ", "\n", "\ud800", "é", "%41",
+                   "@", "?x=1", "#", "a" * 64, "a." * 130, "localhost", "LOCAL", "x" * 300, "\\", "'", '"')
+_CANONICAL = re.compile(r"local:[1-9]\d{0,3}|(tcp|tls|ws|wss|ucx)://(\[[0-9A-Fa-f:.]+(%[!-~]+)?\]|[A-Za-z0-9.-]+):[1-9]\d{0,4}")
+
+
+# (plausible, hostile) pieces of an address
+_PROTOCOL_PARTS = (("", "tcp://", "tls://", "ws://", "wss://", "ucx://", "TCP://"),
+                   ("ftp://", "://", "local:", "tcp:/", "tcp:", "tcp:///", "http://"))
+_HOST_PARTS = (("127.0.0.1", "localhost", "[::1]", "[fe80::1%eth0]", "sched.example.org", "a-b.c", "mhr-sched",
+                "a" * 63, "a." * 126 + "a", "xn--bcher-kva.example", "10.0.0.255", "LOCAL", "local"),
+               ("999.1.1.1", "1.2.3", "-a", "a-", "a..b", "a" * 64, "a." * 127 + "a", "[zz]", "", "::1", "1.2.3.4.",
+                "_srv", "[::1", "::1]", "[]", "[1.2.3.4]", "a@b", "a/b"))
+_PORT_PARTS = (("8786", "1", "65535", "08786", "80"),
+               ("0", "65536", "000001", "9" * 30, "", "x", "-1", "+80", "8786 ", "0x50", "1e3", "٢"))
+
+
+def _pick(rng: random.Random, parts: tuple[tuple[str, ...], tuple[str, ...]]) -> str:
+    return rng.choice(parts[0] if rng.random() < 0.75 else parts[1])
+
+
+def _make_scheduler(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    r = rng.random()
+    base = rng.choice(_ADDRESSES)
+    if r < 0.2:
+        text = mutate_text(base, rng, rounds=rng.randint(1, 3))
+    elif r < 0.3:
+        return mutate_bytes(base.encode(), rng, rounds=rng.randint(1, 4)), ".txt"
+    elif r < 0.75:   # protocol, host, port: mostly plausible pieces, sometimes a hostile one inside
+        text = _pick(rng, _PROTOCOL_PARTS) + _pick(rng, _HOST_PARTS)
+        if rng.random() < 0.95:
+            text += ":" + _pick(rng, _PORT_PARTS)
+        text += rng.choice(("",) * 12 + ("/", "//", "?x=1", "#", "@", ":"))
+        if rng.random() < 0.1:
+            k = rng.randrange(len(text) + 1)
+            text = text[:k] + rng.choice(_ADDRESS_PIECES) + text[k:]
+        if rng.random() < 0.1:
+            text = rng.choice((" ", "\t", "\n", "\u3000")) + text + rng.choice(("", " ", "\n"))
+    elif r < 0.9:
+        text = "".join(rng.choice(_ADDRESS_PIECES) for _ in range(rng.randint(1, 8)))
+    else:
+        text = "".join(chr(rng.choice((rng.randrange(32, 127), rng.randrange(0, 0x110000))))
+                       for _ in range(rng.choice((0, 1, 5, 20, 100, 5000))))
+    return text.encode("utf-8", "surrogatepass"), ".txt"
+
+
+class _NoNetwork:
+    """Any socket use while parsing an address is a failure (AssertionError, not an MhrError)."""
+
+    NAMES = ("getaddrinfo", "gethostbyname", "gethostbyname_ex", "create_connection")
+
+    def __enter__(self) -> None:
+        import socket
+
+        def refuse(*a: Any, **k: Any) -> None:
+            raise AssertionError("parsing a scheduler address touched the network")
+
+        self.saved = [(socket, n, getattr(socket, n)) for n in self.NAMES] + \
+            [(socket.socket, n, getattr(socket.socket, n)) for n in ("connect", "connect_ex")]
+        for owner, name, _ in self.saved:
+            setattr(owner, name, refuse)
+
+    def __exit__(self, *exc: Any) -> None:
+        for owner, name, value in self.saved:
+            setattr(owner, name, value)
+
+
+def _read_scheduler(path: Path, ctx: Any) -> None:
+    """``parse_scheduler`` returns a canonical address (parsed again to itself; ``engine_for`` takes
+    it) or raises ValueError with one printable line; anything else, or a socket call, fails."""
+    from mhr_cli.distributed.address import parse_scheduler
+    from mhr_cli.distributed.engine import engine_for
+    from mhr_cli.errors import UsageError
+
+    text = path.read_bytes().decode("utf-8", "surrogateescape")
+    with _NoNetwork():
+        try:
+            canonical = parse_scheduler(text)
+        except ValueError as e:
+            message = str(e)
+            if not message.isprintable() or len(message) > 300:
+                raise AssertionError(f"message not one printable line: {message[:200]!r}") from None
+            try:
+                engine_for(scheduler=text)
+            except UsageError:
+                pass
+            else:
+                raise AssertionError(f"engine_for took {text[:80]!r}, which parse_scheduler refuses") from None
+            raise UsageError(message) from None
+        if not _CANONICAL.fullmatch(canonical) or parse_scheduler(canonical) != canonical:
+            raise AssertionError(f"{text[:80]!r} → {canonical!r} is not a canonical address")
+        if engine_for(scheduler=text).address != canonical:
+            raise AssertionError(f"engine_for({text[:80]!r}) is not {canonical!r}")
+
+
 # -- camera trajectories (mhr animate --camera) ------------------------------------------------------
 
 _TUM = ("# timestamp tx ty tz qx qy qz qw\n0.000000 0.1 -0.2 0.3 0 0 0 1\n0.033333 0.12 -0.2 0.31 0.01 0 0 0.99995\n"
@@ -665,6 +906,8 @@ READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("smpl", _smpl_seeds, _make_smpl, _read_smpl),
     Reader("motion", lambda: None, _make_motion, _read_motion, context=_motion_model),
     Reader("frames", _frames_seeds, _make_frames, _read_frames),
+    Reader("animate", _animate_seeds, _make_animate, _read_animate),
+    Reader("scheduler", lambda: None, _make_scheduler, _read_scheduler),
     Reader("camera", lambda: None, _make_camera, _read_camera),
     Reader("cache", lambda: None, _make_cache, _read_cache),
     Reader("mesh", lambda: None, _make_mesh, _read_mesh),

@@ -261,6 +261,19 @@ def test_probe_honours_the_timeout(closed_port, silent_port) -> None:  # noqa: A
     assert accepted, "the silent listener saw no connection"
 
 
+def test_library_engine_with_a_timeout(closed_port, silent_port) -> None:  # noqa: ANN001
+    """``run_jobs`` on ``Engine(timeout=…)``: the library's path fails as fast, with the same error."""
+    from mhr_cli.distributed import Job
+    from mhr_cli.errors import InvalidOutput
+    from tests.distributed_helpers import fine
+
+    for port in (closed_port, silent_port[0]):
+        t0 = time.monotonic()
+        with pytest.raises(InvalidOutput, match=rf"--scheduler tcp://127.0.0.1:{port}: "):
+            run_jobs([Job("fine-0", 0, "fine", fine, 0)], Engine("dask", address=f"127.0.0.1:{port}", timeout=1.0))
+        assert time.monotonic() - t0 < 4.0
+
+
 @pytest.mark.parametrize("which", ["refused", "silent"])
 def test_cli_unreachable_scheduler_fails_in_seconds(which, closed_port, silent_port, tmp_path) -> None:  # noqa: ANN001
     """The real command (a batch of 2 exports into a folder): one ``error:`` line, exit 5, nothing

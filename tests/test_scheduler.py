@@ -91,6 +91,18 @@ def test_library_checks_like_the_command_line(monkeypatch: pytest.MonkeyPatch, t
     assert list(tmp_path.iterdir()) == []
 
 
+def test_an_engine_made_by_hand_is_checked_too(tmp_path: Path) -> None:
+    """``run_jobs`` with ``Engine("dask", address=…)`` (not from ``engine_for``) checks the address
+    before it connects: a usage error, and the job never runs."""
+    from mhr_cli.distributed import Engine, Job, run_jobs
+    from tests.distributed_helpers import fine
+
+    for address, timeout in (("banana", None), ("tcp://127.0.0.1", None), ("local:2", float("nan"))):
+        with pytest.raises(UsageError):
+            run_jobs([Job("fine-0", 0, "fine", fine, 0)], Engine("dask", address=address, timeout=timeout))
+    assert list(tmp_path.iterdir()) == []
+
+
 # every batch command, its other arguments after --scheduler (so the address is the first thing parsed)
 COMMANDS = {"export": ["-o", "{tmp}/a.glb"], "fit": ["--vertices", "{tmp}/targets.npy", "-o", "{tmp}/fit.npz"],
             "convert smpl2mhr": ["--smpl-model", "{tmp}/smpl.npz", "--motion", "{tmp}/motion.npz", "-o",

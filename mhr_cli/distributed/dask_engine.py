@@ -121,12 +121,12 @@ class DaskBackend:
     capacity = IN_FLIGHT
 
     def __init__(self, address: str, retries: int, modules: list[str] | None = None, timeout: float | None = None):
-        dist = _distributed()
-        self.cluster = None
         try:
             address, seconds = check_scheduler(address, timeout=timeout)
         except ValueError as e:
             raise UsageError(str(e)) from None
+        dist = _distributed()
+        self.cluster = None
         try:
             if address.startswith("local:"):
                 self.cluster = start_local_cluster(int(address[6:]), retries)

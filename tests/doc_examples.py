@@ -176,6 +176,8 @@ def make_fixtures(folder: Path, reference: Path | None, text: str | None = None)
     poses.mkdir()
     (poses / "a.json").write_text(json.dumps({"pose": {"l_elbow_bend": 0.9}}))
     np.savez(poses / "b.npz", pose=_pose_frames(names, 2))
+    if needs("--camera"):
+        _moving_camera(m1, folder)
     if not needs("scans.npz", "seq.npy", "SMPL", "smpl", "mhr_rest"):
         return
     # targets in MHR topology for mhr fit: LOD1 meshes, a LOD6 sequence, a vertex mask
@@ -212,6 +214,37 @@ def make_fixtures(folder: Path, reference: Path | None, text: str | None = None)
     save_mapping(build_mapping(sv, smplx["f"], rest)[0], folder / "smplx2mhr.npz")
     save_mapping(build_mapping(rest, m1.faces, sv)[0], folder / "mhr2smplx.npz")
     save_mapping(build_mapping(smpl["v_template"] * 100, smpl["f"], m6.mesh.vertices)[0], folder / "smpl2mhr.npz")
+
+
+def _moving_camera(model, folder: Path) -> None:  # noqa: ANN001
+    """A person standing still seen by a camera that slides 2 m sideways and pans 30° (tests/motion_synth.py's
+    ``moving`` clip) as per-frame files in ``moving/``, and the camera's poses in the three documented
+    formats: ``trajectory.txt`` (TUM, metres), ``slam_trajectory.txt`` (TUM, 1.7 units a metre, as monocular
+    SLAM may give), ``sparse/images.txt`` (COLMAP, world-to-camera, frames by the number in the image name)
+    and ``cameras.npz`` (``poses`` (F, 4, 4) camera-to-world)."""
+    from mhr_cli.rotations import matrix_to_quaternion
+    from tests import motion_synth as ms
+
+    clip = ms.clip(model, "moving")
+    (folder / "moving").mkdir()
+    ms.write_frames(folder / "moving", clip.est)
+    ms.write_tum(folder / "trajectory.txt", clip.R, clip.c, 30.0)
+    ms.write_tum(folder / "slam_trajectory.txt", clip.R, clip.c, 30.0, scale=1.7)
+    R_cv = ms.D @ clip.R @ ms.D                       # camera-to-world, OpenCV axes
+    t_cv = clip.c @ ms.D / 100.0                      # metres
+    M = np.tile(np.eye(4), (len(R_cv), 1, 1))
+    M[:, :3, :3], M[:, :3, 3] = R_cv, t_cv
+    np.savez(folder / "cameras.npz", poses=M)
+    lines = ["# Image list with two lines of data per image:",
+             "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME", "#   POINTS2D[] as (X, Y, POINT3D_ID)"]
+    for k, (R, t) in enumerate(zip(R_cv, t_cv)):
+        R_wc = R.T
+        qx, qy, qz, qw = matrix_to_quaternion(R_wc)
+        tx, ty, tz = -R_wc @ t
+        lines += [f"{k + 1} {qw:.12f} {qx:.12f} {qy:.12f} {qz:.12f} {tx:.12f} {ty:.12f} {tz:.12f} 1 "
+                  f"frame_{k:04d}.jpg", ""]
+    (folder / "sparse").mkdir()
+    (folder / "sparse" / "images.txt").write_text("\n".join(lines) + "\n")
 
 
 def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:

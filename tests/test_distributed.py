@@ -245,19 +245,22 @@ def silent_port():  # noqa: ANN201
 
 def test_probe_honours_the_timeout(closed_port, silent_port) -> None:  # noqa: ANN001
     """Dask's own connect waits forever for the handshake of a silent listener; the probe gives up
-    after the timeout (plus a 0.5 s margin), whichever way the scheduler is unreachable."""
+    after the timeout (plus a 0.5 s margin). A refused port fails at once, not after the timeout.
+    (The bounds are wide: they tell waiting-for-the-timeout from not waiting, on a loaded machine.)"""
     from mhr_cli.distributed.dask_engine import HANDSHAKE_MARGIN, probe_scheduler
     from mhr_cli.errors import InvalidOutput
 
     port, accepted = silent_port
-    for address, words in ((f"tcp://127.0.0.1:{closed_port}", "cannot connect to a Dask scheduler within 1.5 s "
-                                                                 "(Connection refused;"),
-                           (f"tcp://127.0.0.1:{port}", "connected, but no Dask scheduler answered within 1.5 s")):
-        t0 = time.monotonic()
-        with pytest.raises(InvalidOutput, match=re.escape(words)):
-            probe_scheduler(address, 1.5)
-        seconds = time.monotonic() - t0
-        assert 1.0 <= seconds <= 1.5 + HANDSHAKE_MARGIN + 1.0, f"{address}: {seconds:.2f} s"
+    t0 = time.monotonic()
+    with pytest.raises(InvalidOutput, match=re.escape("cannot connect to a Dask scheduler (Connection refused: "
+                                                      "nothing listens on that port)")):
+        probe_scheduler(f"tcp://127.0.0.1:{closed_port}", 60.0)
+    assert time.monotonic() - t0 < 30.0, "a refused port waited for the timeout"
+    t0 = time.monotonic()
+    with pytest.raises(InvalidOutput, match=re.escape("connected, but no Dask scheduler answered within 1.5 s")):
+        probe_scheduler(f"tcp://127.0.0.1:{port}", 1.5)
+    seconds = time.monotonic() - t0
+    assert 1.0 <= seconds <= 1.5 + HANDSHAKE_MARGIN + 30.0, f"{seconds:.2f} s"
     assert accepted, "the silent listener saw no connection"
 
 

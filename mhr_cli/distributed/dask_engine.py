@@ -18,6 +18,7 @@ import asyncio
 import concurrent.futures
 import hashlib
 import itertools
+import socket
 import warnings
 from typing import Any
 
@@ -92,6 +93,7 @@ def probe_scheduler(address: str, timeout: float) -> None:
         await comm.close()
 
     hint = f"${TIMEOUT_VARIABLE} sets the seconds to wait"
+    _refused_at_once(address, timeout)
     with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="mhr-probe") as pool:
         try:   # its own event loop, in its own thread: also from a caller inside a running loop
             pool.submit(asyncio.run, attempt()).result()
@@ -101,6 +103,23 @@ def probe_scheduler(address: str, timeout: float) -> None:
         except Exception as e:  # noqa: BLE001 - refused, unreachable, unknown host, a comm backend missing
             raise InvalidOutput(f"--scheduler {address}: cannot connect to a Dask scheduler within {timeout:g} s "
                                 f"({_reason(e)}; {hint})") from None
+
+
+def _refused_at_once(address: str, timeout: float) -> None:
+    """A TCP port that refuses the connection has no scheduler behind it: say so at once instead of
+    letting Dask retry it for the whole timeout (a silent or slow host still gets ``timeout``)."""
+    protocol, _, rest = address.partition("://")
+    if protocol not in ("tcp", "tls", "ws", "wss"):
+        return
+    host, _, port = rest.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except ConnectionRefusedError:
+        raise InvalidOutput(f"--scheduler {address}: cannot connect to a Dask scheduler (Connection refused: "
+                            "nothing listens on that port)") from None
+    except OSError:
+        pass   # unreachable, unknown host, timed out: Dask's connect below says why, within the timeout
 
 
 def _reason(error: BaseException) -> str:

@@ -18,6 +18,9 @@ from mhr_cli.errors import InvalidAsset
 from mhr_cli.files import npz_bytes, write_bytes_atomic
 
 
+MAPPING_BLOCK = 65536  # target vertices projected at once
+
+
 @dataclass(frozen=True)
 class Mapping:
     """Per target vertex: a source triangle and barycentric weights."""
@@ -119,19 +122,28 @@ def build_mapping(src_vertices: np.ndarray, src_faces: np.ndarray, dst_vertices:
 
     src_vertices = np.asarray(src_vertices, np.float64)
     dst = np.asarray(dst_vertices, np.float64)
+    src_faces = np.asarray(src_faces, np.int64)
+    if not (np.isfinite(src_vertices).all() and np.isfinite(dst).all()):
+        raise InvalidAsset("mapping: the meshes' vertices must be finite")
     tri = src_vertices[src_faces]
     centroids = tri.mean(1)
     k = int(min(candidates, len(src_faces)))
     tree = cKDTree(centroids)
-    _, cand = tree.query(dst, k=k)
-    cand = cand.reshape(len(dst), k)
     best_d = np.full(len(dst), np.inf)
     best_t = np.zeros(len(dst), np.int64)
     best_b = np.zeros((len(dst), 3))
-    for j in range(k):
-        t = cand[:, j]
-        p, bc = closest_points_on_triangles(dst, tri[t, 0], tri[t, 1], tri[t, 2])
-        d = np.linalg.norm(p - dst, axis=1)
-        better = d < best_d
-        best_d[better], best_t[better], best_b[better] = d[better], t[better], bc[better]
+    # in blocks of target vertices: the candidates' temporaries stay a few hundred MB for any mesh
+    for lo in range(0, len(dst), MAPPING_BLOCK):
+        hi = min(lo + MAPPING_BLOCK, len(dst))
+        part = dst[lo:hi]
+        _, cand = tree.query(part, k=k)
+        # a query that finds no neighbour (only possible with overflowing distances) names len(faces)
+        cand = np.minimum(np.asarray(cand).reshape(len(part), k), len(src_faces) - 1)
+        for j in range(k):
+            t = cand[:, j]
+            pt, bc = closest_points_on_triangles(part, tri[t, 0], tri[t, 1], tri[t, 2])
+            d = np.linalg.norm(pt - part, axis=1)
+            better = d < best_d[lo:hi]
+            idx = lo + np.flatnonzero(better)
+            best_d[idx], best_t[idx], best_b[idx] = d[better], t[better], bc[better]
     return Mapping(best_t, best_b), best_d

@@ -9,7 +9,10 @@ Units: OBJ/PLY/STL keep the model's centimetres (like the MHR FBX); GLB is in me
 """
 from __future__ import annotations
 
+import array
 import contextlib
+import io
+import os
 from pathlib import Path
 
 import numpy as np
@@ -124,59 +127,126 @@ def write_mesh_glb(path: Path, frames: PosedFrames, progress: Progress | None = 
 # -- reading ---------------------------------------------------------------------------
 
 MAX_OBJ_INDEX = 2**31 - 1
+# Bounds of a mesh read as an input (``mhr mapping build``, fit targets): beyond them a file is not
+# a body mesh, and reading or mapping it would only exhaust time and memory.
+MAX_MESH_BYTES = 512 << 20        # an .obj/.ply file
+MAX_MESH_VERTICES = 2_000_000
+MAX_MESH_TRIANGLES = 4_000_000    # after fan triangulation
+MAX_FACE_CORNERS = 256            # corners of one polygon
+MAX_LINE = 1 << 16                # characters of one OBJ line (comments excepted)
+MAX_COORDINATE = 1e6              # |x|, |y|, |z| in the mesh's unit (cm: 10 km)
 
 
 def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """An OBJ's ``v`` positions in file order and its faces fan-triangulated, on those positions
-    (texture and normal indices ignored: the vertex order is the file's, whatever its UV seams)."""
-    verts: list[list[float]] = []
-    faces: list[tuple[int, int, int]] = []
-    try:
-        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
-    except OSError as e:
-        raise InvalidAsset(f"{path}: cannot read ({e.strerror or e})") from None
-    for n, line in enumerate(lines, 1):
-        parts = line.split()
-        if not parts:
-            continue
-        if parts[0] == "v":
-            try:
-                verts.append([float(x) for x in parts[1:4]])
-            except ValueError:
-                raise InvalidAsset(f"{path}: line {n}: a vertex needs 3 numbers") from None
-            if len(verts[-1]) != 3:
-                raise InvalidAsset(f"{path}: line {n}: a vertex needs 3 numbers")
-        elif parts[0] == "f":
-            idx = []
-            for token in parts[1:]:
+    (texture and normal indices ignored: the vertex order is the file's, whatever its UV seams).
+
+    Bounded before the work: a regular file of at most :data:`MAX_MESH_BYTES`, lines of at most
+    :data:`MAX_LINE` characters, faces of at most :data:`MAX_FACE_CORNERS` corners, at most
+    :data:`MAX_MESH_VERTICES` vertices and :data:`MAX_MESH_TRIANGLES` triangles (read line by
+    line into packed arrays)."""
+    verts = array.array("d")
+    faces = array.array("q")
+    nv = 0
+    with _open_bounded(path) as fh:
+        lines = io.TextIOWrapper(fh, encoding="utf-8", errors="replace", newline=None)
+        for n, line in enumerate(lines, 1):
+            if len(line) > MAX_LINE and line.lstrip()[:1] != "#":
+                raise InvalidAsset(f"{path}: line {n} is longer than {MAX_LINE} characters")
+            parts = line.split()
+            if not parts:
+                continue
+            if parts[0] == "v":
+                if nv >= MAX_MESH_VERTICES:
+                    raise InvalidAsset(f"{path}: line {n}: more than {MAX_MESH_VERTICES} vertices")
                 try:
-                    k = int(token.split("/")[0])
+                    xyz = [float(x) for x in parts[1:4]]
                 except ValueError:
-                    raise InvalidAsset(f"{path}: line {n}: bad face index {short_value(token, 20)}") from None
-                if k == 0 or abs(k) > MAX_OBJ_INDEX:
-                    raise InvalidAsset(f"{path}: line {n}: face index {short_value(k, 20)} out of range")
-                idx.append(k - 1 if k > 0 else len(verts) + k)  # 1-based, or relative when negative
-            if len(idx) < 3:
-                raise InvalidAsset(f"{path}: line {n}: a face needs 3 vertices")
-            faces += [(idx[0], idx[i], idx[i + 1]) for i in range(1, len(idx) - 1)]
-    v = np.asarray(verts, np.float64).reshape(-1, 3)
-    if not np.isfinite(v).all():
-        raise InvalidAsset(f"{path}: vertex {int(np.flatnonzero(~np.isfinite(v).all(axis=1))[0])} is not finite")
-    f = np.asarray(faces, np.int64).reshape(-1, 3) if faces else None
+                    raise InvalidAsset(f"{path}: line {n}: a vertex needs 3 numbers") from None
+                if len(xyz) != 3:
+                    raise InvalidAsset(f"{path}: line {n}: a vertex needs 3 numbers")
+                verts.extend(xyz)
+                nv += 1
+            elif parts[0] == "f":
+                corners = len(parts) - 1
+                if corners > MAX_FACE_CORNERS:
+                    raise InvalidAsset(f"{path}: line {n}: a face of {corners} corners (at most {MAX_FACE_CORNERS})")
+                if len(faces) // 3 + corners - 2 > MAX_MESH_TRIANGLES:
+                    raise InvalidAsset(f"{path}: line {n}: more than {MAX_MESH_TRIANGLES} triangles")
+                idx = []
+                for token in parts[1:]:
+                    head = token.split("/")[0]
+                    try:
+                        k = int(head) if len(head) <= 12 else MAX_OBJ_INDEX + 1
+                    except ValueError:
+                        raise InvalidAsset(f"{path}: line {n}: bad face index {short_value(token, 20)}") from None
+                    if k == 0 or abs(k) > MAX_OBJ_INDEX:
+                        raise InvalidAsset(f"{path}: line {n}: face index {short_value(head, 20)} out of range")
+                    idx.append(k - 1 if k > 0 else nv + k)  # 1-based, or relative when negative
+                if len(idx) < 3:
+                    raise InvalidAsset(f"{path}: line {n}: a face needs 3 vertices")
+                for i in range(1, len(idx) - 1):
+                    faces.extend((idx[0], idx[i], idx[i + 1]))
+    v = np.frombuffer(verts, np.float64).reshape(-1, 3).copy()
+    f = np.frombuffer(faces, np.int64).reshape(-1, 3).copy() if len(faces) else None
     if f is not None and ((f < 0) | (f >= len(v))).any():
         bad = int(np.flatnonzero(((f < 0) | (f >= len(v))).any(axis=1))[0])
         raise InvalidAsset(f"{path}: face {bad} names a vertex outside the file's {len(v)} vertices")
     return v, f
 
 
+def _open_bounded(path: Path):  # noqa: ANN202 (a binary file object)
+    """A mesh file opened for reading: a regular file (a FIFO or device is refused, never waited
+    on) of at most :data:`MAX_MESH_BYTES`."""
+    try:
+        fh = safeload.open_regular(path, InvalidAsset, "mesh file")
+    except FileNotFoundError:
+        raise InvalidAsset(f"{path}: mesh file not found") from None
+    except IsADirectoryError:
+        raise InvalidAsset(f"{path}: is a folder, not a mesh file") from None
+    except OSError as e:
+        raise InvalidAsset(f"{path}: cannot read ({e.strerror or e})") from None
+    size = os.fstat(fh.fileno()).st_size
+    if size > MAX_MESH_BYTES:
+        fh.close()
+        raise InvalidAsset(f"{path}: mesh file of {size} bytes is over the limit of {MAX_MESH_BYTES} bytes")
+    return fh
+
+
+def check_mesh(path: Path, v: np.ndarray, f: np.ndarray | None, need_faces: bool) -> None:
+    """The bounds every input mesh keeps, whatever its format: (V, 3) finite vertices within
+    ±:data:`MAX_COORDINATE`, at most :data:`MAX_MESH_VERTICES`; (T, 3) faces on them, at most
+    :data:`MAX_MESH_TRIANGLES` (when ``need_faces``)."""
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise InvalidAsset(f"{path}: vertices have shape {v.shape}; expected (V, 3)")
+    if len(v) > MAX_MESH_VERTICES:
+        raise InvalidAsset(f"{path}: {len(v)} vertices, more than {MAX_MESH_VERTICES}")
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(v) <= MAX_COORDINATE).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        what = "is not finite" if not np.isfinite(v[i]).all() else f"is beyond ±{MAX_COORDINATE:g}"
+        raise InvalidAsset(f"{path}: vertex {i} {what} ({short_value(v[i].tolist(), 80)})")
+    if not need_faces:
+        return
+    if f is None or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise InvalidAsset(f"{path}: needs triangle faces (T, 3)")
+    if len(f) > MAX_MESH_TRIANGLES:
+        raise InvalidAsset(f"{path}: {len(f)} triangles, more than {MAX_MESH_TRIANGLES}")
+    if f.min() < 0 or f.max() >= len(v):
+        raise InvalidAsset(f"{path}: faces refer to vertex {int(f.max()) if f.max() >= len(v) else int(f.min())} "
+                           f"but there are {len(v)}")
+
+
 def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-    """Vertices (and faces) of ``.obj``/``.ply`` (trimesh, unprocessed) or ``.npz``.
+    """Vertices (and faces) of ``.obj``/``.ply`` (trimesh, unprocessed) or ``.npz``, checked by
+    :func:`check_mesh` (regular files only, sizes and counts bounded).
 
     An ``.npz`` may hold ``vertices``/``faces`` or an SMPL-family model's ``v_template``/``f``.
     """
     p = Path(path)
     if not p.is_file():
-        raise InvalidAsset(f"{p}: mesh file not found")
+        raise InvalidAsset(f"{p}: mesh file {safeload.not_a_file(p)}")
     suffix = p.suffix.lower()
     if suffix == ".npz":
         files = safeload.npz_members(p, InvalidAsset)
@@ -197,19 +267,15 @@ def read_mesh(path: str | Path, need_faces: bool = True) -> tuple[np.ndarray, np
     elif suffix in (".ply", ".off", ".stl", ".glb"):
         import trimesh  # noqa: PLC0415 (heavy; only mesh files need it)
 
+        with _open_bounded(p) as fh:
+            data = fh.read(MAX_MESH_BYTES + 1)
         try:
-            mesh = trimesh.load(p, process=False, force="mesh")
+            mesh = trimesh.load(io.BytesIO(data), file_type=suffix[1:], process=False, force="mesh")
+            v = np.asarray(mesh.vertices, np.float64)
+            f = np.asarray(mesh.faces, np.int64) if len(mesh.faces) else None
         except Exception as e:  # noqa: BLE001 (trimesh raises many kinds)
-            raise InvalidAsset(f"{p}: cannot read mesh ({e})") from None
-        v = np.asarray(mesh.vertices, np.float64)
-        f = np.asarray(mesh.faces, np.int64) if len(mesh.faces) else None
+            raise InvalidAsset(f"{p}: cannot read mesh ({safeload.clip(e, 120)})") from None
     else:
         raise InvalidAsset(f"{p}: unsupported mesh type '{p.suffix}' (use .obj, .ply or .npz)")
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0 or not np.all(np.isfinite(v)):
-        raise InvalidAsset(f"{p}: vertices have shape {v.shape} (or non-finite values); expected (V, 3)")
-    if need_faces:
-        if f is None or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-            raise InvalidAsset(f"{p}: needs triangle faces (T, 3)")
-        if f.min() < 0 or f.max() >= len(v):
-            raise InvalidAsset(f"{p}: faces refer to vertex {int(f.max())} but there are {len(v)}")
+    check_mesh(p, v, f, need_faces)
     return v, f

@@ -357,3 +357,74 @@ def test_animate_frame_numbers_are_bounded(tmp_path: Path) -> None:
     with pytest.warns(Warning, match=r"mhr_model_params\[0\] = 1e\+300 is outside ±1e\+06"):
         obs = read_observations(path, 204)
     assert not obs.valid.any()
+
+
+# -- mhr mapping build: input meshes bounded before work ------------------------------------------------
+
+def _tri_obj(path: Path, scale: float = 1.0, extra: str = "") -> Path:
+    path.write_text(f"v 0 0 0\nv {scale!r} 0 0\nv 0 {scale!r} 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n{extra}")
+    return path
+
+
+def test_mapping_meshes_with_huge_coordinates_or_faces_are_one_line_errors(tmp_path: Path) -> None:
+    import time
+
+    _tri_obj(tmp_path / "s.obj")
+    for scale, shown in ((1e300, "1e+300"), (1e160, "1e+160"), (2e6, "2000000.0")):
+        _tri_obj(tmp_path / "big.obj", scale)
+        for args in (("big.obj", "s.obj"), ("s.obj", "big.obj")):
+            one_error(mhr("mapping", "build", *args, "-o", "m.npz", cwd=tmp_path), 3,
+                      f"big.obj: vertex 1 is beyond ±1e+06 ([{shown}, 0.0, 0.0])")
+    # one face of 15M corners: refused from its line's length, at once, never fan-triangulated
+    with open(tmp_path / "huge.obj", "w") as f:
+        f.write("v 0 0 0\nv 1 0 0\nv 0 1 0\nf " + "1 2 3 " * 5_000_000 + "\n")
+    t0 = time.perf_counter()
+    one_error(mhr("mapping", "build", "huge.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "huge.obj: line 4 is longer than 65536 characters")
+    assert time.perf_counter() - t0 < 5
+    _tri_obj(tmp_path / "ngon.obj", extra="f " + " ".join(["1 2 3"] * 100) + "\n")
+    one_error(mhr("mapping", "build", "ngon.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "ngon.obj: line 7: a face of 300 corners (at most 256)")
+    _tri_obj(tmp_path / "idx.obj", extra="f 1 2 " + "9" * 5000 + "\n")
+    one_error(mhr("mapping", "build", "idx.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "idx.obj: line 7: face index '9999999999999999")
+    os.mkfifo(tmp_path / "fifo.obj")
+    one_error(mhr("mapping", "build", "fifo.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "fifo.obj: mesh file is a FIFO, not a regular file")
+    np.savez(tmp_path / "nan.npz", vertices=np.array([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0.0]]),
+             faces=np.array([[0, 1, 2]]))
+    one_error(mhr("mapping", "build", "s.obj", "nan.npz", "-o", "m.npz", cwd=tmp_path), 3,
+              "nan.npz: vertex 1 is not finite")
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_mapping_mesh_counts_are_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli.errors import InvalidAsset
+    from mhr_cli.formats import mesh
+
+    path = _tri_obj(tmp_path / "s.obj", extra="f 1 2 3 4\n")
+    assert mesh.read_mesh(path)[1].shape == (4, 3)
+    monkeypatch.setattr(mesh, "MAX_MESH_TRIANGLES", 3)
+    with pytest.raises(InvalidAsset, match=r"s\.obj: line 7: more than 3 triangles"):
+        mesh.read_mesh(path)
+    monkeypatch.setattr(mesh, "MAX_MESH_VERTICES", 3)
+    with pytest.raises(InvalidAsset, match=r"s\.obj: line 4: more than 3 vertices"):
+        mesh.read_mesh(path)
+    np.savez(tmp_path / "m.npz", vertices=np.zeros((4, 3)), faces=np.array([[0, 1, 2]]))
+    with pytest.raises(InvalidAsset, match=r"m\.npz: 4 vertices, more than 3"):
+        mesh.read_mesh(tmp_path / "m.npz")
+    monkeypatch.setattr(mesh, "MAX_MESH_BYTES", 10)
+    with pytest.raises(InvalidAsset, match=r"s\.obj: mesh file of 62 bytes is over the limit of 10 bytes"):
+        mesh.read_mesh(path)
+
+
+def test_mapping_in_blocks_is_the_mapping_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli.assets import load_model
+    from mhr_cli.formats import mapping
+
+    src, dst = load_model(None, 6), load_model(None, 5)
+    whole, d_whole = mapping.build_mapping(src.mesh.vertices, src.faces, dst.mesh.vertices)
+    monkeypatch.setattr(mapping, "MAPPING_BLOCK", 1000)
+    parts, d_parts = mapping.build_mapping(src.mesh.vertices, src.faces, dst.mesh.vertices)
+    assert np.array_equal(whole.triangle_ids, parts.triangle_ids) and np.array_equal(whole.baryc, parts.baryc)
+    assert np.array_equal(d_whole, d_parts)

@@ -38,7 +38,9 @@ def read_first_layer(path: Path, num_features: int) -> sp.csr_matrix:
     a = _numeric(path, read_npz(path, InvalidAsset, FIRST_LAYER_KEYS))
     mask, idx, w = a["posedirs_sparse_mask"], a["0.sparse_indices"], a["0.sparse_weight"]
     if mask.ndim != 2 or mask.shape[1] != num_features:
-        raise InvalidAsset(f"{path}: posedirs_sparse_mask has shape {mask.shape}, expected (H, {num_features})")
+        raise InvalidAsset(f"{path}: posedirs_sparse_mask has shape {mask.shape}, expected (H, {num_features}): "
+                           f"6 features per joint of the rig's {num_features // 6 + 2} joints (its 2 root joints "
+                           "excepted); the correctives are not for this FBX's skeleton")
     H = mask.shape[0]
     if idx.ndim != 2 or idx.shape[0] != 2 or w.shape != (idx.shape[1],):
         raise InvalidAsset(f"{path}: 0.sparse_indices {idx.shape} and 0.sparse_weight {w.shape} disagree")

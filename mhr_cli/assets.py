@@ -21,7 +21,7 @@ from mhr_cli.errors import InvalidAsset, note_once
 from mhr_cli.formats import format_for
 from mhr_cli.formats.correctives import read_first_layer, read_second_layer
 from mhr_cli.model import LodMesh, Model, Skeleton
-from mhr_cli.safeload import clip, read_text
+from mhr_cli.safeload import clip, not_a_file, read_text
 
 CACHE_VERSION = 2
 MODEL_FILE = "compact_v6_1.model"
@@ -39,10 +39,20 @@ def default_assets_dir() -> Path:
     return Path(__file__).resolve().parents[1] / "sample_assets"
 
 
+def present(path: Path, what: str) -> bool:
+    """Whether an asset file is there: True for a regular file, False when nothing is; a FIFO, device
+    node or socket in its place is an error (it would block or never end), not a missing file."""
+    if path.is_file():
+        return True
+    if os.path.lexists(path) and not path.is_dir():
+        raise InvalidAsset(f"{path}: {what} {not_a_file(path)}")
+    return False
+
+
 def available_lods(folder: str | Path) -> list[int]:
     """LODs with an ``lod{N}.fbx`` in the folder."""
     folder = Path(folder)
-    return [n for n in LODS if (folder / f"lod{n}.fbx").is_file()]
+    return [n for n in LODS if present(folder / f"lod{n}.fbx", f"LOD{n} rig")]
 
 
 def resolve_assets(assets: str | Path | None) -> Path:
@@ -77,7 +87,7 @@ def resolve_assets(assets: str | Path | None) -> Path:
 def find_definition(folder: Path) -> Path:
     """The folder's Momentum ``.model`` (``compact_v6_1.model`` preferred)."""
     preferred = folder / MODEL_FILE
-    if preferred.is_file():
+    if present(preferred, "model definition"):
         return preferred
     found = sorted(folder.glob("*.model"))
     if len(found) == 1:
@@ -110,18 +120,104 @@ def import_rig(path: Path) -> dict[str, np.ndarray]:
         key = f"fbx-{file_digest(path)}-v{CACHE_VERSION}"
     except OSError as e:
         raise InvalidAsset(f"{path}: cannot read ({e.strerror})") from None
-    return cached_arrays(key, build)
+    return cached_arrays(key, build, rig_entry_problem)
+
+
+MAX_COORDINATE = 1e6   # cm, as the FBX reader's bound
+MIN_JOINT_SCALE = 1e-6
+
+
+def _shape(a: dict[str, np.ndarray], key: str, shape: tuple[int, ...], kinds: str) -> str | None:
+    x = a[key]
+    if x.shape != shape:
+        return f"has {key} of shape {x.shape}, not {shape}"
+    if x.dtype.kind not in kinds:
+        return f"has {key} of type {x.dtype}"
+    return None
+
+
+def _within(x: np.ndarray, low: float, high: float, closed: bool = False) -> bool:
+    """Whether every value is in [low, high) (``closed``: [low, high]); NaN is not."""
+    with np.errstate(invalid="ignore"):
+        return bool(((x >= low) & ((x <= high) if closed else (x < high))).all())
+
+
+def rig_entry_problem(a: dict[str, np.ndarray]) -> str | None:
+    """What is wrong with a stored rig (an FBX's import cache entry), or None: every array the FBX
+    reader makes, of its shape and type, indices in range, values finite and bounded as the reader
+    leaves them."""
+    keys = ("joint_names", "parents", "offsets", "pre_rotations", "rest_scales", "vertices", "faces", "uvs",
+            "uv_faces", "skin_indices", "skin_weights", "bind_world", "blendshape_names", "blendshapes")
+    missing = [k for k in keys if k not in a]
+    if missing:
+        return f"lacks {missing}"
+    names, v, f, uv, si, bs = a["joint_names"], a["vertices"], a["faces"], a["uvs"], a["skin_indices"], a["blendshapes"]
+    if names.ndim != 1 or not len(names) or names.dtype.kind != "U" or len(set(names.tolist())) != len(names):
+        return "has no distinct joint names"
+    if v.ndim != 2 or not len(v) or f.ndim != 2 or not len(f) or si.ndim != 2 or uv.ndim != 2 or bs.ndim != 3:
+        return "has no mesh"
+    J, V, T, U, K, S = len(names), len(v), len(f), len(uv), si.shape[1], len(bs)
+    for key, shape, kinds in (("parents", (J,), "iu"), ("offsets", (J, 3), "f"), ("pre_rotations", (J, 3, 3), "f"),
+                              ("rest_scales", (J,), "f"), ("vertices", (V, 3), "f"), ("faces", (T, 3), "iu"),
+                              ("uvs", (U, 2), "f"), ("uv_faces", (T if U else 0, 3), "iu"),
+                              ("skin_indices", (V, K), "iu"), ("skin_weights", (V, K), "f"),
+                              ("bind_world", (J, 4, 4), "f"), ("blendshape_names", (S,), "U"),
+                              ("blendshapes", (S, V, 3), "f")):
+        problem = _shape(a, key, shape, kinds)
+        if problem:
+            return problem
+    parents = a["parents"].astype(np.int64)
+    if not ((parents >= -1) & (parents < np.arange(J))).all():
+        return "has joint parents out of range (each must come before its joint)"
+    if not _within(f, 0, V):
+        return f"has faces out of range (the mesh has {V} vertices)"
+    if not _within(a["uv_faces"], 0, U):
+        return f"has UV faces out of range ({U} UVs)"
+    if not _within(si, 0, J):
+        return f"has skin indices out of range ({J} joints)"
+    checks = (("offsets", -MAX_COORDINATE, MAX_COORDINATE), ("vertices", -MAX_COORDINATE, MAX_COORDINATE),
+              ("pre_rotations", -1.0 - 1e-6, 1.0 + 1e-6), ("rest_scales", MIN_JOINT_SCALE, 1 / MIN_JOINT_SCALE),
+              ("uvs", -MAX_COORDINATE, MAX_COORDINATE), ("skin_weights", 0.0, 1.0 + 1e-3),
+              ("blendshapes", -MAX_COORDINATE, MAX_COORDINATE))
+    for key, low, high in checks:
+        if not _within(a[key], low, high, closed=True):
+            return f"has {key} out of range or not finite"
+    if np.isinf(a["bind_world"]).any():   # NaN marks a joint without a skin cluster
+        return "has infinite bind transforms"
+    return None
+
+
+def csr_entry_problem(c: dict[str, np.ndarray], n: int, shape: tuple[int, int]) -> str | None:
+    """What is wrong with the stored sparse matrix ``data{n}``/``indices{n}``/``indptr{n}``/``shape{n}``
+    of a corrective cache entry expected to be of ``shape``, or None."""
+    data, indices, indptr, stored = c[f"data{n}"], c[f"indices{n}"], c[f"indptr{n}"], c[f"shape{n}"]
+    if stored.shape != (2,) or tuple(int(x) for x in stored) != shape:
+        return f"holds a layer of shape {stored.tolist()}, not {list(shape)}"
+    rows, cols = shape
+    if data.ndim != 1 or data.dtype.kind != "f" or indices.shape != data.shape or indices.dtype.kind not in "iu":
+        return f"has layer {n}'s values and indices of shapes {data.shape} and {indices.shape}"
+    if indptr.shape != (rows + 1,) or indptr.dtype.kind not in "iu":
+        return f"has layer {n}'s row pointers of shape {indptr.shape}, not ({rows + 1},)"
+    ptr = indptr.astype(np.int64)
+    if ptr[0] != 0 or ptr[-1] != len(data) or (np.diff(ptr) < 0).any():
+        return f"has layer {n}'s row pointers out of order"
+    if not _within(indices, 0, cols):
+        return f"has layer {n}'s column indices out of range ({cols} columns)"
+    if not np.isfinite(data).all():
+        return f"has layer {n}'s values not finite"
+    return None
 
 
 def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int) -> tuple[Correctives | None, str | None]:
     """Read ``corrective_activation.npz`` + ``corrective_blendshapes_lod{N}.npz``; (None, reason) if absent."""
     act = folder / "corrective_activation.npz"
     blend = folder / f"corrective_blendshapes_lod{lod}.npz"
-    if not act.is_file() and not blend.is_file():
+    have_act, have_blend = present(act, "corrective file"), present(blend, "corrective file")
+    if not have_act and not have_blend:
         return None, f"{folder}: no pose correctives (corrective_activation.npz, {blend.name}); evaluating without them"
-    if not blend.is_file():
+    if not have_blend:
         return None, f"{blend}: not found; evaluating LOD{lod} without pose correctives"
-    if not act.is_file():
+    if not have_act:
         return None, f"{act}: not found; evaluating LOD{lod} without pose correctives"
 
     def build() -> dict[str, np.ndarray]:
@@ -135,7 +231,12 @@ def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int)
         key = f"corr-{file_digest(act)[:24]}-{file_digest(blend)[:24]}-v{CACHE_VERSION}"
     except OSError as e:
         raise InvalidAsset(f"{blend}: cannot read ({e.strerror})") from None
-    c = cached_arrays(key, build)
+    def check(c: dict[str, np.ndarray]) -> str | None:
+        H = int(c["shape1"][0]) if c["shape1"].shape == (2,) else -1
+        return (csr_entry_problem(c, 1, (H, 6 * (num_joints - 2))) or
+                csr_entry_problem(c, 2, (H, 3 * num_vertices)))
+
+    c = cached_arrays(key, build, check)
     first = sp.csr_matrix((c["data1"], c["indices1"], c["indptr1"]), shape=tuple(c["shape1"]))
     second = sp.csr_matrix((c["data2"], c["indices2"], c["indptr2"]), shape=tuple(c["shape2"]))
     return Correctives(first, second), None
@@ -157,8 +258,11 @@ def read_expression_names(path: Path, fbx_names: list[str]) -> list[str]:
             continue
         cols = line.split("\t")
         index = cols[0].strip()
-        if len(cols) < 3 or not (index.isascii() and index.isdigit() and len(index) <= 6) or not cols[1].strip():
+        if len(cols) < 3 or not cols[1].strip():
             raise InvalidAsset(f"{path}:{n}: expected 'index<TAB>name<TAB>fbx_shape'")
+        if not (index.isascii() and index.isdigit() and len(index) <= 6):
+            raise InvalidAsset(f"{path}:{n}: index '{clip(index, 20)}' is not an expression number (0 to "
+                               f"{len(fbx_names) - 1})")
         k, name, shape = int(index), cols[1].strip(), cols[2].strip()
         if k >= len(fbx_names) or fbx_names[k] != shape or names[k]:
             raise InvalidAsset(f"{path}:{n}: expression {k} ({clip(shape, 60)}) does not match the FBX's channel "
@@ -187,7 +291,7 @@ def load_model(assets: str | Path | None = None, lod: int = 1, correctives: bool
     if not isinstance(lod, (int, np.integer)) or lod not in LODS:
         raise InvalidAsset(f"LOD must be 0..6, got {lod!r}")
     fbx = folder / f"lod{lod}.fbx"
-    if not fbx.is_file():
+    if not present(fbx, f"LOD{lod} rig"):
         raise InvalidAsset(f"{fbx}: LOD{lod} is not in the assets folder (available: "
                            f"{', '.join(f'LOD{n}' for n in available_lods(folder))})")
     a = import_rig(fbx)
@@ -201,7 +305,8 @@ def load_model(assets: str | Path | None = None, lod: int = 1, correctives: bool
     bs_names = [str(n) for n in a["blendshape_names"]]
     fbx_expressions = bs_names[NUM_IDENTITY:]
     names_file = folder / EXPRESSION_NAMES_FILE
-    expressions = read_expression_names(names_file, fbx_expressions) if names_file.is_file() else fbx_expressions
+    expressions = (read_expression_names(names_file, fbx_expressions) if present(names_file, "expression names file")
+                   else fbx_expressions)
     mesh = LodMesh(lod=lod, vertices=a["vertices"], faces=a["faces"], skin_indices=a["skin_indices"],
                    skin_weights=a["skin_weights"], identity_shapes=a["blendshapes"][:NUM_IDENTITY],
                    expression_shapes=a["blendshapes"][NUM_IDENTITY:], identity_names=bs_names[:NUM_IDENTITY],

@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from mhr_cli import safeload
-from mhr_cli.errors import InvalidOutput, MhrError
+from mhr_cli.errors import InvalidOutput, MhrError, note_once
 from mhr_cli.files import npz_bytes, sha256_file, write_bytes_atomic
 
 # An imported LOD0 with dense correctives is a few GB; sizes are still checked against the bytes present.
@@ -50,19 +50,41 @@ def file_digest(path: str | Path) -> str:
     return digest
 
 
-def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Load arrays cached under ``key``, or build, store (atomically) and return them."""
+def cached_arrays(key: str, build: Callable[[], dict[str, np.ndarray]],
+                  check: Callable[[dict[str, np.ndarray]], str | None] | None = None) -> dict[str, np.ndarray]:
+    """Load arrays cached under ``key``, or build, store (atomically) and return them.
+
+    ``check(arrays)`` validates a stored entry (shapes, index ranges, finite values): it returns
+    None for a sound entry, else what is wrong with it; a poisoned entry is rebuilt, with a
+    warning naming it, and replaced."""
     path = cache_dir() / f"{key}.npz"
     if path.is_file():
         # Any defect of an entry (truncated by a full disk, corrupted) makes it a miss, never an error.
+        arrays = None
         with contextlib.suppress(MhrError, OSError):
-            return safeload.read_npz_arrays(path, MhrError, None, (), CACHE_MAX_BYTES, CACHE_MAX_BYTES,
-                                            stored_only=True)
+            arrays = safeload.read_npz_arrays(path, MhrError, None, (), CACHE_MAX_BYTES, CACHE_MAX_BYTES,
+                                              stored_only=True)
+        if arrays is not None:
+            problem = _problem(check, arrays)
+            if problem is None:
+                return arrays
+            note_once(f"{path}: cache entry {problem}; rebuilt from its source")
     arrays = build()
     with contextlib.suppress(OSError, InvalidOutput):
         path.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(path, npz_bytes(arrays))
     return arrays
+
+
+def _problem(check: Callable[[dict[str, np.ndarray]], str | None] | None, arrays: dict[str, np.ndarray]
+             ) -> str | None:
+    """What ``check`` finds wrong with a stored entry (a check that trips over the entry counts too)."""
+    if check is None:
+        return None
+    try:
+        return check(arrays)
+    except (KeyError, IndexError, TypeError, ValueError, OverflowError) as e:
+        return f"is malformed ({safeload.clip(e, 80)})"
 
 
 def source_records(sources: dict[str, str]) -> dict[str, dict[str, str]]:

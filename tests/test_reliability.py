@@ -8,6 +8,7 @@ import os
 import re
 import socket
 import stat
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -229,7 +230,7 @@ def test_fifos_as_model_or_parameter_files_are_refused_not_waited_for(tmp_path: 
     (assets / "lod6.fbx").symlink_to(reference_dir / "lod6.fbx")
     os.mkfifo(assets / "compact_v6_1.model")
     one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
-              "compact_v6_1.model: is a FIFO, not a regular file (model definition)")
+              "compact_v6_1.model: model definition is a FIFO, not a regular file")
     os.mkfifo(tmp_path / "p.npz")
     one_error(mhr("eval", "--lod", "6", "--params", "p.npz", "-o", "e.npz", cwd=tmp_path), 4,
               "p.npz: parameter file is a FIFO, not a regular file")
@@ -428,3 +429,134 @@ def test_mapping_in_blocks_is_the_mapping_at_once(monkeypatch: pytest.MonkeyPatc
     parts, d_parts = mapping.build_mapping(src.mesh.vertices, src.faces, dst.mesh.vertices)
     assert np.array_equal(whole.triangle_ids, parts.triangle_ids) and np.array_equal(whole.baryc, parts.baryc)
     assert np.array_equal(d_whole, d_parts)
+
+
+# -- asset files: FIFOs refused, bounded indices, one line per defect ----------------------------------
+
+def _tiny_assets(folder: Path, **kw: object) -> Path:
+    from tests.fbx_factory import write_assets
+
+    return write_assets(folder, **kw)
+
+
+def test_fifos_among_the_asset_files_are_refused_not_skipped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+    for name, what in (("lod1.fbx", "LOD1 rig"), ("corrective_activation.npz", "corrective file"),
+                       ("corrective_blendshapes_lod1.npz", "corrective file"),
+                       ("face_expression_names.tsv", "expression names file")):
+        assets = _tiny_assets(tmp_path / name)
+        (assets / name).unlink(missing_ok=True)
+        os.mkfifo(assets / name)
+        one_error(mhr("info", "--assets", str(assets), "--lod", "1", cwd=tmp_path), 3,
+                  f"{name}: {what} is a FIFO, not a regular file")
+
+
+def test_expression_names_with_huge_indices_are_one_line_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+    assets = _tiny_assets(tmp_path / "a")
+    rows = ["index\tname\tfbx_shape"] + [f"{k}\tname_{k}\tshape_c_{45 + k}" for k in range(72)]
+    (assets / "face_expression_names.tsv").write_text("\n".join(rows) + "\n")
+    assert mhr("info", "--assets", str(assets), cwd=tmp_path).exit_code == 0
+    for bad, shown in (("9" * 5000, "99999999999999999999…"), ("-1", "-1"), ("1e3", "1e3"), ("٣", "٣")):
+        rows[5] = f"{bad}\tname_4\tshape_c_49"
+        (assets / "face_expression_names.tsv").write_text("\n".join(rows) + "\n")
+        one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+                  f"face_expression_names.tsv:6: index '{shown}' is not an expression number (0 to 71)")
+
+
+def test_fbx_float_indices_tiny_scales_and_foreign_correctives_are_one_line_errors(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli.formats.fbx.binary import write_fbx_bytes
+    from tests.fbx_factory import P, TinyRig
+
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+
+    def walk(nodes):  # noqa: ANN001, ANN202
+        for n in nodes:
+            yield n
+            yield from walk(n.children)
+
+    nodes = TinyRig().nodes()
+    for n in walk(nodes):
+        if n.name == "PolygonVertexIndex":
+            n.props[0] = n.props[0].astype(np.float64)
+            n.props[0][3] = np.nan
+    assets = _tiny_assets(tmp_path / "nan")
+    (assets / "lod1.fbx").write_bytes(write_fbx_bytes(nodes, 7400))
+    one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+              "lod1.fbx: 'PolygonVertexIndex' of 'mesh'[3] = nan is not an index")
+    nodes = TinyRig().nodes()
+    joint = next(n for n in walk(nodes) if n.name == "Model" and n.props[2] == "LimbNode")
+    joint.children[1].children.append(P("Lcl Scaling", "Lcl Scaling", 1e-300, 1e-300, 1e-300))
+    assets = _tiny_assets(tmp_path / "scale")
+    (assets / "lod1.fbx").write_bytes(write_fbx_bytes(nodes, 7400))
+    one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+              "lod1.fbx: joint 'root' has Lcl Scaling 1e-300, outside [1e-06, 1e+06]")
+    six = TinyRig(names=["body_world", "root", "a", "b", "c", "d"], parents=[-1, 0, 1, 2, 3, 4],
+                  offsets=np.array([[0, 0, 0], [0, 90, 0], [10, 5, 0], [20, 0, 1], [15, 0, 0], [5, 0, 0.0]]),
+                  prerot_deg=np.zeros((6, 3)))
+    foreign = _tiny_assets(tmp_path / "six", rig=six)
+    assets = _tiny_assets(tmp_path / "joints")
+    (assets / "corrective_activation.npz").write_bytes((foreign / "corrective_activation.npz").read_bytes())
+    one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+              "corrective_activation.npz: posedirs_sparse_mask has shape (24, 24), expected (H, 18): 6 features "
+              "per joint of the rig's 5 joints")
+
+
+# -- the import cache: poisoned entries are rebuilt, never used ------------------------------------------
+
+def test_poisoned_cache_entries_are_rebuilt_with_a_warning(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli import files, safeload
+    from mhr_cli.assets import load_model
+    from mhr_cli.errors import reset_notes
+
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+    good = load_model(None, 6)
+    entries = sorted((tmp_path / "cache").glob("*.npz"))
+    rig = next(p for p in entries if p.name.startswith("fbx-"))
+    corr = next(p for p in entries if p.name.startswith("corr-"))
+    sound = {p: safeload.read_npz_arrays(p, ValueError, max_bytes=1 << 30) for p in (rig, corr)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reset_notes()
+        load_model(None, 6)    # sound entries: no warning
+
+    def poisoned(path: Path, change: dict[str, np.ndarray], message: str) -> None:
+        arrays = dict(sound[path], **change)
+        path.write_bytes(files.npz_bytes(arrays))
+        reset_notes()
+        with pytest.warns(Warning, match=re.escape(f"{path.name}: cache entry {message}") + ".*; rebuilt from its source"):
+            m = load_model(None, 6)
+        assert np.array_equal(m.faces, good.faces) and np.array_equal(m.skeleton.parents, good.skeleton.parents)
+        assert m.correctives.first.nnz == good.correctives.first.nnz
+        again = safeload.read_npz_arrays(path, ValueError, max_bytes=1 << 30)   # replaced by the rebuilt one
+        assert [k for k in sound[path] if not np.array_equal(again[k], sound[path][k], equal_nan=again[k].dtype.kind == "f")] == []
+
+    faces = sound[rig]["faces"].copy()
+    faces[7, 1] = 10**6
+    poisoned(rig, {"faces": faces}, "has faces out of range (the mesh has")
+    parents = sound[rig]["parents"].copy()
+    parents[3] = 100
+    poisoned(rig, {"parents": parents}, "has joint parents out of range")
+    poisoned(rig, {"vertices": sound[rig]["vertices"][:, :2].copy()}, "has vertices of shape")
+    bad = sound[rig]["vertices"].copy()
+    bad[0, 0] = np.nan
+    poisoned(rig, {"vertices": bad}, "has vertices out of range or not finite")
+    skin = sound[rig]["skin_indices"].copy()
+    skin[0, 0] = -5
+    poisoned(rig, {"skin_indices": skin}, "has skin indices out of range")
+    poisoned(rig, {"joint_names": np.array([1, 2])}, "has no distinct joint names")
+    arrays = dict(sound[rig])
+    del arrays["faces"]
+    rig.write_bytes(files.npz_bytes(arrays))
+    reset_notes()
+    with pytest.warns(Warning, match="cache entry lacks \\['faces'\\]"):
+        load_model(None, 6)
+    idx = sound[corr]["indices2"].copy()
+    idx[0] = 10**9
+    poisoned(corr, {"indices2": idx}, "has layer 2's column indices out of range")
+    poisoned(corr, {"shape1": np.array([3, 4])}, "holds a layer of shape [3, 4]")
+    ptr = sound[corr]["indptr1"].copy()
+    ptr[1] = ptr[-1] + 5
+    poisoned(corr, {"indptr1": ptr}, "has layer 1's row pointers out of order")
+    poisoned(corr, {"data1": sound[corr]["data1"].astype("U8")}, "has layer 1's values and indices")

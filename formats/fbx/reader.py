@@ -144,7 +144,7 @@ def _indices(node: FbxNode | None, key: str, path: str, owner: str) -> np.ndarra
         ok = np.isfinite(a) & (np.abs(a) < 2**31) & (a == np.round(a))
     if not ok.all():
         bad = int(np.argmin(ok))
-        raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}'[{bad}] = {a[bad]!r} is not an index")
+        raise InvalidAsset(f"{path}: '{key}' of '{_shown(owner)}'[{bad}] = {float(a[bad])!r} is not an index")
     return a.astype(np.int64)
 
 

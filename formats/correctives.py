@@ -25,6 +25,14 @@ DENSE_MAX_BYTES = 4 << 30
 SPARSE_KEYS = ("sparse_shape", "sparse_indptr", "sparse_vertices", "sparse_values", "sparse_scale")
 
 
+MAX_VALUE = 1e6   # a weight or a delta (cm) beyond it is a corrupt file: evaluation would overflow
+
+
+def _bounded(x: np.ndarray) -> bool:
+    with np.errstate(invalid="ignore"):
+        return bool((np.abs(x) <= MAX_VALUE).all())
+
+
 def _numeric(path: Path, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Refuse string arrays: every corrective array holds numbers or booleans."""
     for k, v in arrays.items():
@@ -46,8 +54,8 @@ def read_first_layer(path: Path, num_features: int) -> sp.csr_matrix:
         raise InvalidAsset(f"{path}: 0.sparse_indices {idx.shape} and 0.sparse_weight {w.shape} disagree")
     if idx.size and (idx.min() < 0 or idx[0].max() >= H or idx[1].max() >= num_features):
         raise InvalidAsset(f"{path}: 0.sparse_indices out of range for a ({H}, {num_features}) layer")
-    if not np.all(np.isfinite(w)):
-        raise InvalidAsset(f"{path}: 0.sparse_weight has non-finite values")
+    if not _bounded(w):
+        raise InvalidAsset(f"{path}: 0.sparse_weight has values that are not finite or beyond ±{MAX_VALUE:g}")
     return sp.csr_matrix((w.astype(np.float32), (idx[0].astype(np.int64), idx[1].astype(np.int64))),
                          shape=(H, num_features))
 
@@ -66,8 +74,8 @@ def read_second_layer(path: Path, num_hidden: int, num_vertices: int) -> sp.csr_
         second = sp.csr_matrix(b.reshape(H, -1).astype(np.float32))
     else:
         second = _compact_layer(path, a, H, num_vertices)
-    if not np.all(np.isfinite(second.data)):
-        raise InvalidAsset(f"{path}: corrective_blendshapes has non-finite values")
+    if not _bounded(second.data):
+        raise InvalidAsset(f"{path}: corrective_blendshapes has values that are not finite or beyond ±{MAX_VALUE:g}")
     return second
 
 

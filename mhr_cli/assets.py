@@ -131,7 +131,7 @@ def _shape(a: dict[str, np.ndarray], key: str, shape: tuple[int, ...], kinds: st
     x = a[key]
     if x.shape != shape:
         return f"has {key} of shape {x.shape}, not {shape}"
-    if x.dtype.kind not in kinds:
+    if x.dtype.kind not in kinds or (x.dtype.kind == "f" and x.dtype.itemsize < 4):   # float16: 1e6 is inf
         return f"has {key} of type {x.dtype}"
     return None
 
@@ -187,14 +187,26 @@ def rig_entry_problem(a: dict[str, np.ndarray]) -> str | None:
     return None
 
 
+def corrective_entry_problem(c: dict[str, np.ndarray], num_joints: int, num_vertices: int) -> str | None:
+    """What is wrong with a stored corrective entry (two sparse layers, (H, 6(J-2)) and (H, 3V)), or None."""
+    missing = [k for n in (1, 2) for k in (f"data{n}", f"indices{n}", f"indptr{n}", f"shape{n}") if k not in c]
+    if missing:
+        return f"lacks {missing}"
+    H = int(c["shape1"][0]) if c["shape1"].shape == (2,) and c["shape1"].dtype.kind in "iu" else -1
+    if not 0 < H <= 1 << 20:
+        return f"holds a first layer of shape {clip(c['shape1'].tolist())}"
+    return (csr_entry_problem(c, 1, (H, 6 * (num_joints - 2))) or
+            csr_entry_problem(c, 2, (H, 3 * num_vertices)))
+
+
 def csr_entry_problem(c: dict[str, np.ndarray], n: int, shape: tuple[int, int]) -> str | None:
     """What is wrong with the stored sparse matrix ``data{n}``/``indices{n}``/``indptr{n}``/``shape{n}``
     of a corrective cache entry expected to be of ``shape``, or None."""
     data, indices, indptr, stored = c[f"data{n}"], c[f"indices{n}"], c[f"indptr{n}"], c[f"shape{n}"]
-    if stored.shape != (2,) or tuple(int(x) for x in stored) != shape:
-        return f"holds a layer of shape {stored.tolist()}, not {list(shape)}"
+    if stored.shape != (2,) or stored.dtype.kind not in "iu" or tuple(int(x) for x in stored) != shape:
+        return f"holds a layer of shape {clip(stored.ravel()[:4].tolist(), 60)}, not {list(shape)}"
     rows, cols = shape
-    if data.ndim != 1 or data.dtype.kind != "f" or indices.shape != data.shape or indices.dtype.kind not in "iu":
+    if data.ndim != 1 or data.dtype.kind != "f" or data.dtype.itemsize < 4 or indices.shape != data.shape or indices.dtype.kind not in "iu":
         return f"has layer {n}'s values and indices of shapes {data.shape} and {indices.shape}"
     if indptr.shape != (rows + 1,) or indptr.dtype.kind not in "iu":
         return f"has layer {n}'s row pointers of shape {indptr.shape}, not ({rows + 1},)"
@@ -203,8 +215,8 @@ def csr_entry_problem(c: dict[str, np.ndarray], n: int, shape: tuple[int, int]) 
         return f"has layer {n}'s row pointers out of order"
     if not _within(indices, 0, cols):
         return f"has layer {n}'s column indices out of range ({cols} columns)"
-    if not np.isfinite(data).all():
-        return f"has layer {n}'s values not finite"
+    if not _within(data, -MAX_COORDINATE, MAX_COORDINATE, closed=True):
+        return f"has layer {n}'s values not finite or beyond ±{MAX_COORDINATE:g}"
     return None
 
 
@@ -231,12 +243,7 @@ def load_correctives(folder: Path, lod: int, num_joints: int, num_vertices: int)
         key = f"corr-{file_digest(act)[:24]}-{file_digest(blend)[:24]}-v{CACHE_VERSION}"
     except OSError as e:
         raise InvalidAsset(f"{blend}: cannot read ({e.strerror})") from None
-    def check(c: dict[str, np.ndarray]) -> str | None:
-        H = int(c["shape1"][0]) if c["shape1"].shape == (2,) else -1
-        return (csr_entry_problem(c, 1, (H, 6 * (num_joints - 2))) or
-                csr_entry_problem(c, 2, (H, 3 * num_vertices)))
-
-    c = cached_arrays(key, build, check)
+    c = cached_arrays(key, build, lambda c: corrective_entry_problem(c, num_joints, num_vertices))
     first = sp.csr_matrix((c["data1"], c["indices1"], c["indptr1"]), shape=tuple(c["shape1"]))
     second = sp.csr_matrix((c["data2"], c["indices2"], c["indptr2"]), shape=tuple(c["shape2"]))
     return Correctives(first, second), None

@@ -546,6 +546,7 @@ def test_poisoned_cache_entries_are_rebuilt_with_a_warning(tmp_path: Path, monke
     skin[0, 0] = -5
     poisoned(rig, {"skin_indices": skin}, "has skin indices out of range")
     poisoned(rig, {"joint_names": np.array([1, 2])}, "has no distinct joint names")
+    poisoned(rig, {"blendshapes": sound[rig]["blendshapes"].astype(np.float16)}, "has blendshapes of type float16")
     arrays = dict(sound[rig])
     del arrays["faces"]
     rig.write_bytes(files.npz_bytes(arrays))
@@ -556,6 +557,9 @@ def test_poisoned_cache_entries_are_rebuilt_with_a_warning(tmp_path: Path, monke
     idx[0] = 10**9
     poisoned(corr, {"indices2": idx}, "has layer 2's column indices out of range")
     poisoned(corr, {"shape1": np.array([3, 4])}, "holds a layer of shape [3, 4]")
+    data = sound[corr]["data2"].copy()
+    data[0] = 3e38
+    poisoned(corr, {"data2": data}, "has layer 2's values not finite or beyond ±1e+06")
     ptr = sound[corr]["indptr1"].copy()
     ptr[1] = ptr[-1] + 5
     poisoned(corr, {"indptr1": ptr}, "has layer 1's row pointers out of order")

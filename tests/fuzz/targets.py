@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from tests.fuzz import batch_targets
+from tests.fuzz import asset_targets, batch_targets
 from tests.fuzz.mutate import mutate_bytes, mutate_text
 
 REPO = Path(__file__).resolve().parents[2]
@@ -669,6 +669,10 @@ READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("camera", lambda: None, _make_camera, _read_camera),
     Reader("cache", lambda: None, _make_cache, _read_cache),
     Reader("mesh", lambda: None, _make_mesh, _read_mesh),
+    Reader("mapping", asset_targets.mapping_seeds, asset_targets.make_mapping, asset_targets.read_mapping,
+           context=asset_targets.mapping_seeds),
+    Reader("cache_entry", asset_targets.cache_entry_seeds, asset_targets.make_cache_entry,
+           asset_targets.read_cache_entry, context=asset_targets.cache_entry_seeds),
     Reader("journal", batch_targets.journal_seeds, batch_targets.make_journal, batch_targets.read_journal_file,
            context=batch_targets.world),
     Reader("shards", batch_targets.shard_seeds, batch_targets.make_shards, batch_targets.read_shards,

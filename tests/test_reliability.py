@@ -8,6 +8,9 @@ import os
 import re
 import socket
 import stat
+import subprocess
+import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -564,3 +567,72 @@ def test_poisoned_cache_entries_are_rebuilt_with_a_warning(tmp_path: Path, monke
     ptr[1] = ptr[-1] + 5
     poisoned(corr, {"indptr1": ptr}, "has layer 1's row pointers out of order")
     poisoned(corr, {"data1": sound[corr]["data1"].astype("U8")}, "has layer 1's values and indices")
+
+
+# -- concurrent runs in one folder: a run removes only its own staging, and stale ones provably dead -----
+
+def _staging(folder: Path, output: str, host: str, pid: int, age_s: float = 0.0) -> Path:
+    from mhr_cli.distributed.staging import name_prefix
+
+    p = folder / f"{name_prefix(output)}{host}-{pid}-0-tok{len(list(folder.iterdir()))}"
+    p.mkdir()
+    (p / output).write_bytes(b"being written")
+    if age_s:
+        t = time.time() - age_s
+        for q in (p / output, p):
+            os.utime(q, (t, t))
+    return p
+
+
+def test_clean_up_removes_only_staging_whose_owner_is_provably_gone(tmp_path: Path) -> None:
+    from mhr_cli.distributed.staging import STALE_AFTER_S, _host, clean_staging
+
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        time.sleep(0.3)
+        host = _host()
+        keep = {
+            "a live run's": _staging(tmp_path, "a.glb", host, other.pid),
+            "this process's": _staging(tmp_path, "a.glb", host, os.getpid(), age_s=3 * STALE_AFTER_S),
+            "another host's, recent": _staging(tmp_path, "a.glb", "elsewhere", 4242, age_s=STALE_AFTER_S / 2),
+        }
+        gone = {
+            "a dead pid's": _staging(tmp_path, "a.glb", host, dead),
+            "a reused pid's (written before the process started)": _staging(tmp_path, "b.glb", host, other.pid,
+                                                                            age_s=3600),
+            "another host's, a day untouched": _staging(tmp_path, "a.glb", "elsewhere", 4242,
+                                                        age_s=STALE_AFTER_S + 60),
+        }
+        (tmp_path / ".notes.mhr-by-hand").mkdir()   # not a staging name: never touched
+        assert clean_staging([(tmp_path, "a.glb")]) == len(gone)
+        assert all(p.exists() for p in keep.values()), [k for k, p in keep.items() if not p.exists()]
+        assert not any(p.exists() for p in gone.values()), [k for k, p in gone.items() if p.exists()]
+        assert (tmp_path / ".notes.mhr-by-hand").is_dir()
+    finally:
+        other.kill()
+        other.wait()
+
+
+def test_a_run_keeps_a_concurrent_runs_live_staging_in_the_same_folder(tmp_path: Path) -> None:
+    from mhr_cli.distributed.staging import _host
+
+    (tmp_path / "m.json").write_text(json.dumps({"defaults": {"lod": 6},
+                                                 "jobs": [{"params": None, "output": o} for o in ("a.glb", "b.glb")]}))
+    # the other run: a live process of this host writing a.glb (its staging made by hand)
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        live = _staging(tmp_path, "a.glb", _host(), other.pid)
+        dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                                  text=True).stdout)
+        stale = _staging(tmp_path, "a.glb", _host(), dead)
+        r = mhr("export", "--params", "m.json", cwd=tmp_path)
+        assert r.exit_code == 0, r.stderr
+        assert live.is_dir() and (live / "a.glb").read_bytes() == b"being written"
+        assert not stale.exists()
+        assert (tmp_path / "a.glb").is_file() and (tmp_path / "b.glb").is_file()
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == [live.name]
+    finally:
+        other.kill()
+        other.wait()

@@ -108,13 +108,15 @@ def test_resume_needs_a_report_or_journal(tmp_path: Path) -> None:
 
 
 def test_stale_staging_folders_are_cleaned(tmp_path: Path) -> None:
-    stale = tmp_path / (staging_prefix("a.glb") + "x1")
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    stale = tmp_path / (staging_prefix("a.glb").replace(f"-{os.getpid()}-", f"-{dead}-") + "x1")
     stale.mkdir()
     (stale / "a.glb").write_bytes(b"partial")
-    other = tmp_path / (staging_prefix("b.glb") + "x2")   # another output's: not ours to touch
-    other.mkdir()
+    live = tmp_path / (staging_prefix("a.glb") + "x2")   # this live process's: not the clean-up's to touch
+    live.mkdir()
     assert clean_staging([(tmp_path, "a.glb")]) == 1
-    assert not stale.exists() and other.exists()
+    assert not stale.exists() and live.exists()
 
 
 def test_client_sigkill_then_resume_redoes_only_unfinished_jobs(tmp_path: Path, default_model) -> None:  # noqa: ANN001

@@ -1,10 +1,15 @@
 """Outputs written atomically by whichever worker runs a job: a private staging folder beside
 the outputs, moved into place with ``os.replace`` only when every file is complete.
 
-A worker killed mid-job (SIGKILL, a lost node) cannot clean up; its staging folder is hidden
-(``.NAME.mhr-…``) and removed by :func:`clean_staging` at the start and the end of the next
-run that owns NAME (the batch's client knows every job's output names, and no job of its
-batch is running at those moments).
+A staging folder is named ``.NAME.mhr-HOST-PID-N-RANDOM``: the output's name, the writing
+process's host and pid, a counter over its jobs and a random token, so no two jobs, runs or
+workers ever share one. A job removes only its own staging folder (by its full prefix). A worker
+killed mid-job (SIGKILL, a lost node) cannot clean up; its folder is removed by
+:func:`clean_staging` at the start and the end of a later run in the same folder, but only when
+its owner is provably gone: a process of this host whose pid no longer runs (or runs a process
+started after the folder was last written: the pid was reused), or, for another host's worker,
+a folder nothing was written into for :data:`STALE_AFTER_S` (24 hours). A concurrent run in the
+same folder, with the same output names, never loses its live staging.
 """
 from __future__ import annotations
 
@@ -15,6 +20,7 @@ import re
 import shutil
 import socket
 import tempfile
+import time
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -52,24 +58,64 @@ def _alive(pid: int) -> bool:
     return True
 
 
+STALE_AFTER_S = 24 * 3600   # another host's staging folder untouched this long: its worker is gone
+# a staging folder's name: .NAME.mhr-HOST-PID-N-RANDOM (host without '-', see _host)
+_STAGING = re.compile(rf"^\..*{re.escape(MARK)}([^-/]+)-(\d+)-\d+-")
+
+
+def _last_written(path: Path) -> float:
+    """The newest modification time of a staging folder and of everything in it."""
+    newest = os.lstat(path).st_mtime
+    for root, dirs, files in os.walk(path):
+        for n in dirs + files:
+            with contextlib.suppress(OSError):
+                newest = max(newest, os.lstat(os.path.join(root, n)).st_mtime)
+    return newest
+
+
+def _started_after(pid: int, when: float) -> bool:
+    """Whether the process ``pid`` provably started after ``when`` (Linux's /proc; False when unknown)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        ticks = int(fields[19])   # field 22, starttime, in clock ticks after boot
+        boot = next(int(ln.split()[1]) for ln in Path("/proc/stat").read_text().splitlines()
+                    if ln.startswith("btime "))
+        return boot + ticks / os.sysconf("SC_CLK_TCK") > when + 2.0   # whole-second boot time: 2 s of slack
+    except (OSError, ValueError, IndexError, StopIteration):
+        return False
+
+
+def owner_gone(path: Path) -> bool:
+    """Whether the staging folder ``path`` provably belongs to no running job (see the module)."""
+    m = _STAGING.match(path.name)
+    if m is None:
+        return False   # not a staging folder of this tool's making: never touched
+    try:
+        written = _last_written(path)
+    except OSError:
+        return False
+    host, pid = m.group(1), int(m.group(2))
+    if host == _host():
+        if pid == os.getpid():
+            return False   # this process's: its own job removes it
+        return not _alive(pid) or _started_after(pid, written)
+    return time.time() - written > STALE_AFTER_S
+
+
 def clean_stale(folders: Iterable[Path]) -> int:
-    """Remove staging folders (``.….mhr-HOST-PID-…``) of processes of this host that no longer run
-    (a killed run's leftovers, whatever their output names); how many were removed."""
+    """Remove the staging folders in ``folders`` whose owners are provably gone (see
+    :func:`owner_gone`; a killed run's leftovers, whatever their output names); how many."""
     removed = 0
-    host = _host()
-    pattern = re.compile(rf"^\..*{re.escape(MARK)}{re.escape(host)}-(\d+)-\d+-")
     for folder in {Path(f) for f in folders}:
         try:
             names = os.listdir(folder)
         except OSError:
             continue
         for name in names:
-            m = pattern.match(name)
-            if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
-                p = folder / name
-                if p.is_dir() and not p.is_symlink():
-                    shutil.rmtree(p, ignore_errors=True)
-                    removed += 1
+            p = folder / name
+            if name.startswith(".") and MARK in name and p.is_dir() and not p.is_symlink() and owner_gone(p):
+                shutil.rmtree(p, ignore_errors=True)
+                removed += 1
     return removed
 
 
@@ -102,13 +148,6 @@ def publish_record(path: Path) -> dict:
 
 
 def clean_staging(folders_and_names: Iterable[tuple[Path, str]]) -> int:
-    """Remove the staging folders (``.NAME.mhr-*``) of these outputs; how many were removed."""
-    removed = 0
-    seen: set[tuple[Path, str]] = set()
-    for folder, name in folders_and_names:
-        if (folder, name) in seen or not folder.is_dir():
-            continue
-        seen.add((folder, name))
-        removed += remove_prefixed(folder, name_prefix(name))
-    return removed + clean_stale(f for f, _ in seen)
-
+    """Remove the dead staging folders (see :func:`owner_gone`) in the folders of these outputs; how
+    many were removed. A live one, of a concurrent run with the same output names, stays."""
+    return clean_stale(folder for folder, _ in folders_and_names if folder.is_dir())

@@ -18,6 +18,7 @@ in one line. Caps (all per file):
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import io
 import json
@@ -29,7 +30,7 @@ import struct
 import zipfile
 import zlib
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -206,22 +207,32 @@ def _key(name: str) -> str:
     return name[:-4] if name.endswith(".npy") else name
 
 
-def _open_zip(p: Path, error: type[Exception]) -> zipfile.ZipFile:
+@contextlib.contextmanager
+def _open_zip(p: Path, error: type[Exception]) -> Iterator[zipfile.ZipFile]:
+    """The archive, read through the one regular file checked (never reopened by name, so a FIFO
+    swapped in after the check cannot block the read)."""
     try:
-        with open_regular(p, error, ".npz archive") as f:
+        f = open_regular(p, error, ".npz archive")
+    except FileNotFoundError:
+        raise error(f"{p}: file not found") from None
+    except IsADirectoryError:
+        raise error(f"{p}: is a folder, not an .npz file") from None
+    except OSError as e:
+        raise error(f"{p}: not a readable .npz ({clip(e)})") from None
+    with f:
+        try:
             if not zipfile.is_zipfile(f):
                 f.seek(0)
                 magic = f.read(6)
                 what = "a single .npy array, not an .npz archive" if magic == b"\x93NUMPY" else "not a zip archive"
                 raise error(f"{p}: not a readable .npz ({what})")
-        return zipfile.ZipFile(p)
-    except FileNotFoundError:
-        raise error(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise error(f"{p}: is a folder, not an .npz file") from None
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, struct.error,
-            NotImplementedError, UnicodeDecodeError, OverflowError) as e:
-        raise error(f"{p}: not a readable .npz ({clip(e)})") from None
+            f.seek(0)
+            z = zipfile.ZipFile(f)
+        except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError, ValueError, struct.error,
+                NotImplementedError, UnicodeDecodeError, OverflowError) as e:
+            raise error(f"{p}: not a readable .npz ({clip(e)})") from None
+        with z:
+            yield z
 
 
 def read_npz_arrays(path: str | Path, error: type[Exception], keys: Iterable[str] | None = None,

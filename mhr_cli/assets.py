@@ -44,7 +44,7 @@ def present(path: Path, what: str) -> bool:
     node or socket in its place is an error (it would block or never end), not a missing file."""
     if path.is_file():
         return True
-    if os.path.lexists(path) and not path.is_dir():
+    if path.exists() and not path.is_dir():   # (a dangling symlink counts as nothing)
         raise InvalidAsset(f"{path}: {what} {not_a_file(path)}")
     return False
 

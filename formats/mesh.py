@@ -149,10 +149,16 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     faces = array.array("q")
     nv = 0
     with _open_bounded(path) as fh:
-        lines = io.TextIOWrapper(fh, encoding="utf-8", errors="replace", newline=None)
-        for n, line in enumerate(lines, 1):
-            if len(line) > MAX_LINE and line.lstrip()[:1] != "#":
-                raise InvalidAsset(f"{path}: line {n} is longer than {MAX_LINE} characters")
+        text = io.TextIOWrapper(fh, encoding="utf-8", errors="replace", newline=None)
+        n = 0
+        while line := text.readline(MAX_LINE + 1):   # never more than a line's cap in memory
+            n += 1
+            if len(line) > MAX_LINE and not line.endswith("\n"):
+                if line.lstrip()[:1] != "#":
+                    raise InvalidAsset(f"{path}: line {n} is longer than {MAX_LINE} characters")
+                while len(line) > MAX_LINE and not line.endswith("\n"):   # the rest of a long comment
+                    line = text.readline(MAX_LINE + 1)
+                continue
             parts = line.split()
             if not parts:
                 continue

@@ -386,6 +386,9 @@ def test_mapping_meshes_with_huge_coordinates_or_faces_are_one_line_errors(tmp_p
     one_error(mhr("mapping", "build", "huge.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
               "huge.obj: line 4 is longer than 65536 characters")
     assert time.perf_counter() - t0 < 5
+    (tmp_path / "comment.obj").write_text("# " + "c" * 200_000 + "\n" + (tmp_path / "s.obj").read_text())
+    assert mhr("mapping", "build", "comment.obj", "s.obj", "-o", "c.npz", cwd=tmp_path).exit_code == 0
+    (tmp_path / "c.npz").unlink()
     _tri_obj(tmp_path / "ngon.obj", extra="f " + " ".join(["1 2 3"] * 100) + "\n")
     one_error(mhr("mapping", "build", "ngon.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
               "ngon.obj: line 7: a face of 300 corners (at most 256)")

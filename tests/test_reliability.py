@@ -8,6 +8,10 @@ import os
 import re
 import socket
 import stat
+import subprocess
+import sys
+import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -229,7 +233,7 @@ def test_fifos_as_model_or_parameter_files_are_refused_not_waited_for(tmp_path: 
     (assets / "lod6.fbx").symlink_to(reference_dir / "lod6.fbx")
     os.mkfifo(assets / "compact_v6_1.model")
     one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
-              "compact_v6_1.model: is a FIFO, not a regular file (model definition)")
+              "compact_v6_1.model: model definition is a FIFO, not a regular file")
     os.mkfifo(tmp_path / "p.npz")
     one_error(mhr("eval", "--lod", "6", "--params", "p.npz", "-o", "e.npz", cwd=tmp_path), 4,
               "p.npz: parameter file is a FIFO, not a regular file")
@@ -357,3 +361,281 @@ def test_animate_frame_numbers_are_bounded(tmp_path: Path) -> None:
     with pytest.warns(Warning, match=r"mhr_model_params\[0\] = 1e\+300 is outside ±1e\+06"):
         obs = read_observations(path, 204)
     assert not obs.valid.any()
+
+
+# -- mhr mapping build: input meshes bounded before work ------------------------------------------------
+
+def _tri_obj(path: Path, scale: float = 1.0, extra: str = "") -> Path:
+    path.write_text(f"v 0 0 0\nv {scale!r} 0 0\nv 0 {scale!r} 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\n{extra}")
+    return path
+
+
+def test_mapping_meshes_with_huge_coordinates_or_faces_are_one_line_errors(tmp_path: Path) -> None:
+    import time
+
+    _tri_obj(tmp_path / "s.obj")
+    for scale, shown in ((1e300, "1e+300"), (1e160, "1e+160"), (2e6, "2000000.0")):
+        _tri_obj(tmp_path / "big.obj", scale)
+        for args in (("big.obj", "s.obj"), ("s.obj", "big.obj")):
+            one_error(mhr("mapping", "build", *args, "-o", "m.npz", cwd=tmp_path), 3,
+                      f"big.obj: vertex 1 is beyond ±1e+06 ([{shown}, 0.0, 0.0])")
+    # one face of 15M corners: refused from its line's length, at once, never fan-triangulated
+    with open(tmp_path / "huge.obj", "w") as f:
+        f.write("v 0 0 0\nv 1 0 0\nv 0 1 0\nf " + "1 2 3 " * 5_000_000 + "\n")
+    t0 = time.perf_counter()
+    one_error(mhr("mapping", "build", "huge.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "huge.obj: line 4 is longer than 65536 characters")
+    assert time.perf_counter() - t0 < 5
+    (tmp_path / "comment.obj").write_text("# " + "c" * 200_000 + "\n" + (tmp_path / "s.obj").read_text())
+    assert mhr("mapping", "build", "comment.obj", "s.obj", "-o", "c.npz", cwd=tmp_path).exit_code == 0
+    (tmp_path / "c.npz").unlink()
+    _tri_obj(tmp_path / "ngon.obj", extra="f " + " ".join(["1 2 3"] * 100) + "\n")
+    one_error(mhr("mapping", "build", "ngon.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "ngon.obj: line 7: a face of 300 corners (at most 256)")
+    _tri_obj(tmp_path / "idx.obj", extra="f 1 2 " + "9" * 5000 + "\n")
+    one_error(mhr("mapping", "build", "idx.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "idx.obj: line 7: face index '9999999999999999")
+    os.mkfifo(tmp_path / "fifo.obj")
+    one_error(mhr("mapping", "build", "fifo.obj", "s.obj", "-o", "m.npz", cwd=tmp_path), 3,
+              "fifo.obj: mesh file is a FIFO, not a regular file")
+    np.savez(tmp_path / "nan.npz", vertices=np.array([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0.0]]),
+             faces=np.array([[0, 1, 2]]))
+    one_error(mhr("mapping", "build", "s.obj", "nan.npz", "-o", "m.npz", cwd=tmp_path), 3,
+              "nan.npz: vertex 1 is not finite")
+    assert not (tmp_path / "m.npz").exists()
+
+
+def test_mapping_mesh_counts_are_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli.errors import InvalidAsset
+    from mhr_cli.formats import mesh
+
+    path = _tri_obj(tmp_path / "s.obj", extra="f 1 2 3 4\n")
+    assert mesh.read_mesh(path)[1].shape == (4, 3)
+    monkeypatch.setattr(mesh, "MAX_MESH_TRIANGLES", 3)
+    with pytest.raises(InvalidAsset, match=r"s\.obj: line 7: more than 3 triangles"):
+        mesh.read_mesh(path)
+    monkeypatch.setattr(mesh, "MAX_MESH_VERTICES", 3)
+    with pytest.raises(InvalidAsset, match=r"s\.obj: line 4: more than 3 vertices"):
+        mesh.read_mesh(path)
+    np.savez(tmp_path / "m.npz", vertices=np.zeros((4, 3)), faces=np.array([[0, 1, 2]]))
+    with pytest.raises(InvalidAsset, match=r"m\.npz: 4 vertices, more than 3"):
+        mesh.read_mesh(tmp_path / "m.npz")
+    monkeypatch.setattr(mesh, "MAX_MESH_BYTES", 10)
+    with pytest.raises(InvalidAsset, match=r"s\.obj: mesh file of 62 bytes is over the limit of 10 bytes"):
+        mesh.read_mesh(path)
+
+
+def test_mapping_in_blocks_is_the_mapping_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli.assets import load_model
+    from mhr_cli.formats import mapping
+
+    src, dst = load_model(None, 6), load_model(None, 5)
+    whole, d_whole = mapping.build_mapping(src.mesh.vertices, src.faces, dst.mesh.vertices)
+    monkeypatch.setattr(mapping, "MAPPING_BLOCK", 1000)
+    parts, d_parts = mapping.build_mapping(src.mesh.vertices, src.faces, dst.mesh.vertices)
+    assert np.array_equal(whole.triangle_ids, parts.triangle_ids) and np.array_equal(whole.baryc, parts.baryc)
+    assert np.array_equal(d_whole, d_parts)
+
+
+# -- asset files: FIFOs refused, bounded indices, one line per defect ----------------------------------
+
+def _tiny_assets(folder: Path, **kw: object) -> Path:
+    from tests.fbx_factory import write_assets
+
+    return write_assets(folder, **kw)
+
+
+def test_fifos_among_the_asset_files_are_refused_not_skipped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+    for name, what in (("lod1.fbx", "LOD1 rig"), ("corrective_activation.npz", "corrective file"),
+                       ("corrective_blendshapes_lod1.npz", "corrective file"),
+                       ("face_expression_names.tsv", "expression names file")):
+        assets = _tiny_assets(tmp_path / name)
+        (assets / name).unlink(missing_ok=True)
+        os.mkfifo(assets / name)
+        one_error(mhr("info", "--assets", str(assets), "--lod", "1", cwd=tmp_path), 3,
+                  f"{name}: {what} is a FIFO, not a regular file")
+
+
+def test_expression_names_with_huge_indices_are_one_line_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+    assets = _tiny_assets(tmp_path / "a")
+    rows = ["index\tname\tfbx_shape"] + [f"{k}\tname_{k}\tshape_c_{45 + k}" for k in range(72)]
+    (assets / "face_expression_names.tsv").write_text("\n".join(rows) + "\n")
+    assert mhr("info", "--assets", str(assets), cwd=tmp_path).exit_code == 0
+    for bad, shown in (("9" * 5000, "99999999999999999999…"), ("-1", "-1"), ("1e3", "1e3"), ("٣", "٣")):
+        rows[5] = f"{bad}\tname_4\tshape_c_49"
+        (assets / "face_expression_names.tsv").write_text("\n".join(rows) + "\n")
+        one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+                  f"face_expression_names.tsv:6: index '{shown}' is not an expression number (0 to 71)")
+
+
+def test_fbx_float_indices_tiny_scales_and_foreign_correctives_are_one_line_errors(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli.formats.fbx.binary import write_fbx_bytes
+    from tests.fbx_factory import P, TinyRig
+
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+
+    def walk(nodes):  # noqa: ANN001, ANN202
+        for n in nodes:
+            yield n
+            yield from walk(n.children)
+
+    nodes = TinyRig().nodes()
+    for n in walk(nodes):
+        if n.name == "PolygonVertexIndex":
+            n.props[0] = n.props[0].astype(np.float64)
+            n.props[0][3] = np.nan
+    assets = _tiny_assets(tmp_path / "nan")
+    (assets / "lod1.fbx").write_bytes(write_fbx_bytes(nodes, 7400))
+    one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+              "lod1.fbx: 'PolygonVertexIndex' of 'mesh'[3] = nan is not an index")
+    nodes = TinyRig().nodes()
+    joint = next(n for n in walk(nodes) if n.name == "Model" and n.props[2] == "LimbNode")
+    joint.children[1].children.append(P("Lcl Scaling", "Lcl Scaling", 1e-300, 1e-300, 1e-300))
+    assets = _tiny_assets(tmp_path / "scale")
+    (assets / "lod1.fbx").write_bytes(write_fbx_bytes(nodes, 7400))
+    one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+              "lod1.fbx: joint 'root' has Lcl Scaling 1e-300, outside [1e-06, 1e+06]")
+    six = TinyRig(names=["body_world", "root", "a", "b", "c", "d"], parents=[-1, 0, 1, 2, 3, 4],
+                  offsets=np.array([[0, 0, 0], [0, 90, 0], [10, 5, 0], [20, 0, 1], [15, 0, 0], [5, 0, 0.0]]),
+                  prerot_deg=np.zeros((6, 3)))
+    foreign = _tiny_assets(tmp_path / "six", rig=six)
+    assets = _tiny_assets(tmp_path / "joints")
+    (assets / "corrective_activation.npz").write_bytes((foreign / "corrective_activation.npz").read_bytes())
+    one_error(mhr("info", "--assets", str(assets), cwd=tmp_path), 3,
+              "corrective_activation.npz: posedirs_sparse_mask has shape (24, 24), expected (H, 18): 6 features "
+              "per joint of the rig's 5 joints")
+
+
+# -- the import cache: poisoned entries are rebuilt, never used ------------------------------------------
+
+def test_poisoned_cache_entries_are_rebuilt_with_a_warning(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mhr_cli import files, safeload
+    from mhr_cli.assets import load_model
+    from mhr_cli.errors import reset_notes
+
+    monkeypatch.setenv("MHR_CACHE_DIR", str(tmp_path / "cache"))
+    good = load_model(None, 6)
+    entries = sorted((tmp_path / "cache").glob("*.npz"))
+    rig = next(p for p in entries if p.name.startswith("fbx-"))
+    corr = next(p for p in entries if p.name.startswith("corr-"))
+    sound = {p: safeload.read_npz_arrays(p, ValueError, max_bytes=1 << 30) for p in (rig, corr)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reset_notes()
+        load_model(None, 6)    # sound entries: no warning
+
+    def poisoned(path: Path, change: dict[str, np.ndarray], message: str) -> None:
+        arrays = dict(sound[path], **change)
+        path.write_bytes(files.npz_bytes(arrays))
+        reset_notes()
+        with pytest.warns(Warning, match=re.escape(f"{path.name}: cache entry {message}") + ".*; rebuilt from its source"):
+            m = load_model(None, 6)
+        assert np.array_equal(m.faces, good.faces) and np.array_equal(m.skeleton.parents, good.skeleton.parents)
+        assert m.correctives.first.nnz == good.correctives.first.nnz
+        again = safeload.read_npz_arrays(path, ValueError, max_bytes=1 << 30)   # replaced by the rebuilt one
+        assert [k for k in sound[path] if not np.array_equal(again[k], sound[path][k], equal_nan=again[k].dtype.kind == "f")] == []
+
+    faces = sound[rig]["faces"].copy()
+    faces[7, 1] = 10**6
+    poisoned(rig, {"faces": faces}, "has faces out of range (the mesh has")
+    parents = sound[rig]["parents"].copy()
+    parents[3] = 100
+    poisoned(rig, {"parents": parents}, "has joint parents out of range")
+    poisoned(rig, {"vertices": sound[rig]["vertices"][:, :2].copy()}, "has vertices of shape")
+    bad = sound[rig]["vertices"].copy()
+    bad[0, 0] = np.nan
+    poisoned(rig, {"vertices": bad}, "has vertices out of range or not finite")
+    skin = sound[rig]["skin_indices"].copy()
+    skin[0, 0] = -5
+    poisoned(rig, {"skin_indices": skin}, "has skin indices out of range")
+    poisoned(rig, {"joint_names": np.array([1, 2])}, "has no distinct joint names")
+    poisoned(rig, {"blendshapes": sound[rig]["blendshapes"].astype(np.float16)}, "has blendshapes of type float16")
+    arrays = dict(sound[rig])
+    del arrays["faces"]
+    rig.write_bytes(files.npz_bytes(arrays))
+    reset_notes()
+    with pytest.warns(Warning, match="cache entry lacks \\['faces'\\]"):
+        load_model(None, 6)
+    idx = sound[corr]["indices2"].copy()
+    idx[0] = 10**9
+    poisoned(corr, {"indices2": idx}, "has layer 2's column indices out of range")
+    poisoned(corr, {"shape1": np.array([3, 4])}, "holds a layer of shape [3, 4]")
+    data = sound[corr]["data2"].copy()
+    data[0] = 3e38
+    poisoned(corr, {"data2": data}, "has layer 2's values not finite or beyond ±1e+06")
+    ptr = sound[corr]["indptr1"].copy()
+    ptr[1] = ptr[-1] + 5
+    poisoned(corr, {"indptr1": ptr}, "has layer 1's row pointers out of order")
+    poisoned(corr, {"data1": sound[corr]["data1"].astype("U8")}, "has layer 1's values and indices")
+
+
+# -- concurrent runs in one folder: a run removes only its own staging, and stale ones provably dead -----
+
+def _staging(folder: Path, output: str, host: str, pid: int, age_s: float = 0.0) -> Path:
+    from mhr_cli.distributed.staging import name_prefix
+
+    p = folder / f"{name_prefix(output)}{host}-{pid}-0-tok{len(list(folder.iterdir()))}"
+    p.mkdir()
+    (p / output).write_bytes(b"being written")
+    if age_s:
+        t = time.time() - age_s
+        for q in (p / output, p):
+            os.utime(q, (t, t))
+    return p
+
+
+def test_clean_up_removes_only_staging_whose_owner_is_provably_gone(tmp_path: Path) -> None:
+    from mhr_cli.distributed.staging import STALE_AFTER_S, _host, clean_staging
+
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        time.sleep(0.3)
+        host = _host()
+        keep = {
+            "a live run's": _staging(tmp_path, "a.glb", host, other.pid),
+            "this process's": _staging(tmp_path, "a.glb", host, os.getpid(), age_s=3 * STALE_AFTER_S),
+            "another host's, recent": _staging(tmp_path, "a.glb", "elsewhere", 4242, age_s=STALE_AFTER_S / 2),
+        }
+        gone = {
+            "a dead pid's": _staging(tmp_path, "a.glb", host, dead),
+            "a reused pid's (written before the process started)": _staging(tmp_path, "b.glb", host, other.pid,
+                                                                            age_s=3600),
+            "another host's, a day untouched": _staging(tmp_path, "a.glb", "elsewhere", 4242,
+                                                        age_s=STALE_AFTER_S + 60),
+        }
+        (tmp_path / ".notes.mhr-by-hand").mkdir()   # not a staging name: never touched
+        assert clean_staging([(tmp_path, "a.glb")]) == len(gone)
+        assert all(p.exists() for p in keep.values()), [k for k, p in keep.items() if not p.exists()]
+        assert not any(p.exists() for p in gone.values()), [k for k, p in gone.items() if p.exists()]
+        assert (tmp_path / ".notes.mhr-by-hand").is_dir()
+    finally:
+        other.kill()
+        other.wait()
+
+
+def test_a_run_keeps_a_concurrent_runs_live_staging_in_the_same_folder(tmp_path: Path) -> None:
+    from mhr_cli.distributed.staging import _host
+
+    (tmp_path / "m.json").write_text(json.dumps({"defaults": {"lod": 6},
+                                                 "jobs": [{"params": None, "output": o} for o in ("a.glb", "b.glb")]}))
+    # the other run: a live process of this host writing a.glb (its staging made by hand)
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        live = _staging(tmp_path, "a.glb", _host(), other.pid)
+        dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                                  text=True).stdout)
+        stale = _staging(tmp_path, "a.glb", _host(), dead)
+        r = mhr("export", "--params", "m.json", cwd=tmp_path)
+        assert r.exit_code == 0, r.stderr
+        assert live.is_dir() and (live / "a.glb").read_bytes() == b"being written"
+        assert not stale.exists()
+        assert (tmp_path / "a.glb").is_file() and (tmp_path / "b.glb").is_file()
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == [live.name]
+    finally:
+        other.kill()
+        other.wait()

@@ -18,7 +18,6 @@ from __future__ import annotations
 import array
 import contextlib
 import io
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -302,19 +301,7 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
 def _open_bounded(path: Path):  # noqa: ANN202 (a binary file object)
     """A mesh file opened for reading: a regular file (a FIFO or device is refused, never waited
     on) of at most :data:`MAX_MESH_BYTES`."""
-    try:
-        fh = safeload.open_regular(path, InvalidAsset, "mesh file")
-    except FileNotFoundError:
-        raise InvalidAsset(f"{path}: mesh file not found") from None
-    except IsADirectoryError:
-        raise InvalidAsset(f"{path}: is a folder, not a mesh file") from None
-    except OSError as e:
-        raise InvalidAsset(f"{path}: cannot read ({e.strerror or e})") from None
-    size = os.fstat(fh.fileno()).st_size
-    if size > MAX_MESH_BYTES:
-        fh.close()
-        raise InvalidAsset(f"{path}: mesh file of {size} bytes is over the limit of {MAX_MESH_BYTES} bytes")
-    return fh
+    return safeload.open_bounded(path, InvalidAsset, "mesh file", MAX_MESH_BYTES)
 
 
 def check_mesh(path: Path, v: np.ndarray, f: np.ndarray | None, need_faces: bool) -> None:

@@ -68,6 +68,27 @@ def open_regular(path: str | Path, error: type[Exception], what: str = "file") -
     return os.fdopen(fd, "rb")
 
 
+def open_bounded(path: str | Path, error: type[Exception], what: str, max_bytes: int,
+                 limit: str = "") -> io.BufferedReader:
+    """:func:`open_regular` of a file of at most ``max_bytes``, every failure one ``error`` naming
+    the file: missing, a folder, unreadable, or over the limit (``limit``: what the limit is for)."""
+    p = Path(path)
+    try:
+        f = open_regular(p, error, what)
+    except FileNotFoundError:
+        raise error(f"{p}: cannot read the {what} (file not found)") from None
+    except IsADirectoryError:
+        raise error(f"{p}: the {what} is a folder, not a file") from None
+    except OSError as e:
+        raise error(f"{p}: cannot read the {what} ({e.strerror or e})") from None
+    size = os.fstat(f.fileno()).st_size
+    if size > max_bytes:
+        f.close()
+        cap = f"{max_bytes >> 20} MiB" if max_bytes and not max_bytes % (1 << 20) else f"{max_bytes:,}-byte"
+        raise error(f"{p}: the {what} is {size:,} bytes, over the {cap} limit{limit}")
+    return f
+
+
 def not_a_file(path: str | Path) -> str:
     """Why ``path`` is not a readable regular file, for a message: 'not found', 'is a folder', 'is a
     FIFO, not a regular file' …"""

@@ -421,7 +421,7 @@ def test_mapping_mesh_counts_are_capped(tmp_path: Path, monkeypatch: pytest.Monk
     with pytest.raises(InvalidAsset, match=r"m\.npz: 4 vertices, more than 3"):
         mesh.read_mesh(tmp_path / "m.npz")
     monkeypatch.setattr(mesh, "MAX_MESH_BYTES", 10)
-    with pytest.raises(InvalidAsset, match=r"s\.obj: mesh file of 62 bytes is over the limit of 10 bytes"):
+    with pytest.raises(InvalidAsset, match=r"s\.obj: the mesh file is 62 bytes, over the 10-byte limit"):
         mesh.read_mesh(path)
 
 

@@ -170,20 +170,8 @@ def _lines(f: Any) -> Iterator[tuple[int, bytes | None]]:
 
 def _open_bounded(path: Path, what: str) -> Any:
     """``path`` opened for reading: a regular file of at most ``MAX_JOURNAL_BYTES``."""
-    try:
-        f = safeload.open_regular(path, InvalidOutput, what)
-    except FileNotFoundError:
-        raise InvalidOutput(f"{path}: cannot read the {what} (file not found)") from None
-    except IsADirectoryError:
-        raise InvalidOutput(f"{path}: the {what} is a folder, not a file") from None
-    except OSError as e:
-        raise InvalidOutput(f"{path}: cannot read the {what} ({e.strerror or e})") from None
-    size = os.fstat(f.fileno()).st_size
-    if size > MAX_JOURNAL_BYTES:
-        f.close()
-        raise InvalidOutput(f"{path}: the {what} is {size:,} bytes, over the {MAX_JOURNAL_BYTES >> 20} MiB "
-                            "limit of --resume; start a new one (another --journal/--report)")
-    return f
+    return safeload.open_bounded(path, InvalidOutput, what, MAX_JOURNAL_BYTES,
+                                 " of --resume; start a new one (another --journal/--report)")
 
 
 def _check_batch(found: Any, batch: dict[str, Any], where: str, what: str) -> None:

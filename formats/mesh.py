@@ -234,6 +234,27 @@ MAX_LINE = 1 << 16                # characters of one OBJ line (comments excepte
 MAX_COORDINATE = 1e6              # |x|, |y|, |z| in the mesh's unit (cm: 10 km)
 
 
+def _obj_face(parts: list[str], path: Path, n: int, nv: int) -> list[int]:
+    """An OBJ ``f`` line (``parts``, line ``n``, after ``nv`` vertices) fan-triangulated into
+    0-based position indices."""
+    corners = len(parts) - 1
+    if corners > MAX_FACE_CORNERS:
+        raise InvalidAsset(f"{path}: line {n}: a face of {corners} corners (at most {MAX_FACE_CORNERS})")
+    idx = []
+    for token in parts[1:]:
+        head = token.split("/")[0]
+        try:
+            k = int(head) if len(head) <= 12 else MAX_OBJ_INDEX + 1
+        except ValueError:
+            raise InvalidAsset(f"{path}: line {n}: bad face index {short_value(token, 20)}") from None
+        if k == 0 or abs(k) > MAX_OBJ_INDEX:
+            raise InvalidAsset(f"{path}: line {n}: face index {short_value(head, 20)} out of range")
+        idx.append(k - 1 if k > 0 else nv + k)  # 1-based, or relative when negative
+    if len(idx) < 3:
+        raise InvalidAsset(f"{path}: line {n}: a face needs 3 vertices")
+    return [c for i in range(1, len(idx) - 1) for c in (idx[0], idx[i], idx[i + 1])]
+
+
 def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """An OBJ's ``v`` positions in file order and its faces fan-triangulated, on those positions
     (texture and normal indices ignored: the vertex order is the file's, whatever its UV seams).
@@ -271,25 +292,10 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
                 verts.extend(xyz)
                 nv += 1
             elif parts[0] == "f":
-                corners = len(parts) - 1
-                if corners > MAX_FACE_CORNERS:
-                    raise InvalidAsset(f"{path}: line {n}: a face of {corners} corners (at most {MAX_FACE_CORNERS})")
-                if len(faces) // 3 + corners - 2 > MAX_MESH_TRIANGLES:
+                tris = _obj_face(parts, path, n, nv)
+                if (len(faces) + len(tris)) // 3 > MAX_MESH_TRIANGLES:
                     raise InvalidAsset(f"{path}: line {n}: more than {MAX_MESH_TRIANGLES} triangles")
-                idx = []
-                for token in parts[1:]:
-                    head = token.split("/")[0]
-                    try:
-                        k = int(head) if len(head) <= 12 else MAX_OBJ_INDEX + 1
-                    except ValueError:
-                        raise InvalidAsset(f"{path}: line {n}: bad face index {short_value(token, 20)}") from None
-                    if k == 0 or abs(k) > MAX_OBJ_INDEX:
-                        raise InvalidAsset(f"{path}: line {n}: face index {short_value(head, 20)} out of range")
-                    idx.append(k - 1 if k > 0 else nv + k)  # 1-based, or relative when negative
-                if len(idx) < 3:
-                    raise InvalidAsset(f"{path}: line {n}: a face needs 3 vertices")
-                for i in range(1, len(idx) - 1):
-                    faces.extend((idx[0], idx[i], idx[i + 1]))
+                faces.extend(tris)
     v = np.frombuffer(verts, np.float64).reshape(-1, 3).copy()
     f = np.frombuffer(faces, np.int64).reshape(-1, 3).copy() if len(faces) else None
     if f is not None and ((f < 0) | (f >= len(v))).any():

@@ -149,25 +149,7 @@ class _Reader:
                     raise self.fail(p, f"raw array has {clen} bytes, expected {nbytes}")
                 out = np.frombuffer(raw, dtype=dtype).copy()
             elif encoding == 1:
-                if nbytes == 0:
-                    # zlib's max_length=0 means "unlimited": an empty array must not inflate at all
-                    if clen > 64:
-                        raise self.fail(p, f"compressed array of 0 elements holds {clen} bytes")
-                    return np.zeros(0, dtype), p + clen
-                try:
-                    d = zlib.decompressobj()
-                    buf = d.decompress(raw, nbytes)  # inflates at most the declared size
-                    if len(buf) == nbytes and not d.eof and d.unconsumed_tail:
-                        # the stream's end (and checksum) may still be unread: it must inflate to nothing
-                        extra = d.decompress(d.unconsumed_tail, 1)
-                        if extra:
-                            buf = b""
-                    if len(buf) != nbytes or not d.eof:
-                        raise self.fail(p, f"compressed array inflates to the wrong size (declared {length} "
-                                        f"'{code}' = {nbytes} bytes)")
-                except zlib.error as e:
-                    raise self.fail(p, f"compressed array is corrupt ({e})") from None
-                out = np.frombuffer(buf, dtype=dtype).copy()  # writable; buf is freed on return
+                out = self._inflate(raw, p, clen, length, code, dtype)
             else:
                 raise self.fail(p, f"unknown array encoding {encoding}")
             return out, p + clen
@@ -181,6 +163,29 @@ class _Reader:
             raw = bytes(self.view[p:p + n])
             return (raw.decode("utf-8", "replace") if code == "S" else raw), p + n
         raise self.fail(p - 1, f"unknown property type {code!r}")
+
+    def _inflate(self, raw: Any, p: int, clen: int, length: int, code: str, dtype: np.dtype) -> np.ndarray:
+        """A zlib-compressed array property: inflated to exactly its declared size, or an error."""
+        nbytes = length * dtype.itemsize
+        if nbytes == 0:
+            # zlib's max_length=0 means "unlimited": an empty array must not inflate at all
+            if clen > 64:
+                raise self.fail(p, f"compressed array of 0 elements holds {clen} bytes")
+            return np.zeros(0, dtype)
+        try:
+            d = zlib.decompressobj()
+            buf = d.decompress(raw, nbytes)  # inflates at most the declared size
+            if len(buf) == nbytes and not d.eof and d.unconsumed_tail:
+                # the stream's end (and checksum) may still be unread: it must inflate to nothing
+                extra = d.decompress(d.unconsumed_tail, 1)
+                if extra:
+                    buf = b""
+            if len(buf) != nbytes or not d.eof:
+                raise self.fail(p, f"compressed array inflates to the wrong size (declared {length} "
+                                f"'{code}' = {nbytes} bytes)")
+        except zlib.error as e:
+            raise self.fail(p, f"compressed array is corrupt ({e})") from None
+        return np.frombuffer(buf, dtype=dtype).copy()  # writable; buf is freed on return
 
 
 def parse_fbx_bytes(data: bytes, path: str = "<bytes>") -> tuple[int, FbxNode]:

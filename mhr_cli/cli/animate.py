@@ -134,23 +134,18 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     batch_flags = {k: kw.pop(k) for k in ("jobs", "scheduler", "shard", "resume", "journal", "report")}
     rig_flags = {k: kw.pop(k) for k in ("skeleton", "rest", "units", "rotation_order", "bake_identity",
                                         "bake_correctives", "no_correctives")}
-    try:
-        scale = _scale(camera_scale)
-    except click.BadParameter as e:
-        raise InvalidParameters(f"--camera-scale: {e.message}") from None
-    options = replace(_animate_options(**kw), camera_scale=scale)
+    options = replace(_animate_options(**kw), camera_scale=_camera_scale(camera_scale))
     if person is not None and track is not None:
         raise InvalidParameters("choose the person with either --person or --track, not both")
     clipset = find_clips(frames, clips_flag, output)
     if not clipset.batch and output.is_dir():
         raise InvalidOutput(f"{output}: -o is a folder, but {frames[0]} is one clip; for a batch give several FRAMES, "
                             "a folder of clip folders, or --clips (a folder of stacked .npz files)")
-    if camera_file is not None and (clipset.batch or batch_flags["jobs"] > 1
-                                    or any(batch_flags[k] for k in ("scheduler", "shard", "resume", "journal"))):
-        raise InvalidParameters(f"{camera_file}: --camera is one clip's camera; it does not apply to a batch")
-    setup = batch_setup(**batch_flags)
     batch = clipset.batch or batch_flags["jobs"] > 1 or any(batch_flags[k] for k in ("scheduler", "shard", "resume",
                                                                                       "journal"))
+    if camera_file is not None and batch:
+        raise InvalidParameters(f"{camera_file}: --camera is one clip's camera; it does not apply to a batch")
+    setup = batch_setup(**batch_flags)
     if not batch:   # one clip: no journal beside its report
         setup = replace(setup, journal_path=None)
     if clipset.batch:
@@ -172,6 +167,16 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     done = run_batch("animate", jobs, setup, single=True, bar=False,
                      report=lambda info, js, results, seconds: clip_report(results[0], seconds))
     _summary(done.jobs[0].label, done.results[0], output, options, done.seconds, setup.report)
+
+
+def _camera_scale(text: str) -> float | None:
+    """``--camera-scale`` as :class:`AnimateOptions` takes it (None: auto), or a usage error."""
+    from mhr_cli.errors import InvalidParameters
+
+    try:
+        return _scale(text)
+    except click.BadParameter as e:
+        raise InvalidParameters(f"--camera-scale: {e.message}") from None
 
 
 def _animate_options(fps: float | None, root: str, smooth: str, min_cutoff: float, beta: float, d_cutoff: float,

@@ -227,6 +227,29 @@ def _track(frames: list[_Frame], start: int, max_jump_m: float) -> list[int | No
     return picks
 
 
+def _picks(p: Path, frames: list, person: int | None, track: int | None, max_track_jump_m: float) -> list[int | None]:
+    """Which person of each frame is the one (None: not in that frame); see :func:`read_observations`."""
+    if person is None and track is None:
+        crowded = next((fr for fr in frames if len(fr.people["_ids"]) > 1), None)
+        if crowded is not None:
+            ids = ", ".join(str(int(i)) for i in crowded.people["_ids"])
+            raise InvalidParameters(f"{crowded.label} (frame {crowded.number}) holds {len(crowded.people['_ids'])} "
+                                    f"people ({ids}); choose one with --person N or --track N")
+        picks: list[int | None] = [0 if len(fr.people["_ids"]) else None for fr in frames]
+    elif track is not None:
+        picks = _track(frames, track, max_track_jump_m)
+        if all(pk is None for pk in picks):
+            raise InvalidParameters(f"{p}: person {track} (to track) is in no frame")
+    else:
+        picks = []
+        for fr in frames:
+            hit = np.flatnonzero(fr.people["_ids"] == person)
+            picks.append(int(hit[0]) if len(hit) else None)
+        if all(pk is None for pk in picks):
+            raise InvalidParameters(f"{p}: person {person} is in no frame")
+    return picks
+
+
 def read_observations(path: str | Path, num_parameters: int, person: int | None = None,
                       track: int | None = None, max_track_jump_m: float = 0.5) -> Observations:
     """Read per-frame SAM 3D Body outputs (a folder, or one stacked file) for one person.
@@ -249,27 +272,9 @@ def read_observations(path: str | Path, num_parameters: int, person: int | None 
         frames, fps = _file_frames(p, sizes)
     else:
         raise InvalidParameters(f"{p}: no such file or folder")
-    if person is None and track is None:
-        crowded = next((fr for fr in frames if len(fr.people["_ids"]) > 1), None)
-        if crowded is not None:
-            ids = ", ".join(str(int(i)) for i in crowded.people["_ids"])
-            raise InvalidParameters(f"{crowded.label} (frame {crowded.number}) holds {len(crowded.people['_ids'])} "
-                                    f"people ({ids}); choose one with --person N or --track N")
-        picks: list[int | None] = [0 if len(fr.people["_ids"]) else None for fr in frames]
-    elif track is not None:
-        picks = _track(frames, track, max_track_jump_m)
-        if all(pk is None for pk in picks):
-            raise InvalidParameters(f"{p}: person {track} (to track) is in no frame")
-    else:
-        picks = []
-        for fr in frames:
-            hit = np.flatnonzero(fr.people["_ids"] == person)
-            picks.append(int(hit[0]) if len(hit) else None)
-        if all(pk is None for pk in picks):
-            raise InvalidParameters(f"{p}: person {person} is in no frame")
+    picks = _picks(p, frames, person, track, max_track_jump_m)
     N = len(frames)
-    P = num_parameters
-    pose = np.full((N, P), np.nan)
+    pose = np.full((N, num_parameters), np.nan)
     ident = np.full((N, 45), np.nan)
     expr = np.zeros((N, 72))
     cam = np.full((N, 3), np.nan)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,17 @@ from mhr_cli.evaluate import RigOptions, pose_rig, posed_frames
 from mhr_cli.model import LodMesh, Model
 from mhr_cli.params import Params
 from mhr_cli.rigpose import PosedFrames, RigPose
+
+
+@dataclass
+class ExportCase:
+    """One file to export and check: a model, its parameters, the writer's options, the extension."""
+
+    name: str
+    model: Model
+    params: Params
+    options: dict = field(default_factory=dict)
+    suffix: str = ".glb"
 
 TOOLS = Path(__file__).resolve().parent / "tools"
 VALIDATOR = TOOLS / "validate_gltf.mjs"

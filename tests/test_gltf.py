@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,19 +11,15 @@ import pytest
 
 from mhr_cli.formats.gltf.writer import write_glb, write_gltf
 from mhr_cli.params import Params, load_params
-from tests.export_helpers import coefficients, random_params, rig, validate, with_correctives, with_eight_influences
+from tests.export_helpers import (ExportCase, coefficients, random_params, rig, validate, with_correctives,
+                                  with_eight_influences)
 from tests.gltf_reader import GltfFile
 
 TOL_M = 1e-4  # the bound: 1e-4 m
 
 
 @dataclass
-class Case:
-    name: str
-    model: object
-    params: Params
-    options: dict = field(default_factory=dict)
-    suffix: str = ".glb"
+class Case(ExportCase):
     expect_correctives: bool = True   # compare with evaluate(correctives=...)
     path: Path | None = None
 

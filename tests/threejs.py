@@ -67,22 +67,27 @@ def node_binary() -> str:
     return node
 
 
-def three_pose_batch(jobs: Iterable[tuple[str | Path, Sequence[float | None]]]) -> list[ThreeRun]:
-    """Pose many files in one Node process: ``[(file, times_in_seconds)]`` → one ``ThreeRun`` each.
-
-    A time of ``None`` means "no animation": the file's static pose (node TRS, mesh weights)."""
-    node = node_binary()
-    jobs = [(Path(f).resolve(), list(times)) for f, times in jobs]
+def run_pose_script(node: str, script: Path, jobs: list[tuple[Path, list]], extra: Sequence[str] = (),
+                    timeout: float = 600, env: dict[str, str] | None = None) -> tuple[list[dict], bytes]:
+    """Run a Node pose script (``script SPEC PREFIX *extra``) on ``[(file, times)]``: its JSON
+    records (one per file) and the binary blob their position offsets point into."""
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "jobs.json"
         spec.write_text(json.dumps([{"file": str(f), "times": t} for f, t in jobs]))
         prefix = Path(tmp) / "out"
-        done = subprocess.run([node, str(SCRIPT), str(spec), str(prefix)], capture_output=True, text=True,
-                              timeout=600, cwd=TOOLS)
+        done = subprocess.run([node, str(script), str(spec), str(prefix), *extra], capture_output=True, text=True,
+                              timeout=timeout, cwd=TOOLS, env=env)
         if done.returncode != 0:
-            raise RuntimeError(f"three_pose.mjs failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
-        records = json.loads(prefix.with_suffix(".json").read_text())
-        blob = prefix.with_suffix(".bin").read_bytes()
+            raise RuntimeError(f"{script.name} failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
+        return json.loads(prefix.with_suffix(".json").read_text()), prefix.with_suffix(".bin").read_bytes()
+
+
+def three_pose_batch(jobs: Iterable[tuple[str | Path, Sequence[float | None]]]) -> list[ThreeRun]:
+    """Pose many files in one Node process: ``[(file, times_in_seconds)]`` → one ``ThreeRun`` each.
+
+    A time of ``None`` means "no animation": the file's static pose (node TRS, mesh weights)."""
+    jobs = [(Path(f).resolve(), list(times)) for f, times in jobs]
+    records, blob = run_pose_script(node_binary(), SCRIPT, jobs, timeout=600)
     runs = []
     for (path, times), rec in zip(jobs, records):
         if "error" in rec:

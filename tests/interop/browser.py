@@ -6,16 +6,15 @@ profile, no network services, the page served from 127.0.0.1 only. One browser s
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
-import subprocess
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
+
+from tests.threejs import run_pose_script
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 SCRIPT = TOOLS / "browser_pose.mjs"
@@ -57,16 +56,8 @@ def browser_pose_batch(jobs: Iterable[tuple[Path, Sequence[float | None]]], shot
     chromium = chromium_binary()
     jobs = [(Path(f).resolve(), list(t)) for f, t in jobs]
     shots.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        spec = Path(tmp) / "jobs.json"
-        spec.write_text(json.dumps([{"file": str(f), "times": t} for f, t in jobs]))
-        prefix = Path(tmp) / "out"
-        done = subprocess.run(["node", str(SCRIPT), str(spec), str(prefix), str(shots)], capture_output=True,
-                              text=True, timeout=1200, cwd=TOOLS, env={**os.environ, "MHR_CHROMIUM": chromium})
-        if done.returncode != 0:
-            raise RuntimeError(f"browser_pose.mjs failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
-        records = json.loads(prefix.with_suffix(".json").read_text())
-        blob = prefix.with_suffix(".bin").read_bytes()
+    records, blob = run_pose_script("node", SCRIPT, jobs, [str(shots)], timeout=1200,
+                                    env={**os.environ, "MHR_CHROMIUM": chromium})
     runs = []
     for (path, _), rec in zip(jobs, records):
         if "error" in rec:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +19,7 @@ import numpy as np
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.export import write_export
 from mhr_cli.model import Model
-from mhr_cli.params import Params
+from tests.export_helpers import ExportCase
 
 FPS = 30.0  # a rate FBX2glTF bakes at (bake30): its samples fall on our frames
 DOC = Path(__file__).resolve().parents[2] / "docs" / "clients.md"
@@ -27,13 +27,9 @@ BEGIN, END = "<!-- measured-by-tests: begin -->", "<!-- measured-by-tests: end -
 
 
 @dataclass
-class ClientCase:
+class ClientCase(ExportCase):
     """One exported file of the matrix."""
 
-    name: str
-    model: Model
-    params: Params
-    options: dict = field(default_factory=dict)
     suffix: str = ".fbx"
     path: Path | None = None
 

@@ -68,10 +68,11 @@ def open_regular(path: str | Path, error: type[Exception], what: str = "file") -
     return os.fdopen(fd, "rb")
 
 
-def open_bounded(path: str | Path, error: type[Exception], what: str, max_bytes: int,
+def open_bounded(path: str | Path, error: type[Exception], what: str, max_bytes: int | None = None,
                  limit: str = "") -> io.BufferedReader:
-    """:func:`open_regular` of a file of at most ``max_bytes``, every failure one ``error`` naming
-    the file: missing, a folder, unreadable, or over the limit (``limit``: what the limit is for)."""
+    """:func:`open_regular` of a file of at most ``max_bytes`` (None: any size), every failure one
+    ``error`` naming the file: missing, a folder, unreadable, or over the limit (``limit``: what the
+    limit is for)."""
     p = Path(path)
     try:
         f = open_regular(p, error, what)
@@ -82,7 +83,7 @@ def open_bounded(path: str | Path, error: type[Exception], what: str, max_bytes:
     except OSError as e:
         raise error(f"{p}: cannot read the {what} ({e.strerror or e})") from None
     size = os.fstat(f.fileno()).st_size
-    if size > max_bytes:
+    if max_bytes is not None and size > max_bytes:
         f.close()
         cap = f"{max_bytes >> 20} MiB" if max_bytes and not max_bytes % (1 << 20) else f"{max_bytes:,}-byte"
         raise error(f"{p}: the {what} is {size:,} bytes, over the {cap} limit{limit}")
@@ -232,15 +233,7 @@ def _key(name: str) -> str:
 def _open_zip(p: Path, error: type[Exception]) -> Iterator[zipfile.ZipFile]:
     """The archive, read through the one regular file checked (never reopened by name, so a FIFO
     swapped in after the check cannot block the read)."""
-    try:
-        f = open_regular(p, error, ".npz archive")
-    except FileNotFoundError:
-        raise error(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise error(f"{p}: is a folder, not an .npz file") from None
-    except OSError as e:
-        raise error(f"{p}: not a readable .npz ({clip(e)})") from None
-    with f:
+    with open_bounded(p, error, ".npz archive") as f:
         try:
             if not zipfile.is_zipfile(f):
                 f.seek(0)

@@ -199,3 +199,12 @@ def smplx_arrays_from_mhr(model, vertices: np.ndarray, faces: np.ndarray, num_be
             "J_regressor": jreg, "weights": weights, "kintree_table": kt, "f": np.asarray(faces, np.uint32),
             "hands_componentsl": eye, "hands_componentsr": eye, "hands_meanl": np.zeros(45),
             "hands_meanr": np.zeros(45)}
+
+
+def unrelated_smplx_poses(frames: int, seed: int = 1) -> np.ndarray:
+    """SMPL-X poses ``(F, 55, 3)`` unrelated to each other (bent limbs, root at rest): a warm start
+    from the previous frame is a poor start, the case a sequence fit must detect."""
+    poses = random_pose("smplx", frames, seed=seed, scale=0.6)
+    poses[:, 0] = 0.0
+    poses[:, 22:] *= 0.2  # jaw, eyes and fingers near rest
+    return poses

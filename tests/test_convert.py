@@ -16,7 +16,8 @@ from mhr_cli.smpl.motion import load_motion
 from mhr_cli.smpl.body import SmplParams, forward
 from mhr_cli.smpl.model_file import model_from_arrays
 from mhr_cli.smpl.fitter import SmplProblem, SmplForward as SmplRig
-from tests.smpl_synth import smplx_arrays_from_mhr, synthetic_arrays, write_npz
+from mhr_cli.smpl.fitter import SmplFitter
+from tests.smpl_synth import smplx_arrays_from_mhr, synthetic_arrays, unrelated_smplx_poses, write_npz
 
 
 @pytest.mark.parametrize("kind", ["smpl", "smplx"])
@@ -128,6 +129,80 @@ def test_mapping_errors(lod6_model, tmp_path):
     save_mapping(Mapping(np.zeros(17, np.int64), np.full((17, 3), 1 / 3)), tmp_path / "few.npz")
     with pytest.raises(FitError, match="maps onto 17 vertices"):
         smpl_to_mhr_map(lod6_model, small, tmp_path / "few.npz")
+
+
+# -- sequences: a warm start never makes a frame worse than converting it alone ---------------
+
+def _smplx_on(model, tmp_path):
+    """A synthetic SMPL-X on ``model``'s own surface and its SMPL-X → MHR mapping file."""
+    arrays = smplx_arrays_from_mhr(model, model.mesh.vertices, model.faces)
+    smplx = model_from_arrays(arrays, "synthetic SMPL-X")
+    save_mapping(build_mapping(arrays["v_template"] * 100, arrays["f"], model.mesh.vertices)[0], tmp_path / "s2m.npz")
+    return smplx, tmp_path / "s2m.npz"
+
+
+def _sequence_and_alone(model, smplx, mapping, poses):
+    """smpl2mhr's per-frame errors (mm) on the sequence, and on each frame converted alone."""
+    F = len(poses)
+    params = SmplParams(np.zeros((1, 10)), poses, np.zeros((F, 3)))
+    seq, _ = smpl_to_mhr(model, smplx, params, mapping, single_identity=False)
+    alone = [smpl_to_mhr(model, smplx, SmplParams(np.zeros((1, 10)), poses[k:k + 1], np.zeros((1, 3))), mapping,
+                         single_identity=False)[0].vertex_error_mm[0] for k in range(F)]
+    return seq, np.array(alone)
+
+
+def test_sequence_of_unrelated_poses_is_never_worse_than_each_frame_alone(tmp_path):
+    """Synthetic poses in sequence (without the jump detection frame 2 had 78 mm against 18 mm alone)."""
+    from mhr_cli.assets import load_model
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = load_model(None, lod=6)
+    smplx, mapping = _smplx_on(model, tmp_path)
+    seq, alone = _sequence_and_alone(model, smplx, mapping, unrelated_smplx_poses(4, seed=1))
+    assert np.all(seq.vertex_error_mm <= 1.02 * alone), (seq.vertex_error_mm, alone)
+    assert any("restarted cold" in n for n in seq.notes)
+
+
+def test_real_example_poses_in_sequence_are_never_worse_than_alone(lod6_model, reference_dir, tmp_path):
+    """MHR's 8 example SMPL-X poses (unrelated to each other) converted as one sequence: each frame within
+    2 % of its conversion alone (without the jump detection frame 6 had 18 mm against 6.9 mm)."""
+    path = reference_dir / "example_smplx_poses.npy"
+    if not path.is_file():
+        pytest.skip(f"{path} not found (the reference set has no example SMPL-X poses)")
+    poses = np.load(path).astype(np.float64).reshape(-1, 55, 3)
+    smplx, mapping = _smplx_on(lod6_model, tmp_path)
+    seq, alone = _sequence_and_alone(lod6_model, smplx, mapping, poses)
+    assert np.all(seq.vertex_error_mm <= 1.02 * alone), (seq.vertex_error_mm, alone)
+
+
+def test_smooth_sequence_keeps_the_warm_start(lod6_model, tmp_path):
+    """Small motions are warm-started only: no frame is restarted cold (the speed of sequences)."""
+    smplx, mapping = _smplx_on(lod6_model, tmp_path)
+    a = np.linspace(0, 1, 6)[:, None, None]
+    poses = unrelated_smplx_poses(2, seed=3) * 0.5
+    poses = (1 - a) * poses[0] + a * poses[1]
+    res, _ = smpl_to_mhr(lod6_model, smplx, SmplParams(np.zeros((1, 10)), poses, np.zeros((6, 3))), mapping,
+                         single_identity=False)
+    assert not any("restarted" in n for n in res.notes), res.notes
+    assert res.iterations[1:].max() < res.iterations[0]
+
+
+def test_mhr2smpl_sequence_of_unrelated_poses_is_never_worse_than_alone(tmp_path):
+    """The SMPL-family fitter (mhr2smpl) guards its warm starts the same way: MHR meshes of unrelated
+    poses (the SMPL-X model is on the same surface, so they are SMPL-X targets as they are)."""
+    from mhr_cli.assets import load_model
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = load_model(None, lod=6)
+    smplx, _ = _smplx_on(model, tmp_path)
+    ident, pose, expr = _mhr_params(model, 4, 3)
+    targets = model.evaluate(ident, 3 * pose, expr).vertices / 100
+    fitter = SmplFitter(smplx)
+    _, seq = fitter.fit_sequence(targets, single_shape=False)
+    alone = np.array([fitter.fit_sequence(t[None], single_shape=False)[1][0] for t in targets])
+    assert np.all(seq <= 1.005 * alone), (seq, alone)
 
 
 # -- CLI --------------------------------------------------------------------------------------

@@ -321,3 +321,31 @@ def test_single_blas_thread_restores_the_pool():
     with single_blas_thread():
         assert all(get() == 1 for get, _ in handles)
     assert [get() for get, _ in handles] == before
+
+
+def test_cli_fit_sequence_of_unrelated_targets_is_never_worse_than_each_frame_alone(tmp_path):
+    """``mhr fit`` on an (F, V, 3) target whose frames are unrelated poses: every frame's error within
+    2 % of fitting that frame alone (a warm start from an unrelated pose is detected and restarted cold)."""
+    from mhr_cli.assets import load_model
+    from mhr_cli.formats.mapping import build_mapping
+    from mhr_cli.smpl.body import SmplParams
+    from mhr_cli.smpl.convert import smpl_meshes
+    from mhr_cli.smpl.model_file import model_from_arrays
+    from tests.smpl_synth import smplx_arrays_from_mhr, unrelated_smplx_poses
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = load_model(None, lod=6)
+    arrays = smplx_arrays_from_mhr(model, model.mesh.vertices, model.faces)
+    smplx = model_from_arrays(arrays, "synthetic SMPL-X")
+    mapping = build_mapping(arrays["v_template"] * 100, arrays["f"], model.mesh.vertices)[0]
+    poses = unrelated_smplx_poses(4, seed=1)
+    meshes = smpl_meshes(smplx, SmplParams(np.zeros((1, 10)), poses, np.zeros((4, 3)))) * 100
+    targets = mapping.apply(arrays["f"].astype(np.int64), meshes)
+    np.save(tmp_path / "seq.npy", targets)
+    r = _cli("fit", "--vertices", tmp_path / "seq.npy", "--lod", 6, "-o", tmp_path / "fit.npz")
+    assert r.exit_code == 0, r.output
+    with np.load(tmp_path / "fit.npz") as z:
+        seq = z["vertex_error_mm"]
+    alone = np.array([fit_vertices(model, t).vertex_error_mm[0] for t in targets])
+    assert np.all(seq <= 1.02 * alone), (seq, alone)

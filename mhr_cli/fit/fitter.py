@@ -7,7 +7,9 @@ IRLS, soft joint limits, priors) and the solvers in :mod:`mhr_cli.fit.solve`;
 this module stages them: Kabsch + rigid, the body coarse to fine down the
 tree, then everything; warm starts and shared identities for sequences. A
 warm-started frame starts from the previous frame's fit or its constant-velocity
-extrapolation, whichever is closer to the target, and runs only the last stage.
+extrapolation, whichever is closer to the target, and runs only the last stage; a frame
+whose warm start jumped (far from the target, or a fit far worse than the previous frame's) is
+also fitted cold and the better fit kept (:meth:`Fitter.fit_warm`).
 """
 from __future__ import annotations
 
@@ -215,11 +217,16 @@ class Fitter:
         """Fit one frame. ``init`` warm-starts (skipping the rigid/body stages when it is close): one
         parameter vector, or several candidates ``(K, N)`` of which the one closest to the target is
         used; ``fixed`` lists variables held at their ``init`` values (e.g. a shared identity)."""
+        return self._fit_frame(target, init, fixed)[:3]
+
+    def _fit_frame(self, target: np.ndarray, init: np.ndarray | None, fixed: np.ndarray | None,
+                   cold: bool = False) -> tuple[np.ndarray, dict, int, bool]:
+        """:meth:`fit_frame`, and whether a warm start was far from the target (re-fitted in stages).
+        ``cold``: ignore ``init`` except for the ``fixed`` variables (a restart from the rest pose)."""
         rig, opts = self.rig, self.opts
         prob = self.problem(target)
         keep = (lambda f: f) if fixed is None else (lambda f: np.setdiff1d(f, fixed))
-        total = 0
-        if init is not None:
+        if init is not None and not cold:
             x, c, median = self._closest(prob, np.atleast_2d(init))
             if median <= opts.restage_error:
                 self._set_sigma(prob, c)
@@ -228,9 +235,19 @@ class Fitter:
                     c = prob.forward(x)
                 x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations, c,
                                                tolerance=opts.warm_tolerance)
-                return self._with_correctives(prob, x, c, it, keep, rounds=opts.warm_corrective_rounds)
+                return (*self._with_correctives(prob, x, c, it, keep, rounds=opts.warm_corrective_rounds), False)
+            far = True
         else:
             x = np.zeros(rig.N)
+            if init is not None and fixed is not None:
+                x[fixed] = np.atleast_2d(init)[0][fixed]
+            far = False
+        return (*self._staged(prob, x, keep), far)
+
+    def _staged(self, prob: Problem, x: np.ndarray, keep) -> tuple[np.ndarray, dict, int]:  # noqa: ANN001
+        """Rigid on the trunk, the body coarse to fine, then everything (see the module docstring)."""
+        rig, opts = self.rig, self.opts
+        total = 0
         x = self.initial_rotation(x, prob.target)
         n_rigid, n_body, n_all = opts.max_iterations
         # 1. rigid, on the trunk
@@ -248,6 +265,31 @@ class Fitter:
         self._set_sigma(prob, c)
         x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), n_all, c)
         return self._with_correctives(prob, x, c, total + it, keep)
+
+    def _frame_error(self, x: np.ndarray, target: np.ndarray) -> float:
+        """The reported error of one frame (cm): mean over every vertex (weighted when weights are given)."""
+        e = np.linalg.norm(self.vertices(x) - target, axis=1)
+        return float(e.mean() if self.vw_full is None else e @ (self.vw_full / self.vw_full.sum()))
+
+    def fit_warm(self, target: np.ndarray, init: np.ndarray, fixed: np.ndarray | None,
+                 previous_error: float | None) -> tuple[np.ndarray, int, bool, float]:
+        """A sequence frame, warm-started from ``init``, never worse than fitting it alone.
+
+        A jump (the warm start far from the target, or a fit whose error is far above the previous
+        frame's, ``previous_error``: mean over the fitted vertices, cm) also fits the frame cold, from
+        the rest pose, and keeps whichever of the two matches the target better. Returns the
+        parameters, the iterations, whether the cold fit was kept and its mean error over the
+        fitted vertices (the next frame's ``previous_error``).
+        """
+        x, c, it, far = self._fit_frame(target, init, fixed)
+        err = float(self.problem(target).errors(c).mean())
+        opts = self.opts
+        if not far and (previous_error is None or err <= opts.jump_ratio * previous_error + opts.jump_margin):
+            return x, it, False, err
+        xc, cc, itc, _ = self._fit_frame(target, init, fixed, cold=True)
+        if self._frame_error(xc, target) < self._frame_error(x, target):
+            return xc, it + itc, True, float(self.problem(target).errors(cc).mean())
+        return x, it + itc, False, err
 
     def _closest(self, prob: Problem, candidates: np.ndarray) -> tuple[np.ndarray, dict, float]:
         """The candidate start with the smallest median vertex error (the first on ties), its evaluation
@@ -327,6 +369,8 @@ class Fitter:
             init = kx[0].copy()
             fixed = shared
             notes.append(f"identity and skeleton scale shared, estimated on frames {keys.tolist()}")
+        previous = None
+        restarted = []
         for f in range(F):
             if f >= 2 and init is not None:
                 # also try a constant-velocity prediction from the two previous frames
@@ -334,11 +378,19 @@ class Fitter:
                 if fixed is not None:
                     pred[fixed] = xs[f - 1][fixed]
                 init = np.stack([init, pred])
-            x, c, it = self.fit_frame(targets[f], init, fixed)
+            if init is None:
+                x, c, it = self.fit_frame(targets[f])
+                previous = float(self.problem(targets[f]).errors(c).mean())
+            else:
+                x, it, cold, previous = self.fit_warm(targets[f], init, fixed, previous)
+                if cold:
+                    restarted.append(f)
             xs[f], its[f] = x, it
             init = x
             if progress is not None:
                 progress(f)
+        if restarted:
+            notes.append(f"frames {restarted} restarted cold (the warm start from the previous frame was worse)")
         if single_identity and F > 1:
             xs = self.fit_shared(targets, xs, fixed, iterations=2)
         err = np.stack([np.linalg.norm(self.vertices(x) - t, axis=1) for x, t in zip(xs, targets)])

@@ -21,6 +21,9 @@ class FitOptions:
     warm_tolerance: float = 5e-4  # a warm start is close: stop once an iteration gains < 0.05 %
     tolerance: float = 1e-4       # relative decrease of the objective that counts as converged
     restage_error: float = 10.0   # cm: a warm start worse than this (median) is re-fitted in stages
+    #                              (and also cold, from the rest pose: the better of the two is kept)
+    jump_ratio: float = 2.0       # a warm-started fit whose mean error exceeds ratio × the previous frame's
+    jump_margin: float = 0.5      # + margin (cm) is also re-fitted cold, the better fit kept
     max_fit_vertices: int | None = 2000  # denser meshes are fitted on a fixed sample of this many vertices
     hands_in_levels: bool = True  # fingers join the coarse-to-fine levels (else only the last stage)
     lm_decrease: float = 0.1     # smallest factor λ shrinks by after a good step (Nielsen: 1/3; Marquardt: 1/10)

@@ -217,17 +217,27 @@ class SmplFitter:
 
     def fit_frame(self, target_m: np.ndarray, init: np.ndarray | None = None,
                   fixed: np.ndarray | None = None) -> tuple[np.ndarray, dict, int]:
+        return self._fit_frame(target_m, init, fixed)[:3]
+
+    def _fit_frame(self, target_m: np.ndarray, init: np.ndarray | None, fixed: np.ndarray | None,
+                   cold: bool = False) -> tuple[np.ndarray, dict, int, bool]:
+        """:meth:`fit_frame`, and whether a warm start was far from the target (re-fitted in stages).
+        ``cold``: ignore ``init`` except for the ``fixed`` variables (a restart from the rest pose)."""
         rig, opts = self.rig, self.opts
         prob = self.problem(target_m)
         keep = (lambda f: f) if fixed is None else (lambda f: np.setdiff1d(f, fixed))
-        if init is not None:
+        far = False
+        if init is not None and not cold:
             x = init.copy()
             c = rig.forward(x)
             if np.median(prob.errors(c)) <= opts.restage_error:
                 prob.sigma = max(opts.sigma, opts.sigma_factor * float(np.median(prob.errors(c))))
-                return levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations, c)
+                return (*levenberg_marquardt(prob, x, keep(self.all_free), opts.warm_iterations, c), False)
+            far = True
         else:
             x = np.zeros(rig.N)
+            if init is not None and fixed is not None:
+                x[fixed] = init[fixed]
             # start centred on the target
             x[rig.transl_slice] = prob.target.mean(0) - rig.forward(x)["verts"].mean(0)
         total = 0
@@ -239,7 +249,27 @@ class SmplFitter:
             total += it
         prob.sigma = max(opts.sigma, opts.sigma_factor * float(np.median(prob.errors(c))))
         x, c, it = levenberg_marquardt(prob, x, keep(self.all_free), opts.max_iterations[2], c)
-        return x, c, total + it
+        return x, c, total + it, far
+
+    def fit_warm(self, target_m: np.ndarray, init: np.ndarray, fixed: np.ndarray | None,
+                 previous_error: float | None) -> tuple[np.ndarray, bool, float]:
+        """A sequence frame warm-started from ``init``, never worse than fitting it alone: on a jump (the
+        start far from the target, or an error far above the previous frame's ``previous_error``, mean
+        over the fitted vertices, cm) the frame is also fitted cold and the better fit kept (as
+        :meth:`mhr_cli.fit.fitter.Fitter.fit_warm`). Returns the parameters, whether the cold fit
+        was kept and its mean error over the fitted vertices."""
+        x, c, _, far = self._fit_frame(target_m, init, fixed)
+        prob = self.problem(target_m)
+        err = float(prob.errors(c).mean())
+        opts = self.opts
+        if not far and (previous_error is None or err <= opts.jump_ratio * previous_error + opts.jump_margin):
+            return x, False, err
+        xc, cc, _, _ = self._fit_frame(target_m, init, fixed, cold=True)
+        target = np.asarray(target_m, np.float64) * CM
+        full = [float(np.linalg.norm(self.full.forward(v)["verts"] - target, axis=1).mean()) for v in (x, xc)]
+        if full[1] < full[0]:
+            return xc, True, float(prob.errors(cc).mean())
+        return x, False, err
 
     def fit_sequence(self, targets_m: np.ndarray, single_shape: bool = True,
                      progress: Callable[[int], None] | None = None) -> tuple[SmplParams, np.ndarray]:
@@ -260,8 +290,13 @@ class SmplFitter:
             local = np.setdiff1d(self.all_free, self.shape_idx)
             kx = joint_levenberg_marquardt(probs, kx, local, self.shape_idx, 5)
             init, fixed = kx[0], self.shape_idx
+        previous = None
         for f in range(F):
-            xs[f] = self.fit_frame(targets[f], init, fixed)[0]
+            if init is None:
+                xs[f], c, _ = self.fit_frame(targets[f])
+                previous = float(self.problem(targets[f]).errors(c).mean())
+            else:
+                xs[f], _, previous = self.fit_warm(targets[f], init, fixed, previous)
             init = xs[f]
             if progress is not None:
                 progress(f)

@@ -75,3 +75,104 @@ def test_assets_from_environment(tiny, monkeypatch) -> None:
     monkeypatch.setenv("MHR_ASSETS", str(tiny))
     r = run("info", "--json")
     assert json.loads(r.output)["assets"] == str(tiny)
+
+
+# -- progress without a terminal: a line at least every PROGRESS_INTERVAL, an ETA from measured times --
+
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_eta_is_the_measured_rate_times_the_steps_left() -> None:
+    from mhr_cli.cli.shared import Eta, duration
+
+    clock = _Clock()
+    eta = Eta(100, clock)
+    assert eta.left() is None and eta.text() == "0 s elapsed, time left unknown"
+    clock.now += 30.0          # a slow first step (a model load) ...
+    eta.advance(1)
+    clock.now += 9.0           # ... then quick ones: the whole run's rate, 0.4 s per step
+    eta.advance(9)
+    assert eta.left() == pytest.approx(39.0 / 10 * 90)
+    assert eta.text() == "39 s elapsed, about 5 min 51 s left"
+    eta.advance(90)
+    assert eta.text() == "39 s elapsed"
+    assert [duration(s) for s in (0.4, 59.6, 200, 3600 + 5 * 60)] == ["0 s", "1 min 00 s", "3 min 20 s", "1 h 05 min"]
+
+
+def test_progress_lines_at_each_quarter_and_after_a_silent_interval(capsys) -> None:
+    from mhr_cli.cli.shared import ProgressLines
+
+    clock = _Clock()
+    lines = ProgressLines(100, "fitting", interval=10.0, clock=clock)   # not entered: no heartbeat thread
+    lines._say(force=True)
+    for _ in range(30):        # 0.1 s per frame: only the start and the first quarter
+        clock.now += 0.1
+        lines()
+    clock.now += 10.0          # one slow frame: a line, since the log was silent for 10 s
+    lines()
+    clock.now += 5.0
+    lines.heard()              # something else was printed: the interval starts again
+    clock.now += 6.0
+    lines()
+    out = capsys.readouterr().err.splitlines()
+    assert out == ["fitting: 0/100 frame(s), 0 s elapsed, time left unknown",
+                   "fitting: 25/100 frame(s), 2 s elapsed, about 7 s left",
+                   "fitting: 31/100 frame(s), 13 s elapsed, about 29 s left"], out
+
+
+def test_progress_heartbeat_while_one_long_step_runs(capsys) -> None:
+    """No tick for a while (one long job): the heartbeat thread still prints every interval."""
+    import time
+
+    from mhr_cli.cli.shared import ProgressLines
+
+    with ProgressLines(3, "export", "step(s)", quarters=False, interval=0.05):
+        time.sleep(0.5)
+    out = capsys.readouterr().err.splitlines()
+    assert len(out) >= 3 and all(ln.startswith("export: 0/3 step(s), ") for ln in out), out
+
+
+def _slow_job(seconds: float, tick) -> object:  # noqa: ANN001
+    import time
+
+    from mhr_cli.distributed.job import JobResult
+
+    time.sleep(seconds)
+    tick(1)
+    return JobResult(0, "ok")
+
+
+def test_batch_without_a_terminal_prints_progress_during_a_long_job(monkeypatch, capsys) -> None:
+    """``run_batch`` (every command's runner) with stderr not a terminal: progress lines while a job
+    runs longer than the interval (here 0.05 s instead of 10 s), with the steps done and the ETA."""
+    from mhr_cli.cli import shared
+    from mhr_cli.cli.batch import batch_setup, run_batch
+    from mhr_cli.distributed.job import Job
+
+    monkeypatch.setattr(shared, "PROGRESS_INTERVAL", 0.05)
+    jobs = [Job(f"j{i}", i, f"job {i}", _slow_job, 0.3, steps=1) for i in range(2)]
+    run_batch("export", jobs, batch_setup(1, None, None, False, None, None))
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()
+    progress = [ln for ln in err if ln.startswith("export: ")]
+    assert any(ln.startswith("export: 0/2 step(s), ") for ln in progress), err
+    assert any(ln.startswith("export: 1/2 step(s), ") and "left" in ln for ln in progress), err
+    assert captured.out.splitlines()[-1].startswith("2 jobs: 2 ok"), captured.out
+
+
+def test_terminal_bar_shows_the_measured_time_left() -> None:
+    """On a terminal the bar's text is :class:`Eta`'s (click's own estimate is off)."""
+    from mhr_cli.cli.shared import progress_bar
+
+    clock = _Clock()
+    bar, tick = progress_bar(4, "fitting", clock=clock, tty=True)
+    with bar:
+        clock.now += 20.0
+        tick(None)
+        assert bar.pos == 1 and bar.current_item == "20 s elapsed, about 1 min 00 s left"
+        assert not bar.show_eta

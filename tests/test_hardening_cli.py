@@ -288,7 +288,7 @@ def test_item13_fit_prints_stage_lines_without_a_terminal(tmp_path: Path) -> Non
                            "f.npz"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     stages = [ln for ln in done.stderr.splitlines() if ln.startswith("fitting")]
-    assert stages[0] == "fitting: 0/2 frame(s)" and stages[-1] == "fitting: 2/2 frame(s)", done.stderr
+    assert stages[0].startswith("fitting: 0/2 frame(s), ") and stages[-1].startswith("fitting: 2/2 frame(s), ")
     assert "fitting\n" not in done.stderr
     assert "warning" not in done.stderr and "deprecated" not in done.stderr  # item 6: no click deprecation
 

@@ -91,21 +91,36 @@ def run_batch(command: str, jobs: list, setup: Any, describe: Callable | None = 
 
     show = result_printer(describe, errors=not single)
     selected = select_shard(jobs, setup.shard)
-    if frames is not None:   # one file's frames: a bar on a terminal, else a line per quarter
+    total = sum(j.steps for j in selected)
+    if frames is not None:   # one file's frames: a bar on a terminal, else a line per quarter and every 10 s
         from mhr_cli.cli.shared import progress_bar
 
-        lines, tick = progress_bar(sum(j.steps for j in selected), frames)
+        lines, tick = progress_bar(total, frames)
         with lines:
             done = run(command, jobs, setup, None, lambda n: [tick(None) for _ in range(n)], report)
         for j, r in zip(done.jobs, done.results):
             show(j, r)
     elif bar and sys.stderr.isatty() and selected:
-        with click.progressbar(length=max(1, sum(j.steps for j in selected)), label=command, file=sys.stderr) as pb:
-            done = run(command, jobs, setup, None, pb.update, report)
+        from mhr_cli.cli.shared import progress_bar
+
+        pb, tick = progress_bar(total, command, tty=True)
+        with pb:
+            done = run(command, jobs, setup, None, lambda n: [tick(None) for _ in range(n)], report)
         for j, r in zip(done.jobs, done.results):
             show(j, r)
-    else:  # lines as jobs finish (logs, CI)
+    elif sys.stderr.isatty() or not selected:
         done = run(command, jobs, setup, show, None, report)
+    else:  # lines as jobs finish (logs, CI), and a progress line whenever the log was silent for 10 s
+        from mhr_cli.cli.shared import ProgressLines
+
+        lines = ProgressLines(total, command, "step(s)", quarters=False)
+
+        def show_heard(job, result) -> None:  # noqa: ANN001
+            show(job, result)
+            lines.heard()
+
+        with lines:
+            done = run(command, jobs, setup, show_heard, lambda n: [lines(None) for _ in range(n)], report)
     failed = done.failed
     if not single:
         click.echo(batch_summary(done.results, done.seconds), err=bool(failed))

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -159,39 +161,127 @@ class CliError(click.ClickException):
         click.echo(f"error: {one_line(self.format_message())}", err=True)
 
 
-def progress_bar(total: int, label: str) -> tuple[Any, Callable[[int], None]]:
-    """A progress bar on stderr over ``total`` frames, and the callback that advances it by one.
+PROGRESS_INTERVAL = 10.0  # seconds: the longest a log (stderr not a terminal) stays silent while work runs
 
-    Without a terminal (logs, CI) a line per quarter instead: ``fitting: 5/20 frames``."""
-    if sys.stderr.isatty():
-        bar = click.progressbar(length=total, label=label, file=sys.stderr, show_pos=True)
-        return bar, (lambda _f: bar.update(1))
-    lines = _StageLines(total, label)
+
+def duration(seconds: float) -> str:
+    """``42 s``, ``3 min 20 s``, ``1 h 05 min``."""
+    s = max(0, int(round(seconds)))
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+class Eta:
+    """Time left from the measured progress: the run's own rate (elapsed / steps done) × steps left.
+
+    The whole run's average (not the last few steps, as click's bar does), so a slow first step
+    (a model load, keyframes) or a run of quick ones does not swing it by an order of magnitude."""
+
+    def __init__(self, total: int, clock: Callable[[], float] = time.monotonic):
+        self.total, self.clock, self.done = max(1, int(total)), clock, 0
+        self.t0 = clock()
+
+    def advance(self, n: int = 1) -> None:
+        self.done = min(self.total, self.done + n)
+
+    def elapsed(self) -> float:
+        return self.clock() - self.t0
+
+    def left(self) -> float | None:
+        """Seconds left, or None before the first step is done."""
+        if self.done <= 0:
+            return None
+        return self.elapsed() / self.done * (self.total - self.done)
+
+    def text(self) -> str:
+        left = self.left()
+        if self.done >= self.total:
+            return f"{duration(self.elapsed())} elapsed"
+        return f"{duration(self.elapsed())} elapsed, " + ("time left unknown" if left is None
+                                                          else f"about {duration(left)} left")
+
+
+def progress_bar(total: int, label: str, unit: str = "frame(s)", quarters: bool = True,
+                 interval: float | None = None, clock: Callable[[], float] = time.monotonic,
+                 tty: bool | None = None) -> tuple[Any, Callable[[Any], None]]:
+    """Progress on stderr over ``total`` steps (frames, jobs), and the callback that advances it by one.
+
+    On a terminal a bar with the time left from :class:`Eta`. Without one (logs, CI) lines
+    ``fitting: 5/20 frame(s), 12 s elapsed, about 36 s left``: at the start and each quarter
+    (``quarters``), and whenever nothing was printed for ``interval`` seconds (default
+    :data:`PROGRESS_INTERVAL`), also while one long step runs."""
+    if sys.stderr.isatty() if tty is None else tty:
+        eta = Eta(total, clock)
+        bar = click.progressbar(length=max(1, int(total)), label=label, file=sys.stderr, show_pos=True,
+                                show_eta=False, item_show_func=lambda text: text)
+
+        def tick(_f: Any = None) -> None:
+            eta.advance(1)
+            bar.update(1, eta.text())
+
+        return bar, tick
+    lines = ProgressLines(total, label, unit, quarters, interval, clock)
     return lines, lines
 
 
-class _StageLines:
-    """The non-terminal progress: one line when the step starts, then at each quarter."""
+class ProgressLines:
+    """The non-terminal progress (see :func:`progress_bar`): a context manager whose call advances it
+    by one; :meth:`heard` tells it something else was printed (a job's own line)."""
 
-    def __init__(self, total: int, label: str):
-        self.total, self.label, self.done, self.said = max(1, int(total)), label, 0, -1
+    def __init__(self, total: int, label: str, unit: str = "frame(s)", quarters: bool = True,
+                 interval: float | None = None, clock: Callable[[], float] = time.monotonic):
+        self.total, self.label, self.unit, self.quarters = max(1, int(total)), label, unit, quarters
+        self.interval, self.clock = float(PROGRESS_INTERVAL if interval is None else interval), clock
+        self.eta = Eta(self.total, clock)
+        self.said, self.last = -1, clock()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
-    def __enter__(self) -> "_StageLines":
-        self._say()
+    def __enter__(self) -> "ProgressLines":
+        if self.quarters:
+            self._say(force=True)
+        self._thread = threading.Thread(target=self._heartbeat, name="mhr-progress", daemon=True)
+        self._thread.start()
         return self
 
     def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
         return None
 
     def __call__(self, _frame: Any = None) -> None:
-        self.done += 1
+        with self._lock:
+            self.eta.advance(1)
         self._say()
 
-    def _say(self) -> None:
-        quarter = 4 * self.done // self.total
-        if quarter != self.said and (self.done == 0 or self.total > 1 or self.done == self.total):
-            self.said = quarter
-            click.echo(f"{self.label}: {self.done}/{self.total} frame(s)", err=True)
+    def heard(self) -> None:
+        with self._lock:
+            self.last = self.clock()
+
+    def _heartbeat(self) -> None:
+        """A line when nothing was printed for ``interval`` seconds (a long step between ticks)."""
+        while not self._stop.wait(max(0.01, min(self.interval, 1.0) / 4)):
+            self._say(quiet_only=True)
+
+    def _say(self, force: bool = False, quiet_only: bool = False) -> None:
+        with self._lock:
+            now = self.clock()
+            done = self.eta.done
+            quarter = 4 * done // self.total
+            due = now - self.last >= self.interval
+            new_quarter = self.quarters and quarter != self.said and (self.total > 1 or done == self.total)
+            if not (force or due or (new_quarter and not quiet_only)):
+                return
+            if new_quarter or force:
+                self.said = quarter
+            self.last = now
+            text = f"{self.label}: {done}/{self.total} {self.unit}, {self.eta.text()}"
+        click.echo(text, err=True)
 
 
 def fit_summary(errors_mm: Any, seconds: float, what: str = "vertex error") -> str:

@@ -192,3 +192,45 @@ def test_help_lists_the_options() -> None:
     for opt in ("--root", "--smooth", "--min-cutoff", "--max-gap", "--plant", "--skeleton", "--rest", "--units",
                 "--rotation-order", "--person", "--track", "--fps"):
         assert opt in done.stdout
+
+
+# -- long clips: the per-frame temporaries are built in blocks of frames -------------------------------
+
+def test_blocked_medians_and_joints_equal_one_block(monkeypatch, default_model) -> None:  # noqa: ANN001
+    """The rolling medians and the forward kinematics in blocks of frames give exactly (bit for bit) the
+    values of one block over the whole clip (so outputs keep their bytes)."""
+    from mhr_cli.motion import body, outliers
+
+    rng = np.random.default_rng(0)
+    F = 1100
+    d = rng.normal(size=(F, 9))
+    d[rng.random(d.shape) < 0.2] = np.nan
+    q = rng.normal(size=(F, 5, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    valid = rng.random(F) > 0.1
+    pose = rng.normal(0, 0.2, (F, default_model.num_parameters))
+    whole = (outliers._rolling_nanmedian(d, 12), outliers.neighbour_distance(q, valid, 3),
+             body.joint_positions(default_model, pose))
+    monkeypatch.setattr(outliers, "CHUNK", 97)
+    monkeypatch.setattr(body, "FK_CHUNK", 97)
+    blocks = (outliers._rolling_nanmedian(d, 12), outliers.neighbour_distance(q, valid, 3),
+              body.joint_positions(default_model, pose))
+    for a, b in zip(whole, blocks):
+        assert a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_outlier_medians_memory_does_not_grow_with_the_window_times_the_clip() -> None:
+    """The rolling median of a long clip holds one block of its (2·window + 1)-deep stack at a time:
+    its peak is a few times the input, not the window times it (it was 110 × at window 12)."""
+    import tracemalloc
+
+    from mhr_cli.motion import outliers
+
+    d = np.random.default_rng(1).normal(size=(20_000, 40))
+    tracemalloc.start()
+    try:
+        outliers._rolling_nanmedian(d, 12)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 6 * d.nbytes, peak / d.nbytes

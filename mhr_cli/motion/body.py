@@ -19,6 +19,22 @@ import numpy as np
 
 from mhr_cli.model import Model
 
+FK_CHUNK = 512   # frames per forward-kinematics block: the world transforms of a long clip are never all held
+
+
+def joint_positions(model: Model, pose: np.ndarray) -> np.ndarray:
+    """World joint positions ``(F, J, 3)`` of model parameters ``(F, P)``, evaluated :data:`FK_CHUNK` frames
+    at a time (each frame is its own, so the values are those of one call over every frame)."""
+    pose = np.asarray(pose, np.float64)
+    F = pose.shape[0]
+    if F <= FK_CHUNK:
+        return model.skeleton_state(model.joint_parameters(pose)).translation
+    out = np.empty((F, model.skeleton.num_joints, 3))
+    for f0 in range(0, F, FK_CHUNK):
+        out[f0:f0 + FK_CHUNK] = model.skeleton_state(model.joint_parameters(pose[f0:f0 + FK_CHUNK])).translation
+    return out
+
+
 METHODS = ("trimmed-mean", "median")
 
 
@@ -72,7 +88,7 @@ class BodyDistance:
     def rest_joints(self, pose: np.ndarray) -> np.ndarray:
         """Joint positions ``(N, J, 3)`` of the skeletons of ``pose`` ``(N, P)`` at rest."""
         p = np.where(self.mask, pose, 0.0)
-        return self.model.skeleton_state(self.model.joint_parameters(p)).translation
+        return joint_positions(self.model, p)
 
     def __call__(self, identity: np.ndarray, pose: np.ndarray, ref_identity: np.ndarray,
                  ref_joints: np.ndarray) -> np.ndarray:

@@ -19,22 +19,36 @@ from mhr_cli.motion.so3 import qangle, qslerp
 FLIP = np.pi / 2   # a root sample further than this from its neighbours has turned round
 
 
+CHUNK = 512       # frames per block of the medians: their temporaries (window × chunk × joints) stay bounded
+
+
 def _nanmedian(stack: np.ndarray) -> np.ndarray:
-    """Median over axis 0 ignoring NaN (NaN where a column has no number, without a warning)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(stack, axis=0)
+    """Median over axis 0 ignoring NaN (NaN where a column has no number, without a warning), in blocks of
+    :data:`CHUNK` along axis 1 (the frames): each column's median is its own, so the values are the same."""
+    if stack.ndim < 2 or stack.shape[1] <= CHUNK:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanmedian(stack, axis=0)
+    out = np.empty(stack.shape[1:])
+    for f0 in range(0, stack.shape[1], CHUNK):
+        out[f0:f0 + CHUNK] = _nanmedian(stack[:, f0:f0 + CHUNK])
+    return out
 
 
 def _rolling_nanmedian(d: np.ndarray, window: int) -> np.ndarray:
-    """Median of ``d`` over frames f-w..f+w (NaN ignored), per column."""
+    """Median of ``d`` over frames f-w..f+w (NaN ignored), per column; built in blocks of :data:`CHUNK`
+    frames, so memory does not grow with the window times the clip's length."""
     F = d.shape[0]
-    stack = np.full((2 * window + 1,) + d.shape, np.nan)
-    for i, k in enumerate(range(-window, window + 1)):
-        lo, hi = max(0, -k), min(F, F - k)
-        if lo < hi:
-            stack[i, lo:hi] = d[lo + k:hi + k]
-    return _nanmedian(stack)
+    out = np.empty(d.shape)
+    for f0 in range(0, F, CHUNK):
+        f1 = min(F, f0 + CHUNK)
+        stack = np.full((2 * window + 1, f1 - f0) + d.shape[1:], np.nan)
+        for i, k in enumerate(range(-window, window + 1)):
+            lo, hi = max(f0, -k), min(f1, F - k)   # frames f of the block whose f + k is in the clip
+            if lo < hi:
+                stack[i, lo - f0:hi - f0] = d[lo + k:hi + k]
+        out[f0:f1] = _nanmedian(stack)
+    return out
 
 
 def neighbour_distance(q: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 
 from mhr_cli.errors import InvalidParameters, MhrWarning
 from mhr_cli.model import Model
-from mhr_cli.motion.body import Body, estimate_body
+from mhr_cli.motion.body import Body, estimate_body, joint_positions
 from mhr_cli.motion.contacts import POINTS, ContactOptions, FeetModel, contact_spans, detect_contacts, plant_feet
 from mhr_cli.motion import smoother as spline
 from mhr_cli.motion.filters import SmoothOptions, smooth_rotations, smooth_vectors
@@ -330,7 +330,7 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
         world.update(world_floor)
     # contacts and planting
-    points = model.skeleton_state(model.joint_parameters(out)).translation[:, feet.joints]
+    points = joint_positions(model, out)[:, feet.joints]
     contacts, _ = detect_contacts(points, sole, fps, o.contact)
     plant_error = 0.0
     if o.plant and o.root != "centered" and contacts.any():
@@ -339,14 +339,14 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     if o.root == "centered":
         out[:, space.translation] = space.translation_parameters(np.zeros((F, 3)))
     elif o.root == "grounded":
-        points = model.skeleton_state(model.joint_parameters(out)).translation[:, feet.joints]
+        points = joint_positions(model, out)[:, feet.joints]
         soles = points[..., 1] - sole[None]
         level = float(np.median(soles[contacts])) if contacts.any() else float(np.percentile(soles.min(1), 5))
         t = space.root_translation(out)
         shift = np.array([-t[0, 0], -level, -t[0, 2]])
         out[:, space.translation] = space.translation_parameters(t + shift)
     params = Params(body.identity[None].copy(), out, expr, fps, "")
-    final = model.skeleton_state(model.joint_parameters(out)).translation
+    final = joint_positions(model, out)
     parts = body_parts(model.skeleton.names, model.skeleton.parents, space.joints, space.root)
     return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
                    noise_record(noise, parts), quality_record(final, final[:, feet.joints], contacts), world)
@@ -359,7 +359,7 @@ def _camera_points(space: PoseSpace, feet: FeetModel, body: Body, pose: np.ndarr
     model = space.model
     pose = fill_vectors(np.where(space.skeleton, body.skeleton, pose), ok)
     pose[:, space.translation] = space.translation_parameters(fill_vectors(cam, ok) * CAMERA_TO_MODEL)
-    joints = model.skeleton_state(model.joint_parameters(pose)).translation
+    joints = joint_positions(model, pose)
     neck = model.skeleton.index(NECK) if NECK in model.skeleton.names else space.root
     pts = np.concatenate([joints[:, feet.joints], joints[:, neck][:, None]], axis=1)
     pts = spline.smooth_vectors(pts, ok).values
@@ -371,7 +371,7 @@ def _level(space: PoseSpace, feet: FeetModel, frame: RootFrame, sole: np.ndarray
     """The motion rotated so that the floor fitted to its contacts is level (+Y up), and the record of it:
     the camera's pitch and roll (the first frame's, for a moving camera), the floor and its support."""
     model = space.model
-    joints = model.skeleton_state(model.joint_parameters(out)).translation
+    joints = joint_positions(model, out)
     neck = model.skeleton.index(NECK) if NECK in model.skeleton.names else space.root
     normal, floor = floor_of(joints[:, feet.joints], joints[:, neck], sole, fps, o.contact)
     R = rotation_between(normal, Y)

@@ -244,6 +244,8 @@ def test_cli_roundtrip(lod6_model, reference_dir, tmp_path):
         r = _cli("convert", "smpl2mhr", "--smpl-model", tmp_path / "SMPLX_NEUTRAL.npz", "--motion",
                  tmp_path / "smplx.npz", "--mapping", tmp_path / "s2m.npz", *common, "-o", tmp_path / out)
         assert r.exit_code == 0, r.output
+        # without a terminal: progress over the motion's frames (counted when planned), not one step
+        assert "fitting: 0/2 frame(s), " in r.output and "fitting: 2/2 frame(s), " in r.output, r.output
     r = _cli("eval", "--params", tmp_path / "back.npz", *common, "-o", tmp_path / "eval.npz")
     assert r.exit_code == 0, r.output
     original = lod6_model.evaluate(ident, pose, expr).vertices

@@ -8,6 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# Progress lines in logs come every 10 s of work: on a loaded machine a command of the tests may
+# take that long, and its stderr is checked line by line. The progress tests set their own interval.
+os.environ["MHR_PROGRESS_INTERVAL"] = "86400"
+
 ROOT = Path(__file__).resolve().parents[1]
 
 def _find_reference() -> Path:

@@ -154,7 +154,7 @@ def test_batch_without_a_terminal_prints_progress_during_a_long_job(monkeypatch,
     from mhr_cli.cli.batch import batch_setup, run_batch
     from mhr_cli.distributed.job import Job
 
-    monkeypatch.setattr(shared, "PROGRESS_INTERVAL", 0.05)
+    monkeypatch.setenv(shared.PROGRESS_VARIABLE, "0.05")
     jobs = [Job(f"j{i}", i, f"job {i}", _slow_job, 0.3, steps=1) for i in range(2)]
     run_batch("export", jobs, batch_setup(1, None, None, False, None, None))
     captured = capsys.readouterr()
@@ -176,3 +176,16 @@ def test_terminal_bar_shows_the_measured_time_left() -> None:
         tick(None)
         assert bar.pos == 1 and bar.current_item == "20 s elapsed, about 1 min 00 s left"
         assert not bar.show_eta
+
+
+@pytest.mark.parametrize("value, seconds", [(None, 10.0), ("2.5", 2.5), ("abc", 10.0), ("-1", 10.0), ("nan", 10.0),
+                                            ("inf", 10.0), ("0", 10.0)])
+def test_progress_interval_from_the_environment(monkeypatch, value, seconds) -> None:  # noqa: ANN001
+    """``$MHR_PROGRESS_INTERVAL``: seconds > 0; anything else keeps the default 10 s."""
+    from mhr_cli.cli.shared import PROGRESS_VARIABLE, progress_interval
+
+    if value is None:
+        monkeypatch.delenv(PROGRESS_VARIABLE, raising=False)
+    else:
+        monkeypatch.setenv(PROGRESS_VARIABLE, value)
+    assert progress_interval() == seconds

@@ -162,6 +162,19 @@ class CliError(click.ClickException):
 
 
 PROGRESS_INTERVAL = 10.0  # seconds: the longest a log (stderr not a terminal) stays silent while work runs
+PROGRESS_VARIABLE = "MHR_PROGRESS_INTERVAL"
+
+
+def progress_interval() -> float:
+    """Seconds between progress lines in a log: ``$MHR_PROGRESS_INTERVAL`` (a number > 0), else 10."""
+    import math
+    import os
+
+    try:
+        seconds = float(os.environ.get(PROGRESS_VARIABLE, PROGRESS_INTERVAL))
+    except ValueError:
+        return PROGRESS_INTERVAL
+    return seconds if math.isfinite(seconds) and seconds > 0 else PROGRESS_INTERVAL
 
 
 def duration(seconds: float) -> str:
@@ -234,7 +247,7 @@ class ProgressLines:
     def __init__(self, total: int, label: str, unit: str = "frame(s)", quarters: bool = True,
                  interval: float | None = None, clock: Callable[[], float] = time.monotonic):
         self.total, self.label, self.unit, self.quarters = max(1, int(total)), label, unit, quarters
-        self.interval, self.clock = float(PROGRESS_INTERVAL if interval is None else interval), clock
+        self.interval, self.clock = float(progress_interval() if interval is None else interval), clock
         self.eta = Eta(self.total, clock)
         self.said, self.last = -1, clock()
         self._lock = threading.Lock()

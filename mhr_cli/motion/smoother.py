@@ -1,21 +1,30 @@
-"""The offline smoother: a penalised (smoothing-spline) fit per joint, its strength from the data's own noise.
+"""The offline smoother: a penalised (smoothing-spline) fit per joint, its form and strength from the data.
 
 Every track — a joint's rotation as a hemisphere-continuous quaternion, each axis of the root
-translation, each expression coefficient — is fitted by the discrete smoothing spline (the
-Whittaker–Henderson smoother): ``x̂ = argmin |y − x|² + λ |D₂ x|²``, ``D₂`` the second differences,
-the discrete form of the cubic smoothing spline (natural ends: the fit goes straight on at the
-ends instead of bending back, so neither end has a transient). It is zero phase, and linear in
-the quaternion's numbers, so rotating the whole track rotates the result.
+translation, each expression coefficient — is fitted by a discrete smoothing spline (the
+Whittaker–Henderson smoother): ``x̂ = argmin |y − x|² + λ Σᵢ wᵢ (Dₖ x)ᵢ²``, ``Dₖ`` the ``k``-th
+differences: ``k = 2`` the cubic smoothing spline (at its strongest a straight line), ``k = 3`` the
+quintic (a parabola: a turning walk's curve is no bias at the ends), ``k = 1`` a level one (at its
+strongest a constant: a joint held still has, at the ends, the error of the mean, not the four-fold
+variance of a line's end). It is zero phase, and linear in the quaternion's numbers, so rotating the
+whole track rotates the result.
 
-The strength ``λ`` is chosen per joint by Stein's unbiased risk estimate (SURE, Mallows' C_p) from
-that joint's **noise**, estimated from the data: the robust scale (a trimmed RMS, 90 % kept) of the
-third differences of its track, which white noise inflates 20-fold in variance while a smooth motion
-hardly moves them. All four numbers of a joint's quaternion share its ``λ``: the smoothest one whose
-risk is within two standard deviations of the least (the risk of a short clip is itself noisy, and a
-noise estimate a little low makes a rougher ``λ`` look best; the position error is flat around its
-minimum, the acceleration error — jitter — is not). ``λ`` is searched on a grid with the fit, residual and trace of the smoother from one
-eigendecomposition of ``D₂ᵀD₂`` per track length (long tracks in overlapping windows). Samples far
-from the fit (more than 2 σ) pull it with a bounded weight (Huber's M-estimate by pseudo-observations),
+The order and strength are chosen per joint by Stein's unbiased risk estimate (SURE, Mallows' C_p)
+from that joint's **noise**, estimated from the data: the robust scale (a trimmed RMS, 90 % kept) of
+the third differences of its track, which white noise inflates 20-fold in variance while a smooth
+motion hardly moves them; for a track alone in its group (a translation axis, a coefficient) also the
+residual of that first fit, ``RSS / (F − tr H)``, the larger kept (on a still track the third
+differences of 150 frames can read the noise 20 % low, and too rough a fit is jitter). All four
+numbers of a joint's quaternion share it: of every order and ``λ`` of the grid, the smoothest (least
+trace) whose risk is within two standard deviations of the least (the risk of a short clip is itself
+noisy, and a noise estimate a little low makes a rougher fit look best; the position error is flat
+around its minimum, the acceleration error — jitter — is not). The risk comes from one
+eigendecomposition of ``DₖᵀDₖ`` per order and track length (long tracks in overlapping windows).
+
+At the ends a fit has neighbours on one side only, so the penalty pulls it towards its null space
+(a line, a parabola) harder there: the weights ``wᵢ`` ease it by ``END_RELIEF`` at the very ends,
+back to 1 over ``END_SPAN`` bandwidths (``λ^¼`` frames); the fit is solved banded. Samples far from
+the fit (more than 2 σ) pull it with a bounded weight (Huber's M-estimate by pseudo-observations),
 which matters at the ends, where the outlier tests cannot look.
 """
 from __future__ import annotations
@@ -23,12 +32,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
-
-
 import numpy as np
+import scipy.sparse as sparse
+from scipy.linalg import cho_solve_banded, cholesky_banded
 
-ORDER = 2                                   # penalty on second differences: the cubic smoothing spline
-LAMBDAS = 10.0 ** np.arange(-2.0, 9.01, 0.125)
+ORDERS = (1, 2, 3)                          # penalised differences: level, cubic and quintic smoothing splines
+LAMBDAS = 10.0 ** np.arange(-2.0, 12.01, 0.125)
 WINDOW = 480                                # longest track solved at once; longer ones in windows
 OVERLAP = 96                                # frames two windows share (cross-faded)
 DIFF3_GAIN = 20.0                           # variance of white noise's third differences (÷ σ²)
@@ -38,12 +47,14 @@ TRIM = 0.9                                  # share of the smallest squared diff
 TRIM_GAIN = 0.6230                          # E[z² | z² in its smallest 90 %] of a standard normal z
 ROBUST_ROUNDS = 3
 QUAT_PER_RAD = 0.5                          # a small rotation of θ rad moves its unit quaternion by θ / 2
+END_RELIEF = 0.8                            # the penalty eased by this share at the very ends ...
+END_SPAN = 9.0                              # ... back to full over this many bandwidths (λ^¼ frames)
 
 
-@lru_cache(maxsize=16)
-def _basis(F: int) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues and eigenvectors of ``D₂ᵀD₂`` for ``F`` frames."""
-    D = np.diff(np.eye(F), n=ORDER, axis=0)
+@lru_cache(maxsize=32)
+def _basis(F: int, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues and eigenvectors of ``DₖᵀDₖ`` (``k = order``) for ``F`` frames."""
+    D = np.diff(np.eye(F), n=order, axis=0)
     e, U = np.linalg.eigh(D.T @ D)
     return np.maximum(e, 0.0), U
 
@@ -55,69 +66,131 @@ class Fit:
     values: np.ndarray        # the smoothed numbers, shaped as the input
     sigma: np.ndarray         # (G,) each group's estimated noise (the data's unit; rotations: radians per axis)
     lam: np.ndarray           # (G,) the chosen strength
+    order: np.ndarray | None = None   # (G,) the order of the differences it penalises (2 or 3)
 
 
-def _choose(Z: np.ndarray, e: np.ndarray, groups: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """Per group, the ``λ`` of the grid with the lowest SURE ``Σ_c RSS_c + 2 tr(H) Σ_c σ_c²`` (the
-    constant ``−F Σ σ²`` left out); ``var`` ``(C,)`` each column's noise variance."""
+def _risk(Z: np.ndarray, e: np.ndarray, onehot: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """SURE ``Σ_c RSS_c + 2 tr(H) Σ_c σ_c²`` per grid ``λ`` and group ``(L, G)`` (the constant ``−F Σ σ²``
+    left out), and the smoother's trace per ``λ`` ``(L,)``."""
     h = 1.0 / (1.0 + LAMBDAS[:, None] * e[None])             # (L, F) shrink factors
-    risk_col = ((1.0 - h) ** 2) @ (Z * Z) + 2.0 * h.sum(axis=1)[:, None] * var[None]   # (L, C)
-    G = int(groups.max()) + 1
-    onehot = np.zeros((Z.shape[1], G))
-    onehot[np.arange(Z.shape[1]), groups] = 1.0
-    risk = risk_col @ onehot                                 # (L, G)
-    var_g = var @ onehot                                     # (G,)
     tr = h.sum(axis=1)
+    risk_col = ((1.0 - h) ** 2) @ (Z * Z) + 2.0 * tr[:, None] * var[None]   # (L, C)
+    return risk_col @ onehot, tr
+
+
+def _choose(y: np.ndarray, groups: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per group, the order and ``λ`` with the lowest SURE, or rather the smoothest (least trace) whose
+    risk is within ``TOL`` standard deviations of the least (the risk of a noisy clip is itself noisy,
+    and an estimated noise a little low makes a rougher fit look better)."""
+    F, C = y.shape
+    G = int(groups.max()) + 1
+    onehot = np.zeros((C, G))
+    onehot[np.arange(C), groups] = 1.0
+    var_g = var @ onehot
+    risks, traces = [], []
+    for order in ORDERS:
+        e, U = _basis(F, order)
+        r, tr = _risk(U.T @ y, e, onehot, var)
+        risks.append(r)
+        traces.append(np.broadcast_to(tr[:, None], r.shape))
+    risk = np.concatenate(risks)                             # (K·L, G)
+    tr = np.concatenate(traces)
+    cols = np.arange(G)
     best = np.argmin(risk, axis=0)
-    # the smoothest λ whose risk is within TOL standard deviations of the least (the risk of a noisy
-    # clip is itself noisy, and an estimated noise a little low makes a rougher λ look better)
-    slack = TOL * var_g[None] * np.sqrt(2.0 * np.maximum(tr[best][None] - tr[:, None], 0.0))
-    ok = risk <= risk[best, np.arange(G)][None] + slack
-    pick = np.where(ok, np.arange(len(LAMBDAS))[:, None], -1).max(axis=0)
-    return LAMBDAS[pick]
+    slack = TOL * var_g[None] * np.sqrt(2.0 * np.maximum(tr[best, cols][None] - tr, 0.0))
+    ok = risk <= risk[best, cols][None] + slack
+    pick = np.argmin(np.where(ok, tr, np.inf), axis=0)
+    L = len(LAMBDAS)
+    return LAMBDAS[pick % L], np.asarray(ORDERS)[pick // L]
+
+
+def _end_weights(n: int, lam: float) -> np.ndarray:
+    """Weights of the ``n`` penalised differences: eased by ``END_RELIEF`` at the ends, back to 1 over
+    ``END_SPAN`` times the smoother's bandwidth (``λ^¼`` frames)."""
+    d = np.minimum(np.arange(n), np.arange(n)[::-1]).astype(np.float64)
+    span = max(END_SPAN * lam ** 0.25, 1.0)
+    return 1.0 - END_RELIEF * np.maximum(0.0, 1.0 - d / span)
+
+
+@lru_cache(maxsize=256)
+def _factor(F: int, lam: float, order: int) -> np.ndarray:
+    """Banded Cholesky factor of ``I + λ Dᵀ W D`` (``W``: the eased ends)."""
+    stencil = np.diff(np.eye(order + 1), n=order, axis=0)[0]          # e.g. (1, −2, 1)
+    D = sparse.diags([np.full(F - order, c) for c in stencil], list(range(order + 1)), shape=(F - order, F))
+    A = (sparse.identity(F) + lam * (D.T @ sparse.diags(_end_weights(F - order, lam)) @ D)).todia()
+    ab = np.zeros((order + 1, F))
+    for k in range(order + 1):
+        ab[order - k, k:] = A.diagonal(k)
+    return cholesky_banded(ab)
 
 
 def _solve(y: np.ndarray, groups: np.ndarray, var: np.ndarray,
-           lam: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """One window: the fit of every column ``(F, C)`` and each group's ``λ`` (chosen unless given)."""
+           choice: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """One window: the fit of every column ``(F, C)`` and each group's ``(λ, order)`` (chosen unless given)."""
     F = y.shape[0]
-    e, U = _basis(F)
-    Z = U.T @ y
-    if lam is None:
-        lam = _choose(Z, e, groups, var)
-    h = 1.0 / (1.0 + lam[groups][None] * e[:, None])         # (F, C)
-    fit = U @ (h * Z)
+    G = int(groups.max()) + 1
+    if choice is None:
+        choice = _choose(y, groups, var)
+        # a track alone in its group (a translation axis, a coefficient): its noise also from the
+        # residual of that fit, ``RSS / (F − tr H)`` — nearly unbiased where the fit is right and far more
+        # efficient than the third differences on a still track; the larger of the two is kept (a noise
+        # estimated low picks too rough a fit, and the jitter is what shows)
+        single = np.bincount(groups, minlength=G)[groups] == 1
+        if single.any():
+            lam, order = choice
+            res = np.empty(len(groups))
+            for o in ORDERS:
+                cols = order[groups] == o
+                if cols.any():
+                    e, U = _basis(F, o)
+                    h = 1.0 / (1.0 + lam[groups][cols][None] * e[:, None])
+                    Z = U.T @ y[:, cols]
+                    res[cols] = (((1.0 - h) * Z) ** 2).sum(axis=0) / np.maximum(F - h.sum(axis=0), 1.0)
+            var = np.where(single, np.maximum(var, res), var)
+            choice = _choose(y, groups, var)
+    lam, order = choice
+    cols_of = [np.flatnonzero(groups == g) for g in range(G)]
+
+    def smooth(rhs: np.ndarray) -> np.ndarray:
+        out = np.empty_like(rhs)
+        for g, c in enumerate(cols_of):
+            if len(c):
+                out[:, c] = cho_solve_banded((_factor(F, float(lam[g]), int(order[g])), False), rhs[:, c])
+        return out
+
+    fit = smooth(y)
     # Huber's M-estimate by pseudo-observations (y' = fit + ψ(y − fit), refitted with the same λ): a
     # sample far from the fit, where the outlier tests cannot look (the ends) or below their threshold,
     # pulls the fit with a bounded weight
-    G = len(lam)
     limit = HUBER * np.sqrt(np.bincount(groups, weights=var, minlength=G))[groups]   # (C,)
     for _ in range(ROBUST_ROUNDS):
         r = y - fit
         size = np.sqrt(np.stack([np.bincount(groups, weights=row, minlength=G) for row in r * r]))[:, groups]
         k = np.where(size > limit[None], limit[None] / np.maximum(size, 1e-300), 1.0)
-        fit = U @ (h * (U.T @ (fit + k * r)))
-    return fit, lam
+        fit = smooth(fit + k * r)
+    return fit, choice
 
 
 def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
-                  lam: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  choice: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Smoothing-spline fits of the columns of ``y`` ``(F, C)`` with noise ``sigma`` ``(C,)``; the columns
-    of one group (``groups[c]``, 0..G-1) share their ``λ``, chosen by SURE (unless ``lam`` ``(G,)`` is
-    given). Returns the fits and ``λ`` per group (a long track: one ``λ`` from its middle window)."""
+    of one group (``groups[c]``, 0..G-1) share their ``λ`` and order, chosen by SURE (unless ``choice``
+    ``(λ (G,), order (G,))`` is given). Returns the fits, ``λ`` and the order per group (a long track:
+    chosen on its middle window)."""
     y = np.asarray(y, np.float64)
     F = y.shape[0]
-    if F <= ORDER + 1:
-        return y.copy(), np.zeros(int(groups.max()) + 1 if len(groups) else 0)
-    if F <= WINDOW:
-        var = np.asarray(sigma, np.float64) ** 2
-        return _solve(y, groups, var, lam)
+    G = int(groups.max()) + 1 if len(groups) else 0
+    if F <= max(ORDERS) + 1:
+        return y.copy(), np.zeros(G), np.full(G, ORDERS[0])
     var = np.asarray(sigma, np.float64) ** 2
+    if F <= WINDOW:
+        fit, (lam, order) = _solve(y, groups, var, choice)
+        return fit, lam, order
     step = WINDOW - OVERLAP
     starts = list(range(0, F - WINDOW, step)) + [F - WINDOW]
-    if lam is None:   # one λ per group for the whole track: the window of the clip's middle decides
+    if choice is None:   # one λ per group for the whole track: the window of the clip's middle decides
         mid = starts[len(starts) // 2]
-        _, lam = _solve(y[mid:mid + WINDOW], groups, var, None)
+        _, choice = _solve(y[mid:mid + WINDOW], groups, var, None)
     out = np.zeros_like(y)
     weight = np.zeros(F)
     ramp = np.ones(WINDOW)
@@ -129,10 +202,10 @@ def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
             w[:OVERLAP] = 1.0
         if k == len(starts) - 1:
             w[-OVERLAP:] = 1.0
-        fit, _ = _solve(y[a:a + WINDOW], groups, var, lam)
+        fit, _ = _solve(y[a:a + WINDOW], groups, var, choice)
         out[a:a + WINDOW] += w[:, None] * fit
         weight[a:a + WINDOW] += w
-    return out / weight[:, None], lam
+    return out / weight[:, None], choice[0], choice[1]
 
 
 def _trimmed_scale(d: np.ndarray) -> np.ndarray:
@@ -177,10 +250,10 @@ def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None) -> Fit:
     one ``λ`` per joint from its estimated noise; ``Fit.sigma`` is each joint's RMS noise angle (rad)."""
     F, J = q.shape[:2]
     comp, angle = rotation_noise(q, good)
-    fit, lam = penalised_fit(q.reshape(F, J * 4), np.repeat(np.arange(J), 4), comp.reshape(-1))
+    fit, lam, order = penalised_fit(q.reshape(F, J * 4), np.repeat(np.arange(J), 4), comp.reshape(-1))
     out = fit.reshape(F, J, 4)
     out /= np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
-    return Fit(out, angle, lam)
+    return Fit(out, angle, lam, order)
 
 
 def smooth_vectors(x: np.ndarray, good: np.ndarray | None = None) -> Fit:
@@ -191,8 +264,8 @@ def smooth_vectors(x: np.ndarray, good: np.ndarray | None = None) -> Fit:
     C = flat.shape[1]
     g = None if good is None else np.broadcast_to(np.asarray(good, bool).reshape(F, -1), (F, C))
     sig = vector_noise(flat, g)
-    fit, lam = penalised_fit(flat, np.arange(C), sig)
-    return Fit(fit.reshape(x.shape), sig, lam)
+    fit, lam, order = penalised_fit(flat, np.arange(C), sig)
+    return Fit(fit.reshape(x.shape), sig, lam, order)
 
 
 __all__ = ["Fit", "penalised_fit", "rotation_noise", "smooth_rotations", "smooth_vectors", "vector_noise"]

@@ -314,17 +314,10 @@ def _read_member(z: zipfile.ZipFile, info: zipfile.ZipInfo, where: str, error: t
 def read_text(path: str | Path, error: type[Exception], what: str = "file", max_bytes: int = MAX_TEXT_BYTES) -> str:
     """A UTF-8 text file of at most ``max_bytes``; errors name the byte of bad UTF-8."""
     p = Path(path)
-    try:
-        with open_regular(p, error, what) as f:
-            data = f.read(max_bytes + 1)
-    except FileNotFoundError:
-        raise error(f"{p}: cannot read {what} (file not found)") from None
-    except IsADirectoryError:
-        raise error(f"{p}: is a folder, not a {what}") from None
-    except OSError as e:
-        raise error(f"{p}: cannot read {what} ({e.strerror or e})") from None
-    if len(data) > max_bytes:
-        raise error(f"{p}: {what} is over the {max_bytes >> 20} MiB limit")
+    with open_bounded(p, error, what, max_bytes) as f:
+        data = f.read(max_bytes + 1)
+    if len(data) > max_bytes:   # grew since it was opened
+        raise error(f"{p}: the {what} is over the {max_bytes >> 20} MiB limit")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:

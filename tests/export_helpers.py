@@ -125,3 +125,19 @@ def validate(paths: list[Path]) -> dict[str, dict]:
     out = subprocess.run(["node", str(VALIDATOR), *map(str, paths)], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     return {r["file"]: r["report"] for r in json.loads(out.stdout)}
+
+
+def sub_lod(model: Model, lod: int, step: int, uvs: bool = True) -> Model:
+    """A coarser stand-in LOD cut from ``model`` (every ``step``-th face), sharing its skeleton;
+    ``uvs``: keep the UV layout (its faces cut alike)."""
+    faces = model.mesh.faces[::step]
+    used = np.unique(faces)
+    remap = np.full(model.mesh.num_vertices, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    m = model.mesh
+    uv_faces = m.uv_faces[::step] if uvs and m.uv_faces is not None else None
+    mesh = LodMesh(lod, m.vertices[used], remap[faces].astype(np.int32), m.skin_indices[used], m.skin_weights[used],
+                   m.identity_shapes[:, used], m.expression_shapes[:, used], m.identity_names, m.expression_names,
+                   m.uvs if uvs else None, uv_faces)
+    return Model(model.definition, model.skeleton, mesh, model.bind_world, None, model.sources,
+                 model.notes if uvs else None)

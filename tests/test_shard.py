@@ -222,7 +222,8 @@ def test_report_size_cap(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     with open(paths[2], "ab") as f:
         f.write(b" " * (2 << 20))
     r = _merge_cli(paths, tmp_path / "all.json")
-    assert r.exit_code == 4 and f"error: {paths[2]}: report is over the 1 MiB limit" in r.output, r.output
+    assert r.exit_code == 4 and f"error: {paths[2]}: the report is " in r.output, r.output
+    assert "bytes, over the 1 MiB limit" in r.output, r.output
     monkeypatch.setattr(rep, "MAX_MERGE_BYTES", 2 << 20)
     r = _merge_cli(paths, tmp_path / "all.json")
     assert r.exit_code == 4 and "error: report merge: the reports hold" in r.output, r.output

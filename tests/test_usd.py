@@ -23,7 +23,7 @@ from mhr_cli.errors import InvalidOutput, InvalidParameters  # noqa: E402
 from mhr_cli.model import LodMesh, Model  # noqa: E402
 from mhr_cli.params import Params  # noqa: E402
 from mhr_cli.correctives import Correctives  # noqa: E402
-from tests.export_helpers import coefficients, rig  # noqa: E402
+from tests.export_helpers import coefficients, rig, sub_lod  # noqa: E402
 
 TOL_CM = 1e-2
 EXTS = ("usda", "usdc", "usdz")
@@ -103,20 +103,6 @@ def animation(model: Model, target: Params, frames: int = 4, seed: int = 0) -> P
     s = np.linspace(0.0, 1.0, frames)[:, None]
     expr = rng.uniform(0.0, 0.8, (frames, model.mesh.expression_shapes.shape[0]))
     return Params(target.identity, target.pose * s, expr, fps=24.0)
-
-
-def sub_lod(model: Model, lod: int, step: int) -> Model:
-    """A coarser stand-in LOD cut from ``model`` (every ``step``-th face), sharing its skeleton."""
-    faces = model.mesh.faces[::step]
-    used = np.unique(faces)
-    remap = np.full(model.mesh.num_vertices, -1, np.int64)
-    remap[used] = np.arange(len(used))
-    m = model.mesh
-    uv_faces = m.uv_faces[::step] if m.uv_faces is not None else None
-    mesh = LodMesh(lod, m.vertices[used], remap[faces].astype(np.int32), m.skin_indices[used], m.skin_weights[used],
-                   m.identity_shapes[:, used], m.expression_shapes[:, used], m.identity_names, m.expression_names,
-                   m.uvs, uv_faces)
-    return Model(model.definition, model.skeleton, mesh, model.bind_world, None, model.sources, model.notes)
 
 
 @pytest.fixture(scope="session")

@@ -28,8 +28,9 @@ import pytest
 
 from mhr_cli.evaluate import RigOptions
 from mhr_cli.export import write_export
-from mhr_cli.model import LodMesh, Model
+from mhr_cli.model import Model
 from mhr_cli.params import Params
+from tests.export_helpers import sub_lod
 
 pytestmark = pytest.mark.blender
 
@@ -88,18 +89,6 @@ def animation(model: Model, target: Params, frames: int, fps: float = 24.0, seed
     return Params(target.identity, pose, expr, fps=fps)
 
 
-def stand_in_lod(model: Model, lod: int, step: int) -> Model:
-    """A coarser LOD cut from ``model`` (every ``step``-th face); real LODs come with the default model."""
-    faces = model.mesh.faces[::step]
-    used = np.unique(faces)
-    remap = np.full(model.mesh.num_vertices, -1, np.int64)
-    remap[used] = np.arange(len(used))
-    m = model.mesh
-    mesh = LodMesh(lod, m.vertices[used], remap[faces].astype(np.int32), m.skin_indices[used], m.skin_weights[used],
-                   m.identity_shapes[:, used], m.expression_shapes[:, used], m.identity_names, m.expression_names)
-    return Model(model.definition, model.skeleton, mesh, model.bind_world, None, model.sources)
-
-
 @dataclass
 class Case:
     name: str
@@ -117,7 +106,7 @@ USD_CASES = [
     Case("usdz-bake-identity", ".usdz", lambda s, m: animation(m, sam3d_params(s["img_subj00"]), 3), [0, 2],
          {"bake_identity": True}),
     Case("usdc-lod-variants", ".usdc", lambda s, m: animation(m, sam3d_params(s["img_subj01"]), 2), [0, 1],
-         lods=lambda m: {5: stand_in_lod(m, 5, 2), m.lod: m}),
+         lods=lambda m: {5: sub_lod(m, 5, 2, uvs=False), m.lod: m}),
 ]
 # UsdSkel stores animated joint scales as half floats (formats/usd.py, quantise_scales): joints stay
 # exact, but a vertex r cm from a scaled joint moves by up to r · 2.4e-4 — UsdSkel's own skinning of

@@ -89,6 +89,24 @@ class Interrupted(BaseException):
         self.exit_code = 128 + signum
 
 
+def note_batch_progress(error: BaseException, finished: int, total: int) -> None:
+    """Remember on an interrupt (``KeyboardInterrupt`` or :class:`Interrupted`) how far its batch got."""
+    error.mhr_batch = (finished, total)  # type: ignore[attr-defined]
+
+
+def interrupted_line(error: BaseException) -> str:
+    """The one line the CLI prints for an interrupt: the signal, and for a batch how many of its
+    jobs finished (their files stay) and that nothing else was written."""
+    signum = getattr(error, "exit_code", 130) - 128
+    name = {2: "SIGINT", 15: "SIGTERM", 1: "SIGHUP"}.get(signum, f"signal {signum}")
+    batch = getattr(error, "mhr_batch", None)
+    if batch is None or batch[1] <= 1:   # one file: it was not written
+        return f"error: interrupted ({name}); nothing left behind"
+    done, total = batch
+    kept = "their files kept; " if done else ""
+    return f"error: interrupted ({name}): {done} of {total} jobs finished, {kept}nothing else written"
+
+
 MAX_MESSAGE = 300
 
 

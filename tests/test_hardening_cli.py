@@ -252,7 +252,8 @@ def test_item11_interrupt_exit_codes(tmp_path: Path, sig: int, code: int) -> Non
     p.send_signal(sig)
     out, err = p.communicate(timeout=120)
     assert p.returncode == code, err
-    assert err.strip().splitlines() == ["error: interrupted; nothing left behind"]
+    name = "SIGINT" if sig == signal.SIGINT else "SIGTERM"
+    assert err.strip().splitlines() == [f"error: interrupted ({name}); nothing left behind"]
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 

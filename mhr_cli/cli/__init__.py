@@ -17,7 +17,7 @@ from mhr_cli.cli import eval as eval_cmd
 from mhr_cli.cli import animate, convert, export, fit, info, mapping, preview, report, sample
 from mhr_cli.cli.shared import CliError
 from mhr_cli.constants import __version__
-from mhr_cli.errors import Interrupted, MhrError, one_line, reset_notes, user_facing
+from mhr_cli.errors import Interrupted, MhrError, interrupted_line, one_line, reset_notes, user_facing
 
 
 class MhrGroup(click.Group):
@@ -55,11 +55,11 @@ class MhrGroup(click.Group):
                 raise
             err = write_error(e.filename, e)
             raise CliError(str(err), err.exit_code) from None
-        except KeyboardInterrupt:
-            click.echo("error: interrupted; nothing left behind", err=True)
+        except KeyboardInterrupt as e:
+            click.echo(interrupted_line(e), err=True)
             raise click.exceptions.Exit(130) from None
         except Interrupted as e:
-            click.echo("error: interrupted; nothing left behind", err=True)
+            click.echo(interrupted_line(e), err=True)
             raise click.exceptions.Exit(e.exit_code) from None
         finally:
             warnings.showwarning = old

@@ -10,20 +10,34 @@ nanny; the scheduler runs the job again on another worker, up to ``allowed-failu
 (set here for ``local:N``; a real cluster's scheduler has its own setting, 3 by default), and
 then reports ``KilledWorker``, which fails that job only.
 
+Workers do not publish: a job's files stay in its staging folder until its result reaches the
+client, which moves them into place (:func:`mhr_cli.distributed.staging.commit`). An interrupted
+run (Ctrl-C, SIGTERM) is cancelled: no result is published after the interrupt, the cluster is
+closed with Dask's logs silenced, and the staging folders of this run's jobs are removed. The
+workers of ``local:N`` ignore SIGINT (a terminal's Ctrl-C reaches its whole process group): the
+client alone decides when they stop.
+
 dask and distributed are an optional extra: ``pip install "mhr-cli[distributed]"``.
 """
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import hashlib
 import itertools
+import logging
+import secrets
+import signal
 import socket
+import threading
 import warnings
-from typing import Any
+from pathlib import Path
+from typing import Any, Iterator
 
 from mhr_cli.distributed.address import TIMEOUT_VARIABLE, check_scheduler
 from mhr_cli.distributed.job import Job, JobResult, call_job
+from mhr_cli.distributed.staging import Pending, commit, deferred, discard, remove_run_staging
 from mhr_cli.errors import InvalidOutput, UsageError
 
 IN_FLIGHT = 10000       # jobs handed to the scheduler at once; the rest wait on the client
@@ -52,31 +66,59 @@ def start_local_cluster(workers: int, retries: int) -> Any:
                if k != "MALLOC_TRIM_THRESHOLD_"}
     with dask.config.set({"distributed.scheduler.allowed-failures": retries,
                           "distributed.nanny.pre-spawn-environ": environ}):
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _sigint_ignored():
             warnings.simplefilter("ignore")   # its sockets and ports are its own business
             return dist.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                      dashboard_address="127.0.0.1:0", silence_logs=40)
 
 
-def preload_plugin(modules: list[str]) -> Any:
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while the block spawns worker processes, which inherit that (a terminal's
+    Ctrl-C then reaches only the client; a Ctrl-C during these seconds is lost)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def ignore_sigint() -> None:
+    """On a local worker (its main thread): SIGINT ignored, e.g. after the nanny restarted it."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def call_deferred(token: str, fn: Any, payload: Any) -> tuple[JobResult, Pending]:
+    """A job on a Dask worker: its result and the moves the client makes (it publishes nothing)."""
+    return deferred(token, call_job, fn, payload)
+
+
+def preload_plugin(modules: list[str], local: bool = False) -> Any:
     """A worker plugin that imports the jobs' modules on every worker (also restarted ones) before
     it runs a task. Without it a worker's event loop, unpickling a task, and its task thread,
-    importing a writer lazily, can deadlock on the import locks of a shared extension module."""
+    importing a writer lazily, can deadlock on the import locks of a shared extension module.
+    ``local`` (a ``local:N`` cluster's workers): SIGINT ignored there too."""
     dist = _distributed()
 
     class MhrPreload(dist.WorkerPlugin):
-        name = "mhr-preload-" + hashlib.sha1(" ".join(modules).encode()).hexdigest()[:12]
+        name = "mhr-preload-" + hashlib.sha1((" ".join(modules) + f" {local}").encode()).hexdigest()[:12]
 
-        def __init__(self, names: list[str]):
-            self.names = names
+        def __init__(self, names: list[str], local: bool):
+            self.names, self.local = names, local
 
         def setup(self, worker: Any) -> None:  # noqa: ARG002
             import importlib
 
+            if self.local:
+                ignore_sigint()
             for n in self.names:
                 importlib.import_module(n)
 
-    return MhrPreload(modules)
+    return MhrPreload(modules, local)
 
 
 def probe_scheduler(address: str, timeout: float) -> None:
@@ -156,24 +198,33 @@ class DaskBackend:
         except (OSError, TimeoutError) as e:
             self.close()
             raise InvalidOutput(f"--scheduler {address}: cannot connect to the Dask scheduler ({e})") from None
-        if modules:
-            self.client.register_plugin(preload_plugin(sorted(set(modules))))
+        if modules or self.cluster is not None:
+            self.client.register_plugin(preload_plugin(sorted(set(modules or [])), self.cluster is not None))
         self.done = dist.as_completed(loop=self.client.loop)
         self.jobs: dict[str, Job] = {}
+        self.futures: dict[str, Any] = {}
+        self.pending: dict[str, Pending] = {}
         self.killed = dist.KilledWorker
+        self.token = secrets.token_hex(6)          # this run's staging folders carry it
+        self.targets: set[tuple[Path, str]] = set()  # (folder, output name) of every job sent
+        self.cancelled = False
 
     def submit(self, job: Job) -> None:
         digest = hashlib.sha1(job.key.encode("utf-8")).hexdigest()[:12]
         key = f"mhr-{job.kind}-{digest}-{next(_TOKENS)}"
-        fut = self.client.submit(call_job, job.fn, job.payload, key=key, pure=False, retries=0)
+        self.targets.update((Path(f), n) for f in job.folders for n in job.stage_names)
+        fut = self.client.submit(call_deferred, self.token, job.fn, job.payload, key=key, pure=False, retries=0)
         self.jobs[fut.key] = job
+        self.futures[fut.key] = fut
         self.done.add(fut)
 
     def next_done(self) -> tuple[Job, JobResult]:
         fut = next(self.done)
         job = self.jobs.pop(fut.key)
+        self.futures.pop(fut.key, None)
         try:
-            return job, fut.result()
+            result, self.pending[job.key] = fut.result()
+            return job, result
         except self.killed as e:
             return job, job.failed(f"worker process died while running this job, too often: {e}")
         except Exception as e:  # the task could not run (pickling, a lost scheduler, a cancelled task)
@@ -181,11 +232,42 @@ class DaskBackend:
         finally:
             fut.release()
 
+    def publish(self, job: Job, result: JobResult) -> JobResult:
+        """Move the job's files into place (the engine calls this with SIGINT and SIGTERM held);
+        after :meth:`cancel`, never: its staging is removed instead."""
+        pending = self.pending.pop(job.key, None)
+        if pending is None:
+            return result
+        if self.cancelled:
+            discard(pending)
+            return job.failed("not published: the run was interrupted")
+        try:
+            commit(pending)
+        except OSError as e:
+            result.status, result.exit_code, result.outputs = "failed", InvalidOutput.exit_code, []
+            result.error = f"{e.filename or 'output'}: cannot move into place ({e.strerror or e})"
+        return result
+
+    def cancel(self) -> None:
+        """The run is interrupted: nothing is published from now on, Dask's shutdown is silent."""
+        self.cancelled = True
+        logging.disable(logging.CRITICAL)
+
     def close(self) -> None:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            client = getattr(self, "client", None)
-            if client is not None:
-                client.close()
-            if self.cluster is not None:
-                self.cluster.close()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                client = getattr(self, "client", None)
+                if client is not None:
+                    if getattr(self, "cancelled", False) and self.futures:
+                        with contextlib.suppress(Exception):
+                            client.cancel(list(self.futures.values()), force=True)
+                    client.close()
+                if self.cluster is not None:
+                    self.cluster.close()
+        finally:
+            if getattr(self, "cancelled", False):
+                for pending in self.pending.values():
+                    discard(pending)
+                remove_run_staging(self.targets, getattr(self, "token", ""))
+                logging.disable(logging.NOTSET)

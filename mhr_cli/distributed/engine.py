@@ -13,9 +13,11 @@ scheduler's ``allowed-failures``), after which the job fails with that reason.
 from __future__ import annotations
 
 import collections
+import contextlib
 import signal
+import threading
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from mhr_cli.distributed.address import check_scheduler
 from mhr_cli.distributed.dask_engine import DaskBackend
@@ -111,7 +113,12 @@ def run_jobs(jobs: Sequence[Job], engine: Engine = Engine(), progress: Tick | No
                 break
             job, result = backend.next_done()
             in_flight -= 1
-            _settle(job, result, tick, finish, dependents, waiting, ready, ticked=backend.ticks_inside)
+            with held_signals():   # published, journaled and reported as one step
+                result = backend.publish(job, result)
+                _settle(job, result, tick, finish, dependents, waiting, ready, ticked=backend.ticks_inside)
+    except BaseException:
+        backend.cancel()   # Ctrl-C, SIGTERM, a failing callback: nothing more is published
+        raise
     finally:
         backend.close()
     _clean(jobs)
@@ -119,6 +126,24 @@ def run_jobs(jobs: Sequence[Job], engine: Engine = Engine(), progress: Tick | No
     for j in missing:
         finish(j, j.failed("not run: its dependencies never finished"))
     return [results[j.key] for j in jobs]
+
+
+@contextlib.contextmanager
+def held_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM held back while the block runs, then delivered (on the main thread; a
+    no-op elsewhere): a job's files, journal record and report line are never half done."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    old = {s: signal.signal(s, lambda signum, frame: got.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if got:
+            signal.raise_signal(got[0])
 
 
 def _dependencies(todo: list[Job], keys: set[str], results: dict[str, JobResult]
@@ -196,6 +221,12 @@ class _Serial:
         if job.steps > done[0]:
             self.tick(job.steps - done[0])   # a failed job's remaining steps
         return job, result
+
+    def publish(self, job: Job, result: JobResult) -> JobResult:  # noqa: ARG002 - the job published itself
+        return result
+
+    def cancel(self) -> None:
+        pass
 
     def close(self) -> None:
         pass
@@ -288,6 +319,12 @@ class _Processes:
         """Back to the full pool once no job that shared a death is waiting or running."""
         if not self.quarantine and not self.futures:
             self.capacity = self.workers
+
+    def publish(self, job: Job, result: JobResult) -> JobResult:  # noqa: ARG002 - the worker published
+        return result
+
+    def cancel(self) -> None:
+        pass
 
     def close(self) -> None:
         # interrupted: queued jobs are dropped; running ones finish (atomically)

@@ -23,7 +23,7 @@ from mhr_cli.distributed.engine import Engine, engine_for, run_jobs
 from mhr_cli.distributed.job import Job, JobResult, Tick, parse_shard, select_shard
 from mhr_cli.distributed.journal import Journal, journal_path, read_previous
 from mhr_cli.distributed.report import batch_report, batch_section, check_report_path, write_report
-from mhr_cli.errors import InvalidOutput, UsageError
+from mhr_cli.errors import Interrupted, InvalidOutput, UsageError, note_batch_progress
 from mhr_cli.outputs import OutputRun, check_output, check_outputs
 
 ReportBuilder = Callable[[dict[str, Any], list[Job], list[JobResult], float], dict[str, Any]]
@@ -120,7 +120,9 @@ def run_batch(command: str, jobs: Sequence[Job], setup: BatchSetup, on_result: C
 
         try:
             results = run_jobs(selected, setup.engine, progress, count, journal, setup.resume)
-        except BaseException:
+        except BaseException as e:
+            if isinstance(e, (KeyboardInterrupt, Interrupted)):
+                note_batch_progress(e, ended[0], len(selected))
             if fresh_journal and not ended[0]:   # no job ended (a scheduler never reached): no journal
                 run.wrote([setup.journal_path])
             raise

@@ -10,10 +10,18 @@ its owner is provably gone: a process of this host whose pid no longer runs (or 
 started after the folder was last written: the pid was reused), or, for another host's worker,
 a folder nothing was written into for :data:`STALE_AFTER_S` (24 hours). A concurrent run in the
 same folder, with the same output names, never loses its live staging.
+
+On a Dask cluster the worker does not publish: inside :func:`deferred` a job's :func:`publish`
+only records the moves (and the files' records, hashed in staging), its staging folders stay,
+and the client makes the moves with :func:`commit` when the result arrives, unless the run was
+interrupted (then :func:`discard` removes them). A deferred staging folder's name holds the run's
+token (``.NAME.mhr-HOST-PID-N-TOKEN-RANDOM``), so an interrupted client also finds and removes
+the staging of jobs whose results never reached it (:func:`remove_run_staging`).
 """
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import itertools
 import os
 import re
@@ -22,7 +30,8 @@ import socket
 import tempfile
 import time
 from pathlib import Path
-from typing import Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Iterator
 
 from mhr_cli.files import sha256_file
 from mhr_cli.outputs import remove_prefixed, short_name
@@ -45,7 +54,81 @@ def staging_prefix(name: str) -> str:
     """The hidden prefix of a staging folder for the output ``name`` (host and pid make it unique
     across a cluster's workers, and let a later run tell a dead process's folder; the counter
     across a process's jobs)."""
-    return f"{name_prefix(name)}{_host()}-{os.getpid()}-{next(_COUNTER)}-"
+    pending = _PENDING.get()
+    token = f"{pending.token}-" if pending is not None else ""
+    return f"{name_prefix(name)}{_host()}-{os.getpid()}-{next(_COUNTER)}-{token}"
+
+
+@dataclass
+class Pending:
+    """What a deferred job left for the client: the moves (staged file → final path, in order),
+    the staging folders to remove after them, and each final path's record."""
+
+    token: str
+    moves: list[tuple[str, str]] = field(default_factory=list)
+    stagings: list[str] = field(default_factory=list)
+    records: dict[str, dict] = field(default_factory=dict)
+
+
+_PENDING: contextvars.ContextVar[Pending | None] = contextvars.ContextVar("mhr_pending_publish", default=None)
+
+
+def deferred(token: str, fn: Callable[..., Any], *args: Any) -> tuple[Any, Pending]:
+    """Run ``fn(*args)`` with its :func:`publish` calls deferred (see the module); its return value
+    and what the client must :func:`commit` (or :func:`discard`)."""
+    pending = Pending(token)
+    mark = _PENDING.set(pending)
+    try:
+        return fn(*args), pending
+    except BaseException:
+        discard(pending)
+        raise
+    finally:
+        _PENDING.reset(mark)
+
+
+def commit(pending: Pending) -> None:
+    """Move a deferred job's files into place and remove its staging folders (an ``OSError`` of a
+    move propagates after the staging folders are gone)."""
+    try:
+        for src, dst in pending.moves:
+            os.replace(src, dst)
+    finally:
+        discard(pending)
+
+
+def discard(pending: Pending) -> None:
+    """Remove a deferred job's staging folders and whatever is still in them."""
+    for folder in pending.stagings:
+        shutil.rmtree(folder, ignore_errors=True)
+    pending.moves, pending.stagings = [], []
+
+
+def remove_run_staging(folders_and_names: Iterable[tuple[Path, str]], token: str) -> int:
+    """Remove every staging folder of the run ``token`` for these outputs (an interrupted client:
+    the staging of jobs whose results never came back); how many."""
+    removed = 0
+    for folder, name in set(folders_and_names):
+        try:
+            names = os.listdir(folder)
+        except OSError:
+            continue
+        prefix = name_prefix(name)
+        for entry in names:
+            if entry.startswith(prefix) and f"-{token}-" in entry[len(prefix):]:
+                p = Path(folder) / entry
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p, ignore_errors=True)
+                    removed += 1
+    return removed
+
+
+def output_record(path: Path) -> dict:
+    """The record (path, bytes, sha256) of a published output: in a deferred job, of its staged file."""
+    pending = _PENDING.get()
+    if pending is not None and str(path) in pending.records:
+        return dict(pending.records[str(path)])
+    return {"path": str(path), "bytes": Path(path).stat().st_size, "sha256": sha256_file(path)}
 
 
 def _alive(pid: int) -> bool:
@@ -124,21 +207,42 @@ def staged(folder: Path, name: str) -> Iterator[Path]:
     """A fresh staging folder in ``folder`` for the output ``name``; removed when the block ends
     (whatever it did not move into place goes with it)."""
     prefix = staging_prefix(name)
+    pending = _PENDING.get()
+    keep = False
     try:
-        yield Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+        path = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+        moves = len(pending.moves) if pending is not None else 0
+        try:
+            yield path
+        except BaseException:
+            if pending is not None:   # the block failed: none of its files is to be moved
+                del pending.moves[moves:]
+            raise
+        if pending is not None and len(pending.moves) > moves:
+            pending.stagings.append(str(path))   # the client moves its files, then removes it
+            keep = True
     finally:
         # by prefix, so the clean-up finds the folder even if a signal lands between its creation
         # and the assignment (no globbing: output names may hold [ ] * ?)
-        remove_prefixed(folder, prefix)
+        if not keep:
+            remove_prefixed(folder, prefix)
 
 
 def publish(staging: Path, folder: Path, files: Iterable[Path]) -> list[dict]:
-    """Move the complete ``files`` (inside ``staging``) into ``folder``; their records."""
+    """Move the complete ``files`` (inside ``staging``) into ``folder``; their records. Inside
+    :func:`deferred` the moves are only recorded, for the client's :func:`commit`."""
     out = []
+    pending = _PENDING.get()
     for f in files:
         final = folder / Path(f).relative_to(staging)
-        os.replace(f, final)
-        out.append({"path": str(final), "bytes": final.stat().st_size, "sha256": sha256_file(final)})
+        if pending is not None:   # deferred: the client moves it (see the module)
+            rec = {"path": str(final), "bytes": Path(f).stat().st_size, "sha256": sha256_file(f)}
+            pending.moves.append((str(f), str(final)))
+            pending.records[str(final)] = rec
+        else:
+            os.replace(f, final)
+            rec = {"path": str(final), "bytes": final.stat().st_size, "sha256": sha256_file(final)}
+        out.append(rec)
     return out
 
 

@@ -20,9 +20,9 @@ import numpy as np
 
 from mhr_cli.distributed.cache import cached_model, model_files
 from mhr_cli.distributed.job import FileGroup, Job, JobResult, guarded, job_keys
+from mhr_cli.distributed.staging import output_record
 from mhr_cli.errors import InvalidOutput
 from mhr_cli.evaluate import RigOptions
-from mhr_cli.files import sha256_file
 from mhr_cli.formats import format_for
 from mhr_cli.motion.camera import read_trajectory
 from mhr_cli.motion.clips import Clip
@@ -85,7 +85,7 @@ def animate_job(spec: AnimateSpec, tick: Callable[[int], None]) -> JobResult:  #
         files = write_animation(anim, spec.output, {model.lod: model}, output_kind(spec.output, spec.fmt),
                                 spec.rig(anim.fps))
         stages.update(read=t1 - t0, animate=t2 - t1, write=time.perf_counter() - t2)
-        outputs = [{"path": str(f), "bytes": f.stat().st_size, "sha256": sha256_file(f)} for f in files]
+        outputs = [output_record(f) for f in files]   # (a Dask worker's: still in staging)
         n_out = sum(s.num_frames for s in anim.segments)
         return outputs, {"frames": {"input": obs.num_frames, "with_estimate": int(np.sum(obs.valid)),
                                     "output": n_out},

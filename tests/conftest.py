@@ -95,6 +95,8 @@ SLOW_TESTS = frozenset({
     "tests/test_distributed.py::test_cli_export_on_a_scheduler_address_and_env",
     "tests/test_distributed.py::test_cli_fit_in_chunks_on_local_cluster",
     "tests/test_distributed.py::test_mixed_batch_on_the_cluster_is_byte_identical",
+    "tests/test_distributed.py::test_an_interrupted_local_cluster_run_leaves_nothing",
+    "tests/test_distributed.py::test_the_client_publishes_and_never_after_the_interrupt",
     "tests/test_distributed_fit.py::test_stitched_fit_matches_the_one_chain_fit",
     "tests/test_evaluation_threads.py::test_one_and_two_blas_threads_give_the_same_bytes",
     "tests/test_export.py::test_default_model_every_lod_validates",

@@ -136,3 +136,14 @@ def combine(*groups: tuple[str, list]) -> list:  # noqa: ANN001
             out.append(replace(j, key=f"{prefix}/{j.key}", index=len(out),
                                after=tuple(f"{prefix}/{k}" for k in j.after)))
     return out
+
+
+def stage_one(target: Path, tick) -> "object":  # noqa: ANN001
+    """Writes ``target`` through a staging folder and publishes it (on a Dask worker: deferred)."""
+    from mhr_cli.distributed import JobResult
+    from mhr_cli.distributed.staging import publish, staged
+
+    with staged(target.parent, target.name) as stage:
+        (stage / target.name).write_text("done")
+        outputs = publish(stage, target.parent, [stage / target.name])
+    return JobResult(-1, "ok", outputs=outputs)

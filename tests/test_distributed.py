@@ -298,3 +298,95 @@ def test_cli_unreachable_scheduler_fails_in_seconds(which, closed_port, silent_p
     assert ("Connection refused" if which == "refused" else "no Dask scheduler answered within 2 s") in lines[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["jobs.json"]      # no out/, no report
     assert seconds < 2 + 20, f"{seconds:.1f} s"         # the interpreter, numpy and Dask imports: a few seconds
+
+
+# -- an interrupted Dask run: one line, nothing left, nothing published after it ---------------------
+
+INTERRUPTIBLE = """
+import signal, sys
+# as in a terminal's foreground job (a test runner started in the background inherits SIGINT ignored)
+signal.signal(signal.SIGINT, signal.default_int_handler)
+from mhr_cli.cli import main
+main(sys.argv[1:], prog_name="mhr")
+"""
+INTERRUPTED_LINE = re.compile(r"error: interrupted \((SIGINT|SIGTERM)\): (\d+) of 8 jobs finished, their files kept; "
+                              r"nothing else written")
+
+
+def _tree(folder: Path) -> dict[str, int]:
+    return {p.relative_to(folder).as_posix(): p.stat().st_size for p in sorted(folder.rglob("*"))}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_local_cluster_run_leaves_nothing(sig, lod6_model, reference_dir, tmp_path) -> None:  # noqa: ANN001
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) or SIGTERM (to the CLI alone)
+    in the middle of a ``--scheduler local:2`` batch of 8 OBJ sequences: exit 130/143, one line on
+    the terminal (no worker tracebacks, no Dask logs), no staging folder, nothing published once the
+    CLI has exited, the finished jobs in the journal; ``--resume`` then runs only the rest."""
+    from tests.distributed_helpers import write_params_json
+
+    write_params_json(lod6_model, tmp_path / "p.json", frames=150)
+    manifest = tmp_path / "m.json"
+    manifest.write_text(json.dumps({"defaults": {"lod": 6}, "jobs": [
+        {"params": "p.json", "output": f"s{i}.obj"} for i in range(8)]}))
+    out, report = tmp_path / "out", tmp_path / "r.json"
+    args = ["export", "--assets", str(reference_dir), "--params", str(manifest), "-o", str(out),
+            "--scheduler", "local:2", "--report", str(report)]
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    p = subprocess.Popen([sys.executable, "-c", INTERRUPTIBLE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, env=env, start_new_session=True)
+    assert p.stdout is not None
+    line = p.stdout.readline()
+    assert line.startswith("wrote "), line   # the first job is published: the batch runs
+    if sig == signal.SIGINT:
+        os.killpg(p.pid, sig)
+    else:
+        p.send_signal(sig)
+    t0 = time.perf_counter()
+    _, err = p.communicate(timeout=120)
+    seconds = time.perf_counter() - t0
+    assert p.returncode == 128 + sig, err
+    lines = [ln for ln in err.splitlines() if not ln.startswith("warning: ")]
+    assert len(lines) == 1, err
+    m = INTERRUPTED_LINE.fullmatch(lines[0])
+    assert m and m.group(1) == signal.Signals(sig).name, lines
+    assert seconds < 30
+    at_exit = _tree(out)
+    time.sleep(3)   # a worker's job that ends now must not appear
+    assert _tree(out) == at_exit
+    assert [n for n in at_exit if ".mhr-" in n] == []
+    records = [json.loads(ln) for ln in Path(f"{report}.journal").read_text().splitlines()]
+    done = {Path(r["result"]["outputs"][0]["path"]).name.split("_")[0] for r in records if "result" in r}
+    finished = int(m.group(2))
+    assert 1 <= finished < 8 and len(done) == finished == sum("result" in r for r in records)
+    assert {n.split("_")[0].split(".")[0] for n in at_exit} == done   # only the finished jobs' files
+    r = _cli(*args, "--resume")
+    assert r.exit_code == 0, r.output
+    assert f"8 jobs: 8 ok, 0 failed, {finished} finished earlier (--resume)" in r.output, r.output
+    assert {n.split("_")[0].split(".")[0] for n in _tree(out)} == {f"s{i}" for i in range(8)}
+    assert hidden(out) == []
+
+
+def test_the_client_publishes_and_never_after_the_interrupt(cluster, tmp_path) -> None:  # noqa: ANN001
+    """A worker only stages a job's files; the client moves them into place, unless the run was
+    cancelled, when it removes the staging instead."""
+    from mhr_cli.distributed.dask_engine import DaskBackend
+    from mhr_cli.distributed.job import Job
+    from tests.distributed_helpers import stage_one
+
+    backend = DaskBackend(cluster.scheduler_address, 2)
+    try:
+        for name in ("kept.txt", "late.txt"):
+            backend.submit(Job(name, 0, name, stage_one, tmp_path / name, folders=(tmp_path,), stage_names=(name,)))
+        first, r1 = backend.next_done()
+        second, r2 = backend.next_done()
+        assert len(hidden(tmp_path)) == 2 and not any(p.is_file() for p in tmp_path.iterdir())  # staged only
+        assert r1.outputs[0]["path"] == str(tmp_path / first.key) and r1.outputs[0]["bytes"] == 4
+        assert backend.publish(first, r1).ok
+        assert (tmp_path / first.key).read_text() == "done"
+        backend.cancel()
+        late = backend.publish(second, r2)
+        assert not late.ok and late.error == "not published: the run was interrupted"
+    finally:
+        backend.close()
+    assert sorted(os.listdir(tmp_path)) == [first.key]

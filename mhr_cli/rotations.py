@@ -125,16 +125,17 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     ], -2)
 
 
-def continuous_quaternions(q: np.ndarray) -> np.ndarray:
+def continuous_quaternions(q: np.ndarray, inplace: bool = False) -> np.ndarray:
     """Flip signs along the frame axis (axis 0) so consecutive keys lie in one hemisphere.
 
-    Interpolating between such keys takes the short way; the rotations are unchanged.
+    Interpolating between such keys takes the short way; the rotations are unchanged. ``inplace``:
+    the signs of ``q`` itself (a float64 array) are flipped, no copy is made.
     """
     q = np.asarray(q, dtype=np.float64)
     if q.shape[0] < 2:
-        return q.copy()
+        return q if inplace else q.copy()
     dots = np.einsum("...c,...c->...", q[1:], q[:-1])
     flips = np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)
-    out = q.copy()
+    out = q if inplace else q.copy()
     out[1:] *= flips[..., None]
     return out

@@ -22,16 +22,19 @@ from mhr_cli.model import Model
 FK_CHUNK = 512   # frames per forward-kinematics block: the world transforms of a long clip are never all held
 
 
-def joint_positions(model: Model, pose: np.ndarray) -> np.ndarray:
-    """World joint positions ``(F, J, 3)`` of model parameters ``(F, P)``, evaluated :data:`FK_CHUNK` frames
-    at a time (each frame is its own, so the values are those of one call over every frame)."""
+def joint_positions(model: Model, pose: np.ndarray, joints: np.ndarray | list[int] | None = None) -> np.ndarray:
+    """World joint positions ``(F, J, 3)`` of model parameters ``(F, P)`` (only the ``joints`` given, if any),
+    evaluated :data:`FK_CHUNK` frames at a time (each frame is its own, so the values are those of one call
+    over every frame)."""
     pose = np.asarray(pose, np.float64)
     F = pose.shape[0]
+    pick = slice(None) if joints is None else np.asarray(joints, np.int64)
     if F <= FK_CHUNK:
-        return model.skeleton_state(model.joint_parameters(pose)).translation
-    out = np.empty((F, model.skeleton.num_joints, 3))
+        return model.skeleton_state(model.joint_parameters(pose)).translation[:, pick]
+    J = model.skeleton.num_joints if joints is None else len(pick)
+    out = np.empty((F, J, 3))
     for f0 in range(0, F, FK_CHUNK):
-        out[f0:f0 + FK_CHUNK] = model.skeleton_state(model.joint_parameters(pose[f0:f0 + FK_CHUNK])).translation
+        out[f0:f0 + FK_CHUNK] = model.skeleton_state(model.joint_parameters(pose[f0:f0 + FK_CHUNK])).translation[:, pick]
     return out
 
 
@@ -94,7 +97,10 @@ class BodyDistance:
                  ref_joints: np.ndarray) -> np.ndarray:
         d = identity - ref_identity
         shape2 = np.einsum("ns,st,nt->n", d, self.gram, d)
-        joints2 = np.mean(np.sum((self.rest_joints(pose) - ref_joints) ** 2, axis=-1), axis=-1)
+        joints2 = np.empty(len(pose))
+        for f0 in range(0, len(pose), FK_CHUNK):   # each frame's distance is its own: in blocks
+            rest = self.rest_joints(pose[f0:f0 + FK_CHUNK])
+            joints2[f0:f0 + FK_CHUNK] = np.mean(np.sum((rest - ref_joints) ** 2, axis=-1), axis=-1)
         return np.sqrt(np.maximum(shape2, 0.0) + joints2)
 
 

@@ -58,14 +58,16 @@ def neighbour_distance(q: np.ndarray, valid: np.ndarray, window: int) -> np.ndar
     ``valid`` is ``(F,)`` or per sample ``(F, J)``."""
     F = q.shape[0]
     valid = np.broadcast_to(valid.reshape(valid.shape + (1,) * (q.ndim - 1 - valid.ndim)), q.shape[:-1])
-    idx = np.arange(F)
-    dist = np.full((window,) + q.shape[:-1], np.nan)
-    for k in range(1, window + 1):
-        a, b = np.clip(idx - k, 0, F - 1), np.clip(idx + k, 0, F - 1)
-        inside = ((idx - k >= 0) & (idx + k < F)).reshape((F,) + (1,) * (q.ndim - 2))
-        ok = inside & valid[a] & valid[b]
-        dist[k - 1] = np.where(ok, qangle(q, qslerp(q[a], q[b], 0.5)), np.nan)
-    d = _nanmedian(dist)
+    d = np.empty(q.shape[:-1])
+    for f0 in range(0, F, CHUNK):   # in blocks of frames: each sample's distances are its own
+        idx = np.arange(f0, min(F, f0 + CHUNK))
+        dist = np.full((window, len(idx)) + q.shape[1:-1], np.nan)
+        for k in range(1, window + 1):
+            a, b = np.clip(idx - k, 0, F - 1), np.clip(idx + k, 0, F - 1)
+            inside = ((idx - k >= 0) & (idx + k < F)).reshape((len(idx),) + (1,) * (q.ndim - 2))
+            ok = inside & valid[a] & valid[b]
+            dist[k - 1] = np.where(ok, qangle(q[idx], qslerp(q[a], q[b], 0.5)), np.nan)
+        d[idx] = _nanmedian(dist)
     d[~valid] = np.nan
     return d
 

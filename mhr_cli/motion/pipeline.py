@@ -28,14 +28,14 @@ import numpy as np
 
 from mhr_cli.errors import InvalidParameters, MhrWarning
 from mhr_cli.model import Model
-from mhr_cli.motion.body import Body, estimate_body, joint_positions
+from mhr_cli.motion.body import FK_CHUNK, Body, estimate_body, joint_positions
 from mhr_cli.motion.contacts import POINTS, ContactOptions, FeetModel, contact_spans, detect_contacts, plant_feet
 from mhr_cli.motion import smoother as spline
 from mhr_cli.motion.filters import SmoothOptions, smooth_rotations, smooth_vectors
 from mhr_cli.motion.camera import Trajectory, estimate_scale
 from mhr_cli.motion.frames import Observations
 from mhr_cli.motion.gravity import Y, camera_tilt, floor_of, level_pose, rotation_between
-from mhr_cli.motion.quality import Noise, body_parts, noise_record, quality_record
+from mhr_cli.motion.quality import Noise, acceleration_norms, body_parts, noise_record, quality_record
 from mhr_cli.motion.outliers import FLIP, rotation_outliers, translation_outliers
 from mhr_cli.motion.smoother import rotation_noise, vector_noise
 from mhr_cli.motion.so3 import qnormalize
@@ -304,7 +304,9 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     translation = fill_vectors(translation, ok_trans)
     expr = fill_vectors(expr, ok_frame)
     # filtering (the noise is measured whatever the filter: it goes into the record)
-    q = continuous_quaternions(qnormalize(q))
+    for f0 in range(0, F, FK_CHUNK):   # in place, in blocks of frames: no copies of the clip's rotations
+        q[f0:f0 + FK_CHUNK] = qnormalize(q[f0:f0 + FK_CHUNK])
+    q = continuous_quaternions(q, inplace=True)
     noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
     out = ref.copy()
     if o.smooth.kind == "spline":
@@ -330,7 +332,7 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
         world.update(world_floor)
     # contacts and planting
-    points = joint_positions(model, out)[:, feet.joints]
+    points = joint_positions(model, out, feet.joints)
     contacts, _ = detect_contacts(points, sole, fps, o.contact)
     plant_error = 0.0
     if o.plant and o.root != "centered" and contacts.any():
@@ -339,17 +341,33 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     if o.root == "centered":
         out[:, space.translation] = space.translation_parameters(np.zeros((F, 3)))
     elif o.root == "grounded":
-        points = joint_positions(model, out)[:, feet.joints]
+        points = joint_positions(model, out, feet.joints)
         soles = points[..., 1] - sole[None]
         level = float(np.median(soles[contacts])) if contacts.any() else float(np.percentile(soles.min(1), 5))
         t = space.root_translation(out)
         shift = np.array([-t[0, 0], -level, -t[0, 2]])
         out[:, space.translation] = space.translation_parameters(t + shift)
     params = Params(body.identity[None].copy(), out, expr, fps, "")
-    final = joint_positions(model, out)
+    jitter, points = _final_motion(model, out, feet.joints)
     parts = body_parts(model.skeleton.names, model.skeleton.parents, space.joints, space.root)
     return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
-                   noise_record(noise, parts), quality_record(final, final[:, feet.joints], contacts), world)
+                   noise_record(noise, parts), quality_record(jitter, points, contacts), world)
+
+
+def _final_motion(model: Model, pose: np.ndarray, feet: np.ndarray) -> tuple[float, np.ndarray]:
+    """The output's jitter (mean joint acceleration, cm/frame²) and its contact points ``(F, 4, 3)``,
+    from the joints of :data:`FK_CHUNK` frames at a time (the clip's joint positions are never all held;
+    the accelerations, one number per joint and frame, are, so their mean is that of one pass)."""
+    F = len(pose)
+    norms = np.empty((max(F - 2, 0), model.skeleton.num_joints))
+    points = np.empty((F, len(feet), 3))
+    for f0 in range(0, F, FK_CHUNK):
+        lo, f1 = max(0, f0 - 2), min(F, f0 + FK_CHUNK)
+        pos = joint_positions(model, pose[lo:f1])
+        points[f0:f1] = pos[f0 - lo:, feet]
+        if len(pos) >= 3:
+            norms[lo:f1 - 2] = acceleration_norms(pos)
+    return (float(norms.mean()) if F >= 3 else 0.0), points
 
 
 def _camera_points(space: PoseSpace, feet: FeetModel, body: Body, pose: np.ndarray, cam: np.ndarray,
@@ -371,9 +389,9 @@ def _level(space: PoseSpace, feet: FeetModel, frame: RootFrame, sole: np.ndarray
     """The motion rotated so that the floor fitted to its contacts is level (+Y up), and the record of it:
     the camera's pitch and roll (the first frame's, for a moving camera), the floor and its support."""
     model = space.model
-    joints = joint_positions(model, out)
     neck = model.skeleton.index(NECK) if NECK in model.skeleton.names else space.root
-    normal, floor = floor_of(joints[:, feet.joints], joints[:, neck], sole, fps, o.contact)
+    joints = joint_positions(model, out, [*feet.joints, neck])
+    normal, floor = floor_of(np.ascontiguousarray(joints[:, :-1]), joints[:, -1], sole, fps, o.contact)
     R = rotation_between(normal, Y)
     cam_R, cam_c = (view[0][0], view[1][0]) if view is not None else (np.eye(3), np.zeros(3))
     pitch, roll = camera_tilt(cam_R.T @ normal)

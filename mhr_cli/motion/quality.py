@@ -61,8 +61,7 @@ def jitter(positions: np.ndarray) -> float:
     """Mean joint acceleration (cm/frame²) of ``(F, J, 3)``; 0 below 3 frames."""
     if positions.shape[0] < 3:
         return 0.0
-    acc = positions[2:] - 2 * positions[1:-1] + positions[:-2]
-    return float(np.linalg.norm(acc, axis=-1).mean())
+    return float(acceleration_norms(positions).mean())
 
 
 def foot_skate_mm(points: np.ndarray, contacts: np.ndarray) -> tuple[float, float]:
@@ -74,10 +73,15 @@ def foot_skate_mm(points: np.ndarray, contacts: np.ndarray) -> tuple[float, floa
     return float(step.mean()), float(step.max())
 
 
-def quality_record(positions: np.ndarray, points: np.ndarray, contacts: np.ndarray) -> dict[str, Any]:
-    """The output's jitter and foot skate, JSON-ready."""
+def acceleration_norms(positions: np.ndarray) -> np.ndarray:
+    """Each joint's acceleration (cm/frame²) ``(F − 2, J)`` of ``(F, J, 3)``; :func:`jitter` is their mean."""
+    return np.linalg.norm(positions[2:] - 2 * positions[1:-1] + positions[:-2], axis=-1)
+
+
+def quality_record(jitter_cm: float, points: np.ndarray, contacts: np.ndarray) -> dict[str, Any]:
+    """The output's jitter (:func:`jitter`) and foot skate, JSON-ready."""
     mean, worst = foot_skate_mm(points, contacts)
-    return {"jitter_cm_per_frame2": round(jitter(positions), 4), "foot_skate_mm": {"mean": round(mean, 3),
+    return {"jitter_cm_per_frame2": round(jitter_cm, 4), "foot_skate_mm": {"mean": round(mean, 3),
                                                                                    "max": round(worst, 3)}}
 
 
@@ -109,4 +113,4 @@ def describe_world(meta: dict[str, Any]) -> list[str]:
     return lines
 
 
-__all__ = ["Noise", "describe_world", "PART_ROOTS", "body_parts", "foot_skate_mm", "jitter", "noise_record", "quality_record"]
+__all__ = ["Noise", "describe_world", "PART_ROOTS", "body_parts", "acceleration_norms", "foot_skate_mm", "jitter", "noise_record", "quality_record"]

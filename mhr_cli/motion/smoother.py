@@ -49,6 +49,7 @@ ROBUST_ROUNDS = 3
 QUAT_PER_RAD = 0.5                          # a small rotation of θ rad moves its unit quaternion by θ / 2
 END_RELIEF = 0.8                            # the penalty eased by this share at the very ends ...
 END_SPAN = 9.0                              # ... back to full over this many bandwidths (λ^¼ frames)
+NOISE_COLUMNS = 64                          # columns whose noise is measured at once
 
 
 @lru_cache(maxsize=32)
@@ -205,7 +206,8 @@ def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
         fit, _ = _solve(y[a:a + WINDOW], groups, var, choice)
         out[a:a + WINDOW] += w[:, None] * fit
         weight[a:a + WINDOW] += w
-    return out / weight[:, None], choice[0], choice[1]
+    out /= weight[:, None]   # in place: a long track is not copied again
+    return out, choice[0], choice[1]
 
 
 def _trimmed_scale(d: np.ndarray) -> np.ndarray:
@@ -228,11 +230,25 @@ def vector_noise(x: np.ndarray, good: np.ndarray | None = None) -> np.ndarray:
     F, C = x.shape
     if F < 4:
         return np.zeros(C)
-    d = np.diff(x, n=3, axis=0)
-    if good is not None:
-        g = np.broadcast_to(np.asarray(good, bool).reshape((F, -1)), (F, C))
-        d = np.where(g[3:] & g[2:-1] & g[1:-2] & g[:-3], d, np.nan)
-    return _trimmed_scale(d) / np.sqrt(DIFF3_GAIN)
+    g = None if good is None else np.broadcast_to(np.asarray(good, bool).reshape((F, -1)), (F, C))
+    out = np.empty(C)
+    for cols in column_blocks(C):   # a block of columns at a time: each column's scale is its own
+        d = np.diff(x[:, cols], n=3, axis=0)
+        if g is not None:
+            gc = g[:, cols]
+            d = np.where(gc[3:] & gc[2:-1] & gc[1:-2] & gc[:-3], d, np.nan)
+        out[cols] = _trimmed_scale(d)
+    return out / np.sqrt(DIFF3_GAIN)
+
+
+def column_blocks(C: int, width: int = NOISE_COLUMNS) -> list[slice]:
+    """Slices of ``width`` columns covering ``C`` (temporaries of a wide track stay bounded). No block is
+    one column wide unless ``C`` is: a sum down one column is pairwise, down several it is row by row,
+    so the values are those of one pass over every column."""
+    bounds = list(range(0, C, width)) + [C]
+    if C > 1 and bounds[-1] - bounds[-2] == 1:
+        del bounds[-2]
+    return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def rotation_noise(q: np.ndarray, good: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -21,6 +21,7 @@ from mhr_cli.motion.body import skeleton_mask
 from mhr_cli.rotations import euler_xyz_to_matrix, matrix_to_euler_xyz, matrix_to_quaternion, quaternion_to_matrix
 
 TWO_PI = 2.0 * np.pi
+BLOCK = 512   # frames converted between Euler angles, matrices and quaternions at once (temporaries bounded)
 
 
 class PoseSpace:
@@ -80,7 +81,11 @@ class PoseSpace:
 
     def quaternions(self, pose: np.ndarray) -> np.ndarray:
         """Rotation joints' own rotations as unit quaternions ``(F, Jr, 4)``."""
-        return matrix_to_quaternion(euler_xyz_to_matrix(self.euler(pose)))
+        e = self.euler(pose)
+        q = np.empty(e.shape[:-1] + (4,))
+        for f0 in range(0, len(e), BLOCK):   # each frame's conversion is its own: in blocks
+            q[f0:f0 + BLOCK] = matrix_to_quaternion(euler_xyz_to_matrix(e[f0:f0 + BLOCK]))
+        return q
 
     def rotation_parameters(self, q: np.ndarray, ref_pose: np.ndarray) -> np.ndarray:
         """Rotation parameters ``(F, R)`` whose joint rotations are closest to ``q`` ``(F, Jr, 4)``.
@@ -89,7 +94,10 @@ class PoseSpace:
         staying near) those of ``ref_pose``; then least squares from ``ref_pose``'s values.
         """
         ref = self.euler(ref_pose)
-        e = unwrap_euler(matrix_to_euler_xyz(quaternion_to_matrix(q)), ref)
+        e = np.empty(q.shape[:-1] + (3,))
+        for f0 in range(0, len(q), BLOCK):
+            e[f0:f0 + BLOCK] = matrix_to_euler_xyz(quaternion_to_matrix(q[f0:f0 + BLOCK]))
+        e = unwrap_euler(e, ref)
         e = e - self.euler_offset[None] - self._other_rotation(ref_pose)
         theta_ref = ref_pose[:, self.rotation]
         resid = e.reshape(e.shape[0], -1) - theta_ref @ self.A.T

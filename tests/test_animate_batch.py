@@ -266,3 +266,37 @@ def test_batch_errors_are_one_line_before_any_work(clips: Path, tmp_path: Path) 
     done = _cli("animate", clips, "-o", tmp_path, *ARGS, "--person", "0", "--track", "0")
     assert done.exit_code == 4 and "either --person or --track" in done.output
     assert outputs_of(tmp_path) == {k: v for k, v in outputs_of(tmp_path).items() if k.startswith("mixed/")}
+
+
+def test_one_clip_ticks_its_steps_as_it_goes(clips: Path, tmp_path: Path) -> None:
+    """The job of one clip ticks its :data:`STEPS` in many small increments (reading, each stage of each
+    segment, writing), never past the total: a long clip's progress has a measured rate, not one step."""
+    from mhr_cli.motion.jobs import READ_STEPS, STEPS, AnimateSpec, animate_job
+    from mhr_cli.motion.pipeline import AnimateOptions
+
+    ticks: list[int] = []
+    spec = AnimateSpec(clips / "gapped", tmp_path / "g.npz", None, 6, options=AnimateOptions(max_gap=2))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = animate_job(spec, ticks.append)
+    assert result.status == "ok", result.error
+    assert sum(ticks) == STEPS and all(t > 0 for t in ticks), ticks
+    assert ticks[0] == READ_STEPS and len(ticks) >= 8, ticks   # read, body, 2 segments × 5 stages, write
+    assert len(list(tmp_path.glob("g_seg*.npz"))) == 2
+
+
+def test_one_clip_without_a_terminal_prints_steps_and_the_time_left(clips: Path, tmp_path: Path,
+                                                                   monkeypatch) -> None:  # noqa: ANN001
+    """A single clip's progress lines in a log count the job's steps and, once a step is done, give the
+    time left (not "time left unknown" for the whole run)."""
+    from mhr_cli.cli import shared
+    from mhr_cli.motion.jobs import STEPS
+
+    monkeypatch.setenv(shared.PROGRESS_VARIABLE, "0.01")
+    r = _cli("animate", clips / "alpha", "-o", tmp_path / "a.glb", *ARGS)
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("animate: ")]
+    done = [int(ln.split(" ")[1].split("/")[0]) for ln in lines]
+    assert lines and all(f"/{STEPS} step(s), " in ln for ln in lines), r.stderr
+    assert done == sorted(done) and all(0 <= k <= STEPS for k in done), lines
+    assert all("left" in ln and "unknown" not in ln for ln, k in zip(lines, done) if 0 < k < STEPS), lines

@@ -31,6 +31,26 @@ from mhr_cli.motion.output import output_kind, write_animation
 from mhr_cli.motion.pipeline import AnimateOptions, animate
 
 PARAM_FORMATS = {"npz": ".npz", "params": ".npz", "json": ".json"}
+# a clip's job in steps, for the progress of one long clip: reading, the pipeline by its share done
+# (:func:`~mhr_cli.motion.pipeline.animate`'s ``progress``), writing
+READ_STEPS, ANIMATE_STEPS, WRITE_STEPS = 2, 36, 2
+STEPS = READ_STEPS + ANIMATE_STEPS + WRITE_STEPS
+
+
+class _Steps:
+    """The job's ``tick`` advanced to a number of steps done (never back, never past :data:`STEPS`)."""
+
+    def __init__(self, tick: Callable[[int], None]):
+        self.tick, self.done = tick, 0
+
+    def to(self, n: int) -> None:
+        n = min(STEPS, n)
+        if n > self.done:
+            self.tick(n - self.done)
+            self.done = n
+
+    def animated(self, share: float) -> None:
+        self.to(READ_STEPS + int(ANIMATE_STEPS * min(max(share, 0.0), 1.0)))
 
 
 @dataclass(frozen=True)
@@ -70,20 +90,25 @@ def batch_extension(fmt: str | None) -> str:
     return format_for(name=fmt, where="--format").extensions[0]
 
 
-def animate_job(spec: AnimateSpec, tick: Callable[[int], None]) -> JobResult:  # noqa: ARG001
-    """Animate one clip and write its file(s); never raises for the clip's own failure."""
+def animate_job(spec: AnimateSpec, tick: Callable[[int], None]) -> JobResult:
+    """Animate one clip and write its file(s), ticking its :data:`STEPS` as it goes; never raises for
+    the clip's own failure."""
     stages: dict[str, float] = {}
+    steps = _Steps(tick)
 
     def body() -> tuple[list[dict], dict]:
         t0 = time.perf_counter()
         model = cached_model(spec.assets, spec.lod)
         obs = read_observations(spec.clip, model.num_parameters, person=spec.person, track=spec.track)
         trajectory = None if spec.camera is None else read_trajectory(spec.camera)
+        steps.to(READ_STEPS)
         t1 = time.perf_counter()
-        anim = animate(obs, model, spec.options, trajectory)
+        anim = animate(obs, model, spec.options, trajectory, steps.animated)
+        steps.to(READ_STEPS + ANIMATE_STEPS)
         t2 = time.perf_counter()
         files = write_animation(anim, spec.output, {model.lod: model}, output_kind(spec.output, spec.fmt),
                                 spec.rig(anim.fps))
+        steps.to(STEPS)
         stages.update(read=t1 - t0, animate=t2 - t1, write=time.perf_counter() - t2)
         outputs = [{"path": str(f), "bytes": f.stat().st_size, "sha256": sha256_file(f)} for f in files]
         n_out = sum(s.num_frames for s in anim.segments)
@@ -137,6 +162,6 @@ def plan_animate(clips: list[Clip], outputs: list[Path], spec: AnimateSpec) -> l
         s = replace(spec, clip=clip.path, output=out)
         jobs.append(Job(key, i, str(clip.path), animate_job, s,
                         inputs=(FileGroup(f"{clip.name} ({len(clip.files)} files)", clip.files), *inputs_model),
-                        options=job_options(s, out.suffix.lower()), steps=1, kind="animate",
+                        options=job_options(s, out.suffix.lower()), steps=STEPS, kind="animate",
                         folders=(out.parent if str(out.parent) else Path("."),), stage_names=(out.name,)))
     return jobs

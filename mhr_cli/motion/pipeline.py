@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -158,16 +158,26 @@ def _warn(message: str) -> None:
     warnings.warn(message, MhrWarning, stacklevel=3)
 
 
+Progress = Callable[[float], None]
+BODY_SHARE = 0.05        # of the work, the shared body (before any segment)
+# a segment's stages and the share of its work done at the end of each (measured on a walk at LOD6:
+# the outlier tests and the planting's per-frame IK take most of the time)
+SEGMENT_STAGES = {"outliers": 0.22, "filtering": 0.30, "contacts": 0.33, "planting": 0.95, "quality": 1.0}
+
+
 def animate(obs: Observations, model: Model, options: AnimateOptions = AnimateOptions(),
-            camera: Trajectory | None = None) -> Animation:
+            camera: Trajectory | None = None, progress: Progress | None = None) -> Animation:
     """One animation (in segments) from per-frame estimates of one person; with ``camera``, the moving
-    camera's poses, the body is placed in the trajectory's world."""
+    camera's poses, the body is placed in the trajectory's world. ``progress(done)`` is called with
+    the share of the work done (0..1, never decreasing): after the body, then after each stage of
+    each segment (:data:`SEGMENT_STAGES`), by the frames of the segments done."""
     options.check()
     with single_blas_thread():   # small dense solves: BLAS threads only cost here
-        return _animate(obs, model, options, camera)
+        return _animate(obs, model, options, camera, progress or (lambda done: None))
 
 
-def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: Trajectory | None) -> Animation:
+def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: Trajectory | None,
+             progress: Progress) -> Animation:
     src = obs.source
     if obs.num_frames < 2:
         raise InvalidParameters(f"{obs.label(0) if obs.num_frames else src}: a single frame; an animation needs "
@@ -177,6 +187,7 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
                                 "an animation needs at least 2")
     fps = float(options.fps or obs.fps or DEFAULT_FPS)
     body = estimate_body(model, obs.identity, obs.pose, obs.valid, options.identity, options.trim)
+    progress(BODY_SHARE)
     valid = obs.valid & ~body.outliers
     for row in np.flatnonzero(body.outliers):
         _warn(f"{obs.label(row)}: a different body (identity and skeleton {body.distance_cm[row]:.1f} cm from the "
@@ -238,14 +249,22 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
     for a, b in zip(spans[:-1], spans[1:]):
         _warn(f"{src}: frames {first + a.stop}-{first + b.start - 1} have no estimate ({b.start - a.stop} frames, "
               f"more than --max-gap {options.max_gap}); the animation is split there")
+    todo = max(1, sum(sp.length for sp in spans))   # the work after the body, by frames
+    done = 0
     for k, span in enumerate(spans):
+        start, done = done, done + span.length
         if span.length < 2:
             dropped.append([first + span.start, first + span.stop - 1])
             _warn(f"{src}: frame {first + span.start} stands alone between long gaps; left out")
+            progress(BODY_SHARE + (1.0 - BODY_SHARE) * done / todo)
             continue
         sl = slice(span.start, span.stop)
+
+        def report(share: float, start: int = start, length: int = span.length) -> None:
+            progress(BODY_SHARE + (1.0 - BODY_SHARE) * (start + share * length) / todo)
+
         segments.append(_segment(space, feet, body, sole, np.arange(span.start, span.stop) + first, pose_t[sl],
-                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options, views[k], world))
+                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options, views[k], world, report))
     if not segments:
         raise InvalidParameters(f"{src}: no stretch of 2 or more frames to animate")
     return Animation(segments, body, fps, src, options, dropped)
@@ -269,8 +288,10 @@ def _limit_envelope(space: PoseSpace, obs: Observations, strict: bool) -> tuple[
 def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, frames: np.ndarray,
              pose: np.ndarray, expr: np.ndarray, cam: np.ndarray, ok: np.ndarray, fps: float,
              lo: np.ndarray, hi: np.ndarray, o: AnimateOptions, view: tuple[np.ndarray, np.ndarray] | None,
-             world: dict[str, Any]) -> Segment:
+             world: dict[str, Any], progress: Progress) -> Segment:
+    """One segment; ``progress(share)`` after each of :data:`SEGMENT_STAGES` (share of the segment done)."""
     F = len(frames)
+    stages = SEGMENT_STAGES
     times = np.arange(F) / fps
     pose = np.where(space.skeleton, body.skeleton, pose)
     translation = space.root_translation(np.nan_to_num(pose)) + cam * CAMERA_TO_MODEL
@@ -299,6 +320,7 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         jumps = translation_outliers(translation, ok_frame, o.outlier_window, o.translation_threshold)
         outliers["translation"] = frames[jumps].tolist()
         ok_trans = ok_frame & ~jumps
+    progress(stages["outliers"])
     ref = fill_vectors(pose, ok_frame)
     q = fill_rotations(q, ok_joint)
     translation = fill_vectors(translation, ok_trans)
@@ -331,9 +353,11 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         out, world_floor = _level(space, feet, frame, sole, out, fps, o, view)
         out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
         world.update(world_floor)
+    progress(stages["filtering"])
     # contacts and planting
     points = joint_positions(model, out, feet.joints)
     contacts, _ = detect_contacts(points, sole, fps, o.contact)
+    progress(stages["contacts"])
     plant_error = 0.0
     if o.plant and o.root != "centered" and contacts.any():
         out, plant_error = plant_feet(feet, out, points, contacts, o.contact.blend)
@@ -347,9 +371,11 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         t = space.root_translation(out)
         shift = np.array([-t[0, 0], -level, -t[0, 2]])
         out[:, space.translation] = space.translation_parameters(t + shift)
+    progress(stages["planting"])
     params = Params(body.identity[None].copy(), out, expr, fps, "")
     jitter, points = _final_motion(model, out, feet.joints)
     parts = body_parts(model.skeleton.names, model.skeleton.parents, space.joints, space.root)
+    progress(stages["quality"])
     return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
                    noise_record(noise, parts), quality_record(jitter, points, contacts), world)
 

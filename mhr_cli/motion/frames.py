@@ -171,6 +171,8 @@ def _folder_frames(folder: Path, sizes: dict[str, int]) -> list[_Frame]:
 def _file_frames(path: Path, sizes: dict[str, int]) -> tuple[list[_Frame], float | None]:
     raw = _read(path)
     arrays = _people(raw, path, sizes, 1)
+    for key in sizes:   # the file's own copies are not needed once converted (a long clip's memory)
+        raw.pop(key, None)
     F = next(iter(arrays.values())).shape[0]
     bad = [k for k, a in arrays.items() if a.shape[0] != F]
     if bad:

@@ -22,20 +22,20 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from mhr_cli.errors import InvalidParameters, MhrWarning
 from mhr_cli.model import Model
-from mhr_cli.motion.body import Body, estimate_body, joint_positions
+from mhr_cli.motion.body import FK_CHUNK, Body, estimate_body, joint_positions
 from mhr_cli.motion.contacts import POINTS, ContactOptions, FeetModel, contact_spans, detect_contacts, plant_feet
 from mhr_cli.motion import smoother as spline
 from mhr_cli.motion.filters import SmoothOptions, smooth_rotations, smooth_vectors
 from mhr_cli.motion.camera import Trajectory, estimate_scale
 from mhr_cli.motion.frames import Observations
 from mhr_cli.motion.gravity import Y, camera_tilt, floor_of, level_pose, rotation_between
-from mhr_cli.motion.quality import Noise, body_parts, noise_record, quality_record
+from mhr_cli.motion.quality import Noise, acceleration_norms, body_parts, noise_record, quality_record
 from mhr_cli.motion.outliers import FLIP, rotation_outliers, translation_outliers
 from mhr_cli.motion.smoother import rotation_noise, vector_noise
 from mhr_cli.motion.so3 import qnormalize
@@ -158,16 +158,26 @@ def _warn(message: str) -> None:
     warnings.warn(message, MhrWarning, stacklevel=3)
 
 
+Progress = Callable[[float], None]
+BODY_SHARE = 0.05        # of the work, the shared body (before any segment)
+# a segment's stages and the share of its work done at the end of each (measured on a walk at LOD6:
+# the outlier tests and the planting's per-frame IK take most of the time)
+SEGMENT_STAGES = {"outliers": 0.22, "filtering": 0.30, "contacts": 0.33, "planting": 0.95, "quality": 1.0}
+
+
 def animate(obs: Observations, model: Model, options: AnimateOptions = AnimateOptions(),
-            camera: Trajectory | None = None) -> Animation:
+            camera: Trajectory | None = None, progress: Progress | None = None) -> Animation:
     """One animation (in segments) from per-frame estimates of one person; with ``camera``, the moving
-    camera's poses, the body is placed in the trajectory's world."""
+    camera's poses, the body is placed in the trajectory's world. ``progress(done)`` is called with
+    the share of the work done (0..1, never decreasing): after the body, then after each stage of
+    each segment (:data:`SEGMENT_STAGES`), by the frames of the segments done."""
     options.check()
     with single_blas_thread():   # small dense solves: BLAS threads only cost here
-        return _animate(obs, model, options, camera)
+        return _animate(obs, model, options, camera, progress or (lambda done: None))
 
 
-def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: Trajectory | None) -> Animation:
+def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: Trajectory | None,
+             progress: Progress) -> Animation:
     src = obs.source
     if obs.num_frames < 2:
         raise InvalidParameters(f"{obs.label(0) if obs.num_frames else src}: a single frame; an animation needs "
@@ -177,6 +187,7 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
                                 "an animation needs at least 2")
     fps = float(options.fps or obs.fps or DEFAULT_FPS)
     body = estimate_body(model, obs.identity, obs.pose, obs.valid, options.identity, options.trim)
+    progress(BODY_SHARE)
     valid = obs.valid & ~body.outliers
     for row in np.flatnonzero(body.outliers):
         _warn(f"{obs.label(row)}: a different body (identity and skeleton {body.distance_cm[row]:.1f} cm from the "
@@ -238,14 +249,22 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
     for a, b in zip(spans[:-1], spans[1:]):
         _warn(f"{src}: frames {first + a.stop}-{first + b.start - 1} have no estimate ({b.start - a.stop} frames, "
               f"more than --max-gap {options.max_gap}); the animation is split there")
+    todo = max(1, sum(sp.length for sp in spans))   # the work after the body, by frames
+    done = 0
     for k, span in enumerate(spans):
+        start, done = done, done + span.length
         if span.length < 2:
             dropped.append([first + span.start, first + span.stop - 1])
             _warn(f"{src}: frame {first + span.start} stands alone between long gaps; left out")
+            progress(BODY_SHARE + (1.0 - BODY_SHARE) * done / todo)
             continue
         sl = slice(span.start, span.stop)
+
+        def report(share: float, start: int = start, length: int = span.length) -> None:
+            progress(BODY_SHARE + (1.0 - BODY_SHARE) * (start + share * length) / todo)
+
         segments.append(_segment(space, feet, body, sole, np.arange(span.start, span.stop) + first, pose_t[sl],
-                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options, views[k], world))
+                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options, views[k], world, report))
     if not segments:
         raise InvalidParameters(f"{src}: no stretch of 2 or more frames to animate")
     return Animation(segments, body, fps, src, options, dropped)
@@ -269,8 +288,10 @@ def _limit_envelope(space: PoseSpace, obs: Observations, strict: bool) -> tuple[
 def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, frames: np.ndarray,
              pose: np.ndarray, expr: np.ndarray, cam: np.ndarray, ok: np.ndarray, fps: float,
              lo: np.ndarray, hi: np.ndarray, o: AnimateOptions, view: tuple[np.ndarray, np.ndarray] | None,
-             world: dict[str, Any]) -> Segment:
+             world: dict[str, Any], progress: Progress) -> Segment:
+    """One segment; ``progress(share)`` after each of :data:`SEGMENT_STAGES` (share of the segment done)."""
     F = len(frames)
+    stages = SEGMENT_STAGES
     times = np.arange(F) / fps
     pose = np.where(space.skeleton, body.skeleton, pose)
     translation = space.root_translation(np.nan_to_num(pose)) + cam * CAMERA_TO_MODEL
@@ -299,12 +320,15 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         jumps = translation_outliers(translation, ok_frame, o.outlier_window, o.translation_threshold)
         outliers["translation"] = frames[jumps].tolist()
         ok_trans = ok_frame & ~jumps
+    progress(stages["outliers"])
     ref = fill_vectors(pose, ok_frame)
     q = fill_rotations(q, ok_joint)
     translation = fill_vectors(translation, ok_trans)
     expr = fill_vectors(expr, ok_frame)
     # filtering (the noise is measured whatever the filter: it goes into the record)
-    q = continuous_quaternions(qnormalize(q))
+    for f0 in range(0, F, FK_CHUNK):   # in place, in blocks of frames: no copies of the clip's rotations
+        q[f0:f0 + FK_CHUNK] = qnormalize(q[f0:f0 + FK_CHUNK])
+    q = continuous_quaternions(q, inplace=True)
     noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
     out = ref.copy()
     if o.smooth.kind == "spline":
@@ -329,9 +353,11 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         out, world_floor = _level(space, feet, frame, sole, out, fps, o, view)
         out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
         world.update(world_floor)
+    progress(stages["filtering"])
     # contacts and planting
-    points = joint_positions(model, out)[:, feet.joints]
+    points = joint_positions(model, out, feet.joints)
     contacts, _ = detect_contacts(points, sole, fps, o.contact)
+    progress(stages["contacts"])
     plant_error = 0.0
     if o.plant and o.root != "centered" and contacts.any():
         out, plant_error = plant_feet(feet, out, points, contacts, o.contact.blend)
@@ -339,17 +365,35 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     if o.root == "centered":
         out[:, space.translation] = space.translation_parameters(np.zeros((F, 3)))
     elif o.root == "grounded":
-        points = joint_positions(model, out)[:, feet.joints]
+        points = joint_positions(model, out, feet.joints)
         soles = points[..., 1] - sole[None]
         level = float(np.median(soles[contacts])) if contacts.any() else float(np.percentile(soles.min(1), 5))
         t = space.root_translation(out)
         shift = np.array([-t[0, 0], -level, -t[0, 2]])
         out[:, space.translation] = space.translation_parameters(t + shift)
+    progress(stages["planting"])
     params = Params(body.identity[None].copy(), out, expr, fps, "")
-    final = joint_positions(model, out)
+    jitter, points = _final_motion(model, out, feet.joints)
     parts = body_parts(model.skeleton.names, model.skeleton.parents, space.joints, space.root)
+    progress(stages["quality"])
     return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
-                   noise_record(noise, parts), quality_record(final, final[:, feet.joints], contacts), world)
+                   noise_record(noise, parts), quality_record(jitter, points, contacts), world)
+
+
+def _final_motion(model: Model, pose: np.ndarray, feet: np.ndarray) -> tuple[float, np.ndarray]:
+    """The output's jitter (mean joint acceleration, cm/frame²) and its contact points ``(F, 4, 3)``,
+    from the joints of :data:`FK_CHUNK` frames at a time (the clip's joint positions are never all held;
+    the accelerations, one number per joint and frame, are, so their mean is that of one pass)."""
+    F = len(pose)
+    norms = np.empty((max(F - 2, 0), model.skeleton.num_joints))
+    points = np.empty((F, len(feet), 3))
+    for f0 in range(0, F, FK_CHUNK):
+        lo, f1 = max(0, f0 - 2), min(F, f0 + FK_CHUNK)
+        pos = joint_positions(model, pose[lo:f1])
+        points[f0:f1] = pos[f0 - lo:, feet]
+        if len(pos) >= 3:
+            norms[lo:f1 - 2] = acceleration_norms(pos)
+    return (float(norms.mean()) if F >= 3 else 0.0), points
 
 
 def _camera_points(space: PoseSpace, feet: FeetModel, body: Body, pose: np.ndarray, cam: np.ndarray,
@@ -371,9 +415,9 @@ def _level(space: PoseSpace, feet: FeetModel, frame: RootFrame, sole: np.ndarray
     """The motion rotated so that the floor fitted to its contacts is level (+Y up), and the record of it:
     the camera's pitch and roll (the first frame's, for a moving camera), the floor and its support."""
     model = space.model
-    joints = joint_positions(model, out)
     neck = model.skeleton.index(NECK) if NECK in model.skeleton.names else space.root
-    normal, floor = floor_of(joints[:, feet.joints], joints[:, neck], sole, fps, o.contact)
+    joints = joint_positions(model, out, [*feet.joints, neck])
+    normal, floor = floor_of(np.ascontiguousarray(joints[:, :-1]), joints[:, -1], sole, fps, o.contact)
     R = rotation_between(normal, Y)
     cam_R, cam_c = (view[0][0], view[1][0]) if view is not None else (np.eye(3), np.zeros(3))
     pitch, roll = camera_tilt(cam_R.T @ normal)

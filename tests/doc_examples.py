@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import shlex
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,10 +109,13 @@ def check_setup(command: str) -> None:
         for w in words[3:]:
             if w.startswith("tests"):
                 assert (ROOT / w.split("::")[0]).exists(), f"{command}: {w} does not exist"
-        if "-m" in words[3:]:
-            marker = words[words.index("-m", 3) + 1].strip("'\"")
+        args = shlex.split(command.split("#")[0])
+        if "-m" in args[3:]:   # a marker expression: every name in it is a registered marker
+            expression = args[args.index("-m", 3) + 1]
             text = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
-            assert f'"{marker}:' in text, f"{command}: marker '{marker}' is not registered"
+            for marker in re.findall(r"\w+", expression):
+                if marker not in ("and", "or", "not"):
+                    assert f'"{marker}:' in text, f"{command}: marker '{marker}' is not registered"
     else:  # git clone: nothing to check offline
         pass
 

@@ -800,6 +800,53 @@ def _read_scheduler(path: Path, ctx: Any) -> None:
             raise AssertionError(f"engine_for({text[:80]!r}) is not {canonical!r}")
 
 
+# -- environment variables with numbers ($MHR_SCHEDULER_TIMEOUT, $MHR_PROGRESS_INTERVAL) ----------------
+
+_SECONDS = ("10", "2.5", "0", "-1", "3600", "3600.0001", "1e308", "1e-320", "nan", "NaN", "inf", "-inf", "", " ",
+            "0x10", "1_0", "٢", "1e", "10s", "\x00", "9" * 400, "+5", " 5 ", "1,5")
+
+
+def _make_seconds(rng: random.Random, s: Any) -> tuple[bytes, str]:
+    if rng.random() < 0.5:
+        text = rng.choice(_SECONDS)
+    elif rng.random() < 0.7:
+        text = mutate_text(rng.choice(_SECONDS[:3]), rng, rounds=rng.randint(1, 3))
+    else:
+        text = "".join(rng.choice(_SECONDS) for _ in range(rng.randint(1, 4)))
+    return text.encode("utf-8", "surrogatepass"), ".txt"
+
+
+def _read_seconds(path: Path, ctx: Any) -> None:
+    """``parse_timeout`` gives seconds in (0, 3600] or ValueError with one printable line;
+    ``progress_interval`` gives finite seconds > 0 whatever the variable holds."""
+    import math
+
+    from mhr_cli.cli.shared import PROGRESS_VARIABLE, progress_interval
+    from mhr_cli.distributed.address import parse_timeout
+    from mhr_cli.errors import UsageError
+
+    text = path.read_bytes().decode("utf-8", "surrogateescape")
+    saved = os.environ.get(PROGRESS_VARIABLE)
+    try:
+        os.environ[PROGRESS_VARIABLE] = text.replace("\x00", "")   # the environment holds no NUL
+        interval = progress_interval()
+    finally:
+        if saved is None:
+            os.environ.pop(PROGRESS_VARIABLE, None)
+        else:
+            os.environ[PROGRESS_VARIABLE] = saved
+    if not (math.isfinite(interval) and interval > 0):
+        raise AssertionError(f"progress interval {interval!r} from {text[:40]!r}")
+    try:
+        seconds = parse_timeout(text)
+    except ValueError as e:
+        if not str(e).isprintable() or len(str(e)) > 300:
+            raise AssertionError(f"message not one printable line: {str(e)[:200]!r}") from None
+        raise UsageError(str(e)) from None
+    if not (0 < seconds <= 3600):
+        raise AssertionError(f"timeout {seconds!r} from {text[:40]!r}")
+
+
 # -- camera trajectories (mhr animate --camera) ------------------------------------------------------
 
 _TUM = ("# timestamp tx ty tz qx qy qz qw\n0.000000 0.1 -0.2 0.3 0 0 0 1\n0.033333 0.12 -0.2 0.31 0.01 0 0 0.99995\n"
@@ -935,6 +982,7 @@ READERS: dict[str, Reader] = {r.name: r for r in (
     Reader("frames", _frames_seeds, _make_frames, _read_frames),
     Reader("animate", _animate_seeds, _make_animate, _read_animate),
     Reader("scheduler", lambda: None, _make_scheduler, _read_scheduler),
+    Reader("seconds", lambda: None, _make_seconds, _read_seconds),
     Reader("camera", lambda: None, _make_camera, _read_camera),
     Reader("cache", lambda: None, _make_cache, _read_cache),
     Reader("mesh", lambda: None, _make_mesh, _read_mesh),

@@ -24,21 +24,6 @@ def _animation_extensions() -> str:
 SMOOTH_CHOICES = ("auto", "spline", "one-euro", "savgol", "gaussian", "none")
 
 
-def _scale(value: str | None) -> float | None:
-    """``--camera-scale``: a positive number, or ``auto`` (None)."""
-    import math
-
-    if value is None or value == "auto":
-        return None
-    try:
-        s = float(value)
-    except ValueError:
-        raise click.BadParameter(f"'{value}' is neither a positive number nor auto") from None
-    if not math.isfinite(s) or s <= 0:
-        raise click.BadParameter(f"'{value}' is neither a positive number nor auto")
-    return s
-
-
 @click.command("animate")
 @click.argument("frames", nargs=-1, required=True, type=SafePath(path_type=Path))
 @output_option("Output: an MHR parameter file (.npz/.json, what mhr export reads) or an animation "
@@ -169,14 +154,21 @@ def animate(frames: tuple[Path, ...], output: Path, assets: Path | None, lod: st
     _summary(done.jobs[0].label, done.results[0], output, options, done.seconds, setup.report)
 
 
-def _camera_scale(text: str) -> float | None:
-    """``--camera-scale`` as :class:`AnimateOptions` takes it (None: auto), or a usage error."""
+def _camera_scale(text: str | None) -> float | None:
+    """``--camera-scale``: a positive number, or ``auto`` (None); anything else is one error line."""
+    import math
+
     from mhr_cli.errors import InvalidParameters
 
+    if text is None or text == "auto":
+        return None
     try:
-        return _scale(text)
-    except click.BadParameter as e:
-        raise InvalidParameters(f"--camera-scale: {e.message}") from None
+        scale = float(text)
+    except ValueError:
+        scale = math.nan
+    if not math.isfinite(scale) or scale <= 0:
+        raise InvalidParameters(f"--camera-scale: '{text}' is neither a positive number nor auto")
+    return scale
 
 
 def _animate_options(fps: float | None, root: str, smooth: str, min_cutoff: float, beta: float, d_cutoff: float,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -35,6 +36,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.common import machine, mhr_sized_correctives  # noqa: E402,F401  (machine: bench_load imports it)
 from mhr_cli.assets import load_model  # noqa: E402
 from mhr_cli.model import Model  # noqa: E402
+from mhr_cli.skinning import NO_KERNEL_VARIABLE, skinning_kernel  # noqa: E402
+from mhr_cli.threads import EVAL_THREADS_VARIABLE, evaluation_threads  # noqa: E402
 
 BATCHES = (1, 64, 1024)
 TORCH_THREADS = 2
@@ -213,6 +216,32 @@ LOD1_CORR = "mhr LOD1 + its correctives"
 SIDE = ("mhr LOD2", "mhr LOD2 + MHR-size correctives")
 
 
+ONE_THREAD = "mhr LOD2 + its correctives, 1 thread"
+NUMPY_PATH = "mhr LOD2 + its correctives, numpy, 1 thr."
+
+
+def with_environment(env: dict[str, str], fn: Callable[[], object]) -> Callable[[], object]:
+    """``fn`` run with ``env`` set (the evaluation reads its thread count and kernel choice per call)."""
+    def run() -> object:
+        saved = {k: os.environ.get(k) for k in env}
+        os.environ.update(env)
+        try:
+            return fn()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+    return run
+
+
+def evaluation_setup() -> str:
+    """How this process evaluates: the compiled kernel or numpy, and the evaluation threads."""
+    kernel = "compiled kernel" if skinning_kernel() is not None else "numpy path (kernel not built)"
+    return f"mhr: {kernel}, {evaluation_threads()} evaluation threads"
+
+
 def batch_cases(models: dict[int, Model], F: int, ident: np.ndarray, quick: bool) -> dict[str, Callable[[], object]]:
     """The configurations timed together at batch ``F`` (``quick``: only those the goals name)."""
     cases: dict[str, Callable[[], object]] = {}
@@ -223,6 +252,10 @@ def batch_cases(models: dict[int, Model], F: int, ident: np.ndarray, quick: bool
             cases[f"mhr LOD{lod}"] = lambda m=m, pose=pose: m.evaluate(ident, pose, correctives=False)
         if m.correctives is not None and (goal_case or not quick):
             cases[f"mhr LOD{lod} + its correctives"] = lambda m=m, pose=pose: m.evaluate(ident, pose)
+        if not quick and lod == 2 and F > 1 and m.correctives is not None:   # what the kernel and threads give
+            for label, env in ((ONE_THREAD, {EVAL_THREADS_VARIABLE: "1"}),
+                               (NUMPY_PATH, {EVAL_THREADS_VARIABLE: "1", NO_KERNEL_VARIABLE: "1"})):
+                cases[label] = with_environment(env, lambda m=m, pose=pose: m.evaluate(ident, pose))
         if not quick:
             big = Model(m.definition, m.skeleton, m.mesh, m.bind_world, mhr_sized_correctives(m), m.sources)
             cases[f"mhr LOD{lod} + MHR-size correctives"] = lambda m=big, pose=pose: m.evaluate(ident, pose)
@@ -258,6 +291,7 @@ def main() -> None:
     torch.set_num_threads(TORCH_THREADS)
     load_before = load_average()
     print(f"machine: {machine()}, torch {torch.__version__} ({TORCH_THREADS} threads); load average {load_before}")
+    print(evaluation_setup())
     models = {lod: load_model(folder, lod) for lod in lods}
     ident = np.random.default_rng(1).normal(0, 1, 45)
     rows: list[dict] = []
@@ -277,11 +311,11 @@ def main() -> None:
     if any(w == PEER for w, _ in best) and 2 in models:
         print("\nratio MHR LOD2 / smplx SMPL-X, frames/s: best of each, and [min, median] of the per-round ratios"
               "\n(goal with its correctives: >= 3x at every batch):")
-        for what in (GOAL,) + SIDE:
-            if (what, 1) not in best:
+        for what in (GOAL,) + SIDE + (ONE_THREAD, NUMPY_PATH):
+            if not any((what, F) in best for F in BATCHES):
                 continue
             parts, cell = [], []
-            for F in BATCHES:
+            for F in (F for F in BATCHES if (what, F) in best):
                 ratio = best[(PEER, F)] / best[(what, F)]
                 lo, med = spread(per_round[(PEER, F)], per_round[(what, F)])
                 parts.append(f"batch {F}: {ratio:.2f}x [{lo:.2f}, {med:.2f}]")
@@ -295,9 +329,11 @@ def main() -> None:
               f"[min {lo:.2f}, median {med:.2f} over rounds] (goal <= 2x)")
         cells["kernel"] = f"{ratio:.2f}×"
     if cells:
-        print("\nREADME row (run, load average before -> after | goal ratios | without correctives | MHR-size | kernel):")
+        print("\nREADME row (run, load average before -> after | goal ratios | without correctives | MHR-size | kernel"
+              " | batch 64 · 1024 in 1 thread | the same, numpy path):")
         print(f"| ? ({load_before.split()[0]} → {load_after.split()[0]}) | {cells.get(GOAL, '–')} | "
-              f"{cells.get(SIDE[0], '–')} | {cells.get(SIDE[1], '–')} | {cells.get('kernel', '–')} |")
+              f"{cells.get(SIDE[0], '–')} | {cells.get(SIDE[1], '–')} | {cells.get('kernel', '–')} | "
+              f"{cells.get(ONE_THREAD, '–')} | {cells.get(NUMPY_PATH, '–')} |")
     if not (args.skip_memory or args.quick):
         print("\npeak memory of one batch with its correctives, each in a fresh process (tracemalloc, MB),"
               " as README rows:")

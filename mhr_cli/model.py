@@ -17,11 +17,22 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from mhr_cli.blocks import broadcast_blocks, check_finite_result
+from mhr_cli.blocks import MAX_RESULT, broadcast_blocks, check_finite_result
 from mhr_cli.correctives import Correctives, pose_features
 from mhr_cli.definition import ModelDefinition
 from mhr_cli.kinematics import SkeletonState, apply_parameter_transform, depth_levels, forward_kinematics
 from mhr_cli.skinning import SkinningPlan
+from mhr_cli.threads import evaluation_threads, map_in_order
+
+
+MIN_THREAD_BLOCK = 8  # frames: smaller blocks cost more in hand-offs than a second thread gives
+
+
+def frame_spans(frames: int, block: int, threads: int) -> list[tuple[int, int]]:
+    """``(start, stop)`` blocks of at most ``block`` frames, small enough that ``threads`` share a batch."""
+    if threads > 1 and frames >= 2 * MIN_THREAD_BLOCK:
+        block = max(MIN_THREAD_BLOCK, min(block, -(-frames // threads)))
+    return [(f0, min(frames, f0 + block)) for f0 in range(0, frames, block)]
 
 
 @dataclass
@@ -229,8 +240,9 @@ class Model:
         """MHR forward pass, batched. Any argument may be omitted (zeros) or given for one frame.
 
         identity (45,)|(F,45), pose (204,)|(F,204) model parameters, expression (72,)|(F,72).
-        Frames go through in blocks of ``frame_block``: the memory beyond the result is bounded, and
-        a frame's vertices are the same bytes whatever batch it is evaluated in. Non-finite joints
+        Frames go through in blocks of at most ``frame_block``, spread over ``evaluation_threads()``
+        threads: the memory beyond the result is bounded, and a frame's vertices are the same bytes
+        whatever batch it is evaluated in and whatever the thread count. Non-finite joints
         or vertices (parameters that overflow) raise InvalidParameters naming ``source`` and the frame.
         """
         ident, pose_, expr = self.broadcast(identity, pose, expression, source)
@@ -250,18 +262,25 @@ class Model:
         columns = self._shared_columns(shared)
         x0 = self.mesh.vertices.astype(np.float64, copy=False)
         verts = np.empty((F, self.mesh.num_vertices, 3), np.float32)
-        for f0 in range(0, F, self.frame_block):
-            f1 = min(F, f0 + self.frame_block)
+        with_correctives = correctives and self.correctives is not None
+        self._plan.prepare(J)  # the plan's lazily built parts exist before threads share it
+
+        def run(span: tuple[int, int]) -> None:
+            f0, f1 = span
             block = self.skeleton_state(jp[f0:f1])
             state.rotation[f0:f1], state.translation[f0:f1], state.scale[f0:f1] = \
                 block.rotation, block.translation, block.scale
             coeffs = {name: c[f0:f1] for name, c in varying.items()}
-            if correctives and self.correctives is not None:
+            if with_correctives:
                 coeffs["correctives"] = self.correctives.hidden(pose_features(jp[f0:f1]))
             check_finite_result("joints", block.translation, pose_, source, self.parameter_names,
                                 self.definition.scale_mask, first=f0)
-            self._plan.evaluate(x0, self.skinning_transforms(block), coeffs, out=verts[f0:f1], shared=columns)
-            # checked a block at a time: the check's temporaries stay bounded like the evaluation's
-            check_finite_result("vertices", verts[f0:f1], pose_, source, self.parameter_names,
-                                self.definition.scale_mask, first=f0)
+            _, finite = self._plan.evaluate_checked(x0, self.skinning_transforms(block), coeffs, out=verts[f0:f1],
+                                                    shared=columns, limit=MAX_RESULT)
+            if not finite:  # the check names the first bad frame and the parameters that overflow
+                check_finite_result("vertices", verts[f0:f1], pose_, source, self.parameter_names,
+                                    self.definition.scale_mask, first=f0)
+
+        threads = evaluation_threads()
+        map_in_order(run, frame_spans(F, self.frame_block, threads), threads)
         return Posed(verts, state, jp)

@@ -15,12 +15,43 @@ Frames go through in blocks, so the memory beyond the output is bounded by the b
 """
 from __future__ import annotations
 
+import ctypes
+import functools
+import importlib.util
+import os
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
 DEFAULT_FRAME_BLOCK = 64  # frames whose rest offsets are computed together (memory: block × 3V floats a block)
+
+
+NO_KERNEL_VARIABLE = "MHR_NO_KERNEL"  # set (non-empty): the numpy path even where the compiled kernel is built
+_P = np.ctypeslib.ndpointer
+
+
+@functools.lru_cache(maxsize=1)
+def _compiled_kernel() -> ctypes._CFuncPtr | None:
+    """The compiled ``mhr_skin_frames`` (``mhr_cli/_skin_kernel.c``), or None where it was not built."""
+    try:
+        spec = importlib.util.find_spec("mhr_cli._skin_kernel")
+        fn = ctypes.CDLL(spec.origin).mhr_skin_frames if spec is not None and spec.origin else None
+    except (ImportError, OSError, AttributeError):
+        fn = None
+    if fn is None:
+        return None
+    i64, f64 = ctypes.c_int64, _P(np.float64, flags="C_CONTIGUOUS")
+    i64s = _P(np.int64, flags="C_CONTIGUOUS")
+    fn.argtypes = [i64, i64, i64, i64s, i64s, f64, f64, i64, f64, f64, i64, ctypes.c_void_p, i64s, i64s,
+                   ctypes.c_double, _P(np.float32, flags="C_CONTIGUOUS")]
+    fn.restype = ctypes.c_int64
+    return fn
+
+
+def skinning_kernel() -> ctypes._CFuncPtr | None:
+    """The compiled kernel evaluations use now: None where it is not built or ``$MHR_NO_KERNEL`` is set."""
+    return None if os.environ.get(NO_KERNEL_VARIABLE) else _compiled_kernel()
 
 
 @dataclass
@@ -90,6 +121,16 @@ class SkinningPlan:
                                       shape=(self.num_vertices, num_joints))
         return self.skin
 
+    def prepare(self, num_joints: int) -> None:
+        """Give the skin its width before threads evaluate blocks side by side (they then only read it;
+        a one-frame transpose built by two threads at once is the same matrix either way)."""
+        self._skin_for(num_joints)
+
+    def _transpose(self, name: str) -> sp.csr_matrix:
+        if name not in self._transposed:
+            self._transposed[name] = sp.csr_matrix(self.blocks[name].T)  # column indices sorted: the same order
+        return self._transposed[name]
+
     def offsets(self, coeffs: dict[str, np.ndarray]) -> np.ndarray | None:
         """Per-frame rest offsets ``(F, 3V)`` float64 (None when no block has coefficients)."""
         frames = max((np.asarray(c).shape[0] for c in coeffs.values() if c is not None), default=0)
@@ -106,9 +147,7 @@ class SkinningPlan:
         B = self.blocks[name]
         c = np.ascontiguousarray(np.asarray(c, B.dtype).T)  # (n, F)
         if c.shape[1] == 1:
-            if name not in self._transposed:
-                self._transposed[name] = sp.csr_matrix(B.T)  # column indices sorted: the same order
-            return self._transposed[name] @ c  # (3V, 1)
+            return self._transpose(name) @ c  # (3V, 1)
         return B.T @ c  # (3V, F)
 
     def shared_columns(self, shared: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -116,23 +155,27 @@ class SkinningPlan:
         return {name: np.asarray(self._product(name, np.asarray(c).reshape(1, -1)), np.float64)
                 for name, c in shared.items()}
 
+    def _offset_terms(self, coeffs: dict[str, np.ndarray], shared: dict[str, np.ndarray]) -> list[np.ndarray]:
+        """The offset blocks present, in their fixed order (identity, expression, correctives): ``(3V, F)``
+        products of per-frame coefficients (``coeffs``, (F, n)) or ``(3V, 1)`` shared columns (``shared``)."""
+        terms = []
+        for name in self.blocks:
+            if name in shared:
+                terms.append(shared[name])
+            elif coeffs.get(name) is not None:
+                terms.append(self._product(name, coeffs[name]))
+        return terms
+
     def _offsets_columns(self, coeffs: dict[str, np.ndarray], shared: dict[str, np.ndarray],
                          frames: int) -> np.ndarray | None:
         """The rest offsets of ``frames`` frames as ``(3V, F)`` float64 columns, the layout scipy's product returns.
 
-        The blocks are added in their fixed order (identity, expression, correctives), starting from
-        the first one present, whether a block's coefficients vary per frame (``coeffs``, (F, n)) or
-        are shared (``shared``, its precomputed column): a frame's offsets are the same bytes
+        The blocks are added in their fixed order, starting from the first one present, whether a
+        block's coefficients vary per frame or are shared: a frame's offsets are the same bytes
         whichever of its blocks happen to be shared by the batch it is evaluated in.
         """
         d = None
-        for name in self.blocks:
-            if name in shared:
-                part = shared[name]
-            elif coeffs.get(name) is not None:
-                part = self._product(name, coeffs[name])
-            else:
-                continue
+        for part in self._offset_terms(coeffs, shared):
             if d is None:
                 d = np.array(np.broadcast_to(np.asarray(part, np.float64), (part.shape[0], frames)))
             else:
@@ -150,29 +193,72 @@ class SkinningPlan:
         the columns (``shared_columns``) of blocks every frame shares instead; ``out`` an
         ``(F, V, 3)`` float32 array to write into.
         """
+        return self.evaluate_checked(x0, transforms, coeffs, frame_block, out, shared)[0]
+
+    def evaluate_checked(self, x0: np.ndarray, transforms: np.ndarray, coeffs: dict[str, np.ndarray],
+             frame_block: int = DEFAULT_FRAME_BLOCK, out: np.ndarray | None = None,
+             shared: dict[str, np.ndarray] | None = None, limit: float = np.inf) -> tuple[np.ndarray, bool]:
+        """``evaluate``, and whether every vertex coordinate is within ±``limit`` (NaN is not; the
+        compiled kernel counts as it writes)."""
         F, J = transforms.shape[:2]
         V = self.num_vertices
         W = self._skin_for(J)
         out = np.empty((F, V, 3), np.float32) if out is None else out
-        x0 = np.asarray(x0, np.float64)
+        x0 = np.ascontiguousarray(x0, np.float64)
+        kernel = skinning_kernel() if out.flags.c_contiguous else None
+        finite = True
+        for f0 in range(0, F, frame_block):
+            f1 = min(F, f0 + frame_block)
+            block = {k: v[f0:f1] for k, v in coeffs.items() if v is not None}
+            if kernel is not None:
+                terms = [np.ascontiguousarray(t) for t in self._offset_terms(block, shared or {})]
+                finite &= self._kernel_block(kernel, x0, transforms[f0:f1], terms, out[f0:f1], limit)
+            else:
+                self._numpy_block(W, x0, transforms[f0:f1], self._offsets_columns(block, shared or {}, f1 - f0),
+                                  out[f0:f1])
+                with np.errstate(invalid="ignore"):
+                    finite &= bool((np.abs(out[f0:f1]) <= limit).all())
+        return out, finite
+
+    def _kernel_block(self, kernel: ctypes._CFuncPtr, x0: np.ndarray, transforms: np.ndarray,
+                      terms: list[np.ndarray], out: np.ndarray, limit: float = np.inf) -> bool:
+        """One block through the compiled kernel (the numpy path's operations in its order, fused);
+        True when every coordinate written is within ±``limit``."""
+        F, J = transforms.shape[:2]
+        if not hasattr(self, "_kernel_skin"):
+            W = self.skin
+            self._kernel_skin = (W.indptr.astype(np.int64), W.indices.astype(np.int64),
+                                 np.ascontiguousarray(W.data, np.float64))
+        indptr, indices, weights = self._kernel_skin
+        T = np.ascontiguousarray(transforms, np.float64)
+        scratch = np.empty((F, J, 4, 4))  # the kernel's column-major copy of the transforms
+        data = (ctypes.c_void_p * max(1, len(terms)))(*[t.ctypes.data for t in terms])
+        columns = np.array([t.shape[1] for t in terms] or [0], np.int64)
+        f32 = np.array([t.dtype == np.float32 for t in terms] or [0], np.int64)
+        bad = kernel(F, self.num_vertices, J, indptr, indices, weights, T, T.shape[2], scratch, x0,
+                     len(terms), data, columns, f32, float(limit), out)
+        if bad < 0:
+            raise MemoryError("the skinning kernel could not allocate its tile buffer")
+        return bad == 0
+
+    def _numpy_block(self, W: sp.csr_matrix, x0: np.ndarray, transforms: np.ndarray, d: np.ndarray | None,
+                     out: np.ndarray) -> None:
+        """One block in numpy and scipy, a frame at a time: ``M = W · A`` then ``M · [x; 1]`` column by column."""
+        F, J = transforms.shape[:2]
+        V = self.num_vertices
         x = np.empty((V, 3))
         acc = np.empty((V, 3))
         tmp = np.empty((V, 3))
         A = np.empty((J, 3, 4))
-        for f0 in range(0, F, frame_block):
-            f1 = min(F, f0 + frame_block)
-            d = self._offsets_columns({k: v[f0:f1] for k, v in coeffs.items() if v is not None}, shared or {},
-                                      f1 - f0)
-            for f in range(f0, f1):
-                A[...] = transforms[f, :, :3, :]
-                M = (W @ A.reshape(J, 12)).reshape(V, 3, 4)
-                if d is None:
-                    x[...] = x0
-                else:
-                    np.add(x0, d[:, f - f0].reshape(V, 3), out=x)
-                np.copyto(acc, M[:, :, 3])
-                for b in range(3):  # M · [x; 1], one column at a time (fixed order, no BLAS, no temporaries)
-                    np.multiply(M[:, :, b], x[:, b:b + 1], out=tmp)
-                    acc += tmp
-                out[f] = acc
-        return out
+        for f in range(F):
+            A[...] = transforms[f, :, :3, :]
+            M = (W @ A.reshape(J, 12)).reshape(V, 3, 4)
+            if d is None:
+                x[...] = x0
+            else:
+                np.add(x0, d[:, f].reshape(V, 3), out=x)
+            np.copyto(acc, M[:, :, 3])
+            for b in range(3):  # M · [x; 1], one column at a time (fixed order, no BLAS, no temporaries)
+                np.multiply(M[:, :, b], x[:, b:b + 1], out=tmp)
+                acc += tmp
+            out[f] = acc

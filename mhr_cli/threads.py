@@ -1,4 +1,4 @@
-"""Limit the BLAS thread pool around small dense solves.
+"""Threads: the BLAS pool limited around small dense solves, and the pool that evaluates frame blocks.
 
 The fitter's matrices are small (a few hundred columns); OpenBLAS's threads
 then cost more than they give, and on a busy machine their spin-waiting makes
@@ -12,7 +12,11 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
-from typing import Iterator
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Iterator, Sequence, TypeVar
+
+T = TypeVar("T")
 
 
 @functools.lru_cache(maxsize=1)
@@ -64,3 +68,57 @@ def single_blas_thread() -> Iterator[None]:
     finally:
         for (_, set_), n in zip(handles, saved):
             set_(n)
+
+
+EVAL_THREADS_VARIABLE = "MHR_EVAL_THREADS"
+MAX_EVAL_THREADS = 8
+
+
+def evaluation_threads() -> int:
+    """Threads a batch's frame blocks are spread over: ``$MHR_EVAL_THREADS`` (1–8), else the usable cores (≤ 8).
+
+    Frames are independent and each block is computed by the same fixed-order kernels whichever
+    thread runs it, so the count changes the speed, never the bytes. Batch workers (``--jobs``,
+    Dask) set 1: their processes already fill the cores.
+    """
+    text = os.environ.get(EVAL_THREADS_VARIABLE, "").strip()
+    if text:
+        try:
+            return min(MAX_EVAL_THREADS, max(1, int(text)))
+        except ValueError:
+            pass  # a malformed value falls back to the default rather than failing an evaluation
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(MAX_EVAL_THREADS, cores))
+
+
+@functools.lru_cache(maxsize=None)
+def _pool(threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="mhr-eval")
+
+
+def map_in_order(fn: Callable[[T], None], items: Sequence[T], threads: int) -> None:
+    """``fn(item)`` for every item, over ``threads`` threads; the first item's exception (in order) is raised.
+
+    With one thread or one item everything runs in the caller's thread. numpy and scipy's sparse
+    kernels release the GIL on arrays of this size, so the threads really run side by side.
+    """
+    if threads <= 1 or len(items) <= 1:
+        for item in items:
+            fn(item)
+        return
+    futures = [_pool(threads).submit(fn, item) for item in items]
+    try:
+        for fut in futures:
+            fut.result()
+    finally:
+        for fut in futures:  # an error (or Ctrl-C) stops the blocks not yet started
+            fut.cancel()
+        for fut in futures:
+            if not fut.cancelled():
+                try:
+                    fut.exception()  # wait: no block still writes into the caller's arrays after we return
+                except BaseException:  # noqa: BLE001 (already reported through the first result)
+                    pass

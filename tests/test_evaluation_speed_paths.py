@@ -75,13 +75,13 @@ def test_a_big_batch_goes_through_blocks_with_identical_results(lod2, monkeypatc
     ident, pose, expr = _inputs(lod2, 11, seed=2)
     whole = lod2.evaluate(ident, pose, expr)
     calls = []
-    original = type(lod2._plan).evaluate
+    original = type(lod2._plan).evaluate_checked
 
     def counted(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
         calls.append(args[1].shape[0])
         return original(self, *args, **kwargs)
 
-    monkeypatch.setattr(type(lod2._plan), "evaluate", counted)
+    monkeypatch.setattr(type(lod2._plan), "evaluate_checked", counted)
     monkeypatch.setattr(lod2, "frame_block", 4)
     blocked = lod2.evaluate(ident, pose, expr)
     assert calls == [4, 4, 3]

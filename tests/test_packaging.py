@@ -14,6 +14,7 @@ dependencies come from this environment's site-packages, given explicitly.
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -117,6 +118,8 @@ def test_the_wheel_holds_the_model_and_every_format(installed: Path) -> None:
     assert (installed / "mhr_cli" / "formats" / "fbx" / "writer.py").is_file()
     assert not (installed / "formats").exists() and not (installed / "sample_assets").exists()
     assert not (installed / "tests").exists()
+    if shutil.which("cc") or shutil.which("gcc"):   # the optional compiled kernel is built with the wheel
+        assert list((installed / "mhr_cli").glob("_skin_kernel*.so")), sorted(p.name for p in (installed / "mhr_cli").iterdir())
 
 
 def test_installed_mhr_exports_from_an_empty_folder(installed: Path, tmp_path: Path) -> None:

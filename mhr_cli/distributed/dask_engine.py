@@ -27,6 +27,7 @@ import contextlib
 import hashlib
 import itertools
 import logging
+import os
 import secrets
 import signal
 import socket
@@ -39,6 +40,7 @@ from mhr_cli.distributed.address import TIMEOUT_VARIABLE, check_scheduler
 from mhr_cli.distributed.job import Job, JobResult, call_job
 from mhr_cli.distributed.staging import Pending, commit, deferred, discard, remove_run_staging
 from mhr_cli.errors import InvalidOutput, UsageError
+from mhr_cli.threads import EVAL_THREADS_VARIABLE
 
 IN_FLIGHT = 10000       # jobs handed to the scheduler at once; the rest wait on the client
 _TOKENS = itertools.count()
@@ -64,6 +66,7 @@ def start_local_cluster(workers: int, retries: int) -> Any:
     # about 2x slower. Keep glibc's adaptive default.
     environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ", {}).items()
                if k != "MALLOC_TRIM_THRESHOLD_"}
+    environ.setdefault(EVAL_THREADS_VARIABLE, os.environ.get(EVAL_THREADS_VARIABLE, "1"))  # workers fill the cores
     with dask.config.set({"distributed.scheduler.allowed-failures": retries,
                           "distributed.nanny.pre-spawn-environ": environ}):
         with warnings.catch_warnings(), _sigint_ignored():

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import os
 import signal
 import threading
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from mhr_cli.distributed.job import Job, JobResult, Tick, call_job, fingerprint
 from mhr_cli.distributed.journal import Journal, finished
 from mhr_cli.distributed.staging import clean_staging
 from mhr_cli.errors import UsageError
+from mhr_cli.threads import EVAL_THREADS_VARIABLE
 
 DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still be run again
 
@@ -237,8 +239,10 @@ def _exit_on_sigterm(signum: int, frame: Any) -> None:  # noqa: ARG001
 
 
 def worker_init() -> None:
-    """Local pool workers: SIGTERM → SystemExit, so a terminated batch still removes its staging folders."""
+    """Local pool workers: SIGTERM → SystemExit, so a terminated batch still removes its staging folders;
+    one evaluation thread each unless told otherwise (the pool's processes already fill the cores)."""
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    os.environ.setdefault(EVAL_THREADS_VARIABLE, "1")
 
 
 class _Processes:

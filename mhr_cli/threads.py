@@ -99,6 +99,11 @@ def _pool(threads: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="mhr-eval")
 
 
+# A forked child inherits the pool object but not its threads (it would wait on them forever): it starts
+# its own on first use.
+os.register_at_fork(after_in_child=_pool.cache_clear)
+
+
 def map_in_order(fn: Callable[[T], None], items: Sequence[T], threads: int) -> None:
     """``fn(item)`` for every item, over ``threads`` threads; the first item's exception (in order) is raised.
 

@@ -6,6 +6,7 @@ bit for bit against the numpy path in one thread, on every kind of offsets a bat
 """
 from __future__ import annotations
 
+import multiprocessing
 import shutil
 import warnings
 
@@ -123,3 +124,18 @@ def test_a_malformed_thread_count_falls_back_to_the_cores(monkeypatch) -> None:
     assert evaluation_threads() == 1
     monkeypatch.setenv(EVAL_THREADS_VARIABLE, "999")
     assert evaluation_threads() == 8
+
+
+def test_a_forked_child_evaluates_with_threads_of_its_own(monkeypatch) -> None:
+
+    monkeypatch.setenv(EVAL_THREADS_VARIABLE, "2")
+    m = load_model(None, lod=6)
+    pose = np.random.default_rng(0).normal(0, 0.3, (40, m.num_parameters))
+    here = _bits(m.evaluate(None, pose))   # the parent's pool now has live threads
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        there = pool.apply_async(_evaluate_in_child, (pose,)).get(timeout=60)
+    assert there == here
+
+
+def _evaluate_in_child(pose: np.ndarray) -> bytes:
+    return _bits(load_model(None, lod=6).evaluate(None, pose))

@@ -127,7 +127,6 @@ def test_a_malformed_thread_count_falls_back_to_the_cores(monkeypatch) -> None:
 
 
 def test_a_forked_child_evaluates_with_threads_of_its_own(monkeypatch) -> None:
-
     monkeypatch.setenv(EVAL_THREADS_VARIABLE, "2")
     m = load_model(None, lod=6)
     pose = np.random.default_rng(0).normal(0, 0.3, (40, m.num_parameters))

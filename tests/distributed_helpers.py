@@ -147,3 +147,25 @@ def stage_one(target: Path, tick) -> "object":  # noqa: ANN001
         (stage / target.name).write_text("done")
         outputs = publish(stage, target.parent, [stage / target.name])
     return JobResult(-1, "ok", outputs=outputs)
+
+
+def stage_when_told(paths: tuple[Path, Path], tick) -> "object":  # noqa: ANN001
+    """Waits for ``SIGNALS/go`` (after writing ``SIGNALS/started``), then writes ``target`` through a
+    staging folder and publishes it (deferred on a worker), noting the staging folder in
+    ``SIGNALS/staged`` and its end in ``SIGNALS/finished``: a job still running when its client stops."""
+    import time
+
+    from mhr_cli.distributed import JobResult
+    from mhr_cli.distributed.staging import publish, staged
+
+    target, signals = paths
+    (signals / "started").write_text("")
+    deadline = time.monotonic() + 120
+    while not (signals / "go").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with staged(target.parent, target.name) as stage:
+        (stage / target.name).write_text("done")
+        outputs = publish(stage, target.parent, [stage / target.name])
+        (signals / "staged").write_text(str(stage))
+    (signals / "finished").write_text("")
+    return JobResult(-1, "ok", outputs=outputs)

@@ -317,12 +317,14 @@ def _tree(folder: Path) -> dict[str, int]:
     return {p.relative_to(folder).as_posix(): p.stat().st_size for p in sorted(folder.rglob("*"))}
 
 
+@pytest.mark.parametrize("engine", [("--scheduler", "local:2"), ("--jobs", "2")], ids=["local2", "jobs2"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_an_interrupted_local_cluster_run_leaves_nothing(sig, lod6_model, reference_dir, tmp_path) -> None:  # noqa: ANN001
+def test_an_interrupted_run_leaves_nothing(sig, engine, lod6_model, reference_dir, tmp_path) -> None:  # noqa: ANN001
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) or SIGTERM (to the CLI alone)
-    in the middle of a ``--scheduler local:2`` batch of 8 OBJ sequences: exit 130/143, one line on
-    the terminal (no worker tracebacks, no Dask logs), no staging folder, nothing published once the
-    CLI has exited, the finished jobs in the journal; ``--resume`` then runs only the rest."""
+    in the middle of a ``--scheduler local:2`` or ``--jobs 2`` batch of 8 OBJ sequences: exit
+    130/143, one line on the terminal (no worker tracebacks, no Dask logs), no staging folder,
+    nothing published once the CLI has exited (the jobs the workers were running are not), the
+    finished jobs in the journal; ``--resume`` then runs only the rest."""
     from tests.distributed_helpers import write_params_json
 
     write_params_json(lod6_model, tmp_path / "p.json", frames=150)
@@ -331,7 +333,7 @@ def test_an_interrupted_local_cluster_run_leaves_nothing(sig, lod6_model, refere
         {"params": "p.json", "output": f"s{i}.obj"} for i in range(8)]}))
     out, report = tmp_path / "out", tmp_path / "r.json"
     args = ["export", "--assets", str(reference_dir), "--params", str(manifest), "-o", str(out),
-            "--scheduler", "local:2", "--report", str(report)]
+            *engine, "--report", str(report)]
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
     p = subprocess.Popen([sys.executable, "-c", INTERRUPTIBLE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=env, start_new_session=True)
@@ -390,3 +392,96 @@ def test_the_client_publishes_and_never_after_the_interrupt(cluster, tmp_path) -
     finally:
         backend.close()
     assert sorted(os.listdir(tmp_path)) == [first.key]
+
+
+def test_the_pool_parent_publishes_and_never_after_the_interrupt(tmp_path) -> None:  # noqa: ANN001
+    """``--jobs N``: a worker process only stages a job's files; the parent moves them into place,
+    unless the run was cancelled, when it removes the staging instead (also of a job still running)."""
+    from mhr_cli.distributed.engine import _Processes
+    from mhr_cli.distributed.job import Job
+    from tests.distributed_helpers import stage_one, stage_when_told
+
+    backend = _Processes(2, 2)
+    signals = tmp_path / "signals"
+    signals.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    try:
+        for name in ("kept.txt", "late.txt"):
+            backend.submit(Job(name, 0, name, stage_one, out / name, folders=(out,), stage_names=(name,)))
+        first, r1 = backend.next_done()
+        second, r2 = backend.next_done()
+        assert len(hidden(out)) == 2 and not any(p.is_file() for p in out.iterdir())  # staged only
+        assert r1.outputs[0]["path"] == str(out / first.key) and r1.outputs[0]["bytes"] == 4
+        assert backend.publish(first, r1).ok
+        assert (out / first.key).read_text() == "done"
+        backend.submit(Job("slow.txt", 2, "slow", stage_when_told, (out / "slow.txt", signals), folders=(out,),
+                           stage_names=("slow.txt",)))
+        deadline = time.monotonic() + 60
+        while not (signals / "started").exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert (signals / "started").exists()
+        (signals / "go").write_text("")
+        deadline = time.monotonic() + 60
+        while not (signals / "finished").exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert (signals / "finished").exists()   # staged, its result on its way: the run is cancelled now
+        backend.cancel()
+        late = backend.publish(second, r2)
+        assert not late.ok and late.error == "not published: the run was interrupted"
+    finally:
+        backend.close()
+    assert sorted(os.listdir(out)) == [first.key]
+
+
+SLOW_CLIENT = """
+import signal, sys
+from pathlib import Path
+signal.signal(signal.SIGINT, signal.default_int_handler)
+from mhr_cli.distributed import Engine, Job, run_jobs
+from tests.distributed_helpers import stage_when_told
+address, out, signals = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
+job = Job("late.txt", 0, "late", stage_when_told, (out / "late.txt", signals), folders=(out,), stage_names=("late.txt",))
+run_jobs([job], Engine("dask", address=address))
+"""
+
+
+def _wait_for(path: Path, seconds: float = 60) -> bool:
+    deadline = time.monotonic() + seconds
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return path.exists()
+
+
+def test_a_task_that_ends_after_its_client_was_interrupted_removes_its_staging(cluster, tmp_path) -> None:  # noqa: ANN001
+    """An external scheduler (the LocalCluster on loopback, its address given as to any cluster): the
+    client is interrupted while its job runs on a worker, Dask cannot stop that job, which goes on to
+    stage its files after the client is gone; the task sees the run was abandoned and removes its
+    staging: no staging folder, no output."""
+    address = cluster.scheduler_address
+    assert address.startswith("tcp://127.0.0.1:"), address
+    out, signals = tmp_path / "out", tmp_path / "signals"
+    out.mkdir()
+    signals.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    p = subprocess.Popen([sys.executable, "-c", SLOW_CLIENT, address, str(out), str(signals)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+    try:
+        assert _wait_for(signals / "started"), "the job never started on a worker"
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == -signal.SIGINT and "KeyboardInterrupt" in err, err
+    assert os.listdir(out) == []
+    (signals / "go").write_text("")          # the task, still running on its worker, goes on
+    assert _wait_for(signals / "finished"), "the job never ended on its worker"
+    staging = Path((signals / "staged").read_text())
+    assert staging.parent == out and STAGING.search(staging.name)   # it did stage its file, after the interrupt
+    deadline = time.monotonic() + 20
+    while os.listdir(out) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert os.listdir(out) == []
+    time.sleep(1)
+    assert os.listdir(out) == []

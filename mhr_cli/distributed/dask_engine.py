@@ -17,6 +17,14 @@ closed with Dask's logs silenced, and the staging folders of this run's jobs are
 workers of ``local:N`` ignore SIGINT (a terminal's Ctrl-C reaches its whole process group): the
 client alone decides when they stop.
 
+A worker of an external scheduler may still be running a job (Dask cannot stop a running task)
+when its client gives up. Before it cancels the run's tasks the client sets the run's Dask
+:class:`distributed.Event` ``mhr-abandoned-TOKEN`` on the scheduler (and waits for the scheduler to
+have it); a task asks it before its job starts and once the job's files are staged, and then
+does not run, or removes its own staging. A task that asked before the event was set has staged
+its files already, so the client's removal of the run's staging (after the event) finds them.
+The event stays set on the scheduler (one name per interrupted run).
+
 dask and distributed are an optional extra: ``pip install "mhr-cli[distributed]"``.
 """
 from __future__ import annotations
@@ -25,19 +33,18 @@ import asyncio
 import concurrent.futures
 import contextlib
 import hashlib
+import functools
 import itertools
 import logging
-import secrets
 import signal
 import socket
 import threading
 import warnings
-from pathlib import Path
 from typing import Any, Iterator
 
 from mhr_cli.distributed.address import TIMEOUT_VARIABLE, check_scheduler
-from mhr_cli.distributed.job import Job, JobResult, call_job
-from mhr_cli.distributed.staging import Pending, commit, deferred, discard, remove_run_staging
+from mhr_cli.distributed.job import Job, JobResult
+from mhr_cli.distributed.staging import Pending, RunStaging, deferred_job
 from mhr_cli.errors import InvalidOutput, UsageError
 
 IN_FLIGHT = 10000       # jobs handed to the scheduler at once; the rest wait on the client
@@ -93,8 +100,25 @@ def ignore_sigint() -> None:
 
 
 def call_deferred(token: str, fn: Any, payload: Any) -> tuple[JobResult, Pending]:
-    """A job on a Dask worker: its result and the moves the client makes (it publishes nothing)."""
-    return deferred(token, call_job, fn, payload)
+    """A job on a Dask worker: its result and the moves the client makes (it publishes nothing);
+    nothing at all once the client gave the run up (see the module)."""
+    return deferred_job(token, fn, payload, functools.partial(abandoned, token))
+
+
+def abandoned_event(token: str) -> str:
+    """The name of the Dask event the client of the run ``token`` sets when it gives the run up."""
+    return f"mhr-abandoned-{token}"
+
+
+def abandoned(token: str) -> bool:
+    """On a worker: whether the client of the run ``token`` gave it up. A scheduler that cannot be
+    asked counts as not (a job's files are never removed on a doubt: a result that never reaches
+    the client is removed by the client's own clean-up)."""
+    dist = _distributed()
+    try:
+        return bool(dist.Event(abandoned_event(token), client=dist.get_client()).is_set())
+    except Exception:  # noqa: BLE001 - no worker client, a lost scheduler: keep the job's work
+        return False
 
 
 def preload_plugin(modules: list[str], local: bool = False) -> Any:
@@ -188,6 +212,7 @@ class DaskBackend:
             raise UsageError(str(e)) from None
         dist = _distributed()
         self.cluster = None
+        self.run = RunStaging()
         try:
             if address.startswith("local:"):
                 self.cluster = start_local_cluster(int(address[6:]), retries)
@@ -203,17 +228,14 @@ class DaskBackend:
         self.done = dist.as_completed(loop=self.client.loop)
         self.jobs: dict[str, Job] = {}
         self.futures: dict[str, Any] = {}
-        self.pending: dict[str, Pending] = {}
         self.killed = dist.KilledWorker
-        self.token = secrets.token_hex(6)          # this run's staging folders carry it
-        self.targets: set[tuple[Path, str]] = set()  # (folder, output name) of every job sent
-        self.cancelled = False
+        self.event = dist.Event
 
     def submit(self, job: Job) -> None:
         digest = hashlib.sha1(job.key.encode("utf-8")).hexdigest()[:12]
         key = f"mhr-{job.kind}-{digest}-{next(_TOKENS)}"
-        self.targets.update((Path(f), n) for f in job.folders for n in job.stage_names)
-        fut = self.client.submit(call_deferred, self.token, job.fn, job.payload, key=key, pure=False, retries=0)
+        self.run.sent(job)
+        fut = self.client.submit(call_deferred, self.run.token, job.fn, job.payload, key=key, pure=False, retries=0)
         self.jobs[fut.key] = job
         self.futures[fut.key] = fut
         self.done.add(fut)
@@ -223,7 +245,8 @@ class DaskBackend:
         job = self.jobs.pop(fut.key)
         self.futures.pop(fut.key, None)
         try:
-            result, self.pending[job.key] = fut.result()
+            result, pending = fut.result()
+            self.run.arrived(job, pending)
             return job, result
         except self.killed as e:
             return job, job.failed(f"worker process died while running this job, too often: {e}")
@@ -233,41 +256,31 @@ class DaskBackend:
             fut.release()
 
     def publish(self, job: Job, result: JobResult) -> JobResult:
-        """Move the job's files into place (the engine calls this with SIGINT and SIGTERM held);
-        after :meth:`cancel`, never: its staging is removed instead."""
-        pending = self.pending.pop(job.key, None)
-        if pending is None:
-            return result
-        if self.cancelled:
-            discard(pending)
-            return job.failed("not published: the run was interrupted")
-        try:
-            commit(pending)
-        except OSError as e:
-            result.status, result.exit_code, result.outputs = "failed", InvalidOutput.exit_code, []
-            result.error = f"{e.filename or 'output'}: cannot move into place ({e.strerror or e})"
-        return result
+        """Move the job's files into place; after :meth:`cancel`, never (see :class:`RunStaging`)."""
+        return self.run.publish(job, result)
 
     def cancel(self) -> None:
         """The run is interrupted: nothing is published from now on, Dask's shutdown is silent."""
-        self.cancelled = True
+        self.run.cancel()
         logging.disable(logging.CRITICAL)
 
     def close(self) -> None:
+        cancelled = self.run.cancelled
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 client = getattr(self, "client", None)
                 if client is not None:
-                    if getattr(self, "cancelled", False) and self.futures:
+                    if cancelled:   # first: a task still running then removes its own staging
+                        with contextlib.suppress(Exception):
+                            self.event(abandoned_event(self.run.token), client=client).set()
+                    if cancelled and self.futures:
                         with contextlib.suppress(Exception):
                             client.cancel(list(self.futures.values()), force=True)
                     client.close()
                 if self.cluster is not None:
                     self.cluster.close()
         finally:
-            if getattr(self, "cancelled", False):
-                for pending in self.pending.values():
-                    discard(pending)
-                remove_run_staging(self.targets, getattr(self, "token", ""))
+            if cancelled:
+                self.run.remove()
                 logging.disable(logging.NOTSET)

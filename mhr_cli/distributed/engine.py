@@ -9,6 +9,12 @@ reports look the same whatever ran the jobs.
 Failures stay isolated: a job's own error is in its result; a worker process that dies is
 replaced and its job run again elsewhere, at most ``retries`` more times (Dask: the
 scheduler's ``allowed-failures``), after which the job fails with that reason.
+
+Only this process publishes: the local pool's workers and Dask's only stage a job's files, and
+the result's arrival here moves them into place (:class:`~mhr_cli.distributed.staging.RunStaging`),
+with SIGINT and SIGTERM held, in the order the results arrive, as the serial engine does.
+Interrupted (Ctrl-C, SIGTERM, a failing callback), a run publishes nothing more: the local pool's
+workers are killed and every staging folder of the run removed.
 """
 from __future__ import annotations
 
@@ -23,7 +29,7 @@ from mhr_cli.distributed.address import check_scheduler
 from mhr_cli.distributed.dask_engine import DaskBackend
 from mhr_cli.distributed.job import Job, JobResult, Tick, call_job, fingerprint
 from mhr_cli.distributed.journal import Journal, finished
-from mhr_cli.distributed.staging import clean_staging
+from mhr_cli.distributed.staging import Pending, RunStaging, clean_staging, deferred_job
 from mhr_cli.errors import UsageError
 
 DEFAULT_RETRIES = 2          # a job may see this many worker deaths and still be run again
@@ -237,20 +243,31 @@ def _exit_on_sigterm(signum: int, frame: Any) -> None:  # noqa: ARG001
 
 
 def worker_init() -> None:
-    """Local pool workers: SIGTERM → SystemExit, so a terminated batch still removes its staging folders."""
+    """Local pool workers: SIGTERM → SystemExit, so a terminated batch still removes its staging
+    folders; SIGINT ignored (a terminal's Ctrl-C reaches the whole process group): the parent
+    alone decides when they stop."""
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def call_staged(token: str, fn: Callable[[Any, Tick], JobResult], payload: Any) -> tuple[JobResult, Pending]:
+    """A job in a local pool worker: its result and the moves the parent makes (it publishes nothing)."""
+    return deferred_job(token, fn, payload)
 
 
 class _Processes:
     """A local process pool; a dead worker breaks the pool, which is replaced, and the jobs that
     were running are submitted again (at most ``retries`` times each). At most ``workers`` jobs
-    are in flight, so every job a broken pool takes down was running."""
+    are in flight, so every job a broken pool takes down was running. The workers only stage a
+    job's files; :meth:`publish` moves them into place here."""
 
     ticks_inside = False
 
     def __init__(self, workers: int, retries: int):
         self.workers = self.capacity = workers
         self.retries = retries
+        self.run = RunStaging()
+        self.pools: list[Any] = []                      # every pool of the run (the broken ones too)
         self.pool = self._pool()
         self.futures: dict[Any, Job] = {}
         self.pool_of: dict[Any, Any] = {}               # future → the pool it runs on
@@ -263,16 +280,19 @@ class _Processes:
         from concurrent.futures import ProcessPoolExecutor
 
         ctx = multiprocessing.get_context("spawn")  # no fork: BLAS threads and caches stay sane
-        return ProcessPoolExecutor(max_workers=self.capacity, mp_context=ctx, initializer=worker_init)
+        pool = ProcessPoolExecutor(max_workers=self.capacity, mp_context=ctx, initializer=worker_init)
+        self.pools.append(pool)
+        return pool
 
     def submit(self, job: Job) -> None:
         from concurrent.futures.process import BrokenProcessPool
 
+        self.run.sent(job)
         try:
-            future = self.pool.submit(call_job, job.fn, job.payload)
+            future = self.pool.submit(call_staged, self.run.token, job.fn, job.payload)
         except BrokenProcessPool:  # a worker died since the last look: the pool is replaced first
             self._replace()
-            future = self.pool.submit(call_job, job.fn, job.payload)
+            future = self.pool.submit(call_staged, self.run.token, job.fn, job.payload)
         self.futures[future] = job
         self.pool_of[future] = self.pool
 
@@ -295,7 +315,7 @@ class _Processes:
             for fut in done:
                 job, pool = self.futures.pop(fut), self.pool_of.pop(fut)
                 try:
-                    result = fut.result()
+                    result, pending = fut.result()
                 except BrokenProcessPool as e:
                     shared = self.break_size.setdefault(id(pool), 1 + sum(p is pool for p in self.pool_of.values()))
                     if shared == 1:
@@ -312,6 +332,7 @@ class _Processes:
                 except Exception as e:  # the job could not be sent or returned (pickling)
                     self._release()
                     return job, job.failed(f"internal error: {type(e).__name__}: {e}")
+                self.run.arrived(job, pending)
                 self._release()
                 return job, result
 
@@ -320,15 +341,29 @@ class _Processes:
         if not self.quarantine and not self.futures:
             self.capacity = self.workers
 
-    def publish(self, job: Job, result: JobResult) -> JobResult:  # noqa: ARG002 - the worker published
-        return result
+    def publish(self, job: Job, result: JobResult) -> JobResult:
+        """Move the job's files into place; after :meth:`cancel`, never (see :class:`RunStaging`)."""
+        return self.run.publish(job, result)
 
     def cancel(self) -> None:
-        pass
+        self.run.cancel()
 
     def close(self) -> None:
-        # interrupted: queued jobs are dropped; running ones finish (atomically)
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        if not self.run.cancelled:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            return
+        # interrupted: the workers are killed (a running job's files are never published), then the
+        # run's staging folders, whoever made them, are removed
+        processes = [p for pool in self.pools for p in list((getattr(pool, "_processes", None) or {}).values())]
+        for p in processes:
+            with contextlib.suppress(Exception):
+                p.kill()
+        for p in processes:
+            with contextlib.suppress(Exception):
+                p.join()
+        for pool in self.pools:
+            pool.shutdown(wait=True, cancel_futures=True)
+        self.run.remove()
 
 
 def _backend(engine: Engine, tick: Tick, count: int, modules: list[str]):  # noqa: ANN202

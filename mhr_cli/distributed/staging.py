@@ -11,12 +11,15 @@ started after the folder was last written: the pid was reused), or, for another 
 a folder nothing was written into for :data:`STALE_AFTER_S` (24 hours). A concurrent run in the
 same folder, with the same output names, never loses its live staging.
 
-On a Dask cluster the worker does not publish: inside :func:`deferred` a job's :func:`publish`
-only records the moves (and the files' records, hashed in staging), its staging folders stay,
-and the client makes the moves with :func:`commit` when the result arrives, unless the run was
-interrupted (then :func:`discard` removes them). A deferred staging folder's name holds the run's
-token (``.NAME.mhr-HOST-PID-N-TOKEN-RANDOM``), so an interrupted client also finds and removes
-the staging of jobs whose results never reached it (:func:`remove_run_staging`).
+In the local worker processes of ``--jobs N`` and on a Dask cluster the worker does not publish:
+inside :func:`deferred` a job's :func:`publish` only records the moves (and the files' records,
+hashed in staging), its staging folders stay, and the client (:class:`RunStaging`) makes the
+moves with :func:`commit` when the result arrives, unless the run was interrupted (then
+:func:`discard` removes them). A deferred staging folder's name holds the run's token
+(``.NAME.mhr-HOST-PID-N-TOKEN-RANDOM``), so an interrupted client also finds and removes the
+staging of jobs whose results never reached it (:func:`remove_run_staging`). A job that a
+cluster's worker still runs when its client gave up is told by ``abandoned`` (see
+:func:`deferred`) and removes its own staging.
 """
 from __future__ import annotations
 
@@ -25,6 +28,7 @@ import contextvars
 import itertools
 import os
 import re
+import secrets
 import shutil
 import socket
 import tempfile
@@ -33,6 +37,8 @@ from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Iterator
 
+from mhr_cli.distributed.job import Job, JobResult, call_job
+from mhr_cli.errors import InvalidOutput
 from mhr_cli.files import sha256_file
 from mhr_cli.outputs import remove_prefixed, short_name
 
@@ -85,6 +91,69 @@ def deferred(token: str, fn: Callable[..., Any], *args: Any) -> tuple[Any, Pendi
         raise
     finally:
         _PENDING.reset(mark)
+
+
+INTERRUPTED = "not published: the run was interrupted"
+
+
+def deferred_job(token: str, fn: Callable[..., JobResult], payload: Any, abandoned: Callable[[], bool] | None = None
+                 ) -> tuple[JobResult, Pending]:
+    """A job run on a worker with its publishing deferred: its result and the moves the client makes.
+
+    ``abandoned()`` says whether the client gave the run up (interrupted, or gone): asked before the
+    job starts (then it does not run) and once its files are staged (then its staging is removed
+    here, as no client will commit or remove it)."""
+    if abandoned is not None and abandoned():
+        return JobResult(-1, "failed", error=INTERRUPTED, exit_code=1), Pending(token)
+    result, pending = deferred(token, call_job, fn, payload)
+    if abandoned is not None and abandoned():
+        discard(pending)
+        return JobResult(-1, "failed", error=INTERRUPTED, exit_code=1), pending
+    return result, pending
+
+
+class RunStaging:
+    """The client's side of one run's deferred publishing (the local pool and Dask engines): the
+    run's token, what each arrived job left to :func:`commit`, the outputs of every job sent."""
+
+    def __init__(self) -> None:
+        self.token = secrets.token_hex(6)          # this run's staging folders carry it
+        self.pending: dict[str, Pending] = {}
+        self.targets: set[tuple[Path, str]] = set()  # (folder, output name) of every job sent
+        self.cancelled = False
+
+    def sent(self, job: Job) -> None:
+        self.targets.update((Path(f), n) for f in job.folders for n in job.stage_names)
+
+    def arrived(self, job: Job, pending: Pending) -> None:
+        self.pending[job.key] = pending
+
+    def publish(self, job: Job, result: JobResult) -> JobResult:
+        """Move the job's files into place (the engine calls this with SIGINT and SIGTERM held);
+        after :meth:`cancel`, never: its staging is removed instead."""
+        pending = self.pending.pop(job.key, None)
+        if pending is None:
+            return result
+        if self.cancelled:
+            discard(pending)
+            return job.failed(INTERRUPTED)
+        try:
+            commit(pending)
+        except OSError as e:
+            result.status, result.exit_code, result.outputs = "failed", InvalidOutput.exit_code, []
+            result.error = f"{e.filename or 'output'}: cannot move into place ({e.strerror or e})"
+        return result
+
+    def cancel(self) -> None:
+        """Nothing is published from now on."""
+        self.cancelled = True
+
+    def remove(self) -> None:
+        """After the workers stopped (or were told): remove every staging folder of this run."""
+        for pending in self.pending.values():
+            discard(pending)
+        self.pending.clear()
+        remove_run_staging(self.targets, self.token)
 
 
 def commit(pending: Pending) -> None:

@@ -23,7 +23,8 @@ distributed = pytest.importorskip("distributed", reason="the Dask engine needs m
 
 from mhr_cli.cli import main  # noqa: E402
 from mhr_cli.distributed import Engine, run_jobs  # noqa: E402
-from mhr_cli.distributed.dask_engine import start_local_cluster  # noqa: E402
+from mhr_cli.distributed.dask_engine import abandoned_event, call_deferred, start_local_cluster  # noqa: E402
+from mhr_cli.distributed.staging import INTERRUPTED, discard  # noqa: E402
 from mhr_cli.fit.jobs import FitSpec, plan_fit  # noqa: E402
 from mhr_cli.smpl.jobs import ConvertSpec, plan_convert  # noqa: E402
 from mhr_cli.export import plan_export  # noqa: E402
@@ -446,6 +447,11 @@ run_jobs([job], Engine("dask", address=address))
 """
 
 
+def _running_tasks(dask_worker) -> list:  # noqa: ANN001
+    """On a worker (``client.run``): the states of its tasks of this test's jobs."""
+    return [ts.state for ts in dask_worker.state.tasks.values() if str(ts.key).startswith("mhr-")]
+
+
 def _wait_for(path: Path, seconds: float = 60) -> bool:
     deadline = time.monotonic() + seconds
     while not path.exists() and time.monotonic() < deadline:
@@ -453,11 +459,13 @@ def _wait_for(path: Path, seconds: float = 60) -> bool:
     return path.exists()
 
 
-def test_a_task_that_ends_after_its_client_was_interrupted_removes_its_staging(cluster, tmp_path) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_a_task_that_ends_after_its_client_was_interrupted_removes_its_staging(sig, cluster, tmp_path) -> None:  # noqa: ANN001
     """An external scheduler (the LocalCluster on loopback, its address given as to any cluster): the
-    client is interrupted while its job runs on a worker, Dask cannot stop that job, which goes on to
-    stage its files after the client is gone; the task sees the run was abandoned and removes its
-    staging: no staging folder, no output."""
+    client is interrupted (SIGINT: it sets the run's abandoned event) or killed (SIGKILL: the
+    scheduler releases its task) while its job runs on a worker; Dask cannot stop that job, which
+    goes on to stage its files after the client is gone; the task sees the run was abandoned and
+    removes its staging: no staging folder, no output."""
     address = cluster.scheduler_address
     assert address.startswith("tcp://127.0.0.1:"), address
     out, signals = tmp_path / "out", tmp_path / "signals"
@@ -468,20 +476,49 @@ def test_a_task_that_ends_after_its_client_was_interrupted_removes_its_staging(c
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
     try:
         assert _wait_for(signals / "started"), "the job never started on a worker"
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
         _, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
             p.kill()
-    assert p.returncode == -signal.SIGINT and "KeyboardInterrupt" in err, err
+    assert p.returncode == -sig, err
+    assert sig != signal.SIGINT or "KeyboardInterrupt" in err, err
     assert os.listdir(out) == []
+    with distributed.Client(address, set_as_default=False) as client:   # the scheduler has let the task go
+
+        def states() -> list:
+            return [s for states in client.run(_running_tasks).values() for s in states]
+
+        deadline = time.monotonic() + 30
+        while states() != ["cancelled"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert states() == ["cancelled"]
     (signals / "go").write_text("")          # the task, still running on its worker, goes on
     assert _wait_for(signals / "finished"), "the job never ended on its worker"
     staging = Path((signals / "staged").read_text())
     assert staging.parent == out and STAGING.search(staging.name)   # it did stage its file, after the interrupt
+    token = staging.name.split("-")[-2]
+    with distributed.Client(address, set_as_default=False) as client:   # interrupted, not killed: the client said so
+        assert distributed.Event(abandoned_event(token), client=client).is_set() == (sig == signal.SIGINT)
     deadline = time.monotonic() + 20
     while os.listdir(out) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert os.listdir(out) == []
     time.sleep(1)
     assert os.listdir(out) == []
+
+
+def test_a_task_of_an_abandoned_run_does_not_run(cluster, tmp_path) -> None:  # noqa: ANN001
+    """A task that starts after its run's abandoned event was set does not run its job (nothing
+    staged, no moves); another run's task runs as usual."""
+    from tests.distributed_helpers import stage_one
+
+    with distributed.Client(cluster.scheduler_address, set_as_default=False) as client:
+        distributed.Event(abandoned_event("0badc0ffee00"), client=client).set()
+        late, nothing = client.submit(call_deferred, "0badc0ffee00", stage_one, tmp_path / "a.txt", pure=False).result()
+        fresh, staged = client.submit(call_deferred, "0badc0ffee01", stage_one, tmp_path / "b.txt", pure=False).result()
+    assert not late.ok and late.error == INTERRUPTED and nothing.moves == nothing.stagings == []
+    assert fresh.ok and [Path(dst).name for _, dst in staged.moves] == ["b.txt"]
+    assert len(hidden(tmp_path)) == 1         # only the fresh run's staging
+    discard(staged)
+    assert os.listdir(tmp_path) == []

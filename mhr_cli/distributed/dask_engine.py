@@ -23,7 +23,9 @@ when its client gives up. Before it cancels the run's tasks the client sets the 
 have it); a task asks it before its job starts and once the job's files are staged, and then
 does not run, or removes its own staging. A task that asked before the event was set has staged
 its files already, so the client's removal of the run's staging (after the event) finds them.
-The event stays set on the scheduler (one name per interrupted run).
+The event stays set on the scheduler (one name per interrupted run). A client that vanished
+without a word (SIGKILL, a lost machine) sets no event, but the scheduler then releases its
+tasks, and a task its worker has marked cancelled counts as abandoned too.
 
 dask and distributed are an optional extra: ``pip install "mhr-cli[distributed]"``.
 """
@@ -111,13 +113,18 @@ def abandoned_event(token: str) -> str:
 
 
 def abandoned(token: str) -> bool:
-    """On a worker: whether the client of the run ``token`` gave it up. A scheduler that cannot be
-    asked counts as not (a job's files are never removed on a doubt: a result that never reaches
-    the client is removed by the client's own clean-up)."""
+    """On a worker, in a task: whether the client of the run ``token`` gave it up, by the run's
+    event, or because the scheduler no longer wants the task (cancelled: also when the client
+    vanished without a word, e.g. SIGKILLed). A scheduler that cannot be asked counts as not (a
+    job's files are never removed on a doubt)."""
     dist = _distributed()
     try:
+        worker = dist.get_worker()
+        task = worker.state.tasks.get(worker.get_current_task())
+        if task is None or task.state == "cancelled":
+            return True
         return bool(dist.Event(abandoned_event(token), client=dist.get_client()).is_set())
-    except Exception:  # noqa: BLE001 - no worker client, a lost scheduler: keep the job's work
+    except Exception:  # noqa: BLE001 - not in a task, a lost scheduler: keep the job's work
         return False
 
 

@@ -137,6 +137,7 @@ SLOW_TESTS = frozenset({
     "tests/test_motion_world.py::test_the_smoother_dominates_the_textbook_one",
     "tests/test_packaging.py::test_the_distribution_is_mhr_cli_and_never_pulls_the_official_mhr",
     "tests/test_packaging.py::test_the_tool_runs_beside_the_official_package",
+    "tests/test_resume.py::test_a_ctrl_c_while_pool_workers_start_prints_one_line",
     "tests/test_resume.py::test_a_dying_pool_worker_is_replaced_and_bounded",
     "tests/test_resume.py::test_client_sigkill_then_resume_redoes_only_unfinished_jobs",
     "tests/test_resume.py::test_resume_skips_only_matching_finished_jobs",

@@ -179,6 +179,59 @@ def test_a_dying_pool_worker_is_replaced_and_bounded(tmp_path: Path) -> None:
     assert [r.details["n"] for r in results[2:]] == [0, 1, 2]
 
 
+INTERRUPTIBLE = """
+import signal, sys
+# as in a terminal's foreground job (a test runner started in the background inherits SIGINT ignored)
+signal.signal(signal.SIGINT, signal.default_int_handler)
+from mhr_cli.cli import main
+main(sys.argv[1:], prog_name="mhr")
+"""
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux's /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                if int(Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                    out.append(int(entry))
+            except (OSError, IndexError, ValueError):
+                continue
+    return out
+
+
+def test_a_ctrl_c_while_pool_workers_start_prints_one_line(tmp_path: Path, reference_dir: Path) -> None:
+    """Ctrl-C (SIGINT to the whole process group) the moment ``--jobs 2`` spawns its first worker,
+    before that worker has set up its signals: one line on the terminal (the workers start with
+    SIGINT ignored, no traceback of theirs), exit 130, nothing written. Tries from the spawn to the
+    worker's imports: the window is its interpreter's start-up."""
+    manifest = tmp_path / "m.json"
+    manifest.write_text(json.dumps({"defaults": {"lod": 6}, "jobs": [
+        {"params": None, "output": f"n{i:02d}.glb"} for i in range(8)]}))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    for trial, delay in enumerate((0.0, 0.01, 0.02, 0.04, 0.08, 0.16)):
+        out = tmp_path / f"out{trial}"
+        p = subprocess.Popen([sys.executable, "-c", INTERRUPTIBLE, "export", "--assets", str(reference_dir), "--params",
+                              str(manifest), "-o", str(out), "--jobs", "2"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 60
+            while len(_children(p.pid)) < 2 and time.monotonic() < deadline:   # the resource tracker, a worker
+                time.sleep(0.002)
+            assert len(_children(p.pid)) >= 2, "no pool worker started"
+            time.sleep(delay)
+            os.killpg(p.pid, signal.SIGINT)
+            _, err = p.communicate(timeout=60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+        lines = [ln for ln in err.splitlines() if not ln.startswith("warning: ")]
+        assert p.returncode == 130 and len(lines) == 1, f"{delay} s after the spawn: {err}"
+        assert lines[0].startswith("error: interrupted (SIGINT): "), lines
+        assert not out.exists() or [q for q in out.rglob("*")] == []
+
+
 # -- hostile journals and reports: bound to their batch, records checked, one line for what is not a journal --
 
 def _error_lines(output: str) -> list[str]:

@@ -245,9 +245,27 @@ def _exit_on_sigterm(signum: int, frame: Any) -> None:  # noqa: ARG001
 def worker_init() -> None:
     """Local pool workers: SIGTERM → SystemExit, so a terminated batch still removes its staging
     folders; SIGINT ignored (a terminal's Ctrl-C reaches the whole process group): the parent
-    alone decides when they stop."""
+    alone decides when they stop. A worker starts with SIGINT blocked (see :func:`_sigint_blocked`):
+    a Ctrl-C pending since then is discarded with the unblocking."""
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked, not ignored, in this (the main) thread while the block starts worker
+    processes: they inherit the mask, so a Ctrl-C to the process group cannot interrupt a worker's
+    start-up (with a traceback) before :func:`worker_init`; here it is delivered when the block
+    ends, never lost."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def call_staged(token: str, fn: Callable[[Any, Tick], JobResult], payload: Any) -> tuple[JobResult, Pending]:
@@ -288,11 +306,14 @@ class _Processes:
         from concurrent.futures.process import BrokenProcessPool
 
         self.run.sent(job)
-        try:
-            future = self.pool.submit(call_staged, self.run.token, job.fn, job.payload)
-        except BrokenProcessPool:  # a worker died since the last look: the pool is replaced first
-            self._replace()
-            future = self.pool.submit(call_staged, self.run.token, job.fn, job.payload)
+        # the pool starts its worker processes here: an interrupt waits until a new one is in the
+        # pool (so it is killed with the others), and the new one starts with SIGINT blocked
+        with held_signals(), _sigint_blocked():
+            try:
+                future = self.pool.submit(call_staged, self.run.token, job.fn, job.payload)
+            except BrokenProcessPool:  # a worker died since the last look: the pool is replaced first
+                self._replace()
+                future = self.pool.submit(call_staged, self.run.token, job.fn, job.payload)
         self.futures[future] = job
         self.pool_of[future] = self.pool
 

@@ -34,8 +34,8 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import hashlib
 import functools
+import hashlib
 import itertools
 import logging
 import signal

@@ -19,7 +19,7 @@ moves with :func:`commit` when the result arrives, unless the run was interrupte
 (``.NAME.mhr-HOST-PID-N-TOKEN-RANDOM``), so an interrupted client also finds and removes the
 staging of jobs whose results never reached it (:func:`remove_run_staging`). A job that a
 cluster's worker still runs when its client gave up is told by ``abandoned`` (see
-:func:`deferred`) and removes its own staging.
+:func:`deferred_job`) and removes its own staging.
 """
 from __future__ import annotations
 

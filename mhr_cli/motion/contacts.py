@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from mhr_cli.model import Model
 from mhr_cli.motion.ik import JointRig, solve_joint_targets
@@ -33,6 +34,11 @@ ROOT_REG = (10.0, 1.0, 10.0)   # cm² per unit² of the root translation paramet
 BLEND_WEIGHT = 0.2   # weight of a point fading in or out of its contact (× its blend), against 1 for held points
 FREE_WEIGHT = 0.02   # weight of the free point of a planted foot at its filtered place
 LIMIT_WEIGHT = 100.0  # cm² per unit² of a parameter beyond its limits
+ROOT_SMOOTH = 2.0     # frames (Gaussian σ, zero phase) the root's planting correction is smoothed over
+FIRST_ITERATIONS = 12  # Gauss-Newton steps of the first solve (legs and root)
+RESOLVE_ITERATIONS = 4  # the legs' second solve starts next to its answer
+REACH_ROUNDS = 3       # rounds of moving the smoothed root again where the legs cannot reach
+REACH_TOLERANCE = 0.2  # cm a held point may be left from its place before the root moves again
 
 
 @dataclass(frozen=True)
@@ -240,34 +246,88 @@ def contact_targets(points: np.ndarray, contacts: np.ndarray, blend: int,
     return targets, weight
 
 
-def plant_feet(feet: FeetModel, pose: np.ndarray, points: np.ndarray, contacts: np.ndarray,
-               blend: int) -> tuple[np.ndarray, float]:
-    """Poses ``(F, P)`` with the contact points held during their contacts; the largest remaining
-    distance (cm) to a held position."""
-    targets, weight = contact_targets(points, contacts, blend)
-    out = np.array(pose, np.float64, copy=True)
+def _foot_solver(feet: FeetModel, targets: np.ndarray, weight: np.ndarray):  # noqa: ANN202 (a closure)
+    """``solve(x, f, move_root, iterations)``: frame ``f``'s pose ``x`` with its contact points reached
+    by the legs of the feet in contact (and the root translation where ``move_root``)."""
     # the legs bend first; the root moves only where a held foot is out of the legs' reach
     reg = np.full(feet.rig.P, ROTATION_REG)
     reg[feet.root_translation] = feet.root_regularisation
     limits = np.full(feet.rig.P, LIMIT_WEIGHT)
     limits[feet.root_translation] = 0.0          # where the body is is no joint limit
-    worst = 0.0
-    for f in np.flatnonzero(weight.max(axis=1) > 0):
+
+    def solve(x: np.ndarray, f: int, move_root: bool, iterations: int) -> tuple[np.ndarray, np.ndarray]:
         active = weight[f] > 0
         sides = sorted({POINTS[i][0] for i in np.flatnonzero(active)})
-        free = np.concatenate([feet.leg_params[s] for s in sides] + [feet.root_translation])
+        free = np.concatenate([feet.leg_params[s] for s in sides] + ([feet.root_translation] if move_root else []))
         # held points rule; a point fading in or out follows its (blended) target more loosely, and a
         # free point of a planted foot keeps its filtered place loosely, so the foot does not roll
         w = np.where(weight[f] >= 1.0, 1.0, np.where(active, BLEND_WEIGHT * weight[f], 0.0))
         for i in range(len(POINTS)):
             if not active[i] and POINTS[i][0] in sides:
                 w[i] = FREE_WEIGHT
-        out[f], err = solve_joint_targets(feet.rig, out[f], free, feet.joints, targets[f], w, regularisation=reg,
-                                          limit_weight=limits)
-        held = weight[f] >= 1.0
-        if held.any():
-            worst = max(worst, float(err[held].max()))
+        return solve_joint_targets(feet.rig, x, free, feet.joints, targets[f], w, regularisation=reg,
+                                   iterations=iterations, limit_weight=limits)
+    return solve
+
+
+def plant_feet(feet: FeetModel, pose: np.ndarray, points: np.ndarray, contacts: np.ndarray,
+               blend: int) -> tuple[np.ndarray, float]:
+    """Poses ``(F, P)`` with the contact points held during their contacts; the largest remaining
+    distance (cm) to a held position.
+
+    First the legs and the root reach the held points frame by frame. The root's share of that
+    correction answers the filtered pose's noise frame to frame and jumps where one foot takes over
+    from the other, and it moves every joint: it is smoothed over time (:func:`_smooth_root`) and the
+    legs reach the held points again with the root kept there.
+    """
+    targets, weight = contact_targets(points, contacts, blend)
+    solve = _foot_solver(feet, targets, weight)
+    out = np.array(pose, np.float64, copy=True)
+    planted = np.flatnonzero(weight.max(axis=1) > 0)
+    for f in planted:
+        out[f], _ = solve(out[f], f, True, FIRST_ITERATIONS)
+    left = _smooth_root(solve, out, pose, planted, weight >= 1.0, feet.root_translation,
+                        np.concatenate(list(feet.leg_params.values())))
+    worst = max((float(left[f][weight[f] >= 1.0].max()) for f in planted if (weight[f] >= 1.0).any()),
+                default=0.0)
     return out, worst
+
+
+def _smooth_root(solve, out: np.ndarray, pose: np.ndarray, planted: np.ndarray, held: np.ndarray,  # noqa: ANN001
+                 rt: np.ndarray, legs: np.ndarray) -> dict[int, np.ndarray]:
+    """The root translation of ``out`` (in place) as ``pose``'s plus its planting correction smoothed over
+    time (zero phase, Gaussian ``ROOT_SMOOTH`` frames), the legs re-solved from their first answer with
+    it. Where a held point is then further than ``REACH_TOLERANCE`` from its place (out of the legs'
+    reach), the root's missing move there is added to the demand and smoothed again, up to
+    ``REACH_ROUNDS`` times, then moved there unsmoothed. Returns each planted frame's distances."""
+    demand = out[:, rt] - pose[:, rt]
+    first_legs = out[:, legs].copy()
+    radius = int(4.0 * ROOT_SMOOTH + 0.5)   # gaussian_filter1d's reach (truncate 4)
+    redo: list[int] = []
+    touched = planted
+    left: dict[int, np.ndarray] = {}
+    for _ in range(REACH_ROUNDS + 1):
+        for f in redo:   # what the root must add there, added to the demand that is smoothed
+            x, _ = solve(out[f], f, True, FIRST_ITERATIONS)
+            demand[f] += x[rt] - out[f, rt]
+        out[:, rt] = pose[:, rt] + gaussian_filter1d(demand, ROOT_SMOOTH, axis=0, mode="nearest")
+        if redo:   # the smoothed root changed within its radius of the frames that moved it
+            near = np.zeros(len(out), bool)
+            for f in redo:
+                near[max(0, f - radius):f + radius + 1] = True
+            touched = planted[near[planted]]
+        redo = []
+        for f in touched:
+            x = out[f].copy()
+            x[legs] = first_legs[f]
+            out[f], left[f] = solve(x, f, False, RESOLVE_ITERATIONS)
+            if held[f].any() and left[f][held[f]].max() > REACH_TOLERANCE:
+                redo.append(f)
+        if not redo:
+            break
+    for f in redo:   # still out of the legs' reach
+        out[f], left[f] = solve(out[f], f, True, FIRST_ITERATIONS)
+    return left
 
 
 def contact_spans(contacts: np.ndarray, frames: np.ndarray) -> dict[str, list[list[int]]]:

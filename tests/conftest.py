@@ -133,6 +133,7 @@ SLOW_TESTS = frozenset({
     "tests/test_motion_world.py::test_a_moving_camera_with_its_trajectory_keeps_a_standing_person_still",
     "tests/test_motion_world.py::test_a_pitched_camera_gives_an_upright_body_on_a_level_floor",
     "tests/test_motion_world.py::test_a_rolled_camera_and_a_walk",
+    "tests/test_motion_world.py::test_planting_adds_no_jitter_on_a_rolled_camera_walk",
     "tests/test_motion_world.py::test_no_transient_at_the_ends",
     "tests/test_motion_world.py::test_the_smoother_dominates_the_textbook_one",
     "tests/test_packaging.py::test_the_distribution_is_mhr_cli_and_never_pulls_the_official_mhr",

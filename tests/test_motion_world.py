@@ -67,6 +67,25 @@ def test_the_smoother_dominates_the_textbook_one(scored, row: str) -> None:
     assert ours["accel"] <= peer["accel"], (name, ours["accel"], peer["accel"])
 
 
+def test_planting_adds_no_jitter_on_a_rolled_camera_walk(default_model) -> None:
+    """Planting's corrections (the root's share smoothed over time) keep the acceleration error at or below
+    the textbook smoother's where one foot takes over from the other, on the walk seen by a rolled camera
+    (it was 1.04× with the correction frame by frame), with the feet held."""
+    model = default_model
+    clip = ms.clip(model, "rolled")
+    F = clip.truth.params.pose.shape[0]
+    raw, seen = ms.raw_pose(model, clip.est, F)
+    peer = ms.metrics(model, ms.gcv_spline_peer(model, raw, seen), clip.truth.params.pose, clip.truth.stance)
+    out = {}
+    for plant in (True, False):
+        pose = run(model, clip.est, AnimateOptions(root="grounded", plant=plant)).segments[0].params.pose
+        out[plant] = ms.metrics(model, pose, clip.truth.params.pose, clip.truth.stance)
+    print({k: round(v["accel"], 3) for k, v in out.items()}, "textbook", round(peer["accel"], 3))
+    assert out[True]["accel"] <= peer["accel"]
+    assert out[True]["accel"] <= 1.15 * out[False]["accel"]
+    assert out[True]["foot_slide_mm"] < 0.25 * out[False]["foot_slide_mm"]
+
+
 @pytest.mark.parametrize("name", SMOOTHER_CLIPS)
 def test_no_transient_at_the_ends(default_model, name: str) -> None:
     """The root-relative joint error over the first and last 8 frames is at most 1.3× the rest's: averaged

@@ -88,6 +88,7 @@ SLOW_TESTS = frozenset({
     "tests/test_animate_batch.py::test_a_dask_local_cluster_gives_the_sequential_bytes",
     "tests/test_animate_batch.py::test_two_local_workers_give_the_sequential_bytes",
     "tests/test_bvh.py::test_cli_export_bvh",
+    "tests/test_convert.py::test_a_shared_identity_sequence_is_never_worse_than_each_frame_alone_with_that_identity",
     "tests/test_convert.py::test_cli_roundtrip",
     "tests/test_convert.py::test_roundtrip_default_model",
     "tests/test_convert.py::test_roundtrip_real_lod6",

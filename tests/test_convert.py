@@ -15,6 +15,7 @@ from mhr_cli.fit.forward import FitForward as Rig
 from mhr_cli.smpl.motion import load_motion
 from mhr_cli.smpl.body import SmplParams, forward
 from mhr_cli.smpl.model_file import model_from_arrays
+from mhr_cli.threads import single_blas_thread
 from mhr_cli.smpl.fitter import SmplProblem, SmplForward as SmplRig
 from mhr_cli.smpl.fitter import SmplFitter
 from tests.smpl_synth import smplx_arrays_from_mhr, synthetic_arrays, unrelated_smplx_poses, write_npz
@@ -174,6 +175,32 @@ def test_real_example_poses_in_sequence_are_never_worse_than_alone(lod6_model, r
     smplx, mapping = _smplx_on(lod6_model, tmp_path)
     seq, alone = _sequence_and_alone(lod6_model, smplx, mapping, poses)
     assert np.all(seq.vertex_error_mm <= 1.02 * alone), (seq.vertex_error_mm, alone)
+
+
+def test_a_shared_identity_sequence_is_never_worse_than_each_frame_alone_with_that_identity(lod6_model,
+                                                                                           reference_dir, tmp_path):
+    """With one identity for the whole sequence (smpl2mhr's default for one betas row) each frame of MHR's 8
+    example poses is within 2 % of fitting it alone, cold, with that identity and skeleton scale held: the
+    warm starts cost nothing. (A frame fitted alone with an identity of its own can be closer still: that
+    is the freedom the shared identity gives up, 8-30 % on these poses.)"""
+    path = reference_dir / "example_smplx_poses.npy"
+    if not path.is_file():
+        pytest.skip(f"{path} not found (the reference set has no example SMPL-X poses)")
+    poses = np.load(path).astype(np.float64).reshape(-1, 55, 3)
+    smplx, mapping = _smplx_on(lod6_model, tmp_path)
+    F = len(poses)
+    targets = smpl_to_mhr_map(lod6_model, smplx, mapping)(
+        smpl_meshes(smplx, SmplParams(np.zeros((1, 10)), poses, np.zeros((F, 3)))))
+    fitter = Fitter(lod6_model)
+    with single_blas_thread():
+        res = fitter.fit_sequence(targets, single_identity=True)
+        shared = np.concatenate([fitter.scale_idx, fitter.rig.identity_indices])
+        xs = np.concatenate([res.pose, res.identity, res.expression], axis=1)
+        seq = np.array([fitter._frame_error(x, t) for x, t in zip(xs, targets)])
+        alone = np.array([fitter._frame_error(fitter._fit_frame(t, xs[0], shared, cold=True)[0], t)
+                          for t in targets])
+    assert np.allclose(xs[:, shared], xs[:1, shared])   # one identity and skeleton scale
+    assert np.all(seq <= 1.02 * alone), (seq, alone)
 
 
 def test_smooth_sequence_keeps_the_warm_start(lod6_model, tmp_path):

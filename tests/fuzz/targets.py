@@ -800,7 +800,7 @@ def _read_scheduler(path: Path, ctx: Any) -> None:
             raise AssertionError(f"engine_for({text[:80]!r}) is not {canonical!r}")
 
 
-# -- environment variables with numbers ($MHR_SCHEDULER_TIMEOUT, $MHR_PROGRESS_INTERVAL) ----------------
+# -- environment variables with numbers ($MHR_SCHEDULER_TIMEOUT, $MHR_PROGRESS_INTERVAL, $MHR_EVAL_THREADS) --
 
 _SECONDS = ("10", "2.5", "0", "-1", "3600", "3600.0001", "1e308", "1e-320", "nan", "NaN", "inf", "-inf", "", " ",
             "0x10", "1_0", "٢", "1e", "10s", "\x00", "9" * 400, "+5", " 5 ", "1,5")
@@ -816,27 +816,37 @@ def _make_seconds(rng: random.Random, s: Any) -> tuple[bytes, str]:
     return text.encode("utf-8", "surrogatepass"), ".txt"
 
 
+def _with_variable(name: str, text: str, read: Any) -> Any:
+    """``read()`` with the environment variable ``name`` set to ``text`` (restored afterwards)."""
+    saved = os.environ.get(name)
+    try:
+        os.environ[name] = text.replace("\x00", "")   # the environment holds no NUL
+        return read()
+    finally:
+        if saved is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = saved
+
+
 def _read_seconds(path: Path, ctx: Any) -> None:
     """``parse_timeout`` gives seconds in (0, 3600] or ValueError with one printable line;
-    ``progress_interval`` gives finite seconds > 0 whatever the variable holds."""
+    ``progress_interval`` gives finite seconds > 0 and ``evaluation_threads`` a count in 1..8 whatever
+    the variable holds."""
     import math
 
     from mhr_cli.cli.shared import PROGRESS_VARIABLE, progress_interval
     from mhr_cli.distributed.address import parse_timeout
     from mhr_cli.errors import UsageError
+    from mhr_cli.threads import EVAL_THREADS_VARIABLE, MAX_EVAL_THREADS, evaluation_threads
 
     text = path.read_bytes().decode("utf-8", "surrogateescape")
-    saved = os.environ.get(PROGRESS_VARIABLE)
-    try:
-        os.environ[PROGRESS_VARIABLE] = text.replace("\x00", "")   # the environment holds no NUL
-        interval = progress_interval()
-    finally:
-        if saved is None:
-            os.environ.pop(PROGRESS_VARIABLE, None)
-        else:
-            os.environ[PROGRESS_VARIABLE] = saved
+    interval = _with_variable(PROGRESS_VARIABLE, text, progress_interval)
     if not (math.isfinite(interval) and interval > 0):
         raise AssertionError(f"progress interval {interval!r} from {text[:40]!r}")
+    threads = _with_variable(EVAL_THREADS_VARIABLE, text, evaluation_threads)
+    if not (isinstance(threads, int) and 1 <= threads <= MAX_EVAL_THREADS):
+        raise AssertionError(f"evaluation threads {threads!r} from {text[:40]!r}")
     try:
         seconds = parse_timeout(text)
     except ValueError as e:

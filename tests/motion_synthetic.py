@@ -228,6 +228,20 @@ def write_frames(folder: str | Path, est: Estimates, prefix: str = "frame_") -> 
     return out
 
 
+def write_stacked(path: str | Path, est: Estimates, fps: float | None = None) -> Path:
+    """All frames in one stacked ``.npz`` (float32 arrays ``(N, n)`` and their ``frame`` numbers), the
+    other input form of ``mhr animate``: a long clip without one file per frame."""
+    arrays = {"mhr_model_params": est.mhr_model_params.astype(np.float32),
+              "shape_params": est.shape_params.astype(np.float32),
+              "expr_params": est.expr_params.astype(np.float32),
+              "pred_cam_t": est.pred_cam_t.astype(np.float32),
+              "frame": np.asarray(est.frames, np.int64)}
+    if fps is not None:
+        arrays["fps"] = np.array(fps)
+    write_result(path, arrays)
+    return Path(path)
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m tests.motion_synthetic FOLDER``: a demo clip of SAM 3D Body-like per-frame files."""
     ap = argparse.ArgumentParser(prog="python -m tests.motion_synthetic",

@@ -45,7 +45,7 @@ class Observations:
 
     frames: np.ndarray        # (N,) int64 frame numbers
     labels: list[str]         # per row: the file (and person) it came from, for messages
-    pose: np.ndarray          # (N, P) float64 model parameters (NaN rows where not valid)
+    pose: np.ndarray          # (N, P) model parameters (NaN rows where not valid); float32 from float32 files
     identity: np.ndarray      # (N, 45)
     expression: np.ndarray    # (N, 72)
     cam_t: np.ndarray         # (N, 3) metres, SAM 3D Body's camera frame
@@ -117,7 +117,7 @@ def _people(arrays: dict[str, np.ndarray], path: Path, sizes: dict[str, int], le
         if a.ndim != lead + 2 or a.shape[-1] != n:
             shape = "(n,) or (K, n)" if lead == 0 else "(F, n) or (F, K, n)"
             raise InvalidParameters(f"{path}: {key} has shape {np.shape(arrays[key])}, expected {shape} with n = {n}")
-        out[key] = a.astype(np.float64)
+        out[key] = a.astype(storage_dtype(a.dtype))
     k = {a.shape[lead] for a in out.values()}
     if len(k) > 1:
         raise InvalidParameters(f"{path}: the arrays disagree on the number of people "
@@ -125,8 +125,21 @@ def _people(arrays: dict[str, np.ndarray], path: Path, sizes: dict[str, int], le
     lead_shape = out["mhr_model_params"].shape[:-1]
     for key, n in sizes.items():   # optional arrays a file does not have: NaN (reported by the caller)
         if key not in out:
-            out[key] = np.full(lead_shape + (n,), np.nan)
+            out[key] = np.full(lead_shape + (n,), np.nan, np.float32)
     return out
+
+
+def storage_dtype(dtype: np.dtype) -> type:
+    """How an input array's numbers are held: float32 for floats of 32 bits or fewer (SAM 3D Body writes
+    float32; widening them to float64 where they are used gives the same numbers, in half the memory of a
+    long clip), float64 for everything else."""
+    return np.float32 if dtype.kind == "f" and dtype.itemsize <= 4 else np.float64
+
+
+def _common_dtype(frames: list[_Frame], key: str) -> type:
+    """float32 if every frame's ``key`` is held in float32, else float64 (see :func:`storage_dtype`)."""
+    kinds = {fr.people[key].dtype for fr in frames}
+    return np.float32 if kinds <= {np.dtype(np.float32)} else np.float64
 
 
 @dataclass
@@ -215,7 +228,7 @@ def _track(frames: list[_Frame], start: int, max_jump_m: float) -> list[int | No
     picks: list[int | None] = []
     last: np.ndarray | None = None
     for fr in frames:
-        cams = fr.people["pred_cam_t"]
+        cams = fr.people["pred_cam_t"].astype(np.float64)   # distances as from float64 inputs
         ok = np.all(np.isfinite(cams), axis=1)
         if last is None:
             hit = np.flatnonzero((fr.people["_ids"] == start) & ok)
@@ -276,10 +289,10 @@ def read_observations(path: str | Path, num_parameters: int, person: int | None 
         raise InvalidParameters(f"{p}: no such file or folder")
     picks = _picks(p, frames, person, track, max_track_jump_m)
     N = len(frames)
-    pose = np.full((N, num_parameters), np.nan)
-    ident = np.full((N, 45), np.nan)
-    expr = np.zeros((N, 72))
-    cam = np.full((N, 3), np.nan)
+    pose = np.full((N, num_parameters), np.nan, _common_dtype(frames, "mhr_model_params"))
+    ident = np.full((N, 45), np.nan, _common_dtype(frames, "shape_params"))
+    expr = np.zeros((N, 72), _common_dtype(frames, "expr_params"))
+    cam = np.full((N, 3), np.nan, _common_dtype(frames, "pred_cam_t"))
     valid = np.zeros(N, bool)
     labels = []
     no_expression = []

@@ -20,6 +20,7 @@ FLIP = np.pi / 2   # a root sample further than this from its neighbours has tur
 
 
 CHUNK = 512       # frames per block of the medians: their temporaries (window × chunk × joints) stay bounded
+JOINTS = 8        # joints whose rotation outliers are found at once
 
 
 def _nanmedian(stack: np.ndarray) -> np.ndarray:
@@ -82,6 +83,18 @@ def _rolling_max(x: np.ndarray, window: int) -> np.ndarray:
 
 
 def rotation_outliers(q: np.ndarray, valid: np.ndarray, window: int, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples ``(F, J)`` that stand out from their neighbours by more than ``threshold`` radians (see
+    :func:`_joint_outliers`), :data:`JOINTS` joints at a time: a joint's tests look at its own track only,
+    so the flags and scores are those of all joints at once, and the temporaries stay a few tracks wide."""
+    flags = np.zeros(q.shape[:-1], bool)
+    score = np.zeros(q.shape[:-1])
+    for j0 in range(0, q.shape[1], JOINTS):
+        js = slice(j0, j0 + JOINTS)
+        flags[:, js], score[:, js] = _joint_outliers(q[:, js], valid, window, threshold)
+    return flags, score
+
+
+def _joint_outliers(q: np.ndarray, valid: np.ndarray, window: int, threshold: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples ``(F, J)`` that stand out from their neighbours by more than ``threshold`` radians.
 
     A sample's score is its distance from its neighbours' prediction minus the typical distance

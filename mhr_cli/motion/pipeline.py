@@ -40,7 +40,7 @@ from mhr_cli.motion.outliers import FLIP, rotation_outliers, translation_outlier
 from mhr_cli.motion.smoother import rotation_noise, vector_noise
 from mhr_cli.motion.so3 import qnormalize
 from mhr_cli.motion.space import PoseSpace
-from mhr_cli.motion.timeline import fill_rotations, fill_vectors, runs, split_segments
+from mhr_cli.motion.timeline import Span, fill_rotations, fill_vectors, runs, split_segments
 from mhr_cli.motion.world import RootFrame
 from mhr_cli.params import Params
 from mhr_cli.rotations import continuous_quaternions
@@ -186,7 +186,8 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
         raise InvalidParameters(f"{src}: {int(obs.valid.sum())} of {obs.num_frames} frames have a usable estimate; "
                                 "an animation needs at least 2")
     fps = float(options.fps or obs.fps or DEFAULT_FPS)
-    body = estimate_body(model, obs.identity, obs.pose, obs.valid, options.identity, options.trim)
+    body = estimate_body(model, obs.identity.astype(np.float64), obs.pose.astype(np.float64), obs.valid, options.identity,
+                         options.trim)
     progress(BODY_SHARE)
     valid = obs.valid & ~body.outliers
     for row in np.flatnonzero(body.outliers):
@@ -216,13 +217,6 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
     lo, hi = _limit_envelope(space, obs, options.clamp)
     sole = feet.sole_offsets(body.identity, body.skeleton)
 
-    def timeline(values: np.ndarray) -> np.ndarray:
-        out = np.full((T,) + values.shape[1:], np.nan)
-        out[at] = values
-        return out
-
-    pose_t, expr_t = timeline(obs.pose), timeline(obs.expression)
-    cam_t = timeline(obs.cam_t)
     segments, dropped = [], []
     spans = split_segments(valid_t, options.max_gap)
     views: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(spans)
@@ -238,7 +232,7 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
             long = [(sp, v) for sp, v in zip(spans, views) if sp.length >= 8]
             if not long:
                 raise InvalidParameters("--camera-scale auto: no stretch of 8 or more frames to find the scale on")
-            feet_cam = [_camera_points(space, feet, body, pose_t[sp.start:sp.stop], cam_t[sp.start:sp.stop],
+            feet_cam = [_camera_points(space, feet, body, on_timeline(obs.pose, at, sp), on_timeline(obs.cam_t, at, sp),
                                        valid_t[sp.start:sp.stop]) for sp, _ in long]
             scale, used = estimate_scale([f[0] for f in feet_cam], [f[1] for f in feet_cam], [v[0] for _, v in long],
                                          [v[1] for _, v in long], sole, fps, options.contact)
@@ -263,11 +257,23 @@ def _animate(obs: Observations, model: Model, options: AnimateOptions, camera: T
         def report(share: float, start: int = start, length: int = span.length) -> None:
             progress(BODY_SHARE + (1.0 - BODY_SHARE) * (start + share * length) / todo)
 
-        segments.append(_segment(space, feet, body, sole, np.arange(span.start, span.stop) + first, pose_t[sl],
-                                 expr_t[sl], cam_t[sl], valid_t[sl], fps, lo, hi, options, views[k], world, report))
+        segments.append(_segment(space, feet, body, sole, np.arange(span.start, span.stop) + first,
+                                 lambda span=span: on_timeline(obs.pose, at, span), on_timeline(obs.expression, at, span),
+                                 on_timeline(obs.cam_t, at, span), valid_t[sl], fps, lo, hi, options, views[k], world,
+                                 report))
     if not segments:
         raise InvalidParameters(f"{src}: no stretch of 2 or more frames to animate")
     return Animation(segments, body, fps, src, options, dropped)
+
+
+def on_timeline(values: np.ndarray, at: np.ndarray, span: Span) -> np.ndarray:
+    """The timeline rows ``span`` of per-input-row ``values`` ``(N, ...)`` (row ``i`` at timeline index
+    ``at[i]``, increasing): float64, NaN where no row falls. Made for one span when it is needed, so
+    the clip's arrays are not held twice."""
+    lo, hi = np.searchsorted(at, [span.start, span.stop])
+    out = np.full((span.length,) + values.shape[1:], np.nan)
+    out[at[lo:hi] - span.start] = values[lo:hi]
+    return out
 
 
 def _limit_envelope(space: PoseSpace, obs: Observations, strict: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -286,16 +292,18 @@ def _limit_envelope(space: PoseSpace, obs: Observations, strict: bool) -> tuple[
 
 
 def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, frames: np.ndarray,
-             pose: np.ndarray, expr: np.ndarray, cam: np.ndarray, ok: np.ndarray, fps: float,
+             raw_pose: Callable[[], np.ndarray], expr: np.ndarray, cam: np.ndarray, ok: np.ndarray, fps: float,
              lo: np.ndarray, hi: np.ndarray, o: AnimateOptions, view: tuple[np.ndarray, np.ndarray] | None,
              world: dict[str, Any], progress: Progress) -> Segment:
-    """One segment; ``progress(share)`` after each of :data:`SEGMENT_STAGES` (share of the segment done)."""
+    """One segment; ``raw_pose()`` makes its input parameters (when needed: they are not held throughout);
+    ``progress(share)`` after each of :data:`SEGMENT_STAGES` (share of the segment done)."""
     F = len(frames)
     stages = SEGMENT_STAGES
     times = np.arange(F) / fps
-    pose = np.where(space.skeleton, body.skeleton, pose)
+    pose = np.where(space.skeleton, body.skeleton, raw_pose())
     translation = space.root_translation(np.nan_to_num(pose)) + cam * CAMERA_TO_MODEL
     ref = fill_vectors(pose, ok)
+    del pose
     q = space.quaternions(ref)
     frame = RootFrame.of(space, body.skeleton)
     if view is not None:   # the body into the moving camera's world, before anything looks at its motion
@@ -321,8 +329,9 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         outliers["translation"] = frames[jumps].tolist()
         ok_trans = ok_frame & ~jumps
     progress(stages["outliers"])
-    ref = fill_vectors(pose, ok_frame)
-    q = fill_rotations(q, ok_joint)
+    del ref
+    ref = fill_vectors(np.where(space.skeleton, body.skeleton, raw_pose()), ok_frame)
+    q = fill_rotations(q, ok_joint, inplace=True)
     translation = fill_vectors(translation, ok_trans)
     expr = fill_vectors(expr, ok_frame)
     # filtering (the noise is measured whatever the filter: it goes into the record)
@@ -330,28 +339,34 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         q[f0:f0 + FK_CHUNK] = qnormalize(q[f0:f0 + FK_CHUNK])
     q = continuous_quaternions(q, inplace=True)
     noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
-    out = ref.copy()
+    other = None
     if o.smooth.kind == "spline":
         q = spline.smooth_rotations(q, ok_joint).values
         translation = spline.smooth_vectors(translation, ok_trans).values
         expr = spline.smooth_vectors(expr, ok_frame).values
         if len(space.other):
-            out[:, space.other] = spline.smooth_vectors(ref[:, space.other], ok_frame).values
+            other = spline.smooth_vectors(ref[:, space.other], ok_frame).values
     else:
         q = smooth_rotations(q, times, o.smooth)
         translation = smooth_vectors(translation, times, o.smooth, unit=0.01)     # speed in m/s
         expr = smooth_vectors(expr[..., None], times, o.smooth)[..., 0]
         if len(space.other):
-            out[:, space.other] = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
-    out[:, space.rotation] = space.rotation_parameters(q, ref)
+            other = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
+    rotation = space.rotation_parameters(q, ref)
+    del q
+    out, ref = ref, None   # the filtered parameters replace the reference's, column set by column set
+    if other is not None:
+        out[:, space.other] = other
+    out[:, space.rotation] = rotation
+    del rotation, other
     out[:, space.skeleton] = body.skeleton[space.skeleton]
     out[:, space.translation] = space.translation_parameters(translation)
-    out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
+    out = _project(space, out, lo, hi)
     model = space.model
     world = dict(world)
     if o.root == "grounded":   # gravity from the floor: the scene levelled, contacts and planting in it
         out, world_floor = _level(space, feet, frame, sole, out, fps, o, view)
-        out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
+        out = _project(space, out, lo, hi)
         world.update(world_floor)
     progress(stages["filtering"])
     # contacts and planting
@@ -361,7 +376,7 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     plant_error = 0.0
     if o.plant and o.root != "centered" and contacts.any():
         out, plant_error = plant_feet(feet, out, points, contacts, o.contact.blend)
-        out = np.clip(space.wrap_into(out, lo, hi), lo, hi)
+        out = _project(space, out, lo, hi)
     if o.root == "centered":
         out[:, space.translation] = space.translation_parameters(np.zeros((F, 3)))
     elif o.root == "grounded":
@@ -378,6 +393,15 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     progress(stages["quality"])
     return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
                    noise_record(noise, parts), quality_record(jitter, points, contacts), world)
+
+
+def _project(space: PoseSpace, pose: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``pose`` ``(F, P)`` wrapped into ``[lo, hi]`` by whole turns and clipped there, in place, in blocks
+    of :data:`FK_CHUNK` frames (each frame's numbers are their own: no copies of the clip)."""
+    for f0 in range(0, len(pose), FK_CHUNK):
+        b = slice(f0, f0 + FK_CHUNK)
+        pose[b] = np.clip(space.wrap_into(pose[b], lo, hi), lo, hi)
+    return pose
 
 
 def _final_motion(model: Model, pose: np.ndarray, feet: np.ndarray) -> tuple[float, np.ndarray]:

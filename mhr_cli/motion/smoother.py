@@ -268,7 +268,9 @@ def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None) -> Fit:
     comp, angle = rotation_noise(q, good)
     fit, lam, order = penalised_fit(q.reshape(F, J * 4), np.repeat(np.arange(J), 4), comp.reshape(-1))
     out = fit.reshape(F, J, 4)
-    out /= np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
+    for f0 in range(0, F, WINDOW):   # normalised in place, in blocks of frames (each frame's own)
+        b = out[f0:f0 + WINDOW]
+        b /= np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
     return Fit(out, angle, lam, order)
 
 

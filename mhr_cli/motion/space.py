@@ -80,28 +80,32 @@ class PoseSpace:
         return np.einsum("jcp,fp->fjc", self._T_other, pose[:, self._other_cols])
 
     def quaternions(self, pose: np.ndarray) -> np.ndarray:
-        """Rotation joints' own rotations as unit quaternions ``(F, Jr, 4)``."""
-        e = self.euler(pose)
-        q = np.empty(e.shape[:-1] + (4,))
-        for f0 in range(0, len(e), BLOCK):   # each frame's conversion is its own: in blocks
-            q[f0:f0 + BLOCK] = matrix_to_quaternion(euler_xyz_to_matrix(e[f0:f0 + BLOCK]))
+        """Rotation joints' own rotations as unit quaternions ``(F, Jr, 4)``, :data:`BLOCK` frames at a
+        time (each frame's conversion is its own: the temporaries do not grow with the clip)."""
+        q = np.empty((pose.shape[0], len(self.joints), 4))
+        for f0 in range(0, len(q), BLOCK):
+            q[f0:f0 + BLOCK] = matrix_to_quaternion(euler_xyz_to_matrix(self.euler(pose[f0:f0 + BLOCK])))
         return q
 
     def rotation_parameters(self, q: np.ndarray, ref_pose: np.ndarray) -> np.ndarray:
         """Rotation parameters ``(F, R)`` whose joint rotations are closest to ``q`` ``(F, Jr, 4)``.
 
         Each joint's Euler angles are taken continuous along the frames, starting from (and
-        staying near) those of ``ref_pose``; then least squares from ``ref_pose``'s values.
+        staying near) those of ``ref_pose``; then least squares from ``ref_pose``'s values. In blocks
+        of :data:`BLOCK` frames, the continuity carried from one block to the next.
         """
-        ref = self.euler(ref_pose)
-        e = np.empty(q.shape[:-1] + (3,))
+        out = np.empty((len(q), len(self.rotation)))
+        prev: np.ndarray | None = None
         for f0 in range(0, len(q), BLOCK):
-            e[f0:f0 + BLOCK] = matrix_to_euler_xyz(quaternion_to_matrix(q[f0:f0 + BLOCK]))
-        e = unwrap_euler(e, ref)
-        e = e - self.euler_offset[None] - self._other_rotation(ref_pose)
-        theta_ref = ref_pose[:, self.rotation]
-        resid = e.reshape(e.shape[0], -1) - theta_ref @ self.A.T
-        return theta_ref + resid @ self.A_pinv.T
+            b = slice(f0, f0 + BLOCK)
+            e = matrix_to_euler_xyz(quaternion_to_matrix(q[b]))
+            e = unwrap_euler(e, self.euler(ref_pose[b]) if prev is None else prev[None])
+            prev = e[-1]
+            e = e - self.euler_offset[None] - self._other_rotation(ref_pose[b])
+            theta_ref = ref_pose[b, self.rotation]
+            resid = e.reshape(e.shape[0], -1) - theta_ref @ self.A.T
+            out[b] = theta_ref + resid @ self.A_pinv.T
+        return out
 
     def wrap_into(self, pose: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """``pose`` with each single-angle parameter outside ``[lo, hi]`` moved by whole turns into

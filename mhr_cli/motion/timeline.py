@@ -66,10 +66,11 @@ def _neighbours(ok: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return prev, nxt, t
 
 
-def fill_rotations(q: np.ndarray, ok: np.ndarray) -> np.ndarray:
+def fill_rotations(q: np.ndarray, ok: np.ndarray, inplace: bool = False) -> np.ndarray:
     """Quaternions ``(F, J, 4)`` with the samples where ``ok`` ``(F, J)`` is False replaced by SLERP
-    between the joint's nearest good samples (held at the ends)."""
-    out = np.array(q, np.float64, copy=True)
+    between the joint's nearest good samples (held at the ends); ``inplace``: in ``q`` itself (float64),
+    which the interpolation reads only where ``ok`` (never a sample it has replaced)."""
+    out = q if inplace and q.dtype == np.float64 else np.array(q, np.float64, copy=True)
     ok = np.broadcast_to(np.asarray(ok, bool), q.shape[:-1])
     for j in np.flatnonzero(~ok.all(axis=0)):
         col = ok[:, j]

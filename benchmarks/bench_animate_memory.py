@@ -7,8 +7,8 @@ Each clip is a procedural walk seen through SAM 3D Body-like estimates (``tests.
 noise, spikes, a flip, a gap) in one stacked ``.npz`` (float32, as the estimator writes them); the
 clips are kept in ``--cache`` (making 40,000 frames takes a minute or two). Every run is ``python -m
 mhr_cli.cli animate CLIP -o OUT`` in a fresh process; its peak resident memory is its own ``VmHWM``
-(``/proc/self/status``, written as it exits: the high-water mark of the new program only, where a
-child's ``ru_maxrss`` would also count the parent's memory it was forked from). The table gives it per length, then the memory per frame:
+(:mod:`tests.peak_memory`: the high-water mark of the new program only; a child's ``ru_maxrss``
+would also count the parent's memory it was forked from). The table gives it per length, then the memory per frame:
 the least-squares slope of peak memory over frames (KB per frame), and the base it extrapolates to
 at 0 frames; the last line extrapolates to 100,000 frames. Options after ``--`` go to every run.
 """
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import subprocess
 import sys
 import tempfile
 import warnings
@@ -29,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.common import REFERENCE, machine  # noqa: E402
 from mhr_cli.assets import load_model  # noqa: E402
 from tests.motion_synthetic import noisy_estimates, procedural_walk, write_stacked  # noqa: E402
+from tests.peak_memory import peak_rss_kb  # noqa: E402
 
 
 def clip(cache: Path, lod: int, frames: int, assets: Path | None) -> Path:
@@ -41,30 +41,6 @@ def clip(cache: Path, lod: int, frames: int, assets: Path | None) -> Path:
         est = noisy_estimates(model, procedural_walk(model, frames))
         write_stacked(path, est, fps=30.0)
     return path
-
-
-# ``python -c CHILD HWM_FILE ARGS…``: ``mhr ARGS…``, its VmHWM (KB) written to HWM_FILE as it exits
-CHILD = """
-import atexit, sys
-def hwm(path=sys.argv[1]):
-    kb = next(line.split()[1] for line in open('/proc/self/status') if line.startswith('VmHWM'))
-    open(path, 'w').write(kb)
-atexit.register(hwm)
-sys.argv = ['mhr'] + sys.argv[2:]
-from mhr_cli.cli import run
-run()
-"""
-
-
-def peak_rss_kb(args: list[str]) -> tuple[int, str]:
-    """``mhr ARGS`` in a fresh process: its peak resident memory (KB) and its output; raises on failure."""
-    with tempfile.TemporaryDirectory(prefix="mhr-hwm-") as d:
-        hwm = Path(d) / "hwm"
-        done = subprocess.run([sys.executable, "-c", CHILD, str(hwm), *args], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parents[1])
-        if done.returncode != 0:
-            raise RuntimeError(f"mhr {' '.join(args)} exited {done.returncode}: {done.stderr[-2000:]}")
-        return int(hwm.read_text()), done.stdout + done.stderr
 
 
 def animate_args(path: Path, output: Path, lod: int, assets: Path | None, extra: list[str]) -> list[str]:

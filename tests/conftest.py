@@ -127,6 +127,7 @@ SLOW_TESTS = frozenset({
     "tests/test_motion_cli.py::test_options_are_checked_before_any_work",
     "tests/test_motion_cli.py::test_parameter_files",
     "tests/test_motion_cli.py::test_same_input_same_bytes",
+    "tests/test_motion_memory.py::test_memory_per_frame_is_bounded",
     "tests/test_motion_pipeline.py::test_other_filters_also_halve_the_error",
     "tests/test_motion_world.py::test_a_moving_camera_with_its_trajectory_keeps_a_standing_person_still",
     "tests/test_motion_world.py::test_a_pitched_camera_gives_an_upright_body_on_a_level_floor",

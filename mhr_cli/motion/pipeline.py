@@ -302,9 +302,8 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     times = np.arange(F) / fps
     pose = np.where(space.skeleton, body.skeleton, raw_pose())
     translation = space.root_translation(np.nan_to_num(pose)) + cam * CAMERA_TO_MODEL
-    ref = fill_vectors(pose, ok)
+    q = space.quaternions(fill_vectors(pose, ok))
     del pose
-    q = space.quaternions(ref)
     frame = RootFrame.of(space, body.skeleton)
     if view is not None:   # the body into the moving camera's world, before anything looks at its motion
         q[:, space.root_row], translation = frame.move(q[:, space.root_row], translation, view[0], view[1])
@@ -328,9 +327,8 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         jumps = translation_outliers(translation, ok_frame, o.outlier_window, o.translation_threshold)
         outliers["translation"] = frames[jumps].tolist()
         ok_trans = ok_frame & ~jumps
+        del flags, score   # (F, J) each: not held through the filtering
     progress(stages["outliers"])
-    del ref
-    ref = fill_vectors(np.where(space.skeleton, body.skeleton, raw_pose()), ok_frame)
     q = fill_rotations(q, ok_joint, inplace=True)
     translation = fill_vectors(translation, ok_trans)
     expr = fill_vectors(expr, ok_frame)
@@ -339,19 +337,21 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         q[f0:f0 + FK_CHUNK] = qnormalize(q[f0:f0 + FK_CHUNK])
     q = continuous_quaternions(q, inplace=True)
     noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
-    other = None
     if o.smooth.kind == "spline":
         q = spline.smooth_rotations(q, ok_joint).values
         translation = spline.smooth_vectors(translation, ok_trans).values
         expr = spline.smooth_vectors(expr, ok_frame).values
-        if len(space.other):
-            other = spline.smooth_vectors(ref[:, space.other], ok_frame).values
     else:
         q = smooth_rotations(q, times, o.smooth)
         translation = smooth_vectors(translation, times, o.smooth, unit=0.01)     # speed in m/s
         expr = smooth_vectors(expr[..., None], times, o.smooth)[..., 0]
-        if len(space.other):
-            other = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
+    # the reference parameters (gaps and outlier frames filled), made only now: not held while q is filtered
+    ref = fill_vectors(np.where(space.skeleton, body.skeleton, raw_pose()), ok_frame)
+    other = None
+    if len(space.other) and o.smooth.kind == "spline":
+        other = spline.smooth_vectors(ref[:, space.other], ok_frame).values
+    elif len(space.other):
+        other = smooth_vectors(ref[:, space.other, None], times, o.smooth)[..., 0]
     rotation = space.rotation_parameters(q, ref)
     del q
     out, ref = ref, None   # the filtered parameters replace the reference's, column set by column set

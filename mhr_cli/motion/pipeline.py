@@ -300,9 +300,9 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     F = len(frames)
     stages = SEGMENT_STAGES
     times = np.arange(F) / fps
-    pose = np.where(space.skeleton, body.skeleton, raw_pose())
+    pose = _with_body(space, body, raw_pose())
     translation = space.root_translation(np.nan_to_num(pose)) + cam * CAMERA_TO_MODEL
-    q = space.quaternions(fill_vectors(pose, ok))
+    q = space.quaternions(fill_vectors(pose, ok, inplace=True))
     del pose
     frame = RootFrame.of(space, body.skeleton)
     if view is not None:   # the body into the moving camera's world, before anything looks at its motion
@@ -338,7 +338,7 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     q = continuous_quaternions(q, inplace=True)
     noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
     if o.smooth.kind == "spline":
-        q = spline.smooth_rotations(q, ok_joint).values
+        q = spline.smooth_rotations(q, ok_joint, inplace=True).values
         translation = spline.smooth_vectors(translation, ok_trans).values
         expr = spline.smooth_vectors(expr, ok_frame).values
     else:
@@ -346,7 +346,7 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
         translation = smooth_vectors(translation, times, o.smooth, unit=0.01)     # speed in m/s
         expr = smooth_vectors(expr[..., None], times, o.smooth)[..., 0]
     # the reference parameters (gaps and outlier frames filled), made only now: not held while q is filtered
-    ref = fill_vectors(np.where(space.skeleton, body.skeleton, raw_pose()), ok_frame)
+    ref = fill_vectors(_with_body(space, body, raw_pose()), ok_frame, inplace=True)
     other = None
     if len(space.other) and o.smooth.kind == "spline":
         other = spline.smooth_vectors(ref[:, space.other], ok_frame).values
@@ -393,6 +393,12 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     progress(stages["quality"])
     return Segment(frames, params, contacts, ~ok_frame, outliers, joint_spikes, plant_error,
                    noise_record(noise, parts), quality_record(jitter, points, contacts), world)
+
+
+def _with_body(space: PoseSpace, body: Body, pose: np.ndarray) -> np.ndarray:
+    """``pose`` ``(F, P)`` (float64) with the clip's one skeleton, in place."""
+    pose[:, space.skeleton] = body.skeleton[space.skeleton]
+    return pose
 
 
 def _project(space: PoseSpace, pose: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -173,30 +173,48 @@ def _solve(y: np.ndarray, groups: np.ndarray, var: np.ndarray,
 
 
 def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
-                  choice: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  choice: tuple[np.ndarray, np.ndarray] | None = None,
+                  out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Smoothing-spline fits of the columns of ``y`` ``(F, C)`` with noise ``sigma`` ``(C,)``; the columns
     of one group (``groups[c]``, 0..G-1) share their ``λ`` and order, chosen by SURE (unless ``choice``
-    ``(λ (G,), order (G,))`` is given). Returns the fits, ``λ`` and the order per group (a long track:
-    chosen on its middle window)."""
+    ``(λ (G,), order (G,))`` is given). Returns the fits (in ``out`` if given, which may be ``y`` itself),
+    ``λ`` and the order per group (a long track: chosen on its middle window)."""
     y = np.asarray(y, np.float64)
     F = y.shape[0]
     G = int(groups.max()) + 1 if len(groups) else 0
     if F <= max(ORDERS) + 1:
-        return y.copy(), np.zeros(G), np.full(G, ORDERS[0])
+        return _into(out, y), np.zeros(G), np.full(G, ORDERS[0])
     var = np.asarray(sigma, np.float64) ** 2
     if F <= WINDOW:
         fit, (lam, order) = _solve(y, groups, var, choice)
-        return fit, lam, order
+        return (fit if out is None else _into(out, fit)), lam, order
     step = WINDOW - OVERLAP
     starts = list(range(0, F - WINDOW, step)) + [F - WINDOW]
     if choice is None:   # one λ per group for the whole track: the window of the clip's middle decides
         mid = starts[len(starts) // 2]
         _, choice = _solve(y[mid:mid + WINDOW], groups, var, None)
-    out = np.zeros_like(y)
-    weight = np.zeros(F)
+    return _windowed(y, groups, var, choice, starts, np.zeros_like(y) if out is None else out), choice[0], choice[1]
+
+
+def _into(out: np.ndarray | None, values: np.ndarray) -> np.ndarray:
+    """``values`` copied into ``out`` (a new array if None)."""
+    if out is None:
+        return values.copy()
+    out[...] = values
+    return out
+
+
+def _windowed(y: np.ndarray, groups: np.ndarray, var: np.ndarray, choice: tuple[np.ndarray, np.ndarray],
+              starts: list[int], out: np.ndarray) -> np.ndarray:
+    """The fit of a long track from overlapping windows starting at ``starts``, cross-faded: each row the
+    weighted sum of its windows' fits ÷ the sum of the weights. A row is written to ``out`` once the last
+    window that covers it is done (before any later window reads ``y``), so ``out`` may be ``y``: the
+    fits need only a few windows of rows besides the track."""
+    F, C = y.shape
     ramp = np.ones(WINDOW)
     ramp[:OVERLAP] = (np.arange(OVERLAP) + 0.5) / OVERLAP
     ramp[-OVERLAP:] = ramp[:OVERLAP][::-1]
+    acc, wacc, done = np.zeros((0, C)), np.zeros(0), 0    # rows done.. of the sums still open
     for k, a in enumerate(starts):
         w = ramp.copy()
         if k == 0:
@@ -204,10 +222,15 @@ def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
         if k == len(starts) - 1:
             w[-OVERLAP:] = 1.0
         fit, _ = _solve(y[a:a + WINDOW], groups, var, choice)
-        out[a:a + WINDOW] += w[:, None] * fit
-        weight[a:a + WINDOW] += w
-    out /= weight[:, None]   # in place: a long track is not copied again
-    return out, choice[0], choice[1]
+        grow = a + WINDOW - done - len(acc)
+        if grow > 0:
+            acc, wacc = np.concatenate([acc, np.zeros((grow, C))]), np.concatenate([wacc, np.zeros(grow)])
+        acc[a - done:a - done + WINDOW] += w[:, None] * fit
+        wacc[a - done:a - done + WINDOW] += w
+        n = (starts[k + 1] if k + 1 < len(starts) else F) - done
+        out[done:done + n] = acc[:n] / wacc[:n, None]
+        acc, wacc, done = acc[n:], wacc[n:], done + n
+    return out
 
 
 def _trimmed_scale(d: np.ndarray) -> np.ndarray:
@@ -261,12 +284,14 @@ def rotation_noise(q: np.ndarray, good: np.ndarray | None = None) -> tuple[np.nd
     return comp, np.sqrt(np.sum(comp ** 2, axis=1)) / QUAT_PER_RAD
 
 
-def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None) -> Fit:
+def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None, inplace: bool = False) -> Fit:
     """Smoothing-spline fit of rotation tracks ``(F, J, 4)`` (hemisphere-continuous unit quaternions),
-    one ``λ`` per joint from its estimated noise; ``Fit.sigma`` is each joint's RMS noise angle (rad)."""
+    one ``λ`` per joint from its estimated noise; ``Fit.sigma`` is each joint's RMS noise angle (rad).
+    ``inplace``: the fit is written over ``q`` (a float64 array), not beside it."""
     F, J = q.shape[:2]
     comp, angle = rotation_noise(q, good)
-    fit, lam, order = penalised_fit(q.reshape(F, J * 4), np.repeat(np.arange(J), 4), comp.reshape(-1))
+    y = np.asarray(q, np.float64).reshape(F, J * 4)
+    fit, lam, order = penalised_fit(y, np.repeat(np.arange(J), 4), comp.reshape(-1), out=y if inplace else None)
     out = fit.reshape(F, J, 4)
     for f0 in range(0, F, WINDOW):   # normalised in place, in blocks of frames (each frame's own)
         b = out[f0:f0 + WINDOW]

@@ -82,9 +82,10 @@ def fill_rotations(q: np.ndarray, ok: np.ndarray, inplace: bool = False) -> np.n
     return out
 
 
-def fill_vectors(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """Vectors ``(F, ...)`` with the frames where ``ok`` ``(F,)`` is False interpolated linearly."""
-    out = np.array(x, np.float64, copy=True)
+def fill_vectors(x: np.ndarray, ok: np.ndarray, inplace: bool = False) -> np.ndarray:
+    """Vectors ``(F, ...)`` with the frames where ``ok`` ``(F,)`` is False interpolated linearly;
+    ``inplace``: in ``x`` itself (float64), which the interpolation reads only where ``ok``."""
+    out = x if inplace and x.dtype == np.float64 else np.array(x, np.float64, copy=True)
     ok = np.asarray(ok, bool)
     if ok.all():
         return out

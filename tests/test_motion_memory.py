@@ -2,8 +2,9 @@
 
 Two clips of one walk (its first 1,000 frames and all 6,000) at the real LOD6, each animated by a
 fresh ``mhr animate`` process; the slope of their peak memory (:mod:`tests.peak_memory`) is the
-memory each frame costs: 7.2–7.5 KB on these clips, 18.3 KB before the pipeline held its per-frame data
-compactly (``benchmarks/bench_animate_memory.py`` over 2,000 and 10,000 frames: 8.8 KB, 21.9 before).
+memory each frame costs: 7–8 KB on these clips (runs vary by a few MB), 18.3 KB before the pipeline
+held its per-frame data compactly (``benchmarks/bench_animate_memory.py`` over 2,000, 10,000 and
+40,000 frames: 8.8 KB; 21.9 before, over 2,000 and 10,000).
 The bound lies halfway: room for the measurement's noise, and the old pipeline fails it.
 """
 from __future__ import annotations
@@ -17,7 +18,7 @@ from tests.motion_synthetic import noisy_estimates, procedural_walk, write_stack
 from tests.peak_memory import peak_rss_kb
 
 SHORT, LONG = 1000, 6000
-MAX_KB_PER_FRAME = 12.0   # measured: 7.2–7.5 now, 18.3 before
+MAX_KB_PER_FRAME = 12.0   # measured: 7.2–7.9 now, 18.3 before
 
 
 def test_memory_per_frame_is_bounded(lod6_model, reference_dir: Path, tmp_path: Path) -> None:  # noqa: ANN001

@@ -77,6 +77,7 @@ def test_timestamps_match_the_nearest_frame_within_half_a_frame(tmp_path: Path) 
     ("images.txt", "1 1 0 0 0 0 0 0 1\n", r"images\.txt:1: expected an image line"),
     ("images.txt", "1 1 0 0 0 0 0 0 1 a.jpg\n\n", r"images\.txt:1: no frame number in the image name"),
     ("images.txt", "1 1 0 0 0 0 0 0 1 f1.jpg\n\n2 1 0 0 0 0 0 0 1 g1.jpg\n\n", r"images\.txt:3: frame 1 already"),
+    ("images.txt", "1 1 0 0 0 0 0 0 1 f" + "9" * 400 + ".jpg\n\n", r"images\.txt:1: the frame number in the image name .* has more than 12 digits"),
 ])
 def test_bad_text_files_name_file_and_line(tmp_path: Path, name: str, text: str, message: str) -> None:
     (tmp_path / name).write_text(text)

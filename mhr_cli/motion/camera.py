@@ -28,7 +28,7 @@ import numpy as np
 from mhr_cli import safeload
 from mhr_cli.errors import InvalidParameters
 from mhr_cli.motion.contacts import ContactOptions, detect_contacts
-from mhr_cli.motion.frames import DIGITS
+from mhr_cli.motion.frames import DIGITS, MAX_FRAME_DIGITS
 from mhr_cli.motion.gravity import Y, body_up, rotation_between
 from mhr_cli.motion.timeline import runs
 from mhr_cli.rotations import quaternion_to_matrix
@@ -140,6 +140,9 @@ def _read_colmap(path: Path, text: str) -> Trajectory:
         digits = DIGITS.findall(Path(tok[9]).stem)
         if not digits:
             raise InvalidParameters(f"{where}: no frame number in the image name '{safeload.clip(tok[9], 60)}'")
+        if len(digits[-1].lstrip("0")) > MAX_FRAME_DIGITS:
+            raise InvalidParameters(f"{where}: the frame number in the image name "
+                                    f"'{safeload.clip(tok[9], 60)}' has more than {MAX_FRAME_DIGITS} digits")
         frame = int(digits[-1])
         if frame in seen:
             raise InvalidParameters(f"{where}: frame {frame} already has a pose (line {seen[frame]})")

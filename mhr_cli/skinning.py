@@ -12,6 +12,10 @@ per model. Each output value is a fixed-order sum (scipy's sparse kernels loop i
 BLAS), so a frame's vertices are the same bytes whatever the batch it is evaluated in and whatever the
 thread count, and the float64 arithmetic leaves the float32 result within rounding of the equations.
 Frames go through in blocks, so the memory beyond the output is bounded by the block size.
+
+Where ``mhr_cli/_skin_kernel.c`` is built, each block's ``M_f`` and ``v_f`` are computed by it, fused
+per vertex, with exactly these operations in this order (the same bytes, ``tests/test_skinning_kernel.py``);
+``$MHR_NO_KERNEL`` forces the numpy path.
 """
 from __future__ import annotations
 
@@ -108,6 +112,9 @@ class SkinningPlan:
         ``max_vertices`` is kept for ``build_chunks`` callers; the sparse path has no chunks."""
         self.num_vertices = skin_indices.shape[0]
         self.skin = skin_matrix(skin_indices, skin_weights)
+        # the kernel's copy of the skin's CSR arrays (its width does not enter them)
+        self._kernel_skin = (self.skin.indptr.astype(np.int64), self.skin.indices.astype(np.int64),
+                             np.ascontiguousarray(self.skin.data, np.float64))
         self.max_vertices = max_vertices
         # CSR, transposed once: ``c @ B`` is then scipy's column-major kernel with a fixed summation order
         self.blocks = {name: sp.csr_matrix(m) for name, m in offset_blocks.items()}
@@ -196,8 +203,9 @@ class SkinningPlan:
         return self.evaluate_checked(x0, transforms, coeffs, frame_block, out, shared)[0]
 
     def evaluate_checked(self, x0: np.ndarray, transforms: np.ndarray, coeffs: dict[str, np.ndarray],
-             frame_block: int = DEFAULT_FRAME_BLOCK, out: np.ndarray | None = None,
-             shared: dict[str, np.ndarray] | None = None, limit: float = np.inf) -> tuple[np.ndarray, bool]:
+                         frame_block: int = DEFAULT_FRAME_BLOCK, out: np.ndarray | None = None,
+                         shared: dict[str, np.ndarray] | None = None,
+                         limit: float = np.inf) -> tuple[np.ndarray, bool]:
         """``evaluate``, and whether every vertex coordinate is within ±``limit`` (NaN is not; the
         compiled kernel counts as it writes)."""
         F, J = transforms.shape[:2]
@@ -225,10 +233,6 @@ class SkinningPlan:
         """One block through the compiled kernel (the numpy path's operations in its order, fused);
         True when every coordinate written is within ±``limit``."""
         F, J = transforms.shape[:2]
-        if not hasattr(self, "_kernel_skin"):
-            W = self.skin
-            self._kernel_skin = (W.indptr.astype(np.int64), W.indices.astype(np.int64),
-                                 np.ascontiguousarray(W.data, np.float64))
         indptr, indices, weights = self._kernel_skin
         T = np.ascontiguousarray(transforms, np.float64)
         scratch = np.empty((F, J, 4, 4))  # the kernel's column-major copy of the transforms

@@ -111,10 +111,13 @@ def test_bone_lengths_constant(clip, result) -> None:  # noqa: ANN001
 def test_spikes_and_flip_removed(clip, result) -> None:  # noqa: ANN001
     model, truth, est, obs = clip
     space = PoseSpace(model)
-    seg = result.segments[0]
-    meta = seg.metadata()
+    meta = result.segments[0].metadata()
     assert meta["outliers"]["flip"] == est.flips
     assert meta["joint_spikes"] >= len(est.spikes)
+    # the spikes are judged before planting: its leg IK moves a knee near full stretch by several
+    # degrees for a few millimetres of foot (seed 1, frame 24: 2.3° unplanted, 12.3° planted)
+    seg = animate(obs, model, AnimateOptions(plant=False)).segments[0]
+    assert seg.metadata()["joint_spikes"] == meta["joint_spikes"]
     out, ref = seg.params.pose, truth.params.pose
     names = model.parameter_names
     for f, name in est.spikes:   # 50° in the input; in the output no more than the filter's error elsewhere

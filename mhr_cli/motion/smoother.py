@@ -1,24 +1,29 @@
-"""The offline smoother: a penalised (smoothing-spline) fit per joint, its form and strength from the data.
+"""The offline smoother: a penalised (smoothing-spline) fit per track, its form and strength from the data.
 
-Every track — a joint's rotation as a hemisphere-continuous quaternion, each axis of the root
-translation, each expression coefficient — is fitted by a discrete smoothing spline (the
-Whittaker–Henderson smoother): ``x̂ = argmin |y − x|² + λ Σᵢ wᵢ (Dₖ x)ᵢ²``, ``Dₖ`` the ``k``-th
-differences: ``k = 2`` the cubic smoothing spline (at its strongest a straight line), ``k = 3`` the
-quintic (a parabola: a turning walk's curve is no bias at the ends), ``k = 1`` a level one (at its
-strongest a constant: a joint held still has, at the ends, the error of the mean, not the four-fold
-variance of a line's end). It is zero phase, and linear in the quaternion's numbers, so rotating the
-whole track rotates the result.
+Every track — each axis of a joint's rotation, each axis of the root translation, each expression
+coefficient — is fitted by a discrete smoothing spline (the Whittaker–Henderson smoother):
+``x̂ = argmin |y − x|² + λ Σᵢ wᵢ (Dₖ x)ᵢ²``, ``Dₖ`` the ``k``-th differences: ``k = 2`` the cubic
+smoothing spline (at its strongest a straight line), ``k = 3`` the quintic (a parabola: a turning walk's
+curve is no bias at the ends), ``k = 1`` a level one (at its strongest a constant: a joint held still
+has, at the ends, the error of the mean, not the four-fold variance of a line's end). It is zero phase.
 
-The order and strength are chosen per joint by Stein's unbiased risk estimate (SURE, Mallows' C_p)
-from that joint's **noise**, estimated from the data: the robust scale (a trimmed RMS, 90 % kept) of
+A joint's rotation is written as rotation vectors about the joint's mean rotation, in the mean's own
+axes, and each of the three axes is a track of its own (:func:`smooth_rotations`): a body turning about
+the vertical needs a parabola's freedom on one axis only, and its other axes, nearly still, then have
+the ends of a mean rather than of a parabola — the ends' error was the quaternion fit's, whose four
+numbers had to share one order and ``λ``. A joint straying far from its mean (a spin) is fitted as its
+quaternion's four numbers, which share one order and ``λ``; either way rotating the whole track rotates
+the result.
+
+The order and strength are chosen per track by Stein's unbiased risk estimate (SURE, Mallows' C_p)
+from that track's **noise**, estimated from the data: the robust scale (a trimmed RMS, 90 % kept) of
 the third differences of its track, which white noise inflates 20-fold in variance while a smooth
-motion hardly moves them; for a track alone in its group (a translation axis, a coefficient) also the
-residual of that first fit, ``RSS / (F − tr H)``, the larger kept (on a still track the third
-differences of 150 frames can read the noise 20 % low, and too rough a fit is jitter). All four
-numbers of a joint's quaternion share it: of every order and ``λ`` of the grid, the smoothest (least
-trace) whose risk is within two standard deviations of the least (the risk of a short clip is itself
-noisy, and a noise estimate a little low makes a rougher fit look best; the position error is flat
-around its minimum, the acceleration error — jitter — is not). The risk comes from one
+motion hardly moves them; for a track alone in its group also the residual of that first fit,
+``RSS / (F − tr H)``, the larger kept (on a still track the third differences of 150 frames can read the
+noise 20 % low, and too rough a fit is jitter). Of every order and ``λ`` of the grid, the smoothest
+(least trace) whose risk is within two standard deviations of the least (the risk of a short clip is
+itself noisy, and a noise estimate a little low makes a rougher fit look best; the position error is
+flat around its minimum, the acceleration error — jitter — is not). The risk comes from one
 eigendecomposition of ``DₖᵀDₖ`` per order and track length (long tracks in overlapping windows).
 
 At the ends a fit has neighbours on one side only, so the penalty pulls it towards its null space
@@ -31,10 +36,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 import scipy.sparse as sparse
 from scipy.linalg import cho_solve_banded, cholesky_banded
+
+from mhr_cli.motion.so3 import qconj, qexp, qlog, qmul, qnormalize
 
 ORDERS = (1, 2, 3)                          # penalised differences: level, cubic and quintic smoothing splines
 LAMBDAS = 10.0 ** np.arange(-2.0, 12.01, 0.125)
@@ -49,6 +57,7 @@ ROBUST_ROUNDS = 3
 QUAT_PER_RAD = 0.5                          # a small rotation of θ rad moves its unit quaternion by θ / 2
 END_RELIEF = 0.8                            # the penalty eased by this share at the very ends ...
 END_SPAN = 9.0                              # ... back to full over this many bandwidths (λ^¼ frames)
+LOG_SPREAD = 0.6 * np.pi                    # a joint further than this from its mean is fitted as a quaternion
 NOISE_COLUMNS = 64                          # columns whose noise is measured at once
 
 
@@ -188,12 +197,13 @@ def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
     if F <= WINDOW:
         fit, (lam, order) = _solve(y, groups, var, choice)
         return (fit if out is None else _into(out, fit)), lam, order
-    step = WINDOW - OVERLAP
-    starts = list(range(0, F - WINDOW, step)) + [F - WINDOW]
+    starts = _window_starts(F)
     if choice is None:   # one λ per group for the whole track: the window of the clip's middle decides
         mid = starts[len(starts) // 2]
         _, choice = _solve(y[mid:mid + WINDOW], groups, var, None)
-    return _windowed(y, groups, var, choice, starts, np.zeros_like(y) if out is None else out), choice[0], choice[1]
+    fixed = choice
+    fitted = _windowed(y, lambda a: _solve(y[a:a + WINDOW], groups, var, fixed)[0], starts, np.zeros_like(y) if out is None else out)
+    return fitted, choice[0], choice[1]
 
 
 def _into(out: np.ndarray | None, values: np.ndarray) -> np.ndarray:
@@ -204,12 +214,12 @@ def _into(out: np.ndarray | None, values: np.ndarray) -> np.ndarray:
     return out
 
 
-def _windowed(y: np.ndarray, groups: np.ndarray, var: np.ndarray, choice: tuple[np.ndarray, np.ndarray],
-              starts: list[int], out: np.ndarray) -> np.ndarray:
-    """The fit of a long track from overlapping windows starting at ``starts``, cross-faded: each row the
-    weighted sum of its windows' fits ÷ the sum of the weights. A row is written to ``out`` once the last
-    window that covers it is done (before any later window reads ``y``), so ``out`` may be ``y``: the
-    fits need only a few windows of rows besides the track."""
+def _windowed(y: np.ndarray, fit_window: Callable[[int], np.ndarray], starts: list[int],
+              out: np.ndarray) -> np.ndarray:
+    """The fit of a long track from overlapping windows starting at ``starts`` (``fit_window(a)``: the fit
+    of rows ``a .. a + WINDOW``, read from ``y``), cross-faded: each row the weighted sum of its windows' fits ÷ the sum of the weights.
+    A row is written to ``out`` once the last window that covers it is done (before any later window
+    reads ``y``), so ``out`` may be ``y``: the fits need only a few windows of rows besides the track."""
     F, C = y.shape
     ramp = np.ones(WINDOW)
     ramp[:OVERLAP] = (np.arange(OVERLAP) + 0.5) / OVERLAP
@@ -221,7 +231,7 @@ def _windowed(y: np.ndarray, groups: np.ndarray, var: np.ndarray, choice: tuple[
             w[:OVERLAP] = 1.0
         if k == len(starts) - 1:
             w[-OVERLAP:] = 1.0
-        fit, _ = _solve(y[a:a + WINDOW], groups, var, choice)
+        fit = fit_window(a)
         grow = a + WINDOW - done - len(acc)
         if grow > 0:
             acc, wacc = np.concatenate([acc, np.zeros((grow, C))]), np.concatenate([wacc, np.zeros(grow)])
@@ -231,6 +241,11 @@ def _windowed(y: np.ndarray, groups: np.ndarray, var: np.ndarray, choice: tuple[
         out[done:done + n] = acc[:n] / wacc[:n, None]
         acc, wacc, done = acc[n:], wacc[n:], done + n
     return out
+
+
+def _window_starts(F: int) -> list[int]:
+    """First frames of the overlapping windows of a track of ``F > WINDOW`` frames."""
+    return list(range(0, F - WINDOW, WINDOW - OVERLAP)) + [F - WINDOW]
 
 
 def _trimmed_scale(d: np.ndarray) -> np.ndarray:
@@ -284,18 +299,88 @@ def rotation_noise(q: np.ndarray, good: np.ndarray | None = None) -> tuple[np.nd
     return comp, np.sqrt(np.sum(comp ** 2, axis=1)) / QUAT_PER_RAD
 
 
+def _about_mean(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each joint's track ``(F, J, 4)`` as rotation vectors ``(F, J, 3)`` about its chordal mean ``(J, 4)``
+    (in the mean's own axes), and which joints stay within ``LOG_SPREAD`` of it ``(J,)``."""
+    qbar = qnormalize(q.sum(axis=0))
+    r = qlog(qmul(qconj(qbar)[None], q))
+    near = np.max(np.linalg.norm(r, axis=-1), axis=0) < LOG_SPREAD
+    return qbar, r, near
+
+
+def _rotation_window(q: np.ndarray, good: np.ndarray | None, comp: np.ndarray,
+                     choice: tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None
+                     ) -> tuple[np.ndarray, tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray] | None],
+                                np.ndarray]:
+    """One window of rotation tracks ``(F, J, 4)``: each joint near its mean fitted axis by axis (its own
+    order and ``λ`` per axis), the others as quaternions; returns the fits, the choices (per axis
+    ``(3J,)``; per joint ``(J,)`` for the quaternion fits, None if none was needed) and which joints were
+    near their mean ``(J,)``."""
+    F, J = q.shape[:2]
+    qbar, r, near = _about_mean(q)
+    g3 = None if good is None else np.repeat(good, 3, axis=1)
+    flat = r.reshape(F, 3 * J)
+    fit_r, lam, order = penalised_fit(flat, np.arange(3 * J), vector_noise(flat, g3),
+                                      None if choice is None else choice[0])
+    out = qmul(qbar[None], qexp(fit_r.reshape(F, J, 3)))
+    qchoice = None if choice is None else choice[1]
+    if not near.all():
+        cols = np.flatnonzero(~near)
+        if qchoice is None:   # chosen on the joints that need it (a long track: on every joint, below)
+            sub, ql, qo = penalised_fit(q[:, cols].reshape(F, -1), np.repeat(np.arange(len(cols)), 4),
+                                        comp[cols].reshape(-1))
+            qchoice = (np.zeros(J), np.ones(J, np.int64))
+            qchoice[0][cols], qchoice[1][cols] = ql, qo
+        else:
+            sub, _, _ = penalised_fit(q[:, cols].reshape(F, -1), np.repeat(np.arange(len(cols)), 4),
+                                      comp[cols].reshape(-1), (qchoice[0][cols], qchoice[1][cols]))
+        out[:, cols] = sub.reshape(F, len(cols), 4)
+    # the input's hemisphere, frame by frame (the fits are cross-faded in quaternion numbers)
+    out *= np.where(np.sum(out * q, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    return out, ((lam, order), qchoice), near
+
+
 def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None, inplace: bool = False) -> Fit:
-    """Smoothing-spline fit of rotation tracks ``(F, J, 4)`` (hemisphere-continuous unit quaternions),
-    one ``λ`` per joint from its estimated noise; ``Fit.sigma`` is each joint's RMS noise angle (rad).
-    ``inplace``: the fit is written over ``q`` (a float64 array), not beside it."""
+    """Smoothing-spline fit of rotation tracks ``(F, J, 4)`` (hemisphere-continuous unit quaternions).
+
+    A joint's track is written as rotation vectors about its mean rotation, in the mean's axes (for a
+    hinge, one axis moves; a body turning about the vertical moves one axis far and tilts the others a
+    little), and each axis is fitted with its own order and ``λ`` from its own estimated noise: a joint
+    whose turn needs a parabola's ends no longer forces them on its still axes, whose ends then have the
+    error of a mean, not of a parabola's end. A joint straying further than ``LOG_SPREAD`` from its mean
+    (a spin) is fitted as its quaternion's four numbers (one order and ``λ``). Rotating the whole track
+    rotates the result. ``Fit.sigma`` is each joint's RMS noise angle (rad); ``Fit.lam`` and
+    ``Fit.order`` are per axis ``(J, 3)``. ``inplace``: the fit is written over ``q`` (float64)."""
     F, J = q.shape[:2]
     comp, angle = rotation_noise(q, good)
     y = np.asarray(q, np.float64).reshape(F, J * 4)
-    fit, lam, order = penalised_fit(y, np.repeat(np.arange(J), 4), comp.reshape(-1), out=y if inplace else None)
-    out = fit.reshape(F, J, 4)
+    g = None if good is None else np.broadcast_to(np.asarray(good, bool).reshape((F, -1)), (F, J))
+    if F <= max(ORDERS) + 1:
+        out = y.reshape(F, J, 4) if inplace else y.reshape(F, J, 4).copy()
+        return Fit(out, angle, np.zeros((J, 3)), np.full((J, 3), ORDERS[0]))
+    if F <= WINDOW:
+        fit, ((lam, order), qchoice), near = _rotation_window(y.reshape(F, J, 4), g, comp, None)
+        out = _into(y if inplace else None, fit.reshape(F, J * 4)).reshape(F, J, 4)
+    else:   # one choice per axis and joint for the whole track: the window of the clip's middle decides
+        starts = _window_starts(F)
+        mid = starts[len(starts) // 2]
+        wq = y[mid:mid + WINDOW].reshape(WINDOW, J, 4)
+        _, ((lam, order), _), near = _rotation_window(wq, None if g is None else g[mid:mid + WINDOW], comp, None)
+        _, ql, qo = penalised_fit(wq.reshape(WINDOW, -1), np.repeat(np.arange(J), 4), comp.reshape(-1))
+        fixed = ((lam, order), (ql, qo))
+
+        def window(a: int) -> np.ndarray:
+            rows = y[a:a + WINDOW].reshape(WINDOW, J, 4)
+            return _rotation_window(rows, None if g is None else g[a:a + WINDOW], comp, fixed)[0].reshape(WINDOW, -1)
+
+        out = _windowed(y, window, starts, y if inplace else np.zeros_like(y)).reshape(F, J, 4)
+        qchoice = (ql, qo)
     for f0 in range(0, F, WINDOW):   # normalised in place, in blocks of frames (each frame's own)
         b = out[f0:f0 + WINDOW]
         b /= np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    lam, order = lam.reshape(J, 3).copy(), order.reshape(J, 3).copy()
+    if qchoice is not None:   # the joints fitted as quaternions (a long track: in its middle window)
+        lam[~near], order[~near] = qchoice[0][~near, None], qchoice[1][~near, None]
     return Fit(out, angle, lam, order)
 
 

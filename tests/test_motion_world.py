@@ -89,13 +89,15 @@ def test_planting_adds_no_jitter_on_a_rolled_camera_walk(default_model) -> None:
 @pytest.mark.parametrize("name", SMOOTHER_CLIPS)
 def test_no_transient_at_the_ends(default_model, name: str) -> None:
     """The root-relative joint error over the first and last 8 frames is at most 1.3× the rest's: averaged
-    over 4 noise draws of the clip (a transient is a systematic error; one draw's ends are only 16 frames)."""
+    over 8 noise draws of the clip (a transient is a systematic error; one draw's ends are only 16 frames,
+    and single draws of the 60-frame clip spread over 0.9–1.8). Seeds 300–307 were not used to tune the
+    smoother (its ends were chosen on seeds 100–123 and 200–223)."""
     model = default_model
     clip = ms.clip(model, name)
     truth = ms.view(model, clip.truth, clip.R, clip.c)
     ends, rest = [], []
-    for seed in range(4):
-        est = ms.noisy_estimates(model, truth, seed=40 + seed, **({} if name == "walk150" else
+    for seed in range(300, 308):
+        est = ms.noisy_estimates(model, truth, seed=seed, **({} if name == "walk150" else
                                                                   dict(spikes=1, flips=0, gap=0)))
         p = ms.joints(model, run(model, est, AnimateOptions(plant=False)).segments[0].params.pose)
         q = ms.joints(model, truth.params.pose)

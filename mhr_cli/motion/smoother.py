@@ -187,7 +187,8 @@ def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
     """Smoothing-spline fits of the columns of ``y`` ``(F, C)`` with noise ``sigma`` ``(C,)``; the columns
     of one group (``groups[c]``, 0..G-1) share their ``λ`` and order, chosen by SURE (unless ``choice``
     ``(λ (G,), order (G,))`` is given). Returns the fits (in ``out`` if given, which may be ``y`` itself),
-    ``λ`` and the order per group (a long track: chosen on its middle window)."""
+    ``λ`` and the order per group (a long track: each window chooses its own; its middle window's are
+    returned)."""
     y = np.asarray(y, np.float64)
     F = y.shape[0]
     G = int(groups.max()) + 1 if len(groups) else 0
@@ -198,12 +199,19 @@ def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
         fit, (lam, order) = _solve(y, groups, var, choice)
         return (fit if out is None else _into(out, fit)), lam, order
     starts = _window_starts(F)
-    if choice is None:   # one λ per group for the whole track: the window of the clip's middle decides
-        mid = starts[len(starts) // 2]
-        _, choice = _solve(y[mid:mid + WINDOW], groups, var, None)
-    fixed = choice
-    fitted = _windowed(y, lambda a: _solve(y[a:a + WINDOW], groups, var, fixed)[0], starts, np.zeros_like(y) if out is None else out)
-    return fitted, choice[0], choice[1]
+    mid = starts[len(starts) // 2]
+    chosen: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def fit_window(a: int) -> np.ndarray:
+        # each window chooses its own (unless given): a track's motion changes along a long clip (a
+        # walk's turn is a line in one window and a curve in the next); the middle window's is reported
+        fit, ch = _solve(y[a:a + WINDOW], groups, var, choice)
+        if a == mid:
+            chosen["mid"] = ch
+        return fit
+
+    fitted = _windowed(y, fit_window, starts, np.zeros_like(y) if out is None else out)
+    return fitted, chosen["mid"][0], chosen["mid"][1]
 
 
 def _into(out: np.ndarray | None, values: np.ndarray) -> np.ndarray:
@@ -361,20 +369,20 @@ def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None, inplace: boo
     if F <= WINDOW:
         fit, ((lam, order), qchoice), near = _rotation_window(y.reshape(F, J, 4), g, comp, None)
         out = _into(y if inplace else None, fit.reshape(F, J * 4)).reshape(F, J, 4)
-    else:   # one choice per axis and joint for the whole track: the window of the clip's middle decides
+    else:   # each window its own choices (see penalised_fit); the middle window's are reported
         starts = _window_starts(F)
         mid = starts[len(starts) // 2]
-        wq = y[mid:mid + WINDOW].reshape(WINDOW, J, 4)
-        _, ((lam, order), _), near = _rotation_window(wq, None if g is None else g[mid:mid + WINDOW], comp, None)
-        _, ql, qo = penalised_fit(wq.reshape(WINDOW, -1), np.repeat(np.arange(J), 4), comp.reshape(-1))
-        fixed = ((lam, order), (ql, qo))
+        chosen: dict = {}
 
         def window(a: int) -> np.ndarray:
             rows = y[a:a + WINDOW].reshape(WINDOW, J, 4)
-            return _rotation_window(rows, None if g is None else g[a:a + WINDOW], comp, fixed)[0].reshape(WINDOW, -1)
+            fit, ch, nr = _rotation_window(rows, None if g is None else g[a:a + WINDOW], comp, None)
+            if a == mid:
+                chosen["mid"] = ch, nr
+            return fit.reshape(WINDOW, -1)
 
         out = _windowed(y, window, starts, y if inplace else np.zeros_like(y)).reshape(F, J, 4)
-        qchoice = (ql, qo)
+        ((lam, order), qchoice), near = chosen["mid"]
     for f0 in range(0, F, WINDOW):   # normalised in place, in blocks of frames (each frame's own)
         b = out[f0:f0 + WINDOW]
         b /= np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)

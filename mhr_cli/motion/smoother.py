@@ -316,36 +316,30 @@ def _about_mean(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return qbar, r, near
 
 
-def _rotation_window(q: np.ndarray, good: np.ndarray | None, comp: np.ndarray,
-                     choice: tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None
-                     ) -> tuple[np.ndarray, tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray] | None],
+def _rotation_window(q: np.ndarray, good: np.ndarray | None, comp: np.ndarray
+                     ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray] | None,
                                 np.ndarray]:
     """One window of rotation tracks ``(F, J, 4)``: each joint near its mean fitted axis by axis (its own
-    order and ``λ`` per axis), the others as quaternions; returns the fits, the choices (per axis
-    ``(3J,)``; per joint ``(J,)`` for the quaternion fits, None if none was needed) and which joints were
-    near their mean ``(J,)``."""
+    order and ``λ`` per axis), the others as quaternions (``comp``: the noise of their numbers, ``(J, 4)``).
+    Returns the fits, the choices per axis ``(λ (3J,), order (3J,))`` and per joint for the quaternion
+    fits (``(J,)`` each; None if no joint needed one), and which joints were near their mean ``(J,)``."""
     F, J = q.shape[:2]
     qbar, r, near = _about_mean(q)
     g3 = None if good is None else np.repeat(good, 3, axis=1)
     flat = r.reshape(F, 3 * J)
-    fit_r, lam, order = penalised_fit(flat, np.arange(3 * J), vector_noise(flat, g3),
-                                      None if choice is None else choice[0])
+    fit_r, lam, order = penalised_fit(flat, np.arange(3 * J), vector_noise(flat, g3))
     out = qmul(qbar[None], qexp(fit_r.reshape(F, J, 3)))
-    qchoice = None if choice is None else choice[1]
+    qchoice = None
     if not near.all():
         cols = np.flatnonzero(~near)
-        if qchoice is None:   # chosen on the joints that need it (a long track: on every joint, below)
-            sub, ql, qo = penalised_fit(q[:, cols].reshape(F, -1), np.repeat(np.arange(len(cols)), 4),
-                                        comp[cols].reshape(-1))
-            qchoice = (np.zeros(J), np.ones(J, np.int64))
-            qchoice[0][cols], qchoice[1][cols] = ql, qo
-        else:
-            sub, _, _ = penalised_fit(q[:, cols].reshape(F, -1), np.repeat(np.arange(len(cols)), 4),
-                                      comp[cols].reshape(-1), (qchoice[0][cols], qchoice[1][cols]))
+        sub, ql, qo = penalised_fit(q[:, cols].reshape(F, -1), np.repeat(np.arange(len(cols)), 4),
+                                    comp[cols].reshape(-1))
+        qchoice = (np.zeros(J), np.ones(J, np.int64))
+        qchoice[0][cols], qchoice[1][cols] = ql, qo
         out[:, cols] = sub.reshape(F, len(cols), 4)
     # the input's hemisphere, frame by frame (the fits are cross-faded in quaternion numbers)
     out *= np.where(np.sum(out * q, axis=-1, keepdims=True) < 0, -1.0, 1.0)
-    return out, ((lam, order), qchoice), near
+    return out, (lam, order), qchoice, near
 
 
 def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None, inplace: bool = False) -> Fit:
@@ -367,22 +361,22 @@ def smooth_rotations(q: np.ndarray, good: np.ndarray | None = None, inplace: boo
         out = y.reshape(F, J, 4) if inplace else y.reshape(F, J, 4).copy()
         return Fit(out, angle, np.zeros((J, 3)), np.full((J, 3), ORDERS[0]))
     if F <= WINDOW:
-        fit, ((lam, order), qchoice), near = _rotation_window(y.reshape(F, J, 4), g, comp, None)
+        fit, (lam, order), qchoice, near = _rotation_window(y.reshape(F, J, 4), g, comp)
         out = _into(y if inplace else None, fit.reshape(F, J * 4)).reshape(F, J, 4)
     else:   # each window its own choices (see penalised_fit); the middle window's are reported
         starts = _window_starts(F)
         mid = starts[len(starts) // 2]
-        chosen: dict = {}
+        chosen: list[tuple] = []
 
         def window(a: int) -> np.ndarray:
-            rows = y[a:a + WINDOW].reshape(WINDOW, J, 4)
-            fit, ch, nr = _rotation_window(rows, None if g is None else g[a:a + WINDOW], comp, None)
+            fit, *choices = _rotation_window(y[a:a + WINDOW].reshape(WINDOW, J, 4),
+                                             None if g is None else g[a:a + WINDOW], comp)
             if a == mid:
-                chosen["mid"] = ch, nr
+                chosen.append(choices)
             return fit.reshape(WINDOW, -1)
 
         out = _windowed(y, window, starts, y if inplace else np.zeros_like(y)).reshape(F, J, 4)
-        ((lam, order), qchoice), near = chosen["mid"]
+        (lam, order), qchoice, near = chosen[0]
     for f0 in range(0, F, WINDOW):   # normalised in place, in blocks of frames (each frame's own)
         b = out[f0:f0 + WINDOW]
         b /= np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)

@@ -31,14 +31,20 @@ from tests.motion_synthetic import noisy_estimates, procedural_walk, write_stack
 from tests.peak_memory import peak_rss_kb  # noqa: E402
 
 
+LONG = 10_000   # frames up to which the walk turns 120° over the clip
+
+
 def clip(cache: Path, lod: int, frames: int, assets: Path | None) -> Path:
     """The stacked clip of ``frames`` frames (made once, then read from ``cache``)."""
-    path = cache / f"walk_lod{lod}_{frames}.npz"
+    # a long walk turns more, in circles a few hundred metres wide: straight on, 100,000 frames would walk
+    # 4 km away, and frames beyond ±1000 m of the camera are treated as gaps (only a third were kept)
+    turn = 120.0 if frames <= LONG else 0.036 * frames
+    path = cache / (f"walk_lod{lod}_{frames}.npz" if frames <= LONG else f"walk_lod{lod}_{frames}_turn{turn:g}.npz")
     if not path.is_file():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             model = load_model(assets, lod)
-        est = noisy_estimates(model, procedural_walk(model, frames))
+        est = noisy_estimates(model, procedural_walk(model, frames, turn_degrees=turn))
         write_stacked(path, est, fps=30.0)
     return path
 

@@ -123,6 +123,8 @@ def test_spikes_and_flip_removed(clip, result) -> None:  # noqa: ANN001
     for f, name in est.spikes:   # 50° in the input; in the output no more than the filter's error elsewhere
         k = names.index(name)
         assert abs(out[f, k] - ref[f, k]) < np.radians(10), (f, name, np.degrees(out[f, k] - ref[f, k]))
+        planted = result.segments[0].params.pose[f, k]   # and planting brings no spike back
+        assert abs(planted - ref[f, k]) < np.radians(20), (f, name, np.degrees(planted - ref[f, k]))
     root = int(np.flatnonzero(space.joints == space.root)[0])
     for f in est.flips:
         q_out, q_ref = space.quaternions(out[f:f + 1]), space.quaternions(ref[f:f + 1])

@@ -2,6 +2,7 @@
 
     python benchmarks/bench_motion.py                   # every clip
     python benchmarks/bench_motion.py --clips pitched moving
+    python benchmarks/bench_motion.py --clips --draws 24 --seed 100   # only the ends over noise draws
 
 Clips (``tests/motion_synth.py``): ``short60`` / ``short120`` (a walk, SAM 3D Body-like noise, one
 spike), ``walk150`` (turns, 4 spikes, a flip, 5 missing frames), ``pitched`` (standing, a static camera
@@ -93,9 +94,41 @@ def bench_clip(model, name: str) -> None:  # noqa: ANN001
               f"{m['foot_slide_mm']:.2f} | {m['edge_ratio']:.2f} | {secs:.2f} |")
 
 
+DRAW_CLIPS = ("short60", "short120", "walk150")
+
+
+def bench_draws(model, draws: int, seed: int) -> None:  # noqa: ANN001
+    """The ends ÷ rest ratio of ``mhr animate --no-plant`` (root-relative joint error, first and last 8
+    frames against the rest) over fresh noise draws of the walks: one draw's ends are only 16 frames."""
+    print(f"\n## the ends over {draws} noise draws per walk (seeds {seed}–{seed + draws - 1}, --no-plant)")
+    print("\n| clip | mean of the draws' ratios | pooled (mean ends ÷ mean rest) | median | largest | "
+          "draws above 1.3 |")
+    print("|---|---|---|---|---|---|")
+    for name in DRAW_CLIPS:
+        clip = ms.clip(model, name)
+        truth = ms.view(model, clip.truth, clip.R, clip.c)
+        q = ms.joints(model, truth.params.pose)
+        ends, rest = [], []
+        for k in range(seed, seed + draws):
+            est = ms.noisy_estimates(model, truth, seed=k, **({} if name == "walk150" else
+                                                              dict(spikes=1, flips=0, gap=0)))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                pose = animate(observations(est), model, AnimateOptions(plant=False)).segments[0].params.pose
+            p = ms.joints(model, pose)
+            rr = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1).mean(axis=1)
+            ends.append(np.r_[rr[:8], rr[-8:]].mean())
+            rest.append(rr[8:-8].mean())
+        r = np.asarray(ends) / np.asarray(rest)
+        print(f"| {name} | {r.mean():.3f} | {np.mean(ends) / np.mean(rest):.3f} | {np.median(r):.3f} | "
+              f"{r.max():.3f} | {np.mean(r > 1.3) * 100:.0f} % |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clips", nargs="*", default=list(CLIPS), choices=CLIPS)
+    ap.add_argument("--draws", type=int, default=0, help="also the ends over this many noise draws per walk")
+    ap.add_argument("--seed", type=int, default=100, help="the first draw's seed")
     args = ap.parse_args()
     print(f"# mhr animate in the world — {machine()}")
     print("(ratios against the textbook smoother, the first row)")
@@ -104,6 +137,8 @@ def main() -> None:
         model = load_model(None, 1)
     for name in args.clips:
         bench_clip(model, name)
+    if args.draws:
+        bench_draws(model, args.draws, args.seed)
 
 
 if __name__ == "__main__":

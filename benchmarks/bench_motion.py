@@ -115,10 +115,9 @@ def bench_draws(model, draws: int, seed: int) -> None:  # noqa: ANN001
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 pose = animate(observations(est), model, AnimateOptions(plant=False)).segments[0].params.pose
-            p = ms.joints(model, pose)
-            rr = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1).mean(axis=1)
-            ends.append(np.r_[rr[:8], rr[-8:]].mean())
-            rest.append(rr[8:-8].mean())
+            e, r = ms.ends_and_rest(ms.joints(model, pose), q)
+            ends.append(e)
+            rest.append(r)
         r = np.asarray(ends) / np.asarray(rest)
         print(f"| {name} | {r.mean():.3f} | {np.mean(ends) / np.mean(rest):.3f} | {np.median(r):.3f} | "
               f"{r.max():.3f} | {np.mean(r > 1.3) * 100:.0f} % |")

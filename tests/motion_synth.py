@@ -292,6 +292,13 @@ def _aligned(p: np.ndarray, q: np.ndarray, scale: bool) -> np.ndarray:
     return s * p @ R.T + t
 
 
+def ends_and_rest(p: np.ndarray, q: np.ndarray, edge: int = 8) -> tuple[float, float]:
+    """The root-relative error of joints ``p`` against ``q`` ``(F, J, 3)``: its mean over the first and
+    last ``edge`` frames, and over the rest."""
+    rr = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1).mean(axis=1)
+    return float(np.r_[rr[:edge], rr[-edge:]].mean()), float(rr[edge:-edge].mean())
+
+
 def metrics(model: Model, pose: np.ndarray, truth: np.ndarray, stance: np.ndarray | None = None,
             edge: int = 8) -> dict[str, float]:
     """Joint errors of ``pose`` against ``truth`` ``(F, P)`` (cm unless named mm):
@@ -314,7 +321,7 @@ def metrics(model: Model, pose: np.ndarray, truth: np.ndarray, stance: np.ndarra
     ends[:edge] = ends[-edge:] = True
     out = {"mpjpe": float(err.mean()), "rr_mpjpe": float(rr.mean()), "w_mpjpe": float(w.mean()),
            "wa_mpjpe": float(wa.mean()), "pa_mpjpe": float(pa.mean()), "accel": float(acc.mean()),
-           "edge_ratio": float(rr[ends].mean() / rr[~ends].mean()),
+           "edge_ratio": float(np.divide(*ends_and_rest(p, q, edge))),
            "edge_ratio_world": float(err[ends].mean() / err[~ends].mean())}
     if stance is not None:
         names = model.skeleton.names

@@ -95,15 +95,15 @@ def test_no_transient_at_the_ends(default_model, name: str) -> None:
     model = default_model
     clip = ms.clip(model, name)
     truth = ms.view(model, clip.truth, clip.R, clip.c)
+    q = ms.joints(model, truth.params.pose)
     ends, rest = [], []
     for seed in range(300, 308):
         est = ms.noisy_estimates(model, truth, seed=seed, **({} if name == "walk150" else
                                                                   dict(spikes=1, flips=0, gap=0)))
         p = ms.joints(model, run(model, est, AnimateOptions(plant=False)).segments[0].params.pose)
-        q = ms.joints(model, truth.params.pose)
-        rr = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1).mean(axis=1)
-        ends.append(np.r_[rr[:8], rr[-8:]].mean())
-        rest.append(rr[8:-8].mean())
+        e, r = ms.ends_and_rest(p, q)
+        ends.append(e)
+        rest.append(r)
     ratio = float(np.mean(ends) / np.mean(rest))
     print(name, "edge ratio", round(ratio, 3))
     assert ratio <= 1.3

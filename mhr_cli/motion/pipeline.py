@@ -336,12 +336,13 @@ def _segment(space: PoseSpace, feet: FeetModel, body: Body, sole: np.ndarray, fr
     for f0 in range(0, F, FK_CHUNK):   # in place, in blocks of frames: no copies of the clip's rotations
         q[f0:f0 + FK_CHUNK] = qnormalize(q[f0:f0 + FK_CHUNK])
     q = continuous_quaternions(q, inplace=True)
-    noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
-    if o.smooth.kind == "spline":
-        q = spline.smooth_rotations(q, ok_joint, inplace=True).values
-        translation = spline.smooth_vectors(translation, ok_trans).values
+    if o.smooth.kind == "spline":   # the spline measures the same noise on its way (not twice)
+        fit_q, fit_t = spline.smooth_rotations(q, ok_joint, inplace=True), spline.smooth_vectors(translation, ok_trans)
+        q, translation, noise = fit_q.values, fit_t.values, Noise(fit_q.sigma, fit_t.sigma)
+        del fit_q, fit_t
         expr = spline.smooth_vectors(expr, ok_frame).values
     else:
+        noise = Noise(rotation_noise(q, ok_joint)[1], vector_noise(translation, ok_trans))
         q = smooth_rotations(q, times, o.smooth)
         translation = smooth_vectors(translation, times, o.smooth, unit=0.01)     # speed in m/s
         expr = smooth_vectors(expr[..., None], times, o.smooth)[..., 0]

@@ -200,18 +200,18 @@ def penalised_fit(y: np.ndarray, groups: np.ndarray, sigma: np.ndarray,
         return (fit if out is None else _into(out, fit)), lam, order
     starts = _window_starts(F)
     mid = starts[len(starts) // 2]
-    chosen: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    chosen: list[tuple[np.ndarray, np.ndarray]] = []
 
     def fit_window(a: int) -> np.ndarray:
         # each window chooses its own (unless given): a track's motion changes along a long clip (a
         # walk's turn is a line in one window and a curve in the next); the middle window's is reported
         fit, ch = _solve(y[a:a + WINDOW], groups, var, choice)
         if a == mid:
-            chosen["mid"] = ch
+            chosen.append(ch)
         return fit
 
     fitted = _windowed(y, fit_window, starts, np.zeros_like(y) if out is None else out)
-    return fitted, chosen["mid"][0], chosen["mid"][1]
+    return fitted, chosen[0][0], chosen[0][1]
 
 
 def _into(out: np.ndarray | None, values: np.ndarray) -> np.ndarray:

@@ -370,23 +370,31 @@ def test_an_interrupted_run_leaves_nothing(sig, engine, lod6_model, reference_di
     assert hidden(out) == []
 
 
+def _two_staged_first_published(backend, out: Path):  # noqa: ANN001, ANN202
+    """Two jobs sent to ``backend``: both only staged in ``out`` when their results arrive; the first
+    then published by the client. Returns the first job, the second and its (unpublished) result."""
+    from mhr_cli.distributed.job import Job
+    from tests.distributed_helpers import stage_one
+
+    for name in ("kept.txt", "late.txt"):
+        backend.submit(Job(name, 0, name, stage_one, out / name, folders=(out,), stage_names=(name,)))
+    first, r1 = backend.next_done()
+    second, r2 = backend.next_done()
+    assert len(hidden(out)) == 2 and not any(p.is_file() for p in out.iterdir())  # staged only
+    assert r1.outputs[0]["path"] == str(out / first.key) and r1.outputs[0]["bytes"] == 4
+    assert backend.publish(first, r1).ok
+    assert (out / first.key).read_text() == "done"
+    return first, second, r2
+
+
 def test_the_client_publishes_and_never_after_the_interrupt(cluster, tmp_path) -> None:  # noqa: ANN001
     """A worker only stages a job's files; the client moves them into place, unless the run was
     cancelled, when it removes the staging instead."""
     from mhr_cli.distributed.dask_engine import DaskBackend
-    from mhr_cli.distributed.job import Job
-    from tests.distributed_helpers import stage_one
 
     backend = DaskBackend(cluster.scheduler_address, 2)
     try:
-        for name in ("kept.txt", "late.txt"):
-            backend.submit(Job(name, 0, name, stage_one, tmp_path / name, folders=(tmp_path,), stage_names=(name,)))
-        first, r1 = backend.next_done()
-        second, r2 = backend.next_done()
-        assert len(hidden(tmp_path)) == 2 and not any(p.is_file() for p in tmp_path.iterdir())  # staged only
-        assert r1.outputs[0]["path"] == str(tmp_path / first.key) and r1.outputs[0]["bytes"] == 4
-        assert backend.publish(first, r1).ok
-        assert (tmp_path / first.key).read_text() == "done"
+        first, second, r2 = _two_staged_first_published(backend, tmp_path)
         backend.cancel()
         late = backend.publish(second, r2)
         assert not late.ok and late.error == "not published: the run was interrupted"
@@ -400,7 +408,7 @@ def test_the_pool_parent_publishes_and_never_after_the_interrupt(tmp_path) -> No
     unless the run was cancelled, when it removes the staging instead (also of a job still running)."""
     from mhr_cli.distributed.engine import _Processes
     from mhr_cli.distributed.job import Job
-    from tests.distributed_helpers import stage_one, stage_when_told
+    from tests.distributed_helpers import stage_when_told
 
     backend = _Processes(2, 2)
     signals = tmp_path / "signals"
@@ -408,14 +416,7 @@ def test_the_pool_parent_publishes_and_never_after_the_interrupt(tmp_path) -> No
     out = tmp_path / "out"
     out.mkdir()
     try:
-        for name in ("kept.txt", "late.txt"):
-            backend.submit(Job(name, 0, name, stage_one, out / name, folders=(out,), stage_names=(name,)))
-        first, r1 = backend.next_done()
-        second, r2 = backend.next_done()
-        assert len(hidden(out)) == 2 and not any(p.is_file() for p in out.iterdir())  # staged only
-        assert r1.outputs[0]["path"] == str(out / first.key) and r1.outputs[0]["bytes"] == 4
-        assert backend.publish(first, r1).ok
-        assert (out / first.key).read_text() == "done"
+        first, second, r2 = _two_staged_first_published(backend, out)
         backend.submit(Job("slow.txt", 2, "slow", stage_when_told, (out / "slow.txt", signals), folders=(out,),
                            stage_names=("slow.txt",)))
         deadline = time.monotonic() + 60
